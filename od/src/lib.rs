@@ -1,0 +1,159 @@
+//! # myohand-od: the hand's object dictionary, declared once
+//!
+//! - [`table`]: the declaration itself, one readable table ([`table::OBJECTS`]).
+//! - [`entry`]: descriptors ([`Object`], [`Sub`], [`EntryRef`]) and their `const` builders.
+//! - [`types`]: CANopen data types, access, storage groups, units.
+//! - [`units`]: parsing `45N`, `300ms`, `60%` into raw values and back, with range checks.
+//! - `eds` and `docs` (feature `std`): the CiA 306 EDS file and the Markdown reference.
+//!
+//! The firmware (`myohand-device`) builds its value store from [`entries`] in order: an
+//! entry's [`EntryRef::ordinal`] is its slot. Lookups are binary searches, no allocation.
+#![cfg_attr(not(feature = "std"), no_std)]
+#![deny(unsafe_code)]
+
+pub mod entry;
+pub mod table;
+pub mod types;
+pub mod units;
+
+#[cfg(feature = "std")]
+pub mod docs;
+#[cfg(feature = "std")]
+pub mod eds;
+
+pub use entry::{DefaultValue, EntryRef, Object, Sub};
+pub use table::OBJECTS;
+pub use types::{Access, DataType, ObjectKind, Quantity, Storage, Unit};
+pub use units::ValueError;
+
+/// Number of objects (indices) in the dictionary.
+pub const OBJECT_COUNT: usize = OBJECTS.len();
+
+const fn offsets() -> [u16; OBJECT_COUNT] {
+    let mut out = [0u16; OBJECT_COUNT];
+    let mut acc = 0usize;
+    let mut i = 0;
+    while i < OBJECT_COUNT {
+        out[i] = acc as u16;
+        acc += OBJECTS[i].subs.len();
+        i += 1;
+    }
+    out
+}
+
+const fn count_entries() -> usize {
+    let mut acc = 0;
+    let mut i = 0;
+    while i < OBJECT_COUNT {
+        acc += OBJECTS[i].subs.len();
+        i += 1;
+    }
+    acc
+}
+
+/// First ordinal of each object's sub-entries.
+static OFFSETS: [u16; OBJECT_COUNT] = offsets();
+
+/// Number of sub-entries in the dictionary: the size of the firmware's value table.
+pub const ENTRY_COUNT: usize = count_entries();
+
+/// Why a lookup failed; each maps to one SDO abort code.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LookupError {
+    /// No object at this index (abort 0x06020000).
+    NoObject(u16),
+    /// The object exists, the sub-index does not (abort 0x06090011).
+    NoSub(u16, u8),
+}
+
+impl LookupError {
+    /// The CiA 301 SDO abort code for this failure.
+    pub const fn abort_code(self) -> u32 {
+        match self {
+            LookupError::NoObject(_) => 0x0602_0000,
+            LookupError::NoSub(..) => 0x0609_0011,
+        }
+    }
+}
+
+impl core::fmt::Display for LookupError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            LookupError::NoObject(i) => write!(f, "object 0x{i:04X} does not exist"),
+            LookupError::NoSub(i, s) => write!(f, "object 0x{i:04X} has no sub-index {s}"),
+        }
+    }
+}
+
+/// The object at `index`.
+pub fn object(index: u16) -> Option<(usize, &'static Object)> {
+    let objects: &'static [Object] = OBJECTS;
+    objects.binary_search_by_key(&index, |o| o.index).ok().map(|i| (i, &objects[i]))
+}
+
+/// The entry at `index:sub`.
+pub fn entry(index: u16, sub: u8) -> Result<EntryRef, LookupError> {
+    let (oi, object) = object(index).ok_or(LookupError::NoObject(index))?;
+    let pos = object.subs.binary_search_by_key(&sub, |s| s.sub).map_err(|_| LookupError::NoSub(index, sub))?;
+    Ok(EntryRef { object, sub: &object.subs[pos], ordinal: OFFSETS[oi] as usize + pos })
+}
+
+/// The entry at a value-table slot.
+pub fn entry_at(ordinal: usize) -> Option<EntryRef> {
+    if ordinal >= ENTRY_COUNT {
+        return None;
+    }
+    let oi = match OFFSETS.binary_search(&(ordinal as u16)) {
+        Ok(i) => i,
+        Err(i) => i - 1,
+    };
+    let object = &OBJECTS[oi];
+    Some(EntryRef { object, sub: &object.subs[ordinal - OFFSETS[oi] as usize], ordinal })
+}
+
+/// Every entry, in index/sub-index order (ordinal order).
+pub fn entries() -> impl Iterator<Item = EntryRef> {
+    (0..ENTRY_COUNT).filter_map(entry_at)
+}
+
+/// The entry with this CLI name (`grip.max-force.opposed`).
+pub fn by_name(name: &str) -> Option<EntryRef> {
+    entries().find(|e| e.cli_matches(name))
+}
+
+/// The entry whose CLI name is nearest to `name` (for "did you mean" hints).
+pub fn suggest(name: &str) -> Option<EntryRef> {
+    let mut best: Option<(usize, EntryRef)> = None;
+    for e in entries() {
+        let mut buf = [0u8; 64];
+        let d = edit_distance(name.as_bytes(), e.cli_name(&mut buf).as_bytes());
+        if best.as_ref().is_none_or(|(bd, _)| d < *bd) {
+            best = Some((d, e));
+        }
+    }
+    best.filter(|(d, _)| *d <= name.len().max(3) / 2 + 2).map(|(_, e)| e)
+}
+
+/// Levenshtein distance with one row on the stack (names are at most 63 bytes).
+fn edit_distance(a: &[u8], b: &[u8]) -> usize {
+    let a = &a[..a.len().min(63)];
+    let b = &b[..b.len().min(63)];
+    let mut row = [0usize; 64];
+    for (j, r) in row.iter_mut().enumerate().take(b.len() + 1) {
+        *r = j;
+    }
+    for i in 1..=a.len() {
+        let mut prev = row[0];
+        row[0] = i;
+        for j in 1..=b.len() {
+            let cur = row[j];
+            let cost = usize::from(a[i - 1] != b[j - 1]);
+            row[j] = (row[j] + 1).min(row[j - 1] + 1).min(prev + cost);
+            prev = cur;
+        }
+    }
+    row[b.len()]
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,457 @@
+//! THE object dictionary of the myohand, declared once.
+//!
+//! Everything else derives from this table: the firmware's value store, the EDS
+//! (`od/myohand.eds`), the reference `od/OBJECTS.md`, the CLI's names, units and limits.
+//! Keep it sorted by index and sub-index (a test checks).
+//!
+//! Scales follow CANopen practice: integers in fixed units (0.1 N, 0.1 mm, 0.01 deg, ms,
+//! per mille), converted by the descriptors to and from physical units.
+
+use crate::entry::{comm, tuning, Object, Sub};
+use crate::types::{DataType::*, Storage, Unit};
+
+/// Firmware version string reported in 0x100A.
+pub const SOFTWARE_VERSION: &str = env!("CARGO_PKG_VERSION");
+/// Hardware version reported in 0x1009: the ORTHOPUS myohand mechanics revision.
+pub const HARDWARE_VERSION: &str = "myohand v1.2";
+/// Vendor id in 0x1018:1. Not a CiA-registered id: integrators with a registered id replace it.
+pub const VENDOR_ID: u32 = 0x4D59_4F00;
+/// Product code in 0x1018:2.
+pub const PRODUCT_CODE: u32 = 0x0000_0001;
+/// Revision in 0x1018:3: major.minor of the dictionary interface in the high/low 16 bits.
+pub const REVISION: u32 = 0x0001_0000;
+/// The factory access key, "MYOH" in ASCII (0x2F00:1).
+pub const FACTORY_KEY: u32 = 0x4D59_4F48;
+/// "save", the 0x1010 store signature.
+pub const STORE_SIGNATURE: u32 = 0x6576_6173;
+/// "load", the 0x1011 restore signature.
+pub const RESTORE_SIGNATURE: u32 = 0x6461_6F6C;
+
+/// Grip command codes (0x2000:1).
+pub mod command {
+    pub const STOP: u8 = 0;
+    pub const OPEN: u8 = 1;
+    pub const CLOSE: u8 = 2;
+    pub const APERTURE: u8 = 3;
+    pub const FORCE: u8 = 4;
+    pub const RELEASE: u8 = 5;
+}
+
+/// Hand states (0x2001:1).
+pub mod state {
+    pub const HOLDING: u8 = 0;
+    pub const OPENING: u8 = 1;
+    pub const CLOSING: u8 = 2;
+    pub const GRIPPING: u8 = 3;
+    pub const STALLED: u8 = 4;
+    pub const FAULT: u8 = 5;
+}
+
+/// Grip modes (0x2001:2), from the passive thumb retropulsion sensor.
+pub mod grip_mode {
+    pub const UNKNOWN: u8 = 0;
+    pub const OPPOSED: u8 = 1;
+    pub const LATERAL: u8 = 2;
+}
+
+/// Fault flags (0x2001:9), one bit per fault.
+pub mod fault {
+    pub const MASTER_LOST: u32 = 1 << 0;
+    pub const COMMAND_TIMEOUT: u32 = 1 << 1;
+    pub const STALL: u32 = 1 << 2;
+    pub const ROTOR_HOT: u32 = 1 << 3;
+    pub const STATOR_HOT: u32 = 1 << 4;
+    pub const UNDERVOLTAGE: u32 = 1 << 5;
+    pub const THUMB_INVALID: u32 = 1 << 6;
+    pub const SENSOR: u32 = 1 << 7;
+    pub const THUMB_SNAPPED: u32 = 1 << 8;
+    pub const RPDO_TIMEOUT: u32 = 1 << 9;
+    pub const THERMAL_GRADIENT: u32 = 1 << 10;
+    /// Names in bit order, for tools and docs.
+    pub const NAMES: [&str; 11] = [
+        "master lost",
+        "command timeout",
+        "stall",
+        "rotor hot",
+        "stator hot",
+        "undervoltage",
+        "thumb position invalid",
+        "sensor fault",
+        "thumb left lateral while gripping",
+        "RPDO timeout",
+        "rotor-stator difference",
+    ];
+}
+
+const MAP_NAMES: [&str; 8] = [
+    "Mapped object 1",
+    "Mapped object 2",
+    "Mapped object 3",
+    "Mapped object 4",
+    "Mapped object 5",
+    "Mapped object 6",
+    "Mapped object 7",
+    "Mapped object 8",
+];
+const ERR_NAMES: [&str; 8] = [
+    "Standard error field 1",
+    "Standard error field 2",
+    "Standard error field 3",
+    "Standard error field 4",
+    "Standard error field 5",
+    "Standard error field 6",
+    "Standard error field 7",
+    "Standard error field 8",
+];
+const HB_NAMES: [&str; 4] = [
+    "Consumer heartbeat time 1",
+    "Consumer heartbeat time 2",
+    "Consumer heartbeat time 3",
+    "Consumer heartbeat time 4",
+];
+const NUM: [&str; 8] = ["1", "2", "3", "4", "5", "6", "7", "8"];
+
+/// A PDO mapping record: sub0 count (0..=8), subs 1..=8 mapping words `index<<16|sub<<8|bits`.
+const fn mapping(count: u8, words: [u32; 8]) -> [Sub; 9] {
+    let mut subs = [Sub::new(0, "Number of mapped objects", "count", Unsigned8)
+        .range(0, 8)
+        .default(count as i64)
+        .store(Storage::Communication)
+        .desc("Number of mapped objects; write 0 before changing the mapping, then the count."); 9];
+    let mut i = 0;
+    while i < 8 {
+        subs[i + 1] = Sub::new(i as u8 + 1, MAP_NAMES[i], NUM[i], Unsigned32)
+            .default(words[i] as i64)
+            .store(Storage::Communication)
+            .desc("Mapped object: index (bits 31-16), sub-index (15-8), length in bits (7-0).");
+        i += 1;
+    }
+    subs
+}
+
+/// RPDO communication parameters: COB-ID, transmission type, event timer (reception timeout).
+const fn rpdo_comm(cob: i64, enabled: bool) -> [Sub; 4] {
+    let invalid = if enabled { 0 } else { 0x8000_0000 };
+    comm([
+        Sub::highest(5),
+        Sub::new(1, "COB-ID used by RPDO", "cob-id", Unsigned32)
+            .default_node_id_plus(cob + invalid)
+            .desc("COB-ID; bit 31 set = PDO disabled."),
+        Sub::new(2, "Transmission type", "transmission", Unsigned8)
+            .default(255)
+            .desc("0-240 synchronous (on the next SYNC), 254/255 event-driven."),
+        Sub::new(5, "Event timer", "timeout", Unsigned16)
+            .unit(Unit::Millisecond, 1.0)
+            .desc("Reception timeout; 0 = off. A missing RPDO raises an event."),
+    ])
+}
+
+/// TPDO communication parameters.
+const fn tpdo_comm(cob: i64, enabled: bool, inhibit_100us: i64, event_ms: i64) -> [Sub; 5] {
+    let invalid = if enabled { 0 } else { 0x8000_0000 };
+    comm([
+        Sub::highest(5),
+        Sub::new(1, "COB-ID used by TPDO", "cob-id", Unsigned32)
+            .default_node_id_plus(cob + invalid)
+            .desc("COB-ID; bit 31 set = PDO disabled."),
+        Sub::new(2, "Transmission type", "transmission", Unsigned8)
+            .default(255)
+            .desc("0 acyclic synchronous, 1-240 every n-th SYNC, 254/255 event-driven."),
+        Sub::new(3, "Inhibit time", "inhibit", Unsigned16)
+            .unit(Unit::Millisecond, 0.1)
+            .default(inhibit_100us)
+            .desc("Minimum time between two transmissions, in 100 us."),
+        Sub::new(5, "Event timer", "event-timer", Unsigned16)
+            .unit(Unit::Millisecond, 1.0)
+            .default(event_ms)
+            .desc("Periodic transmission of an event-driven TPDO; 0 = on change only."),
+    ])
+}
+
+const fn errors() -> [Sub; 9] {
+    let mut subs = [Sub::new(0, "Number of errors", "count", Unsigned8)
+        .desc("Number of errors in the history; write 0 to clear it (any other value is refused).");
+        9];
+    let mut i = 0;
+    while i < 8 {
+        subs[i + 1] = Sub::new(i as u8 + 1, ERR_NAMES[i], NUM[i], Unsigned32)
+            .ro()
+            .desc("EMCY error code (bits 15-0) and manufacturer information; 1 is the newest.");
+        i += 1;
+    }
+    subs
+}
+
+const fn heartbeat_consumers() -> [Sub; 5] {
+    let mut subs = [Sub::highest(4); 5];
+    let mut i = 0;
+    while i < 4 {
+        subs[i + 1] = Sub::new(i as u8 + 1, HB_NAMES[i], NUM[i], Unsigned32)
+            .store(Storage::Communication)
+            .desc("Node id (bits 23-16) and heartbeat time in ms (15-0) of a watched node; 0 = off.");
+        i += 1;
+    }
+    subs
+}
+
+const fn signature_array(save: bool) -> [Sub; 4] {
+    let (names, what) = if save {
+        (
+            ["Save all parameters", "Save communication parameters", "Save application parameters"],
+            "Write \"save\" (0x65766173) to store.",
+        )
+    } else {
+        (
+            [
+                "Restore all default parameters",
+                "Restore communication default parameters",
+                "Restore application default parameters",
+            ],
+            "Write \"load\" (0x64616F6C) to restore the defaults at the next reset.",
+        )
+    };
+    let clis = ["all", "communication", "application"];
+    let mut subs = [Sub::highest(3); 4];
+    let mut i = 0;
+    while i < 3 {
+        subs[i + 1] = Sub::new(i as u8 + 1, names[i], clis[i], Unsigned32).default(1).desc(what);
+        i += 1;
+    }
+    subs
+}
+
+const RPDO1_MAP: [u32; 8] = [0x2000_0108, 0x2000_0210, 0x2000_0310, 0x2000_0410, 0, 0, 0, 0];
+const TPDO1_MAP: [u32; 8] = [0x2001_0108, 0x2001_0208, 0x2001_0310, 0x2001_0410, 0x2001_0710, 0, 0, 0];
+const TPDO2_MAP: [u32; 8] = [0x2001_0920, 0x2001_0810, 0x2001_0510, 0, 0, 0, 0, 0];
+const TPDO3_MAP: [u32; 8] = [0x2001_0610, 0x2001_0A10, 0x2001_0B10, 0x1001_0008, 0, 0, 0, 0];
+const NONE_MAP: [u32; 8] = [0; 8];
+
+/// The whole dictionary, sorted by index.
+pub const OBJECTS: &[Object] = &[
+    // ---------------------------------------------------------------- communication (CiA 301)
+    Object::var(0x1000, "Device type", "device-type", &[Sub::new(0, "Device type", "", Unsigned32)
+        .constant()
+        .desc("No CiA device profile exists for prostheses: 0 (manufacturer-specific).")]),
+    Object::var(0x1001, "Error register", "error-register", &[Sub::new(0, "Error register", "", Unsigned8)
+        .ro()
+        .pdo()
+        .desc("Bit 0 generic, 1 current, 2 voltage, 3 temperature, 4 communication, 7 manufacturer.")]),
+    Object::array(0x1003, "Pre-defined error field", "error.history", &errors()),
+    Object::var(0x1005, "COB-ID SYNC", "comm.sync-cob-id", &[Sub::new(0, "COB-ID SYNC", "", Unsigned32)
+        .default(0x80)
+        .store(Storage::Communication)
+        .desc("COB-ID of the SYNC object consumed.")]),
+    Object::var(0x1008, "Manufacturer device name", "device-name", &[Sub::new(0, "Manufacturer device name", "", VisibleString)
+        .constant()
+        .text("myohand")]),
+    Object::var(0x1009, "Manufacturer hardware version", "hardware-version", &[Sub::new(0, "Manufacturer hardware version", "", VisibleString)
+        .constant()
+        .text(HARDWARE_VERSION)]),
+    Object::var(0x100A, "Manufacturer software version", "software-version", &[Sub::new(0, "Manufacturer software version", "", VisibleString)
+        .constant()
+        .text(SOFTWARE_VERSION)]),
+    Object::array(0x1010, "Store parameters", "store", &signature_array(true)),
+    Object::array(0x1011, "Restore default parameters", "restore", &signature_array(false)),
+    Object::var(0x1014, "COB-ID EMCY", "comm.emcy-cob-id", &[Sub::new(0, "COB-ID EMCY", "", Unsigned32)
+        .default_node_id_plus(0x80)
+        .store(Storage::Communication)]),
+    Object::var(0x1015, "Inhibit time EMCY", "comm.emcy-inhibit", &[Sub::new(0, "Inhibit time EMCY", "", Unsigned16)
+        .unit(Unit::Millisecond, 0.1)
+        .default(100)
+        .store(Storage::Communication)
+        .desc("Minimum time between two EMCY messages, in 100 us.")]),
+    Object::array(0x1016, "Consumer heartbeat time", "comm.heartbeat.consumer", &heartbeat_consumers()),
+    Object::var(0x1017, "Producer heartbeat time", "comm.heartbeat.producer", &[Sub::new(0, "Producer heartbeat time", "", Unsigned16)
+        .unit(Unit::Millisecond, 1.0)
+        .default(1000)
+        .store(Storage::Communication)
+        .desc("Period of the hand's heartbeat; 0 = off.")]),
+    Object::record(0x1018, "Identity object", "identity", &[
+        Sub::highest(4),
+        Sub::new(1, "Vendor-ID", "vendor-id", Unsigned32).ro().default(VENDOR_ID as i64),
+        Sub::new(2, "Product code", "product-code", Unsigned32).ro().default(PRODUCT_CODE as i64),
+        Sub::new(3, "Revision number", "revision", Unsigned32).ro().default(REVISION as i64),
+        Sub::new(4, "Serial number", "serial", Unsigned32).ro().desc("Set at production; identifies one hand."),
+    ]),
+    Object::array(0x1029, "Error behaviour", "comm.error-behaviour", &comm([
+        Sub::highest(2),
+        Sub::new(1, "Communication error", "communication", Unsigned8)
+            .range(0, 2)
+            .desc("On heartbeat loss or bus-off: 0 pre-operational, 1 no change, 2 stopped."),
+        Sub::new(2, "Internal device error", "internal", Unsigned8)
+            .range(0, 2)
+            .default(1)
+            .desc("On a hand fault: 0 pre-operational, 1 no change, 2 stopped."),
+    ])),
+    Object::record(0x1200, "SDO server parameter", "comm.sdo", &[
+        Sub::highest(2),
+        Sub::new(1, "COB-ID client to server", "rx-cob-id", Unsigned32).ro().default_node_id_plus(0x600),
+        Sub::new(2, "COB-ID server to client", "tx-cob-id", Unsigned32).ro().default_node_id_plus(0x580),
+    ]),
+    Object::record(0x1400, "RPDO1 communication parameter", "rpdo1", &rpdo_comm(0x200, true)),
+    Object::record(0x1401, "RPDO2 communication parameter", "rpdo2", &rpdo_comm(0x300, false)),
+    Object::record(0x1402, "RPDO3 communication parameter", "rpdo3", &rpdo_comm(0x400, false)),
+    Object::record(0x1403, "RPDO4 communication parameter", "rpdo4", &rpdo_comm(0x500, false)),
+    Object::record(0x1600, "RPDO1 mapping parameter", "rpdo1.map", &mapping(4, RPDO1_MAP)),
+    Object::record(0x1601, "RPDO2 mapping parameter", "rpdo2.map", &mapping(0, NONE_MAP)),
+    Object::record(0x1602, "RPDO3 mapping parameter", "rpdo3.map", &mapping(0, NONE_MAP)),
+    Object::record(0x1603, "RPDO4 mapping parameter", "rpdo4.map", &mapping(0, NONE_MAP)),
+    Object::record(0x1800, "TPDO1 communication parameter", "tpdo1", &tpdo_comm(0x180, true, 50, 20)),
+    Object::record(0x1801, "TPDO2 communication parameter", "tpdo2", &tpdo_comm(0x280, true, 100, 100)),
+    Object::record(0x1802, "TPDO3 communication parameter", "tpdo3", &tpdo_comm(0x380, false, 100, 500)),
+    Object::record(0x1803, "TPDO4 communication parameter", "tpdo4", &tpdo_comm(0x480, false, 0, 0)),
+    Object::record(0x1A00, "TPDO1 mapping parameter", "tpdo1.map", &mapping(5, TPDO1_MAP)),
+    Object::record(0x1A01, "TPDO2 mapping parameter", "tpdo2.map", &mapping(3, TPDO2_MAP)),
+    Object::record(0x1A02, "TPDO3 mapping parameter", "tpdo3.map", &mapping(4, TPDO3_MAP)),
+    Object::record(0x1A03, "TPDO4 mapping parameter", "tpdo4.map", &mapping(0, NONE_MAP)),
+    // ---------------------------------------------------------------- the hand profile
+    Object::record(0x2000, "Grip command", "command", &[
+        Sub::highest(4),
+        Sub::new(1, "Command", "code", Unsigned8).range(0, 5).pdo()
+            .desc("0 stop and hold, 1 open, 2 close, 3 go to aperture, 4 grip at target force, 5 release (open regardless of force)."),
+        Sub::new(2, "Speed", "speed", Unsigned16).unit(Unit::PerMille, 1.0).range(0, 1000).default(1000).pdo()
+            .desc("Speed, per mille of the tuned maximum for the direction."),
+        Sub::new(3, "Target aperture", "aperture", Unsigned16).unit(Unit::Millimetre, 0.1).range(0, 1100).pdo()
+            .desc("Target distance between finger and thumb contact points, for command 3."),
+        Sub::new(4, "Target force", "force", Unsigned16).unit(Unit::Newton, 0.1).range(0, 1500).pdo()
+            .desc("Target grip force for command 4; capped by the tuned maximum of the grip mode."),
+    ]),
+    Object::record(0x2001, "Hand status", "status", &[
+        Sub::highest(12),
+        Sub::new(1, "State", "state", Unsigned8).ro().pdo().range(0, 5)
+            .desc("0 idle/holding, 1 opening, 2 closing, 3 gripping at force, 4 stalled, 5 fault."),
+        Sub::new(2, "Grip mode", "grip-mode", Unsigned8).ro().pdo().range(0, 2)
+            .desc("From the thumb sensor: 0 between positions, 1 opposed (tridigital), 2 lateral."),
+        Sub::new(3, "Aperture", "aperture", Unsigned16).ro().pdo().unit(Unit::Millimetre, 0.1)
+            .desc("Distance MT between the finger and thumb contact points."),
+        Sub::new(4, "Grip force", "force", Unsigned16).ro().pdo().unit(Unit::Newton, 0.1)
+            .desc("Estimated grip force (from motor current, or the force held)."),
+        Sub::new(5, "Finger angle", "finger-angle", Integer16).ro().pdo().unit(Unit::Degree, 0.01),
+        Sub::new(6, "Thumb retropulsion angle", "thumb-angle", Integer16).ro().pdo().unit(Unit::Degree, 0.01),
+        Sub::new(7, "Motor current", "current", Integer16).ro().pdo().unit(Unit::MilliAmpere, 1.0),
+        Sub::new(8, "Battery voltage", "battery", Unsigned16).ro().pdo().unit(Unit::MilliVolt, 1.0)
+            .desc("Low-pass filtered battery voltage."),
+        Sub::new(9, "Fault flags", "faults", Unsigned32).ro().pdo()
+            .desc("Bit 0 master lost, 1 command timeout, 2 stall, 3 rotor hot, 4 stator hot, 5 undervoltage, 6 thumb position invalid, 7 sensor fault, 8 thumb left lateral while gripping, 9 RPDO timeout, 10 rotor-stator difference."),
+        Sub::new(10, "Rotor temperature", "rotor-temperature", Integer16).ro().pdo().unit(Unit::DegreeCelsius, 0.1)
+            .desc("Estimated by the two-node thermal model."),
+        Sub::new(11, "Stator temperature", "stator-temperature", Integer16).ro().pdo().unit(Unit::DegreeCelsius, 0.1),
+        Sub::new(12, "Stall state", "stall", Unsigned8).ro().pdo().range(0, 2)
+            .desc("0 none, 1 short stall (motor off), 2 long stall (restart on reversal or a stronger command)."),
+    ]),
+    Object::record(0x2100, "Grip tuning", "grip", &tuning([
+        Sub::highest(8),
+        Sub::new(1, "Max grip force opposed", "max-force.opposed", Unsigned16).unit(Unit::Newton, 0.1).range(0, 1000).default(400)
+            .desc("Never exceeded in the opposed (tridigital) grip."),
+        Sub::new(2, "Max grip force lateral", "max-force.lateral", Unsigned16).unit(Unit::Newton, 0.1).range(0, 1000).default(300)
+            .desc("Never exceeded in the lateral (key) grip."),
+        Sub::new(3, "Max closing speed", "max-speed.close", Unsigned16).unit(Unit::PerMille, 1.0).range(1, 1000).default(1000)
+            .desc("Per mille of the full motor command."),
+        Sub::new(4, "Max opening speed", "max-speed.open", Unsigned16).unit(Unit::PerMille, 1.0).range(1, 1000).default(1000),
+        Sub::new(5, "Command timeout", "timeout", Unsigned16).unit(Unit::Millisecond, 1.0).range(0, 10000).default(300)
+            .desc("Stop and hold when no command arrives for this long while moving; 0 = off."),
+        Sub::new(6, "Acceleration limit", "accel", Unsigned16).unit(Unit::PerMillePer10Ms, 1.0).range(1, 1000).default(35)
+            .desc("Slew limit when the command magnitude grows."),
+        Sub::new(7, "Deceleration limit", "decel", Unsigned16).unit(Unit::PerMillePer10Ms, 1.0).range(1, 1000).default(50)
+            .desc("Slew limit when the command magnitude shrinks, also through zero on reversal."),
+        Sub::new(8, "End-stop zone", "end-stop-zone", Unsigned16).unit(Unit::Degree, 0.01).range(0, 1000).default(300)
+            .desc("Finger travel before each end stop over which the speed ramps down."),
+    ])),
+    Object::record(0x2200, "EMG input", "emg", &tuning([
+        Sub::highest(7),
+        Sub::new(1, "Input source", "source", Unsigned8).range(0, 1)
+            .desc("0 CAN commands (0x2000), 1 local two-site EMG."),
+        Sub::new(2, "Close dead zone", "dead-zone.close", Unsigned16).unit(Unit::Count, 1.0).range(0, 1023).default(80)
+            .desc("Close-channel level below which the command is 0; must stay below the full scale."),
+        Sub::new(3, "Open dead zone", "dead-zone.open", Unsigned16).unit(Unit::Count, 1.0).range(0, 1023).default(80),
+        Sub::new(4, "Close full scale", "full-scale.close", Unsigned16).unit(Unit::Count, 1.0).range(1, 1023).default(600)
+            .desc("Close-channel level giving the full command."),
+        Sub::new(5, "Open full scale", "full-scale.open", Unsigned16).unit(Unit::Count, 1.0).range(1, 1023).default(500),
+        Sub::new(6, "Response curve", "response", Unsigned8).range(0, 1).default(1)
+            .desc("0 linear, 1 squared (finer control at low effort)."),
+        Sub::new(7, "Swap electrodes", "swap", Unsigned8).range(0, 1)
+            .desc("1 swaps the open and close channels."),
+    ])),
+    Object::record(0x2300, "Stall detection", "stall", &tuning([
+        Sub::highest(8),
+        Sub::new(1, "Stall ratio threshold", "ratio", Unsigned16).unit(Unit::PerMille, 1.0).range(100, 2000).default(750)
+            .desc("Stall when 1000 R I / (cmd Vbat) exceeds this (1000 = a blocked motor)."),
+        Sub::new(2, "Stall current threshold", "current", Unsigned16).unit(Unit::MilliAmpere, 1.0).range(100, 10000).default(1500),
+        Sub::new(3, "Detection time", "detect-time", Unsigned16).unit(Unit::Millisecond, 1.0).range(1, 1000).default(50)
+            .desc("How long both thresholds must be exceeded (the prototype's 5 cycles of 10 ms)."),
+        Sub::new(4, "Short stall time", "short-time", Unsigned16).unit(Unit::Millisecond, 1.0).range(0, 10000).default(300)
+            .desc("Motor forced off after a stall."),
+        Sub::new(5, "Long stall time", "long-time", Unsigned16).unit(Unit::Millisecond, 1.0).range(0, 60000).default(1000)
+            .desc("Until then, restart only on reversal or a stronger command."),
+        Sub::new(6, "Restart factor", "restart-factor", Unsigned16).unit(Unit::PerMille, 1.0).range(1000, 3000).default(1100)
+            .desc("A command this much stronger than at the stall restarts the motor."),
+        Sub::new(7, "Minimum command", "min-command", Unsigned16).unit(Unit::PerMille, 1.0).range(0, 1000).default(125)
+            .desc("The ratio is only evaluated above this command."),
+        Sub::new(8, "Motor resistance", "motor-resistance", Unsigned16).unit(Unit::Ohm, 0.001).range(100, 10000).default(650),
+    ])),
+    Object::record(0x2400, "Thermal protection", "thermal", &tuning([
+        Sub::highest(9),
+        Sub::new(1, "Rotor thermal resistance", "rotor.resistance", Unsigned16).unit(Unit::DegreeCelsiusPerWatt, 0.01).range(10, 10000).default(600),
+        Sub::new(2, "Rotor time constant", "rotor.time-constant", Unsigned16).unit(Unit::Second, 0.1).range(1, 10000).default(90),
+        Sub::new(3, "Stator thermal resistance", "stator.resistance", Unsigned16).unit(Unit::DegreeCelsiusPerWatt, 0.01).range(10, 10000).default(700),
+        Sub::new(4, "Stator time constant", "stator.time-constant", Unsigned16).unit(Unit::Second, 0.1).range(1, 60000).default(7500),
+        Sub::new(5, "Ambient temperature", "ambient", Integer16).unit(Unit::DegreeCelsius, 0.1).range(-200, 500).default(210),
+        Sub::new(6, "Stator limit", "stator.limit", Integer16).unit(Unit::DegreeCelsius, 0.1).range(200, 1200).default(700),
+        Sub::new(7, "Rotor limit", "rotor.limit", Integer16).unit(Unit::DegreeCelsius, 0.1).range(200, 1500).default(900),
+        Sub::new(8, "Rotor-stator difference limit", "difference-limit", Integer16).unit(Unit::DegreeCelsius, 0.1).range(50, 1000).default(400),
+        Sub::new(9, "Hysteresis", "hysteresis", Integer16).unit(Unit::DegreeCelsius, 0.1).range(0, 200).default(50)
+            .desc("A thermal stop clears this far below its limit."),
+    ])),
+    Object::record(0x2500, "Battery protection", "battery", &tuning([
+        Sub::highest(3),
+        Sub::new(1, "Undervoltage threshold", "undervoltage", Unsigned16).unit(Unit::MilliVolt, 1.0).range(5000, 12000).default(7000),
+        Sub::new(2, "Filter time constant", "filter-time", Unsigned16).unit(Unit::Second, 0.1).range(1, 6000).default(300),
+        Sub::new(3, "Hysteresis", "hysteresis", Unsigned16).unit(Unit::MilliVolt, 1.0).range(0, 2000).default(300),
+    ])),
+    Object::record(0x2600, "Calibration", "calibration", &tuning([
+        Sub::highest(11),
+        Sub::new(1, "Current sensor gain", "current-gain-ua-per-count", Unsigned32).range(1, 1_000_000).default(34912)
+            .desc("Micro-amperes per ADC count (VNH5019: 5 V / 1023 / 0.140 V/A)."),
+        Sub::new(2, "Current sensor offset", "current-offset", Integer16).unit(Unit::Count, 1.0).range(-512, 512),
+        Sub::new(3, "Battery sensor gain", "battery-gain-uv-per-count", Unsigned32).range(1, 1_000_000).default(9775)
+            .desc("Micro-volts per ADC count (5 V / 1023 through a 1:2 divider)."),
+        Sub::new(4, "Temperature sensor gain", "temperature-gain-mdegc-per-count", Unsigned16).range(1, 10000).default(488)
+            .desc("Milli-degrees Celsius per ADC count (10 mV/degC sensor)."),
+        Sub::new(5, "Finger sensor offset", "finger-offset", Integer16).unit(Unit::Degree, 0.01).range(-18000, 18000).default(4000)
+            .desc("Finger angle at ADC count 0."),
+        Sub::new(6, "Finger sensor gain", "finger-gain-mdeg-per-count", Unsigned16).range(1, 10000).default(100),
+        Sub::new(7, "Thumb sensor offset", "thumb-offset", Integer16).unit(Unit::Degree, 0.01).range(-18000, 18000).default(-500),
+        Sub::new(8, "Thumb sensor gain", "thumb-gain-mdeg-per-count", Unsigned16).range(1, 10000).default(100),
+        Sub::new(9, "Thumb opposed limit", "thumb.opposed-max", Integer16).unit(Unit::Degree, 0.01).range(-1000, 9000).default(1500)
+            .desc("Below this retropulsion angle the thumb is opposed."),
+        Sub::new(10, "Thumb lateral limit", "thumb.lateral-min", Integer16).unit(Unit::Degree, 0.01).range(0, 10000).default(7500)
+            .desc("Above this retropulsion angle the thumb is lateral; must exceed the opposed limit."),
+        Sub::new(11, "Mechanism", "mechanism", Unsigned8).range(0, 1).default(1)
+            .desc("0 tridigital four-bar (reference), 1 cable hand with thumb retropulsion."),
+    ])),
+    Object::record(0x2700, "Usage statistics", "usage", &[
+        Sub::highest(8),
+        Sub::new(1, "Grip cycles", "grip-cycles", Unsigned32).ro().store(Storage::Persistent)
+            .desc("A cycle is a close followed by an open."),
+        Sub::new(2, "Direction changes", "direction-changes", Unsigned32).ro().store(Storage::Persistent),
+        Sub::new(3, "Operating time", "operating-time", Unsigned32).ro().unit(Unit::Second, 1.0).store(Storage::Persistent),
+        Sub::new(4, "Stalls", "stalls", Unsigned32).ro().store(Storage::Persistent),
+        Sub::new(5, "Thermal alerts", "thermal-alerts", Unsigned32).ro().store(Storage::Persistent),
+        Sub::new(6, "Undervoltage events", "undervoltage-events", Unsigned32).ro().store(Storage::Persistent),
+        Sub::new(7, "Highest grip force", "highest-force", Unsigned16).ro().unit(Unit::Newton, 0.1).store(Storage::Persistent),
+        Sub::new(8, "Reset statistics", "reset", Unsigned8).wo().locked().range(1, 1)
+            .desc("Write 1 (after unlock) to reset the statistics."),
+    ]),
+    Object::record(0x2F00, "Access", "access", &[
+        Sub::highest(5),
+        Sub::new(1, "Unlock key", "key", Unsigned32).wo()
+            .desc("The right key unlocks the protected entries until NMT reset or the timeout; a wrong key is refused (0x08000020) and counted."),
+        Sub::new(2, "Unlocked", "unlocked", Unsigned8).ro().range(0, 1),
+        Sub::new(3, "New key", "new-key", Unsigned32).wo().locked().store(Storage::Persistent)
+            .desc("Changes the access key (after unlock); kept across restore-defaults."),
+        Sub::new(4, "Failed unlock attempts", "failed-attempts", Unsigned32).ro(),
+        Sub::new(5, "Unlock timeout", "timeout", Unsigned16).unit(Unit::Second, 1.0).range(10, 3600).default(900)
+            .locked().store(Storage::Application)
+            .desc("The hand locks itself again after this long."),
+    ]),
+];
