@@ -157,3 +157,6 @@ fn edit_distance(a: &[u8], b: &[u8]) -> usize {
 
 #[cfg(test)]
 mod tests;
+
+impl core::error::Error for LookupError {}
+impl core::error::Error for ValueError {}

@@ -8,6 +8,8 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 
 mod dictionary;
+mod kinematics;
+mod plot;
 
 #[derive(Parser)]
 #[command(name = "myohand", version, about = "Tune, test and inspect a myohand prosthetic hand over CANopen")]
@@ -33,11 +35,35 @@ enum Command {
         #[arg(short, long)]
         output: Option<PathBuf>,
     },
+    /// The mechanism: the tridigital reference, the cable hand, the axis optimiser, plots.
+    Kinematics {
+        #[command(subcommand)]
+        which: Option<KinematicsCommand>,
+        /// Write the plots (SVG and PNG) into this folder.
+        #[arg(long, value_name = "DIR")]
+        plots: Option<PathBuf>,
+        #[arg(long, global = true)]
+        json: bool,
+    },
     /// Writes the Markdown reference of the dictionary (stdout by default).
     Objects {
         #[arg(short, long)]
         output: Option<PathBuf>,
     },
+}
+
+#[derive(Subcommand)]
+enum KinematicsCommand {
+    /// The tridigital four-bar of the paper's section 2.
+    Tridigital,
+    /// The cable hand with passive thumb retropulsion (sections 3 and 4).
+    Cable {
+        /// `opposed` or `lateral`.
+        #[arg(long, default_value = "opposed")]
+        grip: String,
+    },
+    /// Searches the retropulsion axis placement against the section 3 criteria.
+    Optimize,
 }
 
 fn write_out(output: Option<PathBuf>, text: &str) -> anyhow::Result<()> {
@@ -65,6 +91,41 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Eds { output } => write_out(output, &myohand_od::eds::generate()),
+        Command::Kinematics { which, plots, json } => {
+            if let Some(dir) = plots {
+                for f in kinematics::plots(&dir)? {
+                    eprintln!("wrote {}", f.display());
+                }
+                if which.is_none() {
+                    return Ok(());
+                }
+            }
+            let values = match which {
+                Some(KinematicsCommand::Tridigital) => vec![kinematics::tridigital()],
+                Some(KinematicsCommand::Cable { grip }) => vec![kinematics::cable(kinematics::parse_grip(&grip)?)],
+                Some(KinematicsCommand::Optimize) => {
+                    let v = kinematics::optimize();
+                    if json {
+                        println!("{}", serde_json::to_string_pretty(&v)?);
+                    } else {
+                        kinematics::print_optimize(&v);
+                    }
+                    return Ok(());
+                }
+                None => vec![
+                    kinematics::tridigital(),
+                    kinematics::cable(myohand_kinematics::GripMode::Opposed),
+                    kinematics::cable(myohand_kinematics::GripMode::Lateral),
+                ],
+            };
+            if json {
+                let out = if values.len() == 1 { values[0].clone() } else { serde_json::Value::Array(values) };
+                println!("{}", serde_json::to_string_pretty(&out)?);
+            } else {
+                values.iter().for_each(kinematics::print_summary);
+            }
+            Ok(())
+        }
         Command::Objects { output } => write_out(output, &myohand_od::docs::generate()),
     }
 }

@@ -156,3 +156,5 @@ impl Summary {
         }
     }
 }
+
+impl core::error::Error for KinError {}
