@@ -22,6 +22,11 @@ pub const PRODUCT_CODE: u32 = 0x0000_0001;
 pub const REVISION: u32 = 0x0001_0000;
 /// The factory access key, "MYOH" in ASCII (0x2F00:1).
 pub const FACTORY_KEY: u32 = 0x4D59_4F48;
+/// Capacity of writable text entries (bytes), such as the hand label 0x2F01.
+pub const TEXT_CAPACITY: usize = 32;
+/// Default consumer heartbeat: the master (node 1) every 500 ms. Monitoring starts at the
+/// master's first heartbeat, so a hand on a bus without a master is not in fault.
+pub const DEFAULT_MASTER_HEARTBEAT: u32 = (1 << 16) | 500;
 /// "save", the 0x1010 store signature.
 pub const STORE_SIGNATURE: u32 = 0x6576_6173;
 /// "load", the 0x1011 restore signature.
@@ -186,7 +191,9 @@ const fn heartbeat_consumers() -> [Sub; 5] {
     let mut subs = [Sub::highest(4); 5];
     let mut i = 0;
     while i < 4 {
+        let default = if i == 0 { DEFAULT_MASTER_HEARTBEAT as i64 } else { 0 };
         subs[i + 1] = Sub::new(i as u8 + 1, HB_NAMES[i], NUM[i], Unsigned32)
+            .default(default)
             .store(Storage::Communication)
             .desc("Node id (bits 23-16) and heartbeat time in ms (15-0) of a watched node; 0 = off.");
         i += 1;
@@ -454,4 +461,9 @@ pub const OBJECTS: &[Object] = &[
             .locked().store(Storage::Application)
             .desc("The hand locks itself again after this long."),
     ]),
+    Object::var(0x2F01, "Hand label", "label", &[Sub::new(0, "Hand label", "", VisibleString)
+        .text("")
+        .locked()
+        .store(Storage::Application)
+        .desc("Free text, up to 32 bytes: the fitting's reference, set by the prosthetist.")]),
 ];

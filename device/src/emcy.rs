@@ -1,0 +1,115 @@
+//! EMCY producer (CiA 301 7.2.7): active errors, the error register 0x1001, the history
+//! 0x1003, inhibit time 0x1015, and the "error reset" message when the last error clears.
+
+use heapless::Deque;
+
+/// Error codes the hand raises (CiA 301 table 21 classes).
+pub mod code {
+    /// Heartbeat of a watched node (the master) lost.
+    pub const HEARTBEAT: u16 = 0x8130;
+    /// RPDO not processed: too short.
+    pub const PDO_LENGTH: u16 = 0x8210;
+    /// RPDO longer than its mapping.
+    pub const PDO_LENGTH_EXCEEDED: u16 = 0x8220;
+    /// RPDO timeout.
+    pub const RPDO_TIMEOUT: u16 = 0x8250;
+    /// Recovered from bus-off / CAN overrun.
+    pub const CAN_OVERRUN: u16 = 0x8110;
+}
+
+/// Error register bits (0x1001).
+pub mod register {
+    pub const GENERIC: u8 = 0x01;
+    pub const CURRENT: u8 = 0x02;
+    pub const VOLTAGE: u8 = 0x04;
+    pub const TEMPERATURE: u8 = 0x08;
+    pub const COMMUNICATION: u8 = 0x10;
+    pub const MANUFACTURER: u8 = 0x80;
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Active {
+    code: u16,
+    bits: u8,
+}
+
+/// Active errors and the messages waiting for the inhibit time.
+#[derive(Clone, Debug, Default)]
+pub struct Emcy {
+    active: heapless::Vec<Active, 8>,
+    queue: Deque<[u8; 8], 8>,
+    next_allowed_us: u64,
+    /// Messages dropped because the queue was full (a babbling fault).
+    pub dropped: u32,
+}
+
+impl Emcy {
+    /// The error register for the active errors.
+    pub fn register(&self) -> u8 {
+        let bits = self.active.iter().fold(0, |r, a| r | a.bits);
+        if self.active.is_empty() {
+            0
+        } else {
+            bits | register::GENERIC
+        }
+    }
+
+    pub fn is_active(&self, code: u16) -> bool {
+        self.active.iter().any(|a| a.code == code)
+    }
+
+    pub fn any_active(&self) -> bool {
+        !self.active.is_empty()
+    }
+
+    /// Raises an error; returns false when it was already active (no new message).
+    pub fn raise(&mut self, code: u16, bits: u8, info: [u8; 5]) -> bool {
+        if self.is_active(code) {
+            return false;
+        }
+        if self.active.push(Active { code, bits }).is_err() {
+            // Eight distinct faults at once: keep the first ones; the register still says so.
+            self.dropped += 1;
+        }
+        let msg = canopen_rs::emcy::EmergencyMessage::new(code, canopen_rs::emcy::ErrorRegister(self.register()), info);
+        self.enqueue(msg.encode());
+        true
+    }
+
+    /// Clears an error; sends the error reset when none remains. Returns whether it was active.
+    pub fn clear(&mut self, code: u16) -> bool {
+        let Some(pos) = self.active.iter().position(|a| a.code == code) else { return false };
+        self.active.remove(pos);
+        if self.active.is_empty() {
+            self.enqueue(canopen_rs::emcy::EmergencyMessage::error_reset().encode());
+        }
+        true
+    }
+
+    /// Forgets every error (NMT reset).
+    pub fn reset(&mut self) {
+        self.active.clear();
+        self.queue.clear();
+    }
+
+    fn enqueue(&mut self, frame: [u8; 8]) {
+        if self.queue.push_back(frame).is_err() {
+            self.dropped += 1;
+        }
+    }
+
+    /// The next message to send, if the inhibit time allows it now.
+    pub fn poll(&mut self, now_us: u64, inhibit_us: u64) -> Option<[u8; 8]> {
+        if now_us < self.next_allowed_us {
+            return None;
+        }
+        let f = self.queue.pop_front()?;
+        self.next_allowed_us = now_us + inhibit_us;
+        Some(f)
+    }
+
+    /// When a queued message may go out.
+    pub fn deadline_us(&self) -> Option<u64> {
+        (!self.queue.is_empty()).then_some(self.next_allowed_us)
+    }
+}
