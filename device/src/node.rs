@@ -289,10 +289,13 @@ impl<D: NvmDevice> Node<D> {
     fn nmt(&mut self, now_us: u64, data: &[u8]) {
         // Exactly two bytes; anything else is not an NMT command (CiA 301 7.2.8.3.1).
         let [cs, target] = data else { return };
-        if *target != 0 && *target != self.node_id || self.node_id == UNCONFIGURED {
+        if *target != 0 && *target != self.node_id {
             return;
         }
         let Ok(cmd) = NmtCommand::from_byte(*cs) else { return };
+        if self.node_id == UNCONFIGURED && !matches!(cmd, NmtCommand::ResetNode | NmtCommand::ResetCommunication) {
+            return; // an unconfigured node only leaves its LSS state through a reset
+        }
         match cmd {
             NmtCommand::StartRemoteNode => self.set_state(NmtState::Operational),
             NmtCommand::StopRemoteNode => self.set_state(NmtState::Stopped),
@@ -388,7 +391,7 @@ impl<D: NvmDevice> Node<D> {
         }
     }
 
-    fn lss_frame(&mut self, _now_us: u64, data: &[u8]) {
+    fn lss_frame(&mut self, now_us: u64, data: &[u8]) {
         let Ok(req) = <[u8; 8]>::try_from(data) else { return };
         let before = self.lss.pending_node_id();
         if let Some(resp) = self.lss.handle(&req) {
@@ -399,7 +402,11 @@ impl<D: NvmDevice> Node<D> {
             let id = self.lss.pending_node_id();
             let _ = self.store.save(Group::Lss, &[id]);
         }
-        let _ = before;
+        // Back to waiting with a new id: an unconfigured node starts (CiA 305 8.3.2).
+        if req[0] == 0x04 && req[1] == 0 && self.node_id == UNCONFIGURED && before != UNCONFIGURED {
+            self.adopt_lss_id();
+            self.boot(now_us);
+        }
     }
 
     fn heartbeat_in(&mut self, now_us: u64, node: u8, state: u8) {
@@ -776,6 +783,14 @@ impl<D: NvmDevice> Node<D> {
                     self.store.save(g, &[]).map_err(|_| AbortCode(0x0606_0000))?;
                 }
                 self.event(Event::DefaultsRestored);
+            }
+            (0x1400..=0x1403, _) => {
+                self.values.set(e, raw);
+                self.rpdo[(e.index() - 0x1400) as usize] = Rpdo::default();
+            }
+            (0x1800..=0x1803, _) => {
+                self.values.set(e, raw);
+                self.tpdo[(e.index() - 0x1800) as usize] = Tpdo::default();
             }
             (0x1016, s) => {
                 self.values.set(e, raw);

@@ -1,0 +1,264 @@
+mod common;
+use common::*;
+use myohand_device::node::{Event, Origin};
+use myohand_device::RamNvm;
+
+fn operational() -> Bench {
+    let mut b = Bench::new();
+    b.nmt(0x01);
+    b.take_sent();
+    b.take_events();
+    b
+}
+
+#[test]
+fn a_tpdo_every_3rd_sync_sends_on_every_3rd_sync() {
+    // canopen-rs bug 1: SynchronousCyclic(3) sent on every SYNC (6 SYNCs -> 6 frames).
+    let mut b = operational();
+    b.write_u8(0x1800, 2, 3).unwrap();
+    b.take_sent();
+    for _ in 0..6 {
+        b.rx(0x080, &[]);
+    }
+    assert_eq!(b.sent_on(0x190).len(), 2);
+}
+
+#[test]
+fn an_acyclic_synchronous_tpdo_goes_out_at_sync_only_when_its_data_changed() {
+    let mut b = operational();
+    b.write_u8(0x1800, 2, 0).unwrap();
+    b.take_sent();
+    b.rx(0x080, &[]);
+    assert_eq!(b.sent_on(0x190).len(), 1, "first SYNC sends the initial value");
+    b.rx(0x080, &[]);
+    assert!(b.sent_on(0x190).is_empty());
+    b.node.set(0x2001, 3, 555);
+    b.rx(0x080, &[]);
+    assert_eq!(b.sent_on(0x190).len(), 1);
+}
+
+#[test]
+fn an_event_driven_tpdo_respects_its_inhibit_time_and_event_timer() {
+    let mut b = Bench::new(); // TPDO1: inhibit 5 ms, event timer 20 ms
+    b.nmt(0x01);
+    assert_eq!(b.sent_on(0x190).len(), 1, "sent on entering operational");
+    b.node.set(0x2001, 3, 100);
+    b.advance_ms(1);
+    assert!(b.sent_on(0x190).is_empty(), "inhibited");
+    b.advance_ms(4);
+    let f = b.sent_on(0x190);
+    assert_eq!(f.len(), 1, "sent when the inhibit time ends");
+    assert_eq!(u16::from_le_bytes([f[0][2], f[0][3]]), 100);
+    b.advance_ms(19);
+    assert!(b.sent_on(0x190).is_empty());
+    b.advance_ms(2);
+    assert_eq!(b.sent_on(0x190).len(), 1, "event timer");
+}
+
+#[test]
+fn tpdos_are_silent_outside_operational() {
+    let mut b = Bench::new();
+    b.take_sent();
+    b.node.set(0x2001, 3, 100);
+    b.advance_ms(100);
+    assert!(b.sent_on(0x190).is_empty());
+}
+
+#[test]
+fn rpdo1_carries_the_grip_command() {
+    let mut b = operational();
+    // command 2 (close), speed 600, aperture 0, force 300 (30 N)
+    b.rx(0x210, &[2, 0x58, 0x02, 0, 0, 0x2C, 0x01]);
+    assert_eq!(b.node.get(0x2000, 1), 2);
+    assert_eq!(b.node.get(0x2000, 2), 600);
+    assert_eq!(b.node.get(0x2000, 4), 300);
+    assert!(b.take_events().contains(&Event::Written { index: 0x2000, sub: 1, origin: Origin::Rpdo(1) }));
+}
+
+#[test]
+fn a_short_rpdo_is_not_processed_and_reported_with_emcy_8210() {
+    let mut b = operational();
+    b.rx(0x210, &[2, 0x58]);
+    assert_eq!(b.node.get(0x2000, 1), 0);
+    b.advance_ms(1);
+    let e = b.sent_on(0x090);
+    assert_eq!(&e[0][..2], &[0x10, 0x82]);
+}
+
+#[test]
+fn an_rpdo_with_an_out_of_range_value_is_refused_whole() {
+    let mut b = operational();
+    // command 9 does not exist: nothing of the PDO is applied.
+    b.rx(0x210, &[9, 0x58, 0x02, 0, 0, 0x2C, 0x01]);
+    assert_eq!(b.node.get(0x2000, 2), 1000);
+    assert!(b.take_events().iter().any(|e| matches!(e, Event::RpdoRefused { pdo: 1, .. })));
+}
+
+#[test]
+fn a_missing_rpdo_raises_a_timeout_event_after_its_event_timer() {
+    let mut b = Bench::new();
+    b.write_u16(0x1400, 5, 100).unwrap();
+    b.nmt(0x01);
+    b.rx(0x210, &[0, 0, 0, 0, 0, 0, 0]);
+    b.take_events();
+    b.advance_ms(100);
+    assert!(!b.take_events().iter().any(|e| matches!(e, Event::RpdoTimeout { .. })));
+    b.advance_ms(2);
+    assert!(b.take_events().contains(&Event::RpdoTimeout { pdo: 1 }));
+    b.rx(0x210, &[0, 0, 0, 0, 0, 0, 0]);
+    assert!(b.take_events().contains(&Event::RpdoResumed { pdo: 1 }));
+}
+
+#[test]
+fn remapping_follows_the_cia_301_procedure_and_is_validated() {
+    let mut b = Bench::new();
+    // Enabled PDO: mapping may not change.
+    assert_eq!(b.write_u8(0x1A01, 0, 0), Err(0x0800_0022));
+    b.write_u32(0x1801, 1, 0x8000_0290).unwrap(); // disable
+    assert_eq!(b.write_u32(0x1A01, 1, 0x2001_0610), Err(0x0800_0022), "sub0 must be 0 first");
+    b.write_u8(0x1A01, 0, 0).unwrap();
+    assert_eq!(b.write_u32(0x1A01, 1, 0x2100_0110), Err(0x0604_0041), "not mappable");
+    assert_eq!(b.write_u32(0x1A01, 1, 0x5555_0010), Err(0x0604_0041), "no such object");
+    assert_eq!(b.write_u32(0x1A01, 1, 0x2001_0620), Err(0x0604_0043), "wrong length");
+    b.write_u32(0x1A01, 1, 0x2001_0920).unwrap();
+    b.write_u32(0x1A01, 2, 0x2001_0920).unwrap();
+    b.write_u32(0x1A01, 3, 0x2001_0610).unwrap();
+    assert_eq!(b.write_u8(0x1A01, 0, 3), Err(0x0604_0042), "80 bits");
+    assert_eq!(b.write_u8(0x1A01, 0, 9), Err(0x0609_0031), "more than 8 entries");
+    b.write_u8(0x1A01, 0, 2).unwrap();
+    assert_eq!(b.write_u32(0x1801, 1, 0x0000_0290), Ok(()), "enable");
+    b.nmt(0x01);
+    b.take_sent();
+    b.node.set(0x2001, 9, 0xDEAD_BEEF);
+    b.advance_ms(11); // after TPDO2's 10 ms inhibit time
+    let f = b.sent_on(0x290);
+    assert_eq!(f.last().unwrap(), &vec![0xEF, 0xBE, 0xAD, 0xDE, 0xEF, 0xBE, 0xAD, 0xDE]);
+}
+
+#[test]
+fn a_cob_id_cannot_change_while_the_pdo_is_enabled() {
+    let mut b = Bench::new();
+    assert_eq!(b.write_u32(0x1800, 1, 0x1A0), Err(0x0609_0030));
+    assert_eq!(b.write_u8(0x1800, 2, 250), Err(0x0609_0030), "reserved transmission type");
+}
+
+#[test]
+fn stored_parameters_survive_a_reset_node() {
+    let mut b = Bench::new();
+    b.unlock();
+    b.write_u16(0x2100, 1, 450).unwrap();
+    b.write_u16(0x1017, 0, 200).unwrap();
+    b.write_u32(0x1010, 1, myohand_od::table::STORE_SIGNATURE).unwrap();
+    b.write_u16(0x2100, 1, 300).unwrap(); // not stored
+    b.nmt(0x81);
+    assert_eq!(b.read(0x2100, 1).unwrap(), 450u16.to_le_bytes());
+    assert_eq!(b.read(0x1017, 0).unwrap(), 200u16.to_le_bytes());
+}
+
+#[test]
+fn stored_parameters_survive_a_power_cycle() {
+    let mut b = Bench::new();
+    b.unlock();
+    b.write_u16(0x2100, 2, 222).unwrap();
+    b.write_u32(0x1010, 3, myohand_od::table::STORE_SIGNATURE).unwrap();
+    let nvm: RamNvm = b.node.storage().device.clone();
+    let mut b2 = Bench::with_nvm((), nvm);
+    assert_eq!(b2.read(0x2100, 2).unwrap(), 222u16.to_le_bytes());
+}
+
+#[test]
+fn a_wrong_store_signature_aborts_and_stores_nothing() {
+    let mut b = Bench::new();
+    assert_eq!(b.write_u32(0x1010, 1, 0x7365_7661), Err(0x0800_0020), "byte-swapped \"save\"");
+    assert_eq!(b.write_u32(0x1011, 1, 0), Err(0x0800_0020));
+    assert_eq!(b.read_u32(0x1010, 1), 1, "reads: saves on command");
+}
+
+#[test]
+fn restore_defaults_takes_effect_at_the_next_reset() {
+    let mut b = Bench::new();
+    b.unlock();
+    b.write_u16(0x2100, 1, 450).unwrap();
+    b.write_u32(0x1010, 1, myohand_od::table::STORE_SIGNATURE).unwrap();
+    b.write_u32(0x1011, 1, myohand_od::table::RESTORE_SIGNATURE).unwrap();
+    assert_eq!(b.read(0x2100, 1).unwrap(), 450u16.to_le_bytes(), "not before the reset");
+    b.nmt(0x81);
+    assert_eq!(b.read(0x2100, 1).unwrap(), 400u16.to_le_bytes());
+}
+
+#[test]
+fn reset_communication_restores_only_the_communication_area() {
+    let mut b = Bench::new();
+    b.unlock();
+    b.write_u16(0x1017, 0, 250).unwrap();
+    b.write_u16(0x2100, 1, 450).unwrap();
+    b.nmt(0x82);
+    assert_eq!(b.sent_on(0x710).last().unwrap(), &vec![0x00], "boots again");
+    assert_eq!(b.read(0x1017, 0).unwrap(), 1000u16.to_le_bytes());
+    assert_eq!(b.read(0x2100, 1).unwrap(), 450u16.to_le_bytes());
+}
+
+#[test]
+fn a_power_cut_during_a_store_keeps_the_previous_parameter_set() {
+    let mut b = Bench::new();
+    b.unlock();
+    b.write_u16(0x2100, 1, 450).unwrap();
+    b.write_u32(0x1010, 3, myohand_od::table::STORE_SIGNATURE).unwrap();
+    b.write_u16(0x2100, 1, 500).unwrap();
+    b.node.storage().device.cut_after = Some(40);
+    assert_eq!(b.write_u32(0x1010, 3, myohand_od::table::STORE_SIGNATURE), Err(0x0606_0000));
+    let mut nvm = b.node.storage().device.clone();
+    nvm.cut_after = None;
+    let mut b2 = Bench::with_nvm((), nvm);
+    assert_eq!(b2.read(0x2100, 1).unwrap(), 450u16.to_le_bytes());
+}
+
+#[test]
+fn emcy_messages_respect_the_inhibit_time_and_the_reset_follows_the_last_clear() {
+    let mut b = Bench::new();
+    b.write_u16(0x1015, 0, 100).unwrap(); // 10 ms
+    b.node.raise_error(0x4210, 0x08, [1, 0, 0, 0, 0]);
+    b.node.raise_error(0x3100, 0x04, [2, 0, 0, 0, 0]);
+    b.advance_ms(1);
+    assert_eq!(b.sent_on(0x090).len(), 1);
+    b.advance_ms(5);
+    assert!(b.sent_on(0x090).is_empty());
+    b.advance_ms(5);
+    let e = b.sent_on(0x090);
+    assert_eq!(&e[0][..3], &[0x00, 0x31, 0x0D], "register: generic, voltage, temperature");
+    b.node.clear_error(0x4210);
+    b.advance_ms(20);
+    assert!(b.sent_on(0x090).is_empty(), "one error still active");
+    b.node.clear_error(0x3100);
+    b.advance_ms(20);
+    assert_eq!(b.sent_on(0x090), vec![vec![0; 8]]);
+    assert_eq!(b.node.get(0x1001, 0), 0);
+}
+
+#[test]
+fn an_unconfigured_hand_gets_its_node_id_by_lss_and_keeps_it() {
+    use canopen_rs::lss;
+    let mut node = myohand_device::Node::new(0xFF, RamNvm::default(), 0);
+    assert!(node.poll_transmit().is_none(), "no boot-up without a node id");
+    let mut send = |node: &mut myohand_device::Node<RamNvm>, d: [u8; 8]| {
+        node.handle_frame(0, &myohand_device::CanFrame::new(0x7E5, &d).unwrap(), &mut ());
+        let mut out = vec![];
+        while let Some(f) = node.poll_transmit() {
+            out.push(f);
+        }
+        out
+    };
+    send(&mut node, lss::encode_switch_global(true));
+    let r = send(&mut node, lss::encode_configure_node_id(0x21));
+    assert_eq!(r[0].id(), 0x7E4);
+    assert_eq!(r[0].data()[1], 0, "configured");
+    send(&mut node, lss::encode_store());
+    let out = send(&mut node, lss::encode_switch_global(false));
+    assert_eq!(node.node_id(), 0x21, "back to waiting with an id: the node starts");
+    let boot = out[0];
+    assert_eq!((boot.id(), boot.data()), (0x721, &[0u8][..]));
+    // Power cycle: the stored id wins over the built-in one.
+    let nvm = node.storage().device.clone();
+    let again = myohand_device::Node::new(0xFF, nvm, 0);
+    assert_eq!(again.node_id(), 0x21);
+}
