@@ -18,6 +18,12 @@ use crate::sdo::{SdoDictionary, SdoServer, MAX_OBJECT};
 use crate::storage::{Group, NvmDevice, ParamStore, BANK_SIZE};
 use crate::values::{Values, LABEL_INDEX};
 
+const ERROR_REGISTER: usize = myohand_od::ordinal(0x1001, 0);
+const SYNC_COB: usize = myohand_od::ordinal(0x1005, 0);
+const EMCY_COB: usize = myohand_od::ordinal(0x1014, 0);
+const EMCY_INHIBIT: usize = myohand_od::ordinal(0x1015, 0);
+const UNLOCKED: usize = myohand_od::ordinal(0x2F00, 2);
+
 /// Node id of a hand that has none yet (configured by LSS).
 pub const UNCONFIGURED: u8 = 0xFF;
 const LSS_MASTER_ID: u16 = 0x7E5;
@@ -103,6 +109,8 @@ pub struct Node<D: NvmDevice> {
     consumers: [Consumer; 4],
     tpdo: [Tpdo; pdo::COUNT],
     rpdo: [Rpdo; pdo::COUNT],
+    tcfg: [pdo::Config; pdo::COUNT],
+    rcfg: [pdo::Config; pdo::COUNT],
     emcy: Emcy,
     lss: LssSlave,
     unlocked_until_us: Option<u64>,
@@ -138,6 +146,8 @@ impl<D: NvmDevice> Node<D> {
             consumers: [Consumer::default(); 4],
             tpdo: [Tpdo::default(); pdo::COUNT],
             rpdo: [Rpdo::default(); pdo::COUNT],
+            tcfg: [pdo::Config::default(); pdo::COUNT],
+            rcfg: [pdo::Config::default(); pdo::COUNT],
             emcy: Emcy::default(),
             lss: LssSlave::new(address, id),
             unlocked_until_us: None,
@@ -200,6 +210,10 @@ impl<D: NvmDevice> Node<D> {
     }
     pub fn storage(&mut self) -> &mut ParamStore<D> {
         &mut self.store
+    }
+    /// Is an SDO segmented or block transfer in progress?
+    pub fn sdo_busy(&self) -> bool {
+        self.sdo.busy()
     }
     /// Is the access key entered (0x2F00:2)?
     pub fn unlocked(&self) -> bool {
@@ -273,7 +287,17 @@ impl<D: NvmDevice> Node<D> {
         }
     }
 
+    /// Resolves every PDO's parameters (after boot, reset, or a change to them).
+    fn configure_pdos(&mut self) {
+        for n in 0..pdo::COUNT {
+            let k = n as u16;
+            self.tcfg[n] = pdo::Config::resolve(&self.values, pdo::TPDO_COMM + k, pdo::TPDO_MAP + k, Dir::Tx);
+            self.rcfg[n] = pdo::Config::resolve(&self.values, pdo::RPDO_COMM + k, pdo::RPDO_MAP + k, Dir::Rx);
+        }
+    }
+
     fn boot(&mut self, now_us: u64) {
+        self.configure_pdos();
         self.sdo.reset();
         self.tpdo = [Tpdo::default(); pdo::COUNT];
         self.rpdo = [Rpdo::default(); pdo::COUNT];
@@ -378,13 +402,12 @@ impl<D: NvmDevice> Node<D> {
             }
             return;
         }
-        if id == (self.values.at(0x1005, 0) & 0x7FF) as u16 && data.len() <= 1 {
+        if id == (self.values.slot(SYNC_COB) & 0x7FF) as u16 && data.len() <= 1 {
             return self.sync(now_us, data.first().copied(), hooks);
         }
         if self.state == NmtState::Operational {
             for n in 0..pdo::COUNT {
-                let cob = self.values.at(pdo::RPDO_COMM + n as u16, 1);
-                if cob & pdo::INVALID == 0 && (cob & 0x7FF) as u16 == id {
+                if self.rcfg[n].enabled && self.rcfg[n].cob == id {
                     return self.rpdo_in(now_us, n, data, hooks);
                 }
             }
@@ -477,8 +500,8 @@ impl<D: NvmDevice> Node<D> {
     /// Runs everything due at `now_us`: heartbeat, consumers, SDO timeout, TPDO timers,
     /// RPDO timeouts, EMCY inhibit, access timeout.
     pub fn handle_timeout(&mut self, now_us: u64) {
-        self.values.set_at(0x1001, 0, self.emcy.register() as u32);
-        self.values.set_at(0x2F00, 2, self.unlocked() as u32);
+        self.values.set_slot(ERROR_REGISTER, self.emcy.register() as u32);
+        self.values.set_slot(UNLOCKED, self.unlocked() as u32);
         if self.node_id == UNCONFIGURED || self.state == NmtState::Initialising {
             return;
         }
@@ -504,27 +527,23 @@ impl<D: NvmDevice> Node<D> {
             }
         }
         if self.state != NmtState::Stopped {
-            let cob = self.values.at(0x1014, 0);
-            let inhibit_us = self.values.at(0x1015, 0) as u64 * 100;
+            let cob = self.values.slot(EMCY_COB);
+            let inhibit_us = self.values.slot(EMCY_INHIBIT) as u64 * 100;
             while let Some(f) = self.emcy.poll(now_us, inhibit_us) {
                 if cob & pdo::INVALID == 0 {
                     self.send((cob & 0x7FF) as u16, &f);
                 }
             }
         }
-        self.values.set_at(0x1001, 0, self.emcy.register() as u32);
+        self.values.set_slot(ERROR_REGISTER, self.emcy.register() as u32);
     }
 
     // ------------------------------------------------------------------ PDOs
 
-    fn tpdo_enabled(&self, n: usize) -> Option<(u16, u8)> {
-        let cob = self.values.at(pdo::TPDO_COMM + n as u16, 1);
-        (cob & pdo::INVALID == 0 && self.values.at(pdo::TPDO_MAP + n as u16, 0) > 0)
-            .then(|| ((cob & 0x7FF) as u16, self.values.at(pdo::TPDO_COMM + n as u16, 2) as u8))
-    }
-
-    fn tpdo_send(&mut self, now_us: u64, n: usize, cob: u16) {
-        let (data, len) = pdo::pack(&self.values, pdo::TPDO_MAP + n as u16);
+    fn tpdo_send(&mut self, now_us: u64, n: usize) {
+        let c = &self.tcfg[n];
+        let (cob, len) = (c.cob, c.len as usize);
+        let data = c.pack(&self.values);
         let t = &mut self.tpdo[n];
         t.last_sent_us = Some(now_us);
         t.last_data = data;
@@ -534,41 +553,32 @@ impl<D: NvmDevice> Node<D> {
     }
 
     fn tpdo_tick(&mut self, now_us: u64, n: usize) {
-        let Some((cob, ttype)) = self.tpdo_enabled(n) else { return };
-        if ttype < 254 {
-            return; // synchronous: sent at SYNC
+        let c = &self.tcfg[n];
+        if !c.enabled || c.ttype < 254 {
+            return; // synchronous ones are sent at SYNC
         }
-        let comm = pdo::TPDO_COMM + n as u16;
-        let inhibit_us = self.values.at(comm, 3) as u64 * 100;
-        let event_us = self.values.at(comm, 5) as u64 * 1000;
-        let (data, len) = pdo::pack(&self.values, pdo::TPDO_MAP + n as u16);
+        let data = c.pack(&self.values);
         let t = self.tpdo[n];
-        let changed = t.last_sent_us.is_none() || data[..len] != t.last_data[..t.last_len];
+        let changed = t.last_sent_us.is_none() || data[..c.len as usize] != t.last_data[..t.last_len];
         let since = t.last_sent_us.map(|s| now_us.saturating_sub(s));
-        let inhibited = since.is_some_and(|d| d < inhibit_us);
-        let timer = event_us > 0 && since.is_some_and(|d| d >= event_us);
+        let inhibited = since.is_some_and(|d| d < c.inhibit_us);
+        let timer = c.timer_us > 0 && since.is_some_and(|d| d >= c.timer_us);
         if (changed || t.pending || timer) && !inhibited {
-            self.tpdo_send(now_us, n, cob);
+            self.tpdo_send(now_us, n);
         } else if changed && inhibited {
             self.tpdo[n].pending = true;
         }
     }
 
     fn tpdo_deadline(&self, n: usize) -> Option<u64> {
-        if self.state != NmtState::Operational {
+        let c = &self.tcfg[n];
+        if self.state != NmtState::Operational || !c.enabled || c.ttype < 254 {
             return None;
         }
-        let (_, ttype) = self.tpdo_enabled(n)?;
-        if ttype < 254 {
-            return None;
-        }
-        let comm = pdo::TPDO_COMM + n as u16;
         let last = self.tpdo[n].last_sent_us?;
-        let event_us = self.values.at(comm, 5) as u64 * 1000;
-        let inhibit_us = self.values.at(comm, 3) as u64 * 100;
-        let mut d = (event_us > 0).then_some(last + event_us);
+        let mut d = (c.timer_us > 0).then_some(last + c.timer_us);
         if self.tpdo[n].pending {
-            d = Some(d.map_or(last + inhibit_us, |x| x.min(last + inhibit_us)));
+            d = Some(d.map_or(last + c.inhibit_us, |x| x.min(last + c.inhibit_us)));
         }
         d
     }
@@ -583,22 +593,25 @@ impl<D: NvmDevice> Node<D> {
             if let Some((data, len)) = self.rpdo[n].sync_data.take() {
                 self.rpdo_apply(n, &data[..len], hooks);
             }
-            let Some((cob, ttype)) = self.tpdo_enabled(n) else { continue };
-            match ttype {
+            let c = self.tcfg[n];
+            if !c.enabled {
+                continue;
+            }
+            match c.ttype {
                 0 => {
-                    let (data, len) = pdo::pack(&self.values, pdo::TPDO_MAP + n as u16);
+                    let data = c.pack(&self.values);
                     let t = self.tpdo[n];
-                    if t.last_sent_us.is_none() || data[..len] != t.last_data[..t.last_len] {
-                        self.tpdo_send(now_us, n, cob);
+                    if t.last_sent_us.is_none() || data[..c.len as usize] != t.last_data[..t.last_len] {
+                        self.tpdo_send(now_us, n);
                     }
                 }
                 1..=240 => {
                     // Every n-th SYNC, counted per PDO (canopen-rs bug 1: it sent on every one).
                     let t = &mut self.tpdo[n];
                     t.sync_count += 1;
-                    if t.sync_count >= ttype {
+                    if t.sync_count >= c.ttype {
                         t.sync_count = 0;
-                        self.tpdo_send(now_us, n, cob);
+                        self.tpdo_send(now_us, n);
                     }
                 }
                 _ => {}
@@ -607,7 +620,7 @@ impl<D: NvmDevice> Node<D> {
     }
 
     fn rpdo_in(&mut self, now_us: u64, n: usize, data: &[u8], hooks: &mut impl Hooks) {
-        let need = pdo::mapped_len(&self.values, pdo::RPDO_MAP + n as u16);
+        let need = self.rcfg[n].len as usize;
         if data.len() < need {
             self.raise_error(emcy::code::PDO_LENGTH, emcy::register::COMMUNICATION, [n as u8 + 1, 0, 0, 0, 0]);
             return;
@@ -626,8 +639,7 @@ impl<D: NvmDevice> Node<D> {
             self.event(Event::RpdoResumed { pdo: n as u8 + 1 });
             self.clear_error(emcy::code::RPDO_TIMEOUT);
         }
-        let ttype = self.values.at(pdo::RPDO_COMM + n as u16, 2);
-        if ttype <= 240 {
+        if self.rcfg[n].ttype <= 240 {
             let mut d = [0u8; 8];
             d[..need].copy_from_slice(&data[..need]);
             self.rpdo[n].sync_data = Some((d, need));
@@ -639,7 +651,9 @@ impl<D: NvmDevice> Node<D> {
     /// Applies an RPDO all or nothing: every mapped value is checked (range, lock, the
     /// application) before any is kept.
     fn rpdo_apply(&mut self, n: usize, data: &[u8], hooks: &mut impl Hooks) {
-        let entries = pdo::mapped(&self.values, pdo::RPDO_MAP + n as u16);
+        let c = self.rcfg[n];
+        let entries: heapless::Vec<EntryRef, 8> =
+            c.map[..c.count as usize].iter().filter_map(|&(slot, _)| myohand_od::entry_at(slot as usize)).collect();
         let origin = Origin::Rpdo(n as u8 + 1);
         let mut old: heapless::Vec<(EntryRef, u32), 8> = heapless::Vec::new();
         let mut pos = 0;
@@ -671,7 +685,7 @@ impl<D: NvmDevice> Node<D> {
     }
 
     fn rpdo_tick(&mut self, now_us: u64, n: usize) {
-        let timeout_us = self.values.at(pdo::RPDO_COMM + n as u16, 5) as u64 * 1000;
+        let timeout_us = self.rcfg[n].timer_us;
         let r = &mut self.rpdo[n];
         if timeout_us == 0 || r.timed_out {
             return;
@@ -686,7 +700,7 @@ impl<D: NvmDevice> Node<D> {
     }
 
     fn rpdo_deadline(&self, n: usize) -> Option<u64> {
-        let timeout_us = self.values.at(pdo::RPDO_COMM + n as u16, 5) as u64 * 1000;
+        let timeout_us = self.rcfg[n].timer_us;
         let r = &self.rpdo[n];
         (timeout_us > 0 && !r.timed_out && self.state == NmtState::Operational)
             .then_some(r.last_rx_us? + timeout_us + 1)
@@ -787,10 +801,16 @@ impl<D: NvmDevice> Node<D> {
             (0x1400..=0x1403, _) => {
                 self.values.set(e, raw);
                 self.rpdo[(e.index() - 0x1400) as usize] = Rpdo::default();
+                self.configure_pdos();
             }
             (0x1800..=0x1803, _) => {
                 self.values.set(e, raw);
                 self.tpdo[(e.index() - 0x1800) as usize] = Tpdo::default();
+                self.configure_pdos();
+            }
+            (0x1600..=0x1603, _) | (0x1A00..=0x1A03, _) => {
+                self.values.set(e, raw);
+                self.configure_pdos();
             }
             (0x1016, s) => {
                 self.values.set(e, raw);

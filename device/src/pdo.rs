@@ -75,24 +75,57 @@ pub fn mapped(values: &Values, map_index: u16) -> heapless::Vec<EntryRef, 8> {
     out
 }
 
-/// Packs a TPDO's mapped values; returns the data and its length.
-pub fn pack(values: &Values, map_index: u16) -> ([u8; 8], usize) {
-    let mut data = [0u8; 8];
-    let mut n = 0;
-    for e in mapped(values, map_index) {
-        let size = e.sub.data_type.size_bytes().unwrap_or(0);
-        if n + size > 8 {
-            break;
-        }
-        data[n..n + size].copy_from_slice(&values.get(&e).to_le_bytes()[..size]);
-        n += size;
-    }
-    (data, n)
+/// A PDO's parameters, resolved once when they change (boot, reset, any write to its
+/// communication or mapping record), so the 1 ms tick never searches the dictionary.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Config {
+    pub enabled: bool,
+    pub cob: u16,
+    pub ttype: u8,
+    pub inhibit_us: u64,
+    /// TPDO event timer or RPDO reception timeout.
+    pub timer_us: u64,
+    /// Mapped entries: value slot and size in bytes.
+    pub map: [(u16, u8); 8],
+    pub count: u8,
+    pub len: u8,
 }
 
-/// Length in bytes a PDO's mapping needs.
-pub fn mapped_len(values: &Values, map_index: u16) -> usize {
-    mapped(values, map_index).iter().map(|e| e.sub.data_type.size_bytes().unwrap_or(0)).sum()
+impl Config {
+    pub fn resolve(values: &Values, comm: u16, map_index: u16, dir: Dir) -> Config {
+        let cob = values.at(comm, 1);
+        let mut c = Config {
+            cob: (cob & 0x7FF) as u16,
+            ttype: values.at(comm, 2) as u8,
+            inhibit_us: if dir == Dir::Tx { values.at(comm, 3) as u64 * 100 } else { 0 },
+            timer_us: values.at(comm, 5) as u64 * 1000,
+            ..Config::default()
+        };
+        for e in mapped(values, map_index) {
+            let size = e.sub.data_type.size_bytes().unwrap_or(0) as u8;
+            if c.len + size > 8 {
+                break;
+            }
+            c.map[c.count as usize] = (e.ordinal as u16, size);
+            c.count += 1;
+            c.len += size;
+        }
+        c.enabled = cob & INVALID == 0 && c.count > 0;
+        c
+    }
+
+    /// Packs the mapped values (TPDO).
+    #[inline]
+    pub fn pack(&self, values: &Values) -> [u8; 8] {
+        let mut data = [0u8; 8];
+        let mut n = 0;
+        for &(slot, size) in &self.map[..self.count as usize] {
+            let size = size as usize;
+            data[n..n + size].copy_from_slice(&values.slot(slot as usize).to_le_bytes()[..size]);
+            n += size;
+        }
+        data
+    }
 }
 
 /// Runtime state of a TPDO.

@@ -46,6 +46,17 @@ impl Values {
         self.raw[e.ordinal]
     }
 
+    /// Raw value at a slot (see [`myohand_od::ordinal`]).
+    #[inline]
+    pub fn slot(&self, ordinal: usize) -> u32 {
+        self.raw[ordinal]
+    }
+
+    #[inline]
+    pub fn set_slot(&mut self, ordinal: usize, raw: u32) {
+        self.raw[ordinal] = raw;
+    }
+
     /// Raw value at an address (0 for an unknown one: callers look up first).
     pub fn at(&self, index: u16, sub: u8) -> u32 {
         myohand_od::entry(index, sub).map(|e| self.raw[e.ordinal]).unwrap_or(0)

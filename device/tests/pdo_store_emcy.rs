@@ -240,7 +240,7 @@ fn an_unconfigured_hand_gets_its_node_id_by_lss_and_keeps_it() {
     use canopen_rs::lss;
     let mut node = myohand_device::Node::new(0xFF, RamNvm::default(), 0);
     assert!(node.poll_transmit().is_none(), "no boot-up without a node id");
-    let mut send = |node: &mut myohand_device::Node<RamNvm>, d: [u8; 8]| {
+    let send = |node: &mut myohand_device::Node<RamNvm>, d: [u8; 8]| {
         node.handle_frame(0, &myohand_device::CanFrame::new(0x7E5, &d).unwrap(), &mut ());
         let mut out = vec![];
         while let Some(f) = node.poll_transmit() {

@@ -160,3 +160,24 @@ mod tests;
 
 impl core::error::Error for LookupError {}
 impl core::error::Error for ValueError {}
+
+/// The value-table slot of `index:sub`, computed at compile time where used in a `const`
+/// (the firmware's hot paths read fixed entries without a lookup). Panics in const
+/// evaluation, i.e. fails the build, for an address that is not in the dictionary.
+pub const fn ordinal(index: u16, sub: u8) -> usize {
+    let mut i = 0;
+    while i < OBJECT_COUNT {
+        if OBJECTS[i].index == index {
+            let subs = OBJECTS[i].subs;
+            let mut j = 0;
+            while j < subs.len() {
+                if subs[j].sub == sub {
+                    return offsets()[i] as usize + j;
+                }
+                j += 1;
+            }
+        }
+        i += 1;
+    }
+    panic!("no such entry in the dictionary")
+}

@@ -1,0 +1,67 @@
+//! Workloads for the firmware budget: `budget size`, or `budget WORKLOAD N` under callgrind
+//! (`tools/budget` runs them and divides the instruction counts).
+//!
+//! Workloads: `none` (set-up only, the baseline), `tick` (N idle 1 ms ticks, operational,
+//! master heartbeat watched, TPDOs on), `sdo` (N expedited SDO reads and writes, half each).
+
+use myohand_device::storage::{NvmDevice, NvmError};
+use myohand_device::{CanFrame, Node};
+
+/// Storage lives in flash, not RAM: measure the node without it.
+struct NullNvm;
+impl NvmDevice for NullNvm {
+    fn read(&mut self, _offset: usize, buf: &mut [u8]) {
+        buf.fill(0xFF);
+    }
+    fn write(&mut self, _offset: usize, _data: &[u8]) -> Result<(), NvmError> {
+        Ok(())
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let what = args.get(1).map(String::as_str).unwrap_or("size");
+    let n: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(10_000);
+    if what == "size" {
+        println!("node_ram_bytes {}", std::mem::size_of::<Node<NullNvm>>());
+        println!("values_bytes {}", std::mem::size_of::<myohand_device::values::Values>());
+        println!("entries {}", myohand_od::ENTRY_COUNT);
+        return;
+    }
+    let mut node = Node::new(16, NullNvm, 0);
+    node.handle_frame(0, &CanFrame::new(0, &[0x01, 16]).unwrap(), &mut ());
+    node.handle_frame(0, &CanFrame::new(0x701, &[0x05]).unwrap(), &mut ());
+    while node.poll_transmit().is_some() {}
+    while node.poll_event().is_some() {}
+    let mut now = 0u64;
+    let mut sink = 0usize;
+    match what {
+        "tick" => {
+            for i in 0..n {
+                now += 1000;
+                if i % 100 == 0 {
+                    node.handle_frame(now, &CanFrame::new(0x701, &[0x05]).unwrap(), &mut ());
+                }
+                node.handle_timeout(now);
+                while let Some(f) = node.poll_transmit() {
+                    sink += f.len();
+                }
+                while node.poll_event().is_some() {}
+            }
+        }
+        "sdo" => {
+            let read = CanFrame::new(0x610, &[0x40, 0x00, 0x21, 0x01, 0, 0, 0, 0]).unwrap();
+            let write = CanFrame::new(0x610, &[0x2B, 0x17, 0x10, 0x00, 0xE8, 0x03, 0, 0]).unwrap();
+            for i in 0..n {
+                let f = if i % 2 == 0 { &read } else { &write };
+                node.handle_frame(now, f, &mut ());
+                while let Some(f) = node.poll_transmit() {
+                    sink += f.len();
+                }
+                while node.poll_event().is_some() {}
+            }
+        }
+        _ => {}
+    }
+    println!("{what} {n} {sink}");
+}
