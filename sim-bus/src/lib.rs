@@ -1,0 +1,13 @@
+//! # myohand-sim: the bus and the hand, without hardware
+//!
+//! - [`timing`]: how long a frame occupies the bus (bit stuffing included).
+//! - [`bus`]: the in-process virtual bus (arbitration, broadcast, load, simulated time).
+//! - [`sim`]: a deterministic runner of sans-I/O devices on the virtual bus.
+//! - [`socketcand`]: the socketcand TCP protocol, so python-can (and python-canopen on it)
+//!   reaches a simulated bus on a machine without CAN.
+
+pub mod bus;
+pub mod nvm_file;
+pub mod sim;
+pub mod socketcand;
+pub mod timing;

@@ -1,0 +1,169 @@
+//! A deterministic runner: sans-I/O devices on the virtual bus, driven in time order,
+//! faster than real time. Frames are delivered at the instant their transmission ends;
+//! devices answer at that instant and their answers contend for the bus from then on.
+
+use myohand_device::{CanFrame, Node, NvmDevice};
+
+use crate::bus::{EndpointId, VirtualBus};
+
+/// Anything that sits on the bus: fed frames and time, drained of frames.
+pub trait Device: std::any::Any {
+    fn handle_frame(&mut self, now_us: u64, frame: &CanFrame);
+    fn handle_timeout(&mut self, now_us: u64);
+    fn poll_transmit(&mut self) -> Option<CanFrame>;
+    /// When `handle_timeout` must run next.
+    fn poll_timeout(&self) -> Option<u64>;
+}
+
+/// A bare CANopen node (no hand application) as a device.
+pub struct NodeDevice<D: NvmDevice> {
+    pub node: Node<D>,
+    pub events: Vec<myohand_device::Event>,
+}
+
+impl<D: NvmDevice> NodeDevice<D> {
+    pub fn new(node: Node<D>) -> Self {
+        NodeDevice { node, events: Vec::new() }
+    }
+    fn collect(&mut self) {
+        while let Some(e) = self.node.poll_event() {
+            self.events.push(e);
+        }
+    }
+}
+
+impl<D: NvmDevice + 'static> Device for NodeDevice<D> {
+    fn handle_frame(&mut self, now_us: u64, frame: &CanFrame) {
+        self.node.handle_frame(now_us, frame, &mut ());
+        self.node.handle_timeout(now_us);
+        self.collect();
+    }
+    fn handle_timeout(&mut self, now_us: u64) {
+        self.node.handle_timeout(now_us);
+        self.collect();
+    }
+    fn poll_transmit(&mut self) -> Option<CanFrame> {
+        self.node.poll_transmit()
+    }
+    fn poll_timeout(&self) -> Option<u64> {
+        self.node.poll_timeout()
+    }
+}
+
+/// A test probe: sends what it is given, records what it receives.
+#[derive(Default)]
+pub struct Probe {
+    pub outbox: std::collections::VecDeque<CanFrame>,
+    pub received: Vec<(u64, CanFrame)>,
+}
+
+impl Device for Probe {
+    fn handle_frame(&mut self, now_us: u64, frame: &CanFrame) {
+        self.received.push((now_us, *frame));
+    }
+    fn handle_timeout(&mut self, _now_us: u64) {}
+    fn poll_transmit(&mut self) -> Option<CanFrame> {
+        self.outbox.pop_front()
+    }
+    fn poll_timeout(&self) -> Option<u64> {
+        None
+    }
+}
+
+struct Slot {
+    ep: EndpointId,
+    device: Box<dyn Device>,
+    serviced_at_us: Option<u64>,
+}
+
+/// The simulation: a bus and its devices.
+pub struct Sim {
+    pub bus: VirtualBus,
+    slots: Vec<Slot>,
+}
+
+impl Sim {
+    pub fn new(bitrate: u32) -> Sim {
+        Sim { bus: VirtualBus::new(bitrate), slots: Vec::new() }
+    }
+
+    /// Adds a device; returns its handle for [`Sim::device`].
+    pub fn add(&mut self, device: Box<dyn Device>) -> usize {
+        let ep = self.bus.attach();
+        self.slots.push(Slot { ep, device, serviced_at_us: None });
+        self.slots.len() - 1
+    }
+
+    pub fn device(&mut self, handle: usize) -> &mut dyn Device {
+        self.slots[handle].device.as_mut()
+    }
+
+    /// The device as its concrete type; `None` if it is another type.
+    pub fn get<T: Device>(&mut self, handle: usize) -> Option<&mut T> {
+        let d: &mut dyn std::any::Any = self.slots[handle].device.as_mut();
+        d.downcast_mut::<T>()
+    }
+
+    pub fn now_us(&self) -> u64 {
+        self.bus.now_ns() / 1000
+    }
+
+    fn flush(&mut self) {
+        for s in &mut self.slots {
+            while let Some(f) = s.device.poll_transmit() {
+                self.bus.send(s.ep, f);
+            }
+        }
+    }
+
+    fn device_deadline_ns(&self) -> Option<u64> {
+        self.slots
+            .iter()
+            .filter_map(|s| {
+                let d = s.device.poll_timeout()?;
+                // A deadline already serviced at this instant waits for time to pass.
+                let d = match s.serviced_at_us {
+                    Some(at) if d <= at => at + 1,
+                    _ => d,
+                };
+                Some(d * 1000)
+            })
+            .min()
+    }
+
+    /// Runs the simulation until `t_us`.
+    pub fn run_until(&mut self, t_us: u64) {
+        let t_ns = t_us * 1000;
+        loop {
+            self.flush();
+            let next = [self.bus.next_event_ns(), self.device_deadline_ns(), Some(t_ns)]
+                .into_iter()
+                .flatten()
+                .min()
+                .unwrap_or(t_ns)
+                .min(t_ns);
+            let delivered = self.bus.advance(next, true);
+            if delivered {
+                for s in &mut self.slots {
+                    while let Some((at_ns, f)) = self.bus.recv(s.ep) {
+                        s.device.handle_frame(at_ns / 1000, &f);
+                    }
+                }
+                continue;
+            }
+            let now_us = self.bus.now_ns() / 1000;
+            let mut any = false;
+            for s in &mut self.slots {
+                if s.device.poll_timeout().is_some_and(|d| d <= now_us) && s.serviced_at_us != Some(now_us) {
+                    s.device.handle_timeout(now_us);
+                    s.serviced_at_us = Some(now_us);
+                    any = true;
+                }
+            }
+            self.flush();
+            if !any && self.bus.now_ns() >= t_ns && self.bus.next_event_ns().is_none_or(|e| e > t_ns) {
+                break;
+            }
+        }
+    }
+}

@@ -1,0 +1,168 @@
+//! The socketcand protocol (raw mode), server side: what python-can's `socketcand` interface
+//! speaks. A sans-I/O codec for one client, and a TCP listener shell.
+//!
+//! Server `< hi >`; client `< open CHANNEL >`, server `< ok >`; client `< rawmode >`, server
+//! `< ok >`; then frames both ways: from the bus `< frame ID SECONDS.MICROS HEXDATA >`, from
+//! the client `< send ID LEN B0 B1 ... >` (hex). Malformed client text is answered with
+//! `< error ... >` and skipped; it never stops the session.
+
+use myohand_device::CanFrame;
+
+/// What the codec asks the shell to do.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Action {
+    /// Write this text to the client.
+    Reply(String),
+    /// Put this frame on the bus.
+    Send(CanFrame),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Phase {
+    Opening,
+    Opened,
+    Raw,
+}
+
+/// One client's session.
+#[derive(Debug)]
+pub struct Session {
+    phase: Phase,
+    buf: String,
+    pub channel: String,
+}
+
+/// Longest command a client may send before it is discarded.
+const MAX_COMMAND: usize = 256;
+
+impl Default for Session {
+    fn default() -> Self {
+        Session::new()
+    }
+}
+
+impl Session {
+    pub fn new() -> Session {
+        Session { phase: Phase::Opening, buf: String::new(), channel: String::new() }
+    }
+
+    /// The greeting the server sends when a client connects.
+    pub fn greeting() -> &'static str {
+        "< hi >"
+    }
+
+    /// Is the client in raw mode (frames flow)?
+    pub fn raw(&self) -> bool {
+        self.phase == Phase::Raw
+    }
+
+    /// Feeds bytes received from the client.
+    pub fn receive(&mut self, bytes: &[u8], out: &mut Vec<Action>) {
+        self.buf.push_str(&String::from_utf8_lossy(bytes));
+        loop {
+            let Some(start) = self.buf.find('<') else {
+                self.buf.clear();
+                return;
+            };
+            let Some(end) = self.buf[start..].find('>') else {
+                if self.buf.len() - start > MAX_COMMAND {
+                    self.buf.clear();
+                    out.push(Action::Reply("< error command too long >".into()));
+                } else if start > 0 {
+                    self.buf.drain(..start);
+                }
+                return;
+            };
+            let cmd: String = self.buf[start + 1..start + end].trim().to_string();
+            self.buf.drain(..start + end + 1);
+            self.command(&cmd, out);
+        }
+    }
+
+    fn command(&mut self, cmd: &str, out: &mut Vec<Action>) {
+        let mut words = cmd.split_whitespace();
+        match (self.phase, words.next()) {
+            (Phase::Opening, Some("open")) => {
+                self.channel = words.next().unwrap_or("").to_string();
+                self.phase = Phase::Opened;
+                out.push(Action::Reply("< ok >".into()));
+            }
+            (Phase::Opened, Some("rawmode")) => {
+                self.phase = Phase::Raw;
+                out.push(Action::Reply("< ok >".into()));
+            }
+            (Phase::Raw, Some("send")) => match parse_send(words) {
+                Some(f) => out.push(Action::Send(f)),
+                None => out.push(Action::Reply(format!("< error bad send '{cmd}' >"))),
+            },
+            (_, Some("echo")) => out.push(Action::Reply("< echo >".into())),
+            _ => out.push(Action::Reply(format!("< error unexpected '{cmd}' >"))),
+        }
+    }
+}
+
+fn parse_send<'a>(mut words: impl Iterator<Item = &'a str>) -> Option<CanFrame> {
+    let id = u16::from_str_radix(words.next()?, 16).ok()?;
+    let len = usize::from_str_radix(words.next()?, 16).ok()?;
+    let data: Vec<u8> = words.map(|w| u8::from_str_radix(w, 16)).collect::<Result<_, _>>().ok()?;
+    if data.len() != len {
+        return None;
+    }
+    CanFrame::new(id, &data)
+}
+
+/// A frame from the bus, as the client reads it.
+pub fn frame_text(frame: &CanFrame, t_us: u64) -> String {
+    let hex: String = frame.data().iter().map(|b| format!("{b:02X}")).collect();
+    format!("< frame {:03X} {}.{:06} {} >", frame.id(), t_us / 1_000_000, t_us % 1_000_000, hex)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(s: &mut Session, text: &str) -> Vec<Action> {
+        let mut out = vec![];
+        s.receive(text.as_bytes(), &mut out);
+        out
+    }
+
+    #[test]
+    fn a_session_opens_then_goes_raw_then_sends() {
+        let mut s = Session::new();
+        assert_eq!(run(&mut s, "< open vcan0 >"), vec![Action::Reply("< ok >".into())]);
+        assert_eq!(s.channel, "vcan0");
+        assert_eq!(run(&mut s, "< rawmode >"), vec![Action::Reply("< ok >".into())]);
+        assert_eq!(
+            run(&mut s, "< send 610 8 40 0 10 0 0 0 0 0 >"),
+            vec![Action::Send(CanFrame::new(0x610, &[0x40, 0, 0x10, 0, 0, 0, 0, 0]).unwrap())]
+        );
+    }
+
+    #[test]
+    fn commands_split_across_reads_are_reassembled() {
+        let mut s = Session::new();
+        run(&mut s, "< open can0 >< rawmode >");
+        assert!(run(&mut s, "< send 7").is_empty());
+        assert_eq!(run(&mut s, "1 1 5 >"), vec![Action::Send(CanFrame::new(0x71, &[5]).unwrap())]);
+    }
+
+    #[test]
+    fn malformed_sends_are_answered_with_an_error_and_skipped() {
+        let mut s = Session::new();
+        run(&mut s, "< open can0 >< rawmode >");
+        for bad in
+            ["< send >", "< send 800 0 >", "< send 10 2 1 >", "< send 10 9 1 2 3 4 5 6 7 8 9 >", "< send zz 1 1 >"]
+        {
+            let out = run(&mut s, bad);
+            assert!(matches!(&out[..], [Action::Reply(r)] if r.starts_with("< error")), "{bad}: {out:?}");
+        }
+        assert_eq!(run(&mut s, "< send 10 0 >"), vec![Action::Send(CanFrame::new(0x10, &[]).unwrap())]);
+    }
+
+    #[test]
+    fn frames_are_formatted_as_python_can_parses_them() {
+        let f = CanFrame::new(0x590, &[0x43, 0x00, 0x10, 0x00, 0x00, 0x00, 0x00, 0x00]).unwrap();
+        assert_eq!(frame_text(&f, 1_500_000), "< frame 590 1.500000 4300100000000000 >");
+    }
+}
