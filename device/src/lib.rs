@@ -4,6 +4,8 @@
 //! wrong (see the regression tests in `tests/canopen_rs_regressions.rs`). One module per
 //! service, as the specification numbers them:
 //!
+//! - [`hand`]: the hand application (grip, force, stall, thermal, battery, EMG, watchdog),
+//!   kept apart from the CANopen services it runs on.
 //! - [`node`]: composition and NMT (7.2.8.2), write pipeline, store/restore (0x1010/0x1011),
 //!   access key (0x2F00), LSS slave (CiA 305, through `canopen-rs`).
 //! - [`sdo`]: SDO server, expedited, segmented, block (7.2.4).
@@ -23,6 +25,7 @@
 pub mod abort;
 pub mod emcy;
 pub mod frame;
+pub mod hand;
 pub mod heartbeat;
 pub mod node;
 pub mod pdo;

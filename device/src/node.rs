@@ -205,6 +205,10 @@ impl<D: NvmDevice> Node<D> {
     pub fn set(&mut self, index: u16, sub: u8, raw: u32) {
         self.values.set_at(index, sub, raw);
     }
+    /// The device's own write at a value slot (see `myohand_od::ordinal`).
+    pub fn set_slot(&mut self, slot: usize, raw: u32) {
+        self.values.set_slot(slot, raw);
+    }
     pub fn get(&self, index: u16, sub: u8) -> u32 {
         self.values.at(index, sub)
     }

@@ -347,7 +347,7 @@ pub const OBJECTS: &[Object] = &[
             .desc("0 none, 1 short stall (motor off), 2 long stall (restart on reversal or a stronger command)."),
     ]),
     Object::record(0x2100, "Grip tuning", "grip", &tuning([
-        Sub::highest(8),
+        Sub::highest(9),
         Sub::new(1, "Max grip force opposed", "max-force.opposed", Unsigned16).unit(Unit::Newton, 0.1).range(0, 1000).default(400)
             .desc("Never exceeded in the opposed (tridigital) grip."),
         Sub::new(2, "Max grip force lateral", "max-force.lateral", Unsigned16).unit(Unit::Newton, 0.1).range(0, 1000).default(300)
@@ -363,6 +363,8 @@ pub const OBJECTS: &[Object] = &[
             .desc("Slew limit when the command magnitude shrinks, also through zero on reversal."),
         Sub::new(8, "End-stop zone", "end-stop-zone", Unsigned16).unit(Unit::Degree, 0.01).range(0, 1000).default(300)
             .desc("Finger travel before each end stop over which the speed ramps down."),
+        Sub::new(9, "Squeeze speed", "squeeze-speed", Unsigned16).unit(Unit::PerMille, 1.0).range(10, 1000).default(150)
+            .desc("Speed once a contact force appears: the rotor's momentum must not squeeze past the force limit."),
     ])),
     Object::record(0x2200, "EMG input", "emg", &tuning([
         Sub::highest(7),
@@ -437,7 +439,7 @@ pub const OBJECTS: &[Object] = &[
             .desc("0 tridigital four-bar (reference), 1 cable hand with thumb retropulsion."),
     ])),
     Object::record(0x2700, "Usage statistics", "usage", &[
-        Sub::highest(8),
+        Sub::highest(9),
         Sub::new(1, "Grip cycles", "grip-cycles", Unsigned32).ro().store(Storage::Persistent)
             .desc("A cycle is a close followed by an open."),
         Sub::new(2, "Direction changes", "direction-changes", Unsigned32).ro().store(Storage::Persistent),
@@ -448,7 +450,22 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(7, "Highest grip force", "highest-force", Unsigned16).ro().unit(Unit::Newton, 0.1).store(Storage::Persistent),
         Sub::new(8, "Reset statistics", "reset", Unsigned8).wo().locked().range(1, 1)
             .desc("Write 1 (after unlock) to reset the statistics."),
+        Sub::new(9, "Store interval", "store-interval", Unsigned16).unit(Unit::Second, 1.0).range(60, 43200).default(900)
+            .locked().store(Storage::Application)
+            .desc("The statistics are written to memory at most this often (and on 0x1010 store): the flash wear budget."),
     ]),
+    Object::record(0x2800, "Drive train", "drive", &tuning([
+        Sub::highest(5),
+        Sub::new(1, "Motor torque constant", "torque-constant-unm-per-a", Unsigned32).range(1000, 100_000).default(9000)
+            .desc("Micro-newton-metres per ampere (Portescap 22N78 class, 8 V winding)."),
+        Sub::new(2, "Motor no-load current", "no-load-current", Unsigned16).unit(Unit::MilliAmpere, 1.0).range(0, 1000).default(50),
+        Sub::new(3, "Gear ratio", "gear-ratio", Unsigned32).range(100, 1_000_000).default(33600)
+            .desc("Motor turns per finger turn, x100 (K24 4:1, worm 20:1, 1.8:1, 2.33:1 = 336)."),
+        Sub::new(4, "Gear efficiency", "gear-efficiency", Unsigned16).unit(Unit::PerMille, 1.0).range(50, 1000).default(345)
+            .desc("Motor to fingers (the irreversible worm stage dominates)."),
+        Sub::new(5, "Transmission efficiency", "transmission-efficiency", Unsigned16).unit(Unit::PerMille, 1.0).range(50, 1000).default(870)
+            .desc("Fingers to grip force (cable path or rod)."),
+    ])),
     Object::record(0x2F00, "Access", "access", &[
         Sub::highest(5),
         Sub::new(1, "Unlock key", "key", Unsigned32).wo()

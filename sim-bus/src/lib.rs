@@ -7,7 +7,9 @@
 //!   reaches a simulated bus on a machine without CAN.
 
 pub mod bus;
+pub mod hand;
 pub mod nvm_file;
+pub mod plant;
 pub mod sim;
 pub mod socketcand;
 pub mod timing;

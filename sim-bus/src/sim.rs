@@ -70,6 +70,68 @@ impl Device for Probe {
     }
 }
 
+/// A minimal CANopen master for tests and tools: a heartbeat producer, an outbox of
+/// frames to send at given times, and a log of what it received.
+pub struct Master {
+    pub node_id: u8,
+    /// Heartbeat period; `None` stops it (a lost master).
+    pub heartbeat_us: Option<u64>,
+    next_hb_us: u64,
+    pub outbox: std::collections::VecDeque<(u64, CanFrame)>,
+    pub received: Vec<(u64, CanFrame)>,
+    now_us: u64,
+}
+
+impl Master {
+    pub fn new(node_id: u8, heartbeat_ms: Option<u64>) -> Master {
+        Master {
+            node_id,
+            heartbeat_us: heartbeat_ms.map(|m| m * 1000),
+            next_hb_us: 0,
+            outbox: Default::default(),
+            received: Vec::new(),
+            now_us: 0,
+        }
+    }
+    /// Queues a frame for `at_us` (or now if past).
+    pub fn send_at(&mut self, at_us: u64, frame: CanFrame) {
+        let pos = self.outbox.iter().position(|(t, _)| *t > at_us).unwrap_or(self.outbox.len());
+        self.outbox.insert(pos, (at_us, frame));
+    }
+    pub fn frames_from(&self, id: u16) -> impl Iterator<Item = &(u64, CanFrame)> {
+        self.received.iter().filter(move |(_, f)| f.id() == id)
+    }
+}
+
+impl Device for Master {
+    fn handle_frame(&mut self, now_us: u64, frame: &CanFrame) {
+        self.received.push((now_us, *frame));
+    }
+    fn handle_timeout(&mut self, now_us: u64) {
+        self.now_us = now_us;
+        if let Some(p) = self.heartbeat_us {
+            if now_us >= self.next_hb_us {
+                self.send_at(now_us, CanFrame::new(0x700 + self.node_id as u16, &[0x05]).expect("valid"));
+                self.next_hb_us = now_us + p;
+            }
+        }
+    }
+    fn poll_transmit(&mut self) -> Option<CanFrame> {
+        match self.outbox.front() {
+            Some((t, _)) if *t <= self.now_us => self.outbox.pop_front().map(|(_, f)| f),
+            _ => None,
+        }
+    }
+    fn poll_timeout(&self) -> Option<u64> {
+        let hb = self.heartbeat_us.map(|_| self.next_hb_us);
+        let out = self.outbox.front().map(|(t, _)| *t);
+        match (hb, out) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
+    }
+}
+
 struct Slot {
     ep: EndpointId,
     device: Box<dyn Device>,

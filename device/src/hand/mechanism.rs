@@ -1,0 +1,130 @@
+//! The mechanism as the firmware uses it: the kinematics of `myohand-kinematics` sampled
+//! once along the stroke per grip mode, then interpolated every control tick (a few float
+//! operations instead of a loop-closure or a cable solve).
+
+use myohand_kinematics::{CableHand, FourBar, GripMode, Mechanism};
+
+pub const SAMPLES: usize = 48;
+/// Force per N.m is capped here (the four-bar's tangential contact makes it unbounded): a
+/// large value only makes the force estimate, and so the stop, come earlier.
+const MAX_FORCE_PER_NM: f32 = 30.0;
+
+/// One grip mode's stroke.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Table {
+    /// Finger angle at contact (closed) and at the open stop (deg).
+    pub closed_deg: f32,
+    pub open_deg: f32,
+    aperture_mm: [f32; SAMPLES],
+    force_per_nm: [f32; SAMPLES],
+}
+
+impl Table {
+    fn build<M: Mechanism>(m: &M) -> Table {
+        let (lo, hi) = m.finger_range();
+        let mut t = Table {
+            closed_deg: lo.to_degrees() as f32,
+            open_deg: hi.to_degrees() as f32,
+            aperture_mm: [0.0; SAMPLES],
+            force_per_nm: [0.0; SAMPLES],
+        };
+        for i in 0..SAMPLES {
+            let a = lo + (hi - lo) * i as f64 / (SAMPLES - 1) as f64;
+            if let Ok(s) = m.state(a) {
+                t.aperture_mm[i] = s.aperture_mm as f32;
+                t.force_per_nm[i] = (s.grip_force_n(1.0) as f32).min(MAX_FORCE_PER_NM);
+            }
+        }
+        t
+    }
+
+    fn pos(&self, deg: f32) -> (usize, f32) {
+        let u = ((deg - self.closed_deg) / (self.open_deg - self.closed_deg)).clamp(0.0, 1.0) * (SAMPLES - 1) as f32;
+        let i = (u as usize).min(SAMPLES - 2);
+        (i, u - i as f32)
+    }
+
+    /// Aperture (mm) at a finger angle (deg), clamped to the stroke.
+    pub fn aperture_mm(&self, deg: f32) -> f32 {
+        let (i, f) = self.pos(deg);
+        self.aperture_mm[i] + (self.aperture_mm[i + 1] - self.aperture_mm[i]) * f
+    }
+
+    /// Lossless grip force per N.m of finger torque at a finger angle.
+    pub fn force_per_nm(&self, deg: f32) -> f32 {
+        let (i, f) = self.pos(deg);
+        self.force_per_nm[i] + (self.force_per_nm[i + 1] - self.force_per_nm[i]) * f
+    }
+
+    /// Finger angle (deg) for an aperture (the aperture grows with the angle).
+    pub fn angle_for_aperture(&self, mm: f32) -> f32 {
+        if mm <= self.aperture_mm[0] {
+            return self.closed_deg;
+        }
+        for i in 0..SAMPLES - 1 {
+            let (a, b) = (self.aperture_mm[i], self.aperture_mm[i + 1]);
+            if mm <= b && b > a {
+                let f = (mm - a) / (b - a);
+                let step = (self.open_deg - self.closed_deg) / (SAMPLES - 1) as f32;
+                return self.closed_deg + step * (i as f32 + f);
+            }
+        }
+        self.open_deg
+    }
+}
+
+/// Both grip modes of the mechanism the hand is built with (0x2600:11).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Mechanisms {
+    pub mechanism: u8,
+    pub opposed: Table,
+    pub lateral: Table,
+}
+
+impl Mechanisms {
+    /// 0: the tridigital four-bar (one grip), 1: the cable hand.
+    pub fn new(mechanism: u8) -> Mechanisms {
+        if mechanism == 0 {
+            let t = Table::build(&FourBar::paper());
+            Mechanisms { mechanism, opposed: t, lateral: t }
+        } else {
+            Mechanisms {
+                mechanism,
+                opposed: Table::build(&CableHand::paper(GripMode::Opposed)),
+                lateral: Table::build(&CableHand::paper(GripMode::Lateral)),
+            }
+        }
+    }
+
+    /// The table of a grip mode (between positions: the opposed one, for display only).
+    pub fn table(&self, grip_mode: u8) -> &Table {
+        if grip_mode == myohand_od::table::grip_mode::LATERAL {
+            &self.lateral
+        } else {
+            &self.opposed
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_tables_interpolate_the_kinematics() {
+        let m = Mechanisms::new(1);
+        let h = CableHand::paper(GripMode::Opposed);
+        let (lo, hi) = h.finger_range();
+        for k in 1..10 {
+            let a = lo + (hi - lo) * k as f64 / 10.0;
+            let s = h.state(a).unwrap();
+            let deg = a.to_degrees() as f32;
+            assert!((m.opposed.aperture_mm(deg) - s.aperture_mm as f32).abs() < 0.2);
+            assert!((m.opposed.force_per_nm(deg) - s.grip_force_n(1.0) as f32).abs() < 0.05);
+        }
+        assert!((m.opposed.aperture_mm(m.opposed.open_deg) - 100.0).abs() < 0.01);
+        let target = 50.0;
+        let deg = m.opposed.angle_for_aperture(target);
+        assert!((m.opposed.aperture_mm(deg) - target).abs() < 0.3);
+    }
+}

@@ -1,0 +1,680 @@
+//! The hand application: what makes the node a hand. Driven at the control rate (1 kHz) by
+//! [`Hand::tick`] with the sensor readings, fed the node's events by [`Hand::on_event`];
+//! returns the motor drive. Every constant is a dictionary entry (0x2100-0x2800); every
+//! fault is a status bit, a state and an EMCY.
+//!
+//! Safety rules, in order: a sensor fault stops everything; loss of the master, a command
+//! timeout, an RPDO timeout or NMT stopped stop and hold at once (the irreversible worm gear
+//! keeps the grip with no current) until a fresh command after the cause is gone; thermal,
+//! undervoltage, stall and thumb faults forbid closing but let the hand release (open); the
+//! grip force never exceeds the tuned maximum of the grip mode: the motor stops when the
+//! estimate reaches it, and the drive is current-limited so that even a stalled motor cannot
+//! produce more.
+
+pub mod emg;
+pub mod mechanism;
+pub mod motion;
+pub mod stall;
+pub mod thermal;
+
+use myohand_od::ordinal;
+use myohand_od::table::{command, fault, grip_mode, state};
+use myohand_od::EntryRef;
+
+use crate::abort::AbortCode;
+use crate::emcy::register;
+use crate::node::{Event, Hooks, Node, Origin};
+use crate::storage::NvmDevice;
+use crate::values::Values;
+use mechanism::Mechanisms;
+use stall::{Stall, StallState, StallTuning};
+use thermal::{Battery, Thermal, ThermalTuning};
+
+/// EMCY error codes of the hand's faults.
+pub mod emcy_code {
+    /// Motor blocked (stall).
+    pub const STALL: u16 = 0x7121;
+    /// Device temperature (rotor, stator or their difference over the limit).
+    pub const TEMPERATURE: u16 = 0x4210;
+    /// Supply undervoltage.
+    pub const UNDERVOLTAGE: u16 = 0x3100;
+    /// Sensor (finger position implausible).
+    pub const SENSOR: u16 = 0x7300;
+    /// Manufacturer: no command within the command timeout while moving.
+    pub const COMMAND_TIMEOUT: u16 = 0xFF01;
+    /// Manufacturer: closing refused, the thumb is between its positions.
+    pub const THUMB_INVALID: u16 = 0xFF02;
+    /// Manufacturer: the thumb left the lateral position while gripping.
+    pub const THUMB_SNAPPED: u16 = 0xFF03;
+}
+
+/// Raw sensor readings of one control tick (ADC counts, 10 bit), as the hardware gives them;
+/// the calibration entries (0x2600) turn them into physical values.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Sensors {
+    /// Motor current magnitude (the driver's current sense).
+    pub current_counts: u16,
+    pub battery_counts: u16,
+    pub finger_counts: u16,
+    pub thumb_counts: u16,
+    /// Temperature sensor near the motor (ambient of the thermal model).
+    pub temperature_counts: u16,
+    pub emg_close: u16,
+    pub emg_open: u16,
+}
+
+/// The motor drive for this tick.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Drive {
+    /// Per mille of the battery voltage; > 0 closes, < 0 opens.
+    pub duty_permille: i16,
+    /// Short the motor (stop fast) rather than let it coast.
+    pub brake: bool,
+}
+
+macro_rules! slots {
+    ($($name:ident = $i:literal : $s:literal;)*) => { $(const $name: usize = ordinal($i, $s);)* };
+}
+slots! {
+    CMD_CODE = 0x2000:1; CMD_SPEED = 0x2000:2; CMD_APERTURE = 0x2000:3; CMD_FORCE = 0x2000:4;
+    ST_STATE = 0x2001:1; ST_MODE = 0x2001:2; ST_APERTURE = 0x2001:3; ST_FORCE = 0x2001:4;
+    ST_FINGER = 0x2001:5; ST_THUMB = 0x2001:6; ST_CURRENT = 0x2001:7; ST_BATTERY = 0x2001:8;
+    ST_FAULTS = 0x2001:9; ST_ROTOR = 0x2001:10; ST_STATOR = 0x2001:11; ST_STALL = 0x2001:12;
+    MAX_F_OPP = 0x2100:1; MAX_F_LAT = 0x2100:2; MAX_CLOSE = 0x2100:3; MAX_OPEN = 0x2100:4;
+    TIMEOUT = 0x2100:5; ACCEL = 0x2100:6; DECEL = 0x2100:7; END_ZONE = 0x2100:8; SQUEEZE = 0x2100:9;
+    EMG_SRC = 0x2200:1; EMG_DC = 0x2200:2; EMG_DO = 0x2200:3; EMG_FC = 0x2200:4; EMG_FO = 0x2200:5;
+    EMG_SQ = 0x2200:6; EMG_SWAP = 0x2200:7;
+    S_RATIO = 0x2300:1; S_CURRENT = 0x2300:2; S_DETECT = 0x2300:3; S_SHORT = 0x2300:4;
+    S_LONG = 0x2300:5; S_RESTART = 0x2300:6; S_MIN = 0x2300:7; S_R = 0x2300:8;
+    T_RR = 0x2400:1; T_RTAU = 0x2400:2; T_SR = 0x2400:3; T_STAU = 0x2400:4; T_AMB = 0x2400:5;
+    T_SLIM = 0x2400:6; T_RLIM = 0x2400:7; T_DLIM = 0x2400:8; T_HYST = 0x2400:9;
+    B_UNDER = 0x2500:1; B_TAU = 0x2500:2; B_HYST = 0x2500:3;
+    C_IGAIN = 0x2600:1; C_IOFF = 0x2600:2; C_BGAIN = 0x2600:3; C_TGAIN = 0x2600:4;
+    C_FOFF = 0x2600:5; C_FGAIN = 0x2600:6; C_THOFF = 0x2600:7; C_THGAIN = 0x2600:8;
+    C_OPP = 0x2600:9; C_LAT = 0x2600:10; C_MECH = 0x2600:11;
+    U_CYCLES = 0x2700:1; U_DIRS = 0x2700:2; U_TIME = 0x2700:3; U_STALLS = 0x2700:4;
+    U_THERMAL = 0x2700:5; U_UNDER = 0x2700:6; U_FORCE = 0x2700:7; U_INTERVAL = 0x2700:9;
+    D_KT = 0x2800:1; D_I0 = 0x2800:2; D_RATIO = 0x2800:3; D_ETA_G = 0x2800:4; D_ETA_T = 0x2800:5;
+    HB_MASTER = 0x1016:1;
+}
+
+fn signed(v: &Values, slot: usize, ty: myohand_od::DataType) -> f32 {
+    ty.from_raw_u32(v.slot(slot)) as f32
+}
+fn u(v: &Values, slot: usize) -> f32 {
+    v.slot(slot) as f32
+}
+
+/// Overshoot of a full-speed closing onto a rigid object through the glove's padding, before
+/// the contact shows in the motor current (measured on the simulated hand: 11 N).
+const IMPACT_N: f32 = 12.0;
+/// The motor stops when the force estimate reaches this share of the limit (the rest is the
+/// braking's and the estimate's margin).
+const STOP_FRACTION: f32 = 0.97;
+
+/// The drive-train constants, from 0x2300 and 0x2800.
+#[derive(Clone, Copy, Debug)]
+struct DriveTrain {
+    kt: f32,
+    i0: f32,
+    ratio: f32,
+    eta_gear: f32,
+    eta_trans: f32,
+    resistance: f32,
+}
+
+impl DriveTrain {
+    fn read(v: &Values) -> DriveTrain {
+        DriveTrain {
+            kt: u(v, D_KT) * 1e-6,
+            i0: u(v, D_I0) * 1e-3,
+            ratio: u(v, D_RATIO) * 0.01,
+            eta_gear: u(v, D_ETA_G) * 1e-3,
+            eta_trans: u(v, D_ETA_T) * 1e-3,
+            resistance: u(v, S_R) * 1e-3,
+        }
+    }
+    /// Grip force (N) from motor current at a force-per-N.m of the mechanism.
+    fn force_n(&self, current_a: f32, force_per_nm: f32) -> f32 {
+        let torque = self.kt * (current_a - self.i0).max(0.0) * self.ratio * self.eta_gear;
+        torque * self.eta_trans * force_per_nm
+    }
+    /// Motor current (A) that makes `force_n` at a force-per-N.m.
+    fn current_for(&self, force_n: f32, force_per_nm: f32) -> f32 {
+        force_n / (self.eta_trans * force_per_nm.max(0.1)) / (self.kt * self.ratio * self.eta_gear) + self.i0
+    }
+}
+
+/// The hand's runtime state.
+pub struct Hand {
+    mech: Mechanisms,
+    last_us: Option<u64>,
+    duty: f32,
+    code: u8,
+    last_command_us: u64,
+    need_fresh: bool,
+    /// An open or release command arrived after the last halt: it may run during the halt.
+    release_ok: bool,
+    master_lost: bool,
+    rpdo_timeout: bool,
+    command_timeout: bool,
+    nmt_stopped: bool,
+    thumb_invalid: bool,
+    thumb_snapped: bool,
+    sensor_fault: bool,
+    stall: Stall,
+    stall_state: StallState,
+    thermal: Thermal,
+    battery: Battery,
+    prev_finger_deg: Option<f32>,
+    finger_speed_dps: f32,
+    gripping: bool,
+    /// A contact force appeared while closing: squeeze slowly up to the limit.
+    squeezing: bool,
+    grip_mode_at_grip: u8,
+    held_force_n: f32,
+    faults: u32,
+    closing_seen: bool,
+    last_dir: i8,
+    powered_ms: f32,
+    stats_dirty: bool,
+    last_store_us: u64,
+}
+
+impl Hand {
+    /// The application for the mechanism stored in the node's dictionary.
+    pub fn new<D: NvmDevice>(node: &Node<D>) -> Hand {
+        let v = node.values();
+        let ambient = signed(v, T_AMB, myohand_od::DataType::Integer16) * 0.1;
+        Hand {
+            mech: Mechanisms::new(v.slot(C_MECH) as u8),
+            last_us: None,
+            duty: 0.0,
+            code: command::STOP,
+            last_command_us: 0,
+            need_fresh: false,
+            release_ok: false,
+            master_lost: false,
+            rpdo_timeout: false,
+            command_timeout: false,
+            nmt_stopped: false,
+            thumb_invalid: false,
+            thumb_snapped: false,
+            sensor_fault: false,
+            stall: Stall::default(),
+            stall_state: StallState::Running,
+            thermal: Thermal::new(ambient),
+            battery: Battery::new(),
+            prev_finger_deg: None,
+            finger_speed_dps: 0.0,
+            gripping: false,
+            squeezing: false,
+            grip_mode_at_grip: grip_mode::UNKNOWN,
+            held_force_n: 0.0,
+            faults: 0,
+            closing_seen: false,
+            last_dir: 0,
+            powered_ms: 0.0,
+            stats_dirty: false,
+            last_store_us: 0,
+        }
+    }
+
+    /// The fault flags (0x2001:9).
+    pub fn faults(&self) -> u32 {
+        self.faults
+    }
+
+    /// Rotor and stator temperatures of the model (degC).
+    pub fn temperatures_c(&self) -> (f32, f32) {
+        (self.thermal.rotor_c, self.thermal.stator_c)
+    }
+
+    /// Handles one event of the node.
+    pub fn on_event<D: NvmDevice>(&mut self, now_us: u64, ev: &Event, node: &mut Node<D>) {
+        let master = ((node.values().slot(HB_MASTER) >> 16) & 0x7F) as u8;
+        match *ev {
+            Event::Written { index: 0x2000, .. } => {
+                let code = node.values().slot(CMD_CODE) as u8;
+                if code != self.code {
+                    self.gripping = false;
+                    self.code = code;
+                }
+                self.last_command_us = now_us;
+                if !self.master_lost && !self.rpdo_timeout && !self.nmt_stopped {
+                    self.need_fresh = false;
+                    self.command_timeout = false;
+                }
+                self.release_ok = code == command::OPEN || code == command::RELEASE;
+                if self.release_ok {
+                    self.thumb_snapped = false;
+                }
+            }
+            Event::Written { index: 0x2600, sub: 11, .. } => {
+                self.mech = Mechanisms::new(node.values().slot(C_MECH) as u8);
+            }
+            Event::HeartbeatLost { node: n } if n == master => {
+                self.master_lost = true;
+                self.need_fresh = true;
+                self.release_ok = false;
+            }
+            Event::HeartbeatResumed { node: n } | Event::RemoteBoot { node: n } if n == master => {
+                self.master_lost = false;
+            }
+            Event::RpdoTimeout { .. } => {
+                self.rpdo_timeout = true;
+                self.need_fresh = true;
+                self.release_ok = false;
+            }
+            Event::RpdoResumed { .. } => self.rpdo_timeout = false,
+            Event::State(s) => {
+                self.nmt_stopped = s == canopen_rs::nmt::NmtState::Stopped;
+                if self.nmt_stopped {
+                    self.need_fresh = true;
+                    self.release_ok = false;
+                }
+            }
+            Event::ResetApplication => {
+                // The motor is as hot as it was and the battery as charged: keep those models.
+                let (thermal, battery) = (self.thermal, self.battery);
+                *self = Hand::new(node);
+                self.thermal = thermal;
+                self.battery = battery;
+            }
+            Event::Stored => {
+                let _ = node.store_persistent();
+                self.stats_dirty = false;
+                self.last_store_us = now_us;
+            }
+            _ => {}
+        }
+    }
+
+    /// One control tick: reads the sensors, decides, updates the status, returns the drive.
+    pub fn tick<D: NvmDevice>(&mut self, now_us: u64, s: &Sensors, node: &mut Node<D>) -> Drive {
+        let dt_ms = match self.last_us {
+            Some(t) => (now_us.saturating_sub(t) as f32 / 1000.0).clamp(0.0, 100.0),
+            None => 1.0,
+        };
+        self.last_us = Some(now_us);
+        let v = node.values();
+        let i16t = myohand_od::DataType::Integer16;
+        let dt = DriveTrain::read(v);
+
+        // ---- sensors, through the calibration
+        let current_a = ((s.current_counts as f32 - signed(v, C_IOFF, i16t)) * u(v, C_IGAIN) * 1e-6).max(0.0);
+        let vbat = s.battery_counts as f32 * u(v, C_BGAIN) * 1e-6;
+        let finger_deg = signed(v, C_FOFF, i16t) * 0.01 + s.finger_counts as f32 * u(v, C_FGAIN) * 1e-3;
+        let thumb_deg = signed(v, C_THOFF, i16t) * 0.01 + s.thumb_counts as f32 * u(v, C_THGAIN) * 1e-3;
+        let temperature_c = s.temperature_counts as f32 * u(v, C_TGAIN) * 1e-3;
+        if let Some(p) = self.prev_finger_deg {
+            let raw = (finger_deg - p) / (dt_ms.max(0.001) / 1000.0);
+            self.finger_speed_dps += (raw - self.finger_speed_dps) * (dt_ms / (10.0 + dt_ms));
+        }
+        self.prev_finger_deg = Some(finger_deg);
+
+        let mode = if thumb_deg < signed(v, C_OPP, i16t) * 0.01 {
+            grip_mode::OPPOSED
+        } else if thumb_deg > signed(v, C_LAT, i16t) * 0.01 {
+            grip_mode::LATERAL
+        } else {
+            grip_mode::UNKNOWN
+        };
+        let table = *self.mech.table(mode);
+        let rails = s.finger_counts <= 2 || s.finger_counts >= 1021;
+        let implausible = finger_deg < table.closed_deg.min(self.mech.opposed.closed_deg) - 15.0
+            || finger_deg > table.open_deg + 15.0;
+        self.sensor_fault = rails || implausible;
+        let aperture_mm = table.aperture_mm(finger_deg);
+        let fpn = table.force_per_nm(finger_deg);
+
+        // ---- battery and motor temperatures
+        let under =
+            self.battery.update(vbat, u(v, B_TAU) * 0.1, dt_ms / 1000.0, u(v, B_UNDER) * 1e-3, u(v, B_HYST) * 1e-3);
+        let mut tt = ThermalTuning {
+            rotor_k_per_w: u(v, T_RR) * 0.01,
+            rotor_tau_s: u(v, T_RTAU) * 0.1,
+            stator_k_per_w: u(v, T_SR) * 0.01,
+            stator_tau_s: u(v, T_STAU) * 0.1,
+            ambient_c: signed(v, T_AMB, i16t) * 0.1,
+            stator_limit_c: signed(v, T_SLIM, i16t) * 0.1,
+            rotor_limit_c: signed(v, T_RLIM, i16t) * 0.1,
+            difference_limit_c: signed(v, T_DLIM, i16t) * 0.1,
+            hysteresis_c: signed(v, T_HYST, i16t) * 0.1,
+        };
+        if (-20.0..=60.0).contains(&temperature_c) && s.temperature_counts > 0 {
+            tt.ambient_c = temperature_c; // a plausible sensor reading beats the tuned ambient
+        }
+        let over = self.thermal.update(&tt, dt.resistance * current_a * current_a, dt_ms / 1000.0);
+
+        // ---- the command
+        let can = v.slot(EMG_SRC) == 0;
+        let (mut code, speed) = if can {
+            (v.slot(CMD_CODE) as u8, u(v, CMD_SPEED))
+        } else {
+            let t = emg::EmgTuning {
+                dead_close: v.slot(EMG_DC) as u16,
+                dead_open: v.slot(EMG_DO) as u16,
+                full_close: v.slot(EMG_FC) as u16,
+                full_open: v.slot(EMG_FO) as u16,
+                squared: v.slot(EMG_SQ) != 0,
+                swap: v.slot(EMG_SWAP) != 0,
+            };
+            let c = emg::command(s.emg_close, s.emg_open, &t);
+            let code = match c.signum() {
+                1 => command::CLOSE,
+                -1 => command::OPEN,
+                _ => command::STOP,
+            };
+            (code, c.unsigned_abs() as f32)
+        };
+        if !can && code != self.code {
+            self.gripping = false;
+            self.code = code;
+        }
+        let moving = self.duty != 0.0;
+        let timeout_ms = u(v, TIMEOUT);
+        if can
+            && moving
+            && timeout_ms > 0.0
+            && (now_us.saturating_sub(self.last_command_us) as f32) > timeout_ms * 1000.0
+        {
+            self.command_timeout = true;
+            self.need_fresh = true;
+        }
+        let closing_cmd = matches!(code, command::CLOSE | command::FORCE)
+            || code == command::APERTURE && finger_deg > table.angle_for_aperture(u(v, CMD_APERTURE) * 0.1);
+        self.thumb_invalid = closing_cmd && mode == grip_mode::UNKNOWN && self.mech.mechanism != 0;
+        if self.gripping && self.grip_mode_at_grip == grip_mode::LATERAL && mode != grip_mode::LATERAL {
+            self.thumb_snapped = true;
+            self.gripping = false;
+        }
+        let halted = can
+            && (self.need_fresh || self.master_lost || self.rpdo_timeout || self.command_timeout || self.nmt_stopped);
+        let protective = over.any() || under || self.thumb_invalid || self.thumb_snapped;
+        let release = code == command::RELEASE || code == command::OPEN;
+        let release_allowed = release && (self.release_ok || !halted);
+        if self.sensor_fault || halted && !release_allowed || protective && !release {
+            code = command::STOP;
+        }
+        let immediate_stop = self.sensor_fault || halted && code == command::STOP;
+
+        // ---- the target speed, and the force limit
+        let max_f = match mode {
+            grip_mode::LATERAL => u(v, MAX_F_LAT),
+            _ => u(v, MAX_F_OPP),
+        } * 0.1;
+        let (mut target, limit_n) = match code {
+            command::OPEN | command::RELEASE => (-speed * u(v, MAX_OPEN) / 1000.0, max_f),
+            command::CLOSE => (speed * u(v, MAX_CLOSE) / 1000.0, max_f),
+            command::FORCE => (speed * u(v, MAX_CLOSE) / 1000.0, (u(v, CMD_FORCE) * 0.1).min(max_f)),
+            command::APERTURE => {
+                let err = finger_deg - table.angle_for_aperture(u(v, CMD_APERTURE) * 0.1);
+                let lim = if err > 0.0 { u(v, MAX_CLOSE) } else { u(v, MAX_OPEN) };
+                let t = if err.abs() < 0.3 { 0.0 } else { (err * 60.0).clamp(-lim, lim) };
+                ((t.abs().min(speed * lim / 1000.0)) * t.signum(), max_f)
+            }
+            _ => (0.0, max_f),
+        };
+        // The current sense gives a magnitude: it is load only while the motor is motoring (the
+        // applied voltage above the back-EMF); while it brakes (after a cut) it is not.
+        let back_emf = dt.kt * self.finger_speed_dps.abs().to_radians() * dt.ratio;
+        let motoring = self.duty / 1000.0 * vbat > back_emf;
+        let force_n = if self.duty > 0.0 && motoring { dt.force_n(current_a, fpn) } else { 0.0 };
+        if target > 0.0 && self.gripping {
+            target = 0.0; // the grip holds; a new command starts a new one
+        }
+        // Contact: the rotor's momentum would squeeze past the limit, so slow down at once.
+        if self.duty > 0.0 && force_n > (0.1 * limit_n).max(2.0) {
+            self.squeezing = true;
+        }
+        if target <= 0.0 {
+            self.squeezing = false;
+        }
+        // Squeezing is force control: the duty that drives the current of the force limit,
+        // at a motor speed capped at the squeeze speed (a fraction of the no-load speed).
+        let mut squeeze_cut = false;
+        if self.squeezing && target > 0.0 && vbat > 0.5 {
+            let omega_sq = u(v, SQUEEZE) / 1000.0 * vbat / dt.kt;
+            let omega = (self.finger_speed_dps.abs().to_radians() * dt.ratio).min(omega_sq);
+            let i_max = dt.current_for(limit_n, fpn);
+            target = ((i_max * dt.resistance + dt.kt * omega) / vbat * 1000.0).clamp(0.0, target);
+            squeeze_cut = true;
+        }
+        // Approach: a rigid object met at full speed (through the glove's padding) overshoots
+        // by about IMPACT_N before the contact shows in the current; a small force limit
+        // therefore closes slower, so that the overshoot stays within half the limit.
+        if target > 0.0 && !self.squeezing {
+            target *= (0.5 * limit_n / IMPACT_N).clamp(0.2, 1.0);
+        }
+        let mut force_stop = false;
+        if self.duty > 0.0 && force_n >= STOP_FRACTION * limit_n {
+            force_stop = true;
+            self.gripping = true;
+            self.grip_mode_at_grip = mode;
+            self.held_force_n = force_n.min(limit_n);
+            target = 0.0;
+        }
+        if target < 0.0 {
+            self.gripping = false;
+            self.held_force_n = 0.0;
+        }
+        // Soft end stops.
+        let zone = u(v, END_ZONE) * 0.01;
+        if target < 0.0 {
+            target *= motion::end_stop_factor(table.open_deg - finger_deg, zone, 0.15);
+        } else if target > 0.0 {
+            target *= motion::end_stop_factor(finger_deg - table.closed_deg, zone, 0.15);
+        }
+
+        // ---- stall (on the drive actually applied)
+        let st = StallTuning {
+            ratio_permille: u(v, S_RATIO),
+            current_a: u(v, S_CURRENT) * 1e-3,
+            detect_ms: u(v, S_DETECT),
+            short_ms: u(v, S_SHORT),
+            long_ms: u(v, S_LONG),
+            restart_factor: u(v, S_RESTART) * 1e-3,
+            min_command_permille: u(v, S_MIN),
+            resistance_ohm: dt.resistance,
+        };
+        let (stall_state, stalled_now) =
+            self.stall.update(&st, if self.duty != 0.0 { self.duty } else { target }, current_a, vbat, dt_ms);
+        self.stall_state = stall_state;
+        if stalled_now && self.duty > 0.0 {
+            // A stall while closing is a grip: the worm gear holds what the motor squeezed.
+            self.gripping = true;
+            self.grip_mode_at_grip = mode;
+            self.held_force_n = dt.force_n(current_a, fpn).min(limit_n);
+        }
+
+        // ---- the duty: slew-limited, safety stops at once, current-limited when closing
+        if immediate_stop || force_stop || stall_state != StallState::Running {
+            self.duty = 0.0;
+        } else if squeeze_cut {
+            self.duty = target; // braking down to the squeeze speed is immediate, not slewed
+        } else {
+            self.duty = motion::slew(self.duty, target, u(v, ACCEL), u(v, DECEL), dt_ms);
+        }
+        if self.duty > 0.0 && vbat > 0.5 {
+            let omega = (self.finger_speed_dps.abs().to_radians()) * dt.ratio;
+            let i_max = dt.current_for(limit_n, fpn);
+            let cap = (i_max * dt.resistance + dt.kt * omega) / vbat * 1000.0;
+            self.duty = self.duty.min(cap.max(0.0));
+        }
+
+        // ---- faults, EMCYs, statistics, status
+        let mut faults = 0;
+        let set = |on: bool, bit: u32, f: &mut u32| {
+            if on {
+                *f |= bit
+            }
+        };
+        set(self.master_lost, fault::MASTER_LOST, &mut faults);
+        set(self.command_timeout, fault::COMMAND_TIMEOUT, &mut faults);
+        set(stall_state != StallState::Running, fault::STALL, &mut faults);
+        set(over.rotor, fault::ROTOR_HOT, &mut faults);
+        set(over.stator, fault::STATOR_HOT, &mut faults);
+        set(over.difference, fault::THERMAL_GRADIENT, &mut faults);
+        set(under, fault::UNDERVOLTAGE, &mut faults);
+        set(self.thumb_invalid, fault::THUMB_INVALID, &mut faults);
+        set(self.sensor_fault, fault::SENSOR, &mut faults);
+        set(self.thumb_snapped, fault::THUMB_SNAPPED, &mut faults);
+        set(self.rpdo_timeout, fault::RPDO_TIMEOUT, &mut faults);
+        self.emcys(node, faults);
+        self.statistics(now_us, node, faults, dt_ms);
+        self.faults = faults;
+
+        let st_code = if self.duty < 0.0 {
+            state::OPENING
+        } else if self.duty > 0.0 {
+            state::CLOSING
+        } else if faults & !(fault::STALL | fault::MASTER_LOST) != 0 || self.master_lost {
+            state::FAULT
+        } else if stall_state != StallState::Running {
+            state::STALLED
+        } else if self.gripping {
+            state::GRIPPING
+        } else {
+            state::HOLDING
+        };
+        let shown_force = if self.gripping { self.held_force_n } else { force_n };
+        let clamp16 = |x: f32| x.clamp(i16::MIN as f32, i16::MAX as f32) as i16 as u16 as u32;
+        node.set_slot(ST_STATE, st_code as u32);
+        node.set_slot(ST_MODE, mode as u32);
+        node.set_slot(ST_APERTURE, (aperture_mm * 10.0).clamp(0.0, 65535.0) as u32);
+        node.set_slot(ST_FORCE, (shown_force * 10.0).clamp(0.0, 65535.0) as u32);
+        node.set_slot(ST_FINGER, clamp16(finger_deg * 100.0));
+        node.set_slot(ST_THUMB, clamp16(thumb_deg * 100.0));
+        node.set_slot(ST_CURRENT, clamp16(current_a * 1000.0 * if self.duty < 0.0 { -1.0 } else { 1.0 }));
+        node.set_slot(ST_BATTERY, (self.battery.filtered_v.unwrap_or(0.0) * 1000.0).clamp(0.0, 65535.0) as u32);
+        node.set_slot(ST_FAULTS, faults);
+        node.set_slot(ST_ROTOR, clamp16(self.thermal.rotor_c * 10.0));
+        node.set_slot(ST_STATOR, clamp16(self.thermal.stator_c * 10.0));
+        node.set_slot(
+            ST_STALL,
+            match stall_state {
+                StallState::Running => 0,
+                StallState::Short => 1,
+                StallState::Long => 2,
+            },
+        );
+        Drive { duty_permille: libm::roundf(self.duty) as i16, brake: self.duty == 0.0 }
+    }
+
+    fn emcys<D: NvmDevice>(&mut self, node: &mut Node<D>, faults: u32) {
+        let rose = faults & !self.faults;
+        let fell = self.faults & !faults;
+        let table: [(u32, u16, u8); 7] = [
+            (fault::COMMAND_TIMEOUT, emcy_code::COMMAND_TIMEOUT, register::COMMUNICATION),
+            (fault::STALL, emcy_code::STALL, register::CURRENT),
+            (fault::UNDERVOLTAGE, emcy_code::UNDERVOLTAGE, register::VOLTAGE),
+            (fault::THUMB_INVALID, emcy_code::THUMB_INVALID, register::MANUFACTURER),
+            (fault::SENSOR, emcy_code::SENSOR, register::GENERIC),
+            (fault::THUMB_SNAPPED, emcy_code::THUMB_SNAPPED, register::MANUFACTURER),
+            (
+                fault::ROTOR_HOT | fault::STATOR_HOT | fault::THERMAL_GRADIENT,
+                emcy_code::TEMPERATURE,
+                register::TEMPERATURE,
+            ),
+        ];
+        for (bits, code, reg) in table {
+            let (r, t) = (self.thermal.rotor_c as i16, self.thermal.stator_c as i16);
+            if rose & bits != 0 && !node.error_active(code) {
+                let info = if code == emcy_code::TEMPERATURE {
+                    let (a, b) = (r.to_le_bytes(), t.to_le_bytes());
+                    [a[0], a[1], b[0], b[1], 0]
+                } else {
+                    [0; 5]
+                };
+                node.raise_error(code, reg, info);
+            } else if fell & bits != 0 && faults & bits == 0 {
+                node.clear_error(code);
+            }
+        }
+    }
+
+    fn statistics<D: NvmDevice>(&mut self, now_us: u64, node: &mut Node<D>, faults: u32, dt_ms: f32) {
+        let bump = |slot: usize, node: &mut Node<D>| {
+            let n = node.values().slot(slot).saturating_add(1);
+            node.set_slot(slot, n);
+            true
+        };
+        let mut dirty = false;
+        let rose = faults & !self.faults;
+        if rose & fault::STALL != 0 {
+            dirty |= bump(U_STALLS, node);
+        }
+        if rose & (fault::ROTOR_HOT | fault::STATOR_HOT | fault::THERMAL_GRADIENT) != 0
+            && self.faults & (fault::ROTOR_HOT | fault::STATOR_HOT | fault::THERMAL_GRADIENT) == 0
+        {
+            dirty |= bump(U_THERMAL, node);
+        }
+        if rose & fault::UNDERVOLTAGE != 0 {
+            dirty |= bump(U_UNDER, node);
+        }
+        let dir = if self.duty > 0.0 {
+            1
+        } else if self.duty < 0.0 {
+            -1
+        } else {
+            0
+        };
+        if dir != 0 && self.last_dir != 0 && dir != self.last_dir {
+            dirty |= bump(U_DIRS, node);
+        }
+        if dir == 1 {
+            self.closing_seen = true;
+        }
+        if dir == -1 && self.closing_seen {
+            self.closing_seen = false;
+            dirty |= bump(U_CYCLES, node);
+        }
+        if dir != 0 {
+            self.last_dir = dir;
+        }
+        self.powered_ms += dt_ms;
+        if self.powered_ms >= 1000.0 {
+            self.powered_ms -= 1000.0;
+            let t = node.values().slot(U_TIME).saturating_add(1);
+            node.set_slot(U_TIME, t);
+        }
+        let f = (self.held_force_n * 10.0) as u32;
+        if self.gripping && f > node.values().slot(U_FORCE) {
+            node.set_slot(U_FORCE, f.min(65535));
+            dirty = true;
+        }
+        self.stats_dirty |= dirty;
+        let interval_us = node.values().slot(U_INTERVAL) as u64 * 1_000_000;
+        if self.stats_dirty && now_us.saturating_sub(self.last_store_us) >= interval_us {
+            // Rate-limited: a day of heavy use writes at most 24 h / interval records.
+            if node.store_persistent().is_ok() {
+                self.stats_dirty = false;
+                self.last_store_us = now_us;
+            }
+        }
+    }
+}
+
+/// The hand's checks on every write: consistency between entries (beyond each one's range).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct HandHooks;
+
+impl Hooks for HandHooks {
+    fn check_write(&mut self, v: &Values, e: &EntryRef, raw: u32, _origin: Origin) -> Result<(), AbortCode> {
+        let inconsistent = AbortCode(0x0609_0036); // "maximum value is less than minimum value"
+        let i16t = myohand_od::DataType::Integer16;
+        let x = raw as f32;
+        match (e.index(), e.subindex()) {
+            (0x2200, 2) if x >= u(v, EMG_FC) => Err(inconsistent),
+            (0x2200, 3) if x >= u(v, EMG_FO) => Err(inconsistent),
+            (0x2200, 4) if x <= u(v, EMG_DC) => Err(inconsistent),
+            (0x2200, 5) if x <= u(v, EMG_DO) => Err(inconsistent),
+            (0x2600, 9) if i16t.from_raw_u32(raw) as f32 >= signed(v, C_LAT, i16t) => Err(inconsistent),
+            (0x2600, 10) if i16t.from_raw_u32(raw) as f32 <= signed(v, C_OPP, i16t) => Err(inconsistent),
+            (0x2400, 7) if i16t.from_raw_u32(raw) as f32 <= signed(v, T_AMB, i16t) => Err(inconsistent),
+            (0x2400, 6) if i16t.from_raw_u32(raw) as f32 <= signed(v, T_AMB, i16t) => Err(inconsistent),
+            _ => Ok(()),
+        }
+    }
+}

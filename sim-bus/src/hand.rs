@@ -1,0 +1,103 @@
+//! The simulated hand as a bus device: the real firmware (node and hand application) driving
+//! the plant, ticked at 1 kHz.
+
+use myohand_device::hand::{Drive, Hand, HandHooks};
+use myohand_device::{CanFrame, Event, Node, NvmDevice};
+
+use crate::plant::{Plant, PlantParams};
+use crate::sim::Device;
+
+/// Control period (us).
+pub const TICK_US: u64 = 1000;
+
+/// One control tick of the simulated hand, as logged.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TracePoint {
+    pub t_us: u64,
+    pub aperture_mm: f64,
+    /// The true contact force of the plant.
+    pub force_n: f64,
+    pub current_a: f64,
+    pub duty_permille: i16,
+}
+
+pub struct SimHand<D: NvmDevice> {
+    pub node: Node<D>,
+    pub hand: Hand,
+    pub plant: Plant,
+    pub drive: Drive,
+    /// Every node event so far (for tests and logs).
+    pub events: Vec<(u64, Event)>,
+    /// Set to log every tick.
+    pub trace: Option<Vec<TracePoint>>,
+    next_tick_us: u64,
+    hooks: HandHooks,
+}
+
+impl<D: NvmDevice> SimHand<D> {
+    pub fn new(node_id: u8, nvm: D, params: PlantParams, seed: u64) -> SimHand<D> {
+        let node = Node::new(node_id, nvm, 0);
+        let hand = Hand::new(&node);
+        let mechanism = node.get(0x2600, 11) as u8;
+        SimHand {
+            node,
+            hand,
+            plant: Plant::new(params, mechanism, seed),
+            drive: Drive::default(),
+            events: Vec::new(),
+            trace: None,
+            next_tick_us: 0,
+            hooks: HandHooks,
+        }
+    }
+
+    fn pump_events(&mut self, now_us: u64) {
+        while let Some(e) = self.node.poll_event() {
+            self.hand.on_event(now_us, &e, &mut self.node);
+            self.events.push((now_us, e));
+        }
+    }
+
+    /// Has the node sent this EMCY error code?
+    pub fn status(&self, sub: u8) -> u32 {
+        self.node.get(0x2001, sub)
+    }
+}
+
+impl<D: NvmDevice + 'static> Device for SimHand<D> {
+    fn handle_frame(&mut self, now_us: u64, frame: &CanFrame) {
+        self.node.handle_frame(now_us, frame, &mut self.hooks);
+        self.pump_events(now_us);
+    }
+
+    fn handle_timeout(&mut self, now_us: u64) {
+        while self.next_tick_us <= now_us {
+            let t = self.next_tick_us;
+            self.node.handle_timeout(t);
+            self.pump_events(t);
+            let s = self.plant.sensors();
+            self.drive = self.hand.tick(t, &s, &mut self.node);
+            self.plant.step(TICK_US as f64 * 1e-6, self.drive.duty_permille, self.drive.brake);
+            if let Some(tr) = self.trace.as_mut() {
+                tr.push((
+                    t,
+                    self.plant.aperture_mm(),
+                    self.plant.grip_force_n,
+                    self.plant.current_a,
+                    self.drive.duty_permille,
+                ));
+            }
+            self.next_tick_us += TICK_US;
+        }
+        self.node.handle_timeout(now_us);
+        self.pump_events(now_us);
+    }
+
+    fn poll_transmit(&mut self) -> Option<CanFrame> {
+        self.node.poll_transmit()
+    }
+
+    fn poll_timeout(&self) -> Option<u64> {
+        Some(self.node.poll_timeout().map_or(self.next_tick_us, |t| t.min(self.next_tick_us)))
+    }
+}
