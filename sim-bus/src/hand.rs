@@ -79,13 +79,13 @@ impl<D: NvmDevice + 'static> Device for SimHand<D> {
             self.drive = self.hand.tick(t, &s, &mut self.node);
             self.plant.step(TICK_US as f64 * 1e-6, self.drive.duty_permille, self.drive.brake);
             if let Some(tr) = self.trace.as_mut() {
-                tr.push((
-                    t,
-                    self.plant.aperture_mm(),
-                    self.plant.grip_force_n,
-                    self.plant.current_a,
-                    self.drive.duty_permille,
-                ));
+                tr.push(TracePoint {
+                    t_us: t,
+                    aperture_mm: self.plant.aperture_mm(),
+                    force_n: self.plant.grip_force_n,
+                    current_a: self.plant.current_a,
+                    duty_permille: self.drive.duty_permille,
+                });
             }
             self.next_tick_us += TICK_US;
         }
