@@ -103,6 +103,8 @@ pub struct Plant {
     pub grip_force_n: f64,
     /// Force on the sensors' finger channel: a broken wire reads 0.
     pub finger_sensor_broken: bool,
+    /// The two EMG electrodes (close, open), ADC counts.
+    pub emg: (u16, u16),
     rng: u64,
 }
 
@@ -156,6 +158,7 @@ impl Plant {
             stator_c: p.ambient_c,
             grip_force_n: 0.0,
             finger_sensor_broken: false,
+            emg: (0, 0),
             rng: seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407),
         }
     }
@@ -223,7 +226,13 @@ impl Plant {
             let open_circuit = duty_permille == 0 && !brake;
             self.current_a = if open_circuit { 0.0 } else { (v - p.kt_nm_per_a * self.motor_rad_s) / p.resistance_ohm };
             let drive = p.kt_nm_per_a * self.current_a;
-            let friction = p.kt_nm_per_a * p.friction_current_a * self.motor_rad_s.signum();
+            // Coulomb friction opposes motion; at rest it holds (up to its level) and pushes nothing.
+            let friction = if self.motor_rad_s == 0.0 {
+                0.0
+            } else {
+                p.kt_nm_per_a * p.friction_current_a * self.motor_rad_s.signum()
+            };
+            let stuck = self.motor_rad_s == 0.0 && drive.abs() <= p.kt_nm_per_a * p.friction_current_a;
             // The load resists closing only (the worm does not let it drive the motor).
             let load_m = if self.motor_rad_s > 0.0 || drive > 0.0 {
                 finger_load / (p.gear_ratio * p.gear_efficiency)
@@ -238,6 +247,9 @@ impl Plant {
             }
             if self.motor_rad_s == 0.0 && drive.abs() <= friction.abs() + load_m && drive > 0.0 {
                 w = w.max(0.0);
+            }
+            if stuck {
+                w = 0.0;
             }
             self.motor_rad_s = w;
             self.finger_rad -= w / p.gear_ratio * h;
@@ -301,8 +313,8 @@ impl Plant {
             finger_counts,
             thumb_counts,
             temperature_counts,
-            emg_close: 0,
-            emg_open: 0,
+            emg_close: self.emg.0,
+            emg_open: self.emg.1,
         }
     }
 }

@@ -108,6 +108,8 @@ fn u(v: &Values, slot: usize) -> f32 {
 /// Overshoot of a full-speed closing onto a rigid object through the glove's padding, before
 /// the contact shows in the motor current (measured on the simulated hand: 11 N).
 const IMPACT_N: f32 = 12.0;
+/// The rotor reaches speed within a few of its 1.3 ms time constants; after this the current is load.
+const STARTUP_MS: f32 = 30.0;
 /// The motor stops when the force estimate reaches this share of the limit (the rest is the
 /// braking's and the estimate's margin).
 const STOP_FRACTION: f32 = 0.97;
@@ -171,6 +173,8 @@ pub struct Hand {
     gripping: bool,
     /// A contact force appeared while closing: squeeze slowly up to the limit.
     squeezing: bool,
+    /// Time the motor has been closing (ms): its start-up current is not a contact.
+    closing_ms: f32,
     grip_mode_at_grip: u8,
     held_force_n: f32,
     faults: u32,
@@ -209,6 +213,7 @@ impl Hand {
             finger_speed_dps: 0.0,
             gripping: false,
             squeezing: false,
+            closing_ms: 0.0,
             grip_mode_at_grip: grip_mode::UNKNOWN,
             held_force_n: 0.0,
             faults: 0,
@@ -385,9 +390,13 @@ impl Hand {
         let closing_cmd = matches!(code, command::CLOSE | command::FORCE)
             || code == command::APERTURE && finger_deg > table.angle_for_aperture(u(v, CMD_APERTURE) * 0.1);
         self.thumb_invalid = closing_cmd && mode == grip_mode::UNKNOWN && self.mech.mechanism != 0;
-        if self.gripping && self.grip_mode_at_grip == grip_mode::LATERAL && mode != grip_mode::LATERAL {
+        if (self.gripping || self.squeezing)
+            && self.grip_mode_at_grip == grip_mode::LATERAL
+            && mode != grip_mode::LATERAL
+        {
             self.thumb_snapped = true;
             self.gripping = false;
+            self.squeezing = false;
         }
         let halted = can
             && (self.need_fresh || self.master_lost || self.rpdo_timeout || self.command_timeout || self.nmt_stopped);
@@ -420,13 +429,18 @@ impl Hand {
         // applied voltage above the back-EMF); while it brakes (after a cut) it is not.
         let back_emf = dt.kt * self.finger_speed_dps.abs().to_radians() * dt.ratio;
         let motoring = self.duty / 1000.0 * vbat > back_emf;
-        let force_n = if self.duty > 0.0 && motoring { dt.force_n(current_a, fpn) } else { 0.0 };
+        self.closing_ms = if self.duty > 0.0 { self.closing_ms + dt_ms } else { 0.0 };
+        // Accelerating the rotor draws current too: for the first STARTUP_MS of a closing the
+        // estimate is not trusted (the current cap still bounds the force meanwhile).
+        let settled = self.closing_ms > STARTUP_MS;
+        let force_n = if self.duty > 0.0 && motoring && settled { dt.force_n(current_a, fpn) } else { 0.0 };
         if target > 0.0 && self.gripping {
             target = 0.0; // the grip holds; a new command starts a new one
         }
         // Contact: the rotor's momentum would squeeze past the limit, so slow down at once.
-        if self.duty > 0.0 && force_n > (0.1 * limit_n).max(2.0) {
+        if self.duty > 0.0 && force_n > (0.1 * limit_n).max(2.0) && !self.squeezing {
             self.squeezing = true;
+            self.grip_mode_at_grip = mode;
         }
         if target <= 0.0 {
             self.squeezing = false;

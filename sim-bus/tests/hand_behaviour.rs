@@ -1,0 +1,335 @@
+//! The hand's behaviours end to end: the real firmware (node + application) driving the
+//! simulated plant, commanded by a master over the virtual bus, on a simulated clock.
+
+mod rig;
+use myohand_device::hand::emcy_code;
+use myohand_od::table::{command as cmd, fault, grip_mode, state};
+use myohand_sim::plant::{Object, PlantParams};
+use rig::*;
+
+fn object(size_mm: f64, k: f64) -> Option<Object> {
+    Some(Object { size_mm, stiffness_n_per_mm: k })
+}
+
+#[test]
+fn close_then_open_moves_through_the_whole_stroke() {
+    let mut r = Rig::new();
+    r.start();
+    assert!((r.aperture_mm() - 100.0).abs() < 0.5);
+    r.stream(cmd::CLOSE, 1000, 0, 0, 800);
+    assert!(r.aperture_mm() < 1.0, "closed: {}", r.aperture_mm());
+    r.stream(cmd::OPEN, 1000, 0, 0, 800);
+    assert!(r.aperture_mm() > 99.0, "open: {}", r.aperture_mm());
+    assert_eq!(r.duty(), 0, "stopped at the open end stop");
+}
+
+#[test]
+fn the_dynamic_closing_time_is_under_0_4_s_without_slew_and_reported_with_it() {
+    // Kinematic closing at 150 deg/s is 0.298 s (myohand kinematics cable); the motor's
+    // acceleration and the prototype's slew limits add to it.
+    for (accel, bound_s) in [(1000u16, 0.4), (35, 0.6)] {
+        let mut r = Rig::new();
+        r.unlock();
+        r.sdo_write(0x2100, 6, &accel.to_le_bytes()).unwrap();
+        r.start();
+        let t0 = r.now_us();
+        r.command(cmd::CLOSE, 1000, 0, 0);
+        let mut t = 0.0;
+        for _ in 0..1000 {
+            r.run_ms(1);
+            if r.aperture_mm() < 1.0 {
+                t = (r.now_us() - t0) as f64 / 1e6;
+                break;
+            }
+            if (r.now_us() - t0) % 100_000 < 1000 {
+                r.command(cmd::CLOSE, 1000, 0, 0);
+            }
+        }
+        println!("closing 100 mm -> contact with accel {accel} permille/10ms: {t:.3} s");
+        assert!(t > 0.25 && t < bound_s, "{t}");
+    }
+}
+
+#[test]
+fn acceleration_is_slew_limited_and_a_reversal_goes_through_zero() {
+    let mut r = Rig::new();
+    r.start();
+    r.hand().trace = Some(vec![]);
+    r.stream(cmd::CLOSE, 1000, 0, 0, 200);
+    r.stream(cmd::OPEN, 1000, 0, 0, 300);
+    let tr = r.hand().trace.take().unwrap();
+    for w in tr.windows(2) {
+        let (a, b) = (w[0].duty_permille as i32, w[1].duty_permille as i32);
+        assert!((b - a).abs() <= 5, "at most 50 permille per 10 ms: {a} -> {b}");
+        assert!(!(a > 0 && b < 0), "never across zero in one tick");
+    }
+    assert!(tr.iter().any(|p| p.duty_permille < 0));
+}
+
+#[test]
+fn a_grip_at_target_force_stops_the_motor_and_holds_with_no_current() {
+    let mut r = Rig::new();
+    r.start();
+    r.hand().plant.set_object(object(50.0, 5.0));
+    r.stream(cmd::FORCE, 1000, 0, 250, 1200);
+    let f = r.hand().plant.grip_force_n;
+    assert!((f - 25.0).abs() < 2.0, "held {f} N");
+    assert_eq!(r.state(), state::GRIPPING);
+    assert_eq!(r.duty(), 0);
+    assert!(r.hand().plant.current_a.abs() < 0.01, "the worm gear holds");
+    let reported = r.hand().status(4) as f64 / 10.0;
+    assert!((reported - f).abs() < 2.0, "status reports the force held: {reported}");
+    r.run_ms(2000);
+    assert!((r.hand().plant.grip_force_n - f).abs() < 0.1, "still held");
+}
+
+#[test]
+fn the_force_never_exceeds_the_tuned_maximum_whatever_the_object() {
+    for k in [1.0, 5.0, 50.0, 1000.0] {
+        let mut r = Rig::new();
+        r.start();
+        r.hand().plant.set_object(object(40.0, k));
+        r.hand().trace = Some(vec![]);
+        r.stream(cmd::FORCE, 1000, 0, 1500, 1500); // asks 150 N; the opposed maximum is 40 N
+        let peak = r.hand().trace.take().unwrap().iter().map(|p| p.force_n).fold(0.0, f64::max);
+        assert!(peak <= 40.0, "k {k}: {peak} N");
+        // A soft 40 mm object can give at most k_eff x 40 mm; stiffer ones reach the limit.
+        if k >= 5.0 {
+            assert!(peak > 36.0, "k {k}: a useful grip, {peak} N");
+        }
+    }
+}
+
+#[test]
+fn the_lateral_grip_has_its_own_maximum() {
+    let mut r = Rig::new();
+    r.start();
+    r.hand().plant.move_thumb(90.0);
+    r.run_ms(500);
+    assert_eq!(r.hand().status(2) as u8, grip_mode::LATERAL);
+    r.hand().plant.set_object(object(20.0, 5.0));
+    r.hand().trace = Some(vec![]);
+    r.stream(cmd::CLOSE, 1000, 0, 0, 1000);
+    let peak = r.hand().trace.take().unwrap().iter().map(|p| p.force_n).fold(0.0, f64::max);
+    assert!(peak <= 30.0 && peak > 25.0, "lateral maximum 30 N: {peak}");
+}
+
+#[test]
+fn go_to_aperture_reaches_the_target() {
+    let mut r = Rig::new();
+    r.start();
+    r.stream(cmd::APERTURE, 1000, 500, 0, 1000);
+    assert!((r.aperture_mm() - 50.0).abs() < 1.5, "{}", r.aperture_mm());
+    r.stream(cmd::APERTURE, 1000, 800, 0, 1000);
+    assert!((r.aperture_mm() - 80.0).abs() < 1.5, "{}", r.aperture_mm());
+}
+
+#[test]
+fn closing_with_the_thumb_between_positions_is_refused_with_an_emcy() {
+    let mut r = Rig::new();
+    r.start();
+    r.hand().plant.move_thumb(45.0);
+    r.run_ms(300);
+    assert_eq!(r.hand().status(2) as u8, grip_mode::UNKNOWN);
+    r.stream(cmd::CLOSE, 1000, 0, 0, 300);
+    assert!(r.aperture_mm() > 99.0, "did not close");
+    assert_ne!(r.faults() & fault::THUMB_INVALID, 0);
+    assert!(r.emcy_codes().contains(&emcy_code::THUMB_INVALID));
+}
+
+#[test]
+fn a_thumb_snapping_back_from_lateral_while_gripping_is_detected() {
+    // A weak detent (a worn spring blade): the glove and the grip force push the thumb out.
+    let mut r = Rig::with_params(PlantParams { indexing_torque_nm: 0.25, ..PlantParams::default() });
+    r.start();
+    r.hand().plant.move_thumb(90.0);
+    r.run_ms(500);
+    r.hand().plant.set_object(object(20.0, 5.0));
+    r.stream(cmd::CLOSE, 1000, 0, 0, 1500);
+    assert_ne!(r.faults() & fault::THUMB_SNAPPED, 0, "faults {:x}", r.faults());
+    assert!(r.emcy_codes().contains(&emcy_code::THUMB_SNAPPED));
+}
+
+#[test]
+fn a_stall_at_an_end_stop_turns_the_motor_off_with_an_emcy() {
+    let mut r = Rig::new();
+    r.unlock();
+    // A force limit the motor cannot reach on a rigid object: it stalls. (At the end stops the
+    // soft end-stop zones bring the fingers to rest without a stall.)
+    r.sdo_write(0x2100, 1, &1000u16.to_le_bytes()).unwrap();
+    r.start();
+    r.hand().plant.set_object(object(50.0, 1000.0));
+    r.stream(cmd::CLOSE, 1000, 0, 0, 900);
+    assert!(r.emcy_codes().contains(&emcy_code::STALL), "{:x?}", r.emcy_codes());
+    assert_eq!(r.duty(), 0);
+    assert!(r.hand().node.get(0x2700, 4) >= 1, "stall counted");
+}
+
+#[test]
+fn overheating_stops_closing_with_emcy_4210_and_release_still_opens() {
+    let mut r = Rig::new();
+    r.unlock();
+    r.sdo_write(0x2400, 9, &5i16.to_le_bytes()).unwrap(); // hysteresis 0.5 degC
+    r.sdo_write(0x2400, 7, &220i16.to_le_bytes()).unwrap(); // rotor limit 22 degC
+    r.sdo_write(0x2100, 1, &1000u16.to_le_bytes()).unwrap();
+    r.start();
+    r.hand().plant.set_object(object(50.0, 1000.0));
+    r.stream(cmd::CLOSE, 1000, 0, 0, 3000);
+    assert!(r.emcy_codes().contains(&emcy_code::TEMPERATURE), "{:x?}", r.emcy_codes());
+    assert_ne!(r.faults() & fault::ROTOR_HOT, 0);
+    let before = r.aperture_mm();
+    r.stream(cmd::CLOSE, 1000, 0, 0, 300);
+    assert!((r.aperture_mm() - before).abs() < 0.2, "closing refused");
+    r.hand().plant.set_object(None);
+    r.stream(cmd::RELEASE, 1000, 0, 0, 1000);
+    assert!(r.aperture_mm() > 99.0, "release works in a thermal fault");
+}
+
+#[test]
+fn undervoltage_stops_with_emcy_3100_after_the_filter() {
+    let mut r = Rig::new();
+    r.hand().plant.charge_ah = 0.2; // about 6.8 V
+    r.start();
+    r.run_ms(30_000);
+    assert_eq!(r.faults() & fault::UNDERVOLTAGE, 0, "the 30 s filter rides through");
+    r.run_ms(90_000);
+    assert_ne!(r.faults() & fault::UNDERVOLTAGE, 0);
+    assert!(r.emcy_codes().contains(&emcy_code::UNDERVOLTAGE));
+    r.stream(cmd::CLOSE, 1000, 0, 0, 500);
+    assert!(r.aperture_mm() > 99.0, "closing refused");
+}
+
+#[test]
+fn master_heartbeat_loss_stops_within_one_tick_and_needs_a_fresh_command() {
+    let mut r = Rig::new();
+    r.unlock();
+    r.sdo_write(0x2100, 5, &0u16.to_le_bytes()).unwrap(); // no command timeout: the heartbeat alone
+    r.start();
+    r.stream(cmd::CLOSE, 300, 0, 0, 300);
+    assert!(r.duty() > 0);
+    // The master goes silent; the hand watches it at 500 ms.
+    r.master().heartbeat_us = None;
+    let mut stopped_at = None;
+    let mut lost_at = None;
+    for _ in 0..800 {
+        r.run_ms(1);
+        let lost = r.hand().events.iter().find(|(_, e)| matches!(e, myohand_device::Event::HeartbeatLost { .. }));
+        if lost_at.is_none() {
+            lost_at = lost.map(|(t, _)| *t);
+        }
+        if stopped_at.is_none() && r.duty() == 0 {
+            stopped_at = Some(r.now_us());
+        }
+    }
+    let (lost, stop) = (lost_at.expect("loss detected"), stopped_at.expect("stopped"));
+    assert!(stop >= lost && stop - lost <= 1000, "stop {stop} within one tick of the loss {lost}");
+    assert!(r.emcy_codes().contains(&0x8130));
+    assert_ne!(r.faults() & fault::MASTER_LOST, 0);
+    // The master comes back: nothing moves until it sends a fresh command.
+    r.master().heartbeat_us = Some(100_000);
+    r.run_ms(300);
+    let a = r.aperture_mm();
+    r.run_ms(300);
+    assert!((r.aperture_mm() - a).abs() < 0.01);
+    r.send(0, &[0x01, HAND]);
+    r.stream(cmd::CLOSE, 300, 0, 0, 300);
+    assert!(r.aperture_mm() < a - 1.0, "moves again");
+}
+
+#[test]
+fn a_command_timeout_stops_and_holds_with_an_emcy() {
+    let mut r = Rig::new();
+    r.start();
+    r.command(cmd::CLOSE, 200, 0, 0);
+    r.run_ms(250);
+    assert!(r.duty() > 0);
+    r.run_ms(100);
+    assert_eq!(r.duty(), 0, "300 ms without a command");
+    assert_ne!(r.faults() & fault::COMMAND_TIMEOUT, 0);
+    assert!(r.emcy_codes().contains(&emcy_code::COMMAND_TIMEOUT));
+    r.stream(cmd::CLOSE, 200, 0, 0, 200);
+    assert!(r.duty() > 0, "a fresh command resumes");
+    assert_eq!(r.faults() & fault::COMMAND_TIMEOUT, 0);
+}
+
+#[test]
+fn release_works_while_the_master_is_lost() {
+    let mut r = Rig::new();
+    r.start();
+    r.stream(cmd::CLOSE, 1000, 0, 0, 800);
+    r.master().heartbeat_us = None;
+    r.run_ms(700);
+    assert_ne!(r.faults() & fault::MASTER_LOST, 0);
+    // A tool releases by SDO (the node fell back to pre-operational: no PDOs).
+    r.sdo_write(0x2000, 1, &[cmd::RELEASE]).unwrap();
+    r.run_ms(1000);
+    assert!(r.aperture_mm() > 99.0, "{}", r.aperture_mm());
+}
+
+#[test]
+fn a_sensor_fault_stops_everything_even_release() {
+    let mut r = Rig::new();
+    r.start();
+    r.stream(cmd::CLOSE, 1000, 0, 0, 200);
+    r.hand().plant.finger_sensor_broken = true;
+    r.run_ms(2);
+    assert_eq!(r.duty(), 0);
+    assert!(r.emcy_codes().contains(&emcy_code::SENSOR));
+    r.stream(cmd::RELEASE, 1000, 0, 0, 300);
+    assert_eq!(r.duty(), 0);
+    assert_eq!(r.state(), state::FAULT);
+}
+
+#[test]
+fn two_site_emg_closes_and_opens() {
+    let mut r = Rig::new();
+    r.unlock();
+    r.sdo_write(0x2200, 1, &[1]).unwrap();
+    r.start();
+    r.hand().plant.emg = (500, 0);
+    r.run_ms(800);
+    assert!(r.aperture_mm() < 30.0, "closed by the close electrode: {}", r.aperture_mm());
+    r.hand().plant.emg = (0, 400);
+    r.run_ms(1000);
+    assert!(r.aperture_mm() > 99.0);
+}
+
+#[test]
+fn tuning_entries_are_checked_for_consistency() {
+    let mut r = Rig::new();
+    r.unlock();
+    assert_eq!(r.sdo_write(0x2200, 2, &700u16.to_le_bytes()), Err(0x0609_0036), "dead zone above full scale");
+    assert_eq!(r.sdo_write(0x2600, 9, &8000i16.to_le_bytes()), Err(0x0609_0036), "opposed above lateral");
+    r.sdo_write(0x2200, 2, &100u16.to_le_bytes()).unwrap();
+}
+
+#[test]
+fn usage_statistics_count_grip_cycles_and_direction_changes() {
+    let mut r = Rig::new();
+    r.start();
+    for _ in 0..3 {
+        r.stream(cmd::CLOSE, 1000, 0, 0, 700);
+        r.stream(cmd::OPEN, 1000, 0, 0, 700);
+    }
+    assert_eq!(r.hand().node.get(0x2700, 1), 3, "grip cycles");
+    assert!(r.hand().node.get(0x2700, 2) >= 5, "direction changes");
+    assert!(r.hand().node.get(0x2700, 3) >= 4, "operating seconds");
+    assert!(r.hand().node.get(0x2700, 7) > 300, "highest force");
+}
+
+#[test]
+fn statistics_are_stored_at_most_once_per_interval() {
+    let mut r = Rig::new();
+    r.start();
+    let written = |r: &mut Rig| r.hand().node.storage().device.written;
+    let before = written(&mut r);
+    // An hour of heavy use: a grip cycle every 4 s.
+    for _ in 0..900 {
+        r.stream(cmd::CLOSE, 1000, 0, 0, 2000);
+        r.stream(cmd::OPEN, 1000, 0, 0, 2000);
+    }
+    let bytes = written(&mut r) - before;
+    let records = bytes / 60;
+    assert!(records <= 5, "a record per 15 min at most: {bytes} bytes");
+    assert!(bytes > 0, "but stored");
+}
