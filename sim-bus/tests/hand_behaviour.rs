@@ -307,6 +307,7 @@ fn tuning_entries_are_checked_for_consistency() {
 fn usage_statistics_count_grip_cycles_and_direction_changes() {
     let mut r = Rig::new();
     r.start();
+    r.hand().plant.set_object(object(50.0, 5.0));
     for _ in 0..3 {
         r.stream(cmd::CLOSE, 1000, 0, 0, 700);
         r.stream(cmd::OPEN, 1000, 0, 0, 700);

@@ -173,6 +173,7 @@ pub struct Hand {
     gripping: bool,
     /// A contact force appeared while closing: squeeze slowly up to the limit.
     squeezing: bool,
+    force_limit_n: f32,
     /// Time the motor has been closing (ms): its start-up current is not a contact.
     closing_ms: f32,
     grip_mode_at_grip: u8,
@@ -213,6 +214,7 @@ impl Hand {
             finger_speed_dps: 0.0,
             gripping: false,
             squeezing: false,
+            force_limit_n: 0.0,
             closing_ms: 0.0,
             grip_mode_at_grip: grip_mode::UNKNOWN,
             held_force_n: 0.0,
@@ -223,6 +225,11 @@ impl Hand {
             stats_dirty: false,
             last_store_us: 0,
         }
+    }
+
+    /// The force limit applied in the last tick (N): the target, capped by the tuned maximum.
+    pub fn force_limit_n(&self) -> f32 {
+        self.force_limit_n
     }
 
     /// The fault flags (0x2001:9).
@@ -406,7 +413,9 @@ impl Hand {
         if self.sensor_fault || halted && !release_allowed || protective && !release {
             code = command::STOP;
         }
-        let immediate_stop = self.sensor_fault || halted && code == command::STOP;
+        // A stop forced by a fault is immediate (no deceleration ramp).
+        let forced = self.sensor_fault || halted && !release_allowed || protective && !release;
+        let immediate_stop = forced;
 
         // ---- the target speed, and the force limit
         let max_f = match mode {
@@ -433,6 +442,7 @@ impl Hand {
         // Accelerating the rotor draws current too: for the first STARTUP_MS of a closing the
         // estimate is not trusted (the current cap still bounds the force meanwhile).
         let settled = self.closing_ms > STARTUP_MS;
+        self.force_limit_n = limit_n;
         let force_n = if self.duty > 0.0 && motoring && settled { dt.force_n(current_a, fpn) } else { 0.0 };
         if target > 0.0 && self.gripping {
             target = 0.0; // the grip holds; a new command starts a new one
@@ -503,6 +513,7 @@ impl Hand {
         }
 
         // ---- the duty: slew-limited, safety stops at once, current-limited when closing
+        let applied = self.duty; // what the current measured this tick flowed under
         if immediate_stop || force_stop || stall_state != StallState::Running {
             self.duty = 0.0;
         } else if squeeze_cut {
@@ -511,7 +522,14 @@ impl Hand {
             self.duty = motion::slew(self.duty, target, u(v, ACCEL), u(v, DECEL), dt_ms);
         }
         if self.duty > 0.0 && vbat > 0.5 {
-            let omega = (self.finger_speed_dps.abs().to_radians()) * dt.ratio;
+            // Back-EMF credit from the measured speed, never more than the motor can turn at
+            // this voltage: a glitching position sensor must not unlock a larger current.
+            // And never more than the motor equation says from the current it draws
+            // (omega = (V - I R) / ke): zero as soon as the motor stalls, with no lag.
+            let from_current = ((applied.max(0.0) / 1000.0 * vbat - current_a * dt.resistance) / dt.kt).max(0.0);
+            let omega = (self.finger_speed_dps.abs().to_radians() * dt.ratio)
+                .min(self.duty / 1000.0 * vbat / dt.kt)
+                .min(from_current);
             let i_max = dt.current_for(limit_n, fpn);
             let cap = (i_max * dt.resistance + dt.kt * omega) / vbat * 1000.0;
             self.duty = self.duty.min(cap.max(0.0));
