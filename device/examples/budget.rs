@@ -2,8 +2,10 @@
 //! (`tools/budget` runs them and divides the instruction counts).
 //!
 //! Workloads: `none` (set-up only, the baseline), `tick` (N idle 1 ms ticks, operational,
-//! master heartbeat watched, TPDOs on), `sdo` (N expedited SDO reads and writes, half each).
+//! master heartbeat watched, TPDOs on), `sdo` (N expedited SDO reads and writes, half each),
+//! `control` (N control ticks of node and hand application together, closing).
 
+use myohand_device::hand::{Hand, HandHooks, Sensors};
 use myohand_device::storage::{NvmDevice, NvmError};
 use myohand_device::{CanFrame, Node};
 
@@ -47,6 +49,38 @@ fn main() {
                     sink += f.len();
                 }
                 while node.poll_event().is_some() {}
+            }
+        }
+        "control" => {
+            // The hand application at 1 kHz, closing (every stage runs: sensors, kinematics,
+            // thermal, battery, stall, slew, current cap, status, statistics).
+            let mut hand = Hand::new(&node);
+            let close = CanFrame::new(0x210, &[2, 0xE8, 0x03, 0, 0, 0, 0]).unwrap();
+            for i in 0..n {
+                now += 1000;
+                if i % 50 == 0 {
+                    node.handle_frame(now, &close, &mut HandHooks);
+                    node.handle_frame(now, &CanFrame::new(0x701, &[0x05]).unwrap(), &mut HandHooks);
+                }
+                node.handle_timeout(now);
+                while let Some(e) = node.poll_event() {
+                    hand.on_event(now, &e, &mut node);
+                }
+                let finger = 800u16.saturating_sub((i % 400) as u16);
+                let s = Sensors {
+                    current_counts: 5 + (i % 7) as u16,
+                    battery_counts: 850,
+                    finger_counts: finger,
+                    thumb_counts: 50,
+                    temperature_counts: 43,
+                    emg_close: 0,
+                    emg_open: 0,
+                };
+                let d = hand.tick(now, &s, &mut node);
+                sink += d.duty_permille as usize;
+                while let Some(f) = node.poll_transmit() {
+                    sink += f.len();
+                }
             }
         }
         "sdo" => {

@@ -12,7 +12,7 @@
 //! - [`heartbeat`]: producer 0x1017 and consumer 0x1016 (7.2.8.3).
 //! - [`pdo`]: mapping, transmission types, RPDO timeout (7.2.2).
 //! - [`emcy`]: emergency producer, error register, history (7.2.7).
-//! - [`storage`]: power-loss-safe two-bank parameter records.
+//! - [`storage`]: power-loss-safe two-bank parameter records; [`flash`]: on NOR flash pages.
 //! - [`values`]: the dictionary's values, derived from `myohand-od`.
 //! - [`frame`], [`abort`]: CAN frames (via `embedded-can`) and SDO abort codes.
 //!
@@ -24,6 +24,7 @@
 
 pub mod abort;
 pub mod emcy;
+pub mod flash;
 pub mod frame;
 pub mod hand;
 pub mod heartbeat;

@@ -262,3 +262,32 @@ fn an_unconfigured_hand_gets_its_node_id_by_lss_and_keeps_it() {
     let again = myohand_device::Node::new(0xFF, nvm, 0);
     assert_eq!(again.node_id(), 0x21);
 }
+
+#[test]
+fn lss_fastscan_finds_an_unconfigured_hand_by_its_identity_and_configures_it() {
+    use canopen_rs::lss;
+    let mut node = myohand_device::Node::new(0xFF, RamNvm::default(), 0);
+    node.set_serial(0x0012_3456);
+    let mut master = lss::FastscanMaster::new();
+    let mut frames = 0;
+    while let Some(req) = master.next_request() {
+        node.handle_frame(0, &myohand_device::CanFrame::new(0x7E5, &req).unwrap(), &mut ());
+        let mut responded = false;
+        while let Some(f) = node.poll_transmit() {
+            responded |= f.id() == 0x7E4 && lss::is_identify_slave_response(f.data().try_into().unwrap());
+        }
+        master.on_response(responded);
+        frames += 1;
+        assert!(frames < 200);
+    }
+    assert!(master.found());
+    let a = master.address();
+    assert_eq!(
+        (a.vendor_id, a.product_code, a.revision_number, a.serial_number),
+        (myohand_od::table::VENDOR_ID, myohand_od::table::PRODUCT_CODE, myohand_od::table::REVISION, 0x0012_3456)
+    );
+    // Fastscan leaves the found node in configuration state: give it an id.
+    node.handle_frame(0, &myohand_device::CanFrame::new(0x7E5, &lss::encode_configure_node_id(0x30)).unwrap(), &mut ());
+    node.handle_frame(0, &myohand_device::CanFrame::new(0x7E5, &lss::encode_switch_global(false)).unwrap(), &mut ());
+    assert_eq!(node.node_id(), 0x30);
+}
