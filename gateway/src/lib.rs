@@ -1,0 +1,9 @@
+//! # myohand-gateway: the CANopen master of the modular prosthesis bus
+//!
+//! Sans-I/O cores, one module per service; shells (the CLI's in-process master today, the
+//! tokio gateway of the gateway issue) drive them with frames and time.
+//! - [`sdo_client`]: SDO client, expedited and segmented, strict on what it accepts.
+//! - [`emcy`]: EMCY decoding into words.
+
+pub mod emcy;
+pub mod sdo_client;

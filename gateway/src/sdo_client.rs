@@ -1,0 +1,226 @@
+//! SDO client (CiA 301 7.2.4), sans-I/O: one transfer at a time to one node, expedited or
+//! segmented, upload or download. Strict where canopen-rs's client is wrong (its bug 4): an
+//! expedited upload without size indicated is legal and accepted; a response for another
+//! object, or more data than the server announced, is refused and the transfer aborted on
+//! the bus; a response that does not arrive in time aborts with 0x05040000.
+
+use myohand_device::AbortCode;
+
+/// Why a transfer failed.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum SdoError {
+    #[error("the node aborted the transfer: {0}")]
+    Aborted(AbortCode),
+    #[error("no answer from the node within {0} ms (is it powered, on the bus, with this node id?)")]
+    Timeout(u64),
+    #[error("protocol error: {0}; the transfer was aborted")]
+    Protocol(&'static str),
+}
+
+/// What the client asks the caller to do after a response or a timeout.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Step {
+    /// Send this request frame (on 0x600 + node) and wait.
+    Send([u8; 8]),
+    /// The transfer ended: the uploaded bytes (empty for a download), or why it failed; the
+    /// frame, if any, is an abort to send.
+    Done(Result<Vec<u8>, SdoError>, Option<[u8; 8]>),
+    /// Not for us (another node's traffic, a stray frame): keep waiting.
+    Ignore,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq)]
+enum State {
+    Idle,
+    UploadInit,
+    Uploading { toggle: u8, size: Option<usize> },
+    DownloadInit { data: Vec<u8>, expedited: bool },
+    Downloading { data: Vec<u8>, pos: usize, toggle: u8 },
+}
+
+/// The client for one node.
+#[derive(Clone, Debug)]
+pub struct SdoClient {
+    pub node_id: u8,
+    pub timeout_ms: u64,
+    state: State,
+    index: u16,
+    sub: u8,
+    buf: Vec<u8>,
+    deadline_us: u64,
+}
+
+fn frame(cmd: u8, index: u16, sub: u8, data: [u8; 4]) -> [u8; 8] {
+    let i = index.to_le_bytes();
+    [cmd, i[0], i[1], sub, data[0], data[1], data[2], data[3]]
+}
+
+/// An abort request frame.
+pub fn abort(index: u16, sub: u8, code: AbortCode) -> [u8; 8] {
+    frame(0x80, index, sub, code.0.to_le_bytes())
+}
+
+impl SdoClient {
+    pub fn new(node_id: u8) -> SdoClient {
+        SdoClient { node_id, timeout_ms: 1000, state: State::Idle, index: 0, sub: 0, buf: Vec::new(), deadline_us: 0 }
+    }
+
+    pub fn request_id(&self) -> u16 {
+        0x600 + self.node_id as u16
+    }
+    pub fn response_id(&self) -> u16 {
+        0x580 + self.node_id as u16
+    }
+    pub fn busy(&self) -> bool {
+        self.state != State::Idle
+    }
+    pub fn deadline_us(&self) -> Option<u64> {
+        self.busy().then_some(self.deadline_us)
+    }
+
+    /// Starts reading `index:sub`; returns the first request.
+    pub fn upload(&mut self, now_us: u64, index: u16, sub: u8) -> [u8; 8] {
+        self.begin(now_us, index, sub, State::UploadInit);
+        frame(0x40, index, sub, [0; 4])
+    }
+
+    /// Starts writing `data` to `index:sub` (expedited up to 4 bytes, else segmented).
+    pub fn download(&mut self, now_us: u64, index: u16, sub: u8, data: &[u8]) -> [u8; 8] {
+        let expedited = !data.is_empty() && data.len() <= 4;
+        self.begin(now_us, index, sub, State::DownloadInit { data: data.to_vec(), expedited });
+        if expedited {
+            let mut d = [0u8; 4];
+            d[..data.len()].copy_from_slice(data);
+            frame(0x23 | (((4 - data.len()) as u8) << 2), index, sub, d)
+        } else {
+            frame(0x21, index, sub, (data.len() as u32).to_le_bytes())
+        }
+    }
+
+    fn begin(&mut self, now_us: u64, index: u16, sub: u8, state: State) {
+        self.index = index;
+        self.sub = sub;
+        self.buf.clear();
+        self.state = state;
+        self.deadline_us = now_us + self.timeout_ms * 1000;
+    }
+
+    fn finish(&mut self, r: Result<Vec<u8>, SdoError>, send: Option<[u8; 8]>) -> Step {
+        self.state = State::Idle;
+        Step::Done(r, send)
+    }
+
+    fn protocol(&mut self, why: &'static str, code: AbortCode) -> Step {
+        let f = abort(self.index, self.sub, code);
+        self.finish(Err(SdoError::Protocol(why)), Some(f))
+    }
+
+    /// The transfer in progress timed out: abort it on the bus.
+    pub fn handle_timeout(&mut self, now_us: u64) -> Option<Step> {
+        if !self.busy() || now_us < self.deadline_us {
+            return None;
+        }
+        let f = abort(self.index, self.sub, AbortCode::TIMEOUT);
+        Some(self.finish(Err(SdoError::Timeout(self.timeout_ms)), Some(f)))
+    }
+
+    fn addressed(&self, r: &[u8; 8]) -> bool {
+        u16::from_le_bytes([r[1], r[2]]) == self.index && r[3] == self.sub
+    }
+
+    /// A frame received on the node's SDO response identifier.
+    pub fn handle_response(&mut self, now_us: u64, data: &[u8]) -> Step {
+        if !self.busy() {
+            return Step::Ignore;
+        }
+        let Ok(r) = <[u8; 8]>::try_from(data) else {
+            return self.protocol("a response of the wrong length", AbortCode::GENERAL);
+        };
+        self.deadline_us = now_us + self.timeout_ms * 1000;
+        if r[0] == 0x80 {
+            if !self.addressed(&r) && !matches!(self.state, State::Uploading { .. } | State::Downloading { .. }) {
+                return self.protocol("an abort for another object", AbortCode::GENERAL);
+            }
+            let code = AbortCode(u32::from_le_bytes([r[4], r[5], r[6], r[7]]));
+            return self.finish(Err(SdoError::Aborted(code)), None);
+        }
+        match std::mem::replace(&mut self.state, State::Idle) {
+            State::Idle => Step::Ignore,
+            State::UploadInit => {
+                if r[0] >> 5 != 2 {
+                    return self.protocol("not an upload response", AbortCode::BAD_COMMAND);
+                }
+                if !self.addressed(&r) {
+                    // canopen-rs accepted 0x9999:9 while reading 0x2000:0.
+                    return self.protocol("the response is for another object", AbortCode::GENERAL);
+                }
+                let expedited = r[0] & 0x02 != 0;
+                let sized = r[0] & 0x01 != 0;
+                if expedited {
+                    // Size not indicated (0x42) is legal: the four bytes, the caller knows the type.
+                    let n = if sized { 4 - ((r[0] >> 2) & 3) as usize } else { 4 };
+                    return self.finish(Ok(r[4..4 + n].to_vec()), None);
+                }
+                let size = sized.then(|| u32::from_le_bytes([r[4], r[5], r[6], r[7]]) as usize);
+                self.state = State::Uploading { toggle: 0, size };
+                Step::Send([0x60, 0, 0, 0, 0, 0, 0, 0])
+            }
+            State::Uploading { toggle, size } => {
+                if r[0] >> 5 != 0 {
+                    return self.protocol("not an upload segment", AbortCode::BAD_COMMAND);
+                }
+                if (r[0] >> 4) & 1 != toggle {
+                    return self.protocol("toggle bit not alternated", AbortCode::TOGGLE_BIT);
+                }
+                let n = 7 - ((r[0] >> 1) & 7) as usize;
+                self.buf.extend_from_slice(&r[1..1 + n]);
+                if size.is_some_and(|s| self.buf.len() > s) {
+                    // canopen-rs accepted 7 bytes after the server declared 2.
+                    return self.protocol("more data than the server announced", AbortCode::TOO_LONG);
+                }
+                if r[0] & 1 != 0 {
+                    if size.is_some_and(|s| self.buf.len() != s) {
+                        return self.protocol("less data than the server announced", AbortCode::LENGTH_MISMATCH);
+                    }
+                    let data = std::mem::take(&mut self.buf);
+                    return self.finish(Ok(data), None);
+                }
+                let t = toggle ^ 1;
+                self.state = State::Uploading { toggle: t, size };
+                Step::Send([0x60 | (t << 4), 0, 0, 0, 0, 0, 0, 0])
+            }
+            State::DownloadInit { data, expedited } => {
+                if r[0] != 0x60 {
+                    return self.protocol("not a download response", AbortCode::BAD_COMMAND);
+                }
+                if !self.addressed(&r) {
+                    return self.protocol("the response is for another object", AbortCode::GENERAL);
+                }
+                if expedited {
+                    return self.finish(Ok(Vec::new()), None);
+                }
+                self.next_segment(data, 0, 0)
+            }
+            State::Downloading { data, pos, toggle } => {
+                if r[0] != 0x20 | (toggle << 4) {
+                    let why = if r[0] & 0xE0 == 0x20 { "toggle bit not alternated" } else { "not a segment response" };
+                    return self.protocol(why, AbortCode::TOGGLE_BIT);
+                }
+                if pos >= data.len() {
+                    return self.finish(Ok(Vec::new()), None);
+                }
+                self.next_segment(data, pos, toggle ^ 1)
+            }
+        }
+    }
+
+    fn next_segment(&mut self, data: Vec<u8>, pos: usize, toggle: u8) -> Step {
+        let n = (data.len() - pos).min(7);
+        let last = pos + n >= data.len();
+        let mut f = [0u8; 8];
+        f[0] = (toggle << 4) | (((7 - n) as u8) << 1) | u8::from(last);
+        f[1..1 + n].copy_from_slice(&data[pos..pos + n]);
+        self.state = State::Downloading { data, pos: pos + n, toggle };
+        Step::Send(f)
+    }
+}
