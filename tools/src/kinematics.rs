@@ -243,3 +243,43 @@ pub fn parse_grip(s: &str) -> anyhow::Result<GripMode> {
         other => bail!("unknown grip `{other}`: use `opposed` or `lateral`"),
     }
 }
+
+/// Which kinematics report `myohand kinematics` prints.
+pub enum Which {
+    Tridigital,
+    Cable(String),
+    Optimize,
+}
+
+/// `myohand kinematics [tridigital|cable --grip G|optimize] [--plots DIR] [--json]`.
+pub fn command(which: Option<Which>, plots_dir: Option<&Path>, json: bool) -> anyhow::Result<()> {
+    if let Some(dir) = plots_dir {
+        for f in plots(dir)? {
+            eprintln!("wrote {}", f.display());
+        }
+        if which.is_none() {
+            return Ok(());
+        }
+    }
+    let values = match which {
+        Some(Which::Tridigital) => vec![tridigital()],
+        Some(Which::Cable(grip)) => vec![cable(parse_grip(&grip)?)],
+        Some(Which::Optimize) => {
+            let v = optimize();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&v)?);
+            } else {
+                print_optimize(&v);
+            }
+            return Ok(());
+        }
+        None => vec![tridigital(), cable(GripMode::Opposed), cable(GripMode::Lateral)],
+    };
+    if json {
+        let out = if values.len() == 1 { values[0].clone() } else { Value::Array(values) };
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        values.iter().for_each(print_summary);
+    }
+    Ok(())
+}

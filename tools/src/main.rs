@@ -1,14 +1,19 @@
 //! `myohand`: the prosthetist's command-line tool. See `myohand --help`.
 //!
-//! Exit codes: 0 success, 1 error (message on stderr), 2 usage error (clap).
+//! Exit codes: 0 success; 1 an error (the message says what happened and what to do);
+//! 2 a usage error (clap).
 
 use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 
+mod client;
+mod commands;
+mod demo;
 mod dictionary;
 mod kinematics;
+mod link;
 mod plot;
 
 #[derive(Parser)]
@@ -17,12 +22,68 @@ struct Cli {
     /// Node id of the hand.
     #[arg(long, global = true, default_value_t = 16, value_parser = clap::value_parser!(u8).range(1..=127))]
     node: u8,
+    /// Talk to the built-in simulated hand on an in-process bus (the default).
+    #[arg(long, global = true)]
+    sim: bool,
+    /// Talk over socketcand (HOST:PORT), e.g. to `myohand-sim --socketcand 127.0.0.1:29536`.
+    #[arg(long, global = true, value_name = "HOST:PORT", conflicts_with = "sim")]
+    socketcand: Option<String>,
+    /// The access key, from a file (else MYOHAND_KEY, else a prompt on a terminal).
+    #[arg(long, global = true, value_name = "FILE")]
+    key_file: Option<PathBuf>,
     #[command(subcommand)]
     command: Command,
 }
 
 #[derive(Subcommand)]
 enum Command {
+    /// The hand's identity, firmware, state, grip mode, faults and usage statistics.
+    Info {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Every entry of the hand (or a group) with value, default, limits and unit.
+    Params {
+        group: Option<String>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// One entry, by its CLI name (e.g. `grip.max-force.opposed`).
+    Get {
+        name: String,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Writes an entry with its unit (`set grip.max-force.opposed 45N`, `set grip.timeout 300ms`).
+    Set {
+        name: String,
+        value: String,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Enters the access key (from --key-file, MYOHAND_KEY or a prompt).
+    Unlock,
+    /// Stores the parameters in the hand's memory (0x1010, "save").
+    Store,
+    /// Moves the hand: open, close, stop, release, aperture 50mm, force 30N.
+    Grip {
+        action: String,
+        value: Option<String>,
+        /// Speed, per cent or per mille of the maximum.
+        #[arg(long, default_value = "100%")]
+        speed: String,
+        /// How long the command is streamed (a master sends it every 100 ms).
+        #[arg(long, default_value = "1500ms")]
+        duration: String,
+        #[arg(long)]
+        json: bool,
+    },
+    /// A guided tour on the simulated hand: both grips, a grip at force, a fault and its
+    /// recovery; writes plots into a folder.
+    Demo {
+        #[arg(long, default_value = "myohand-demo")]
+        out: PathBuf,
+    },
     /// What the object dictionary declares: every entry with default, limits and unit.
     Dictionary {
         /// Only this group or entry (e.g. `grip`, `stall.ratio`).
@@ -76,58 +137,127 @@ fn write_out(output: Option<PathBuf>, text: &str) -> anyhow::Result<()> {
     }
 }
 
+fn connect(cli: &Cli) -> anyhow::Result<client::Client> {
+    let link: Box<dyn link::Link> = match &cli.socketcand {
+        Some(addr) => Box::new(link::SocketcandLink::connect(addr, "vcan0")?),
+        None => Box::new(link::SimLink::new(cli.node)),
+    };
+    Ok(client::Client::new(link, cli.node))
+}
+
+fn print_rows(rows: &[dictionary::Row], json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(rows)?);
+    } else {
+        print!("{}", dictionary::table(rows));
+    }
+    Ok(())
+}
+
+/// `1500ms`, `1.5s` as milliseconds (a CLI value, checked like the dictionary's).
+fn duration_ms(text: &str) -> anyhow::Result<u64> {
+    let e = myohand_od::by_name("grip.timeout").expect("a time entry");
+    let raw = e.sub.parse_value(text, (1, 600_000)).map_err(|err| anyhow::anyhow!("--duration {text}: {err}"))?;
+    Ok(raw as u64)
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command {
+    match &cli.command {
+        Command::Info { json } => {
+            let mut c = connect(&cli)?;
+            let v = commands::info(&mut c)?;
+            if *json {
+                println!("{}", serde_json::to_string_pretty(&v)?);
+            } else {
+                demo::print_info(&v);
+            }
+        }
+        Command::Params { group, json } => {
+            let entries = dictionary::select(group.as_deref())?;
+            let mut c = connect(&cli)?;
+            print_rows(&commands::rows(&mut c, &entries)?, *json)?;
+        }
+        Command::Get { name, json } => {
+            let e = commands::entry(name)?;
+            let mut c = connect(&cli)?;
+            let rows = commands::rows(&mut c, &[e])?;
+            if *json {
+                println!("{}", serde_json::to_string_pretty(&rows[0])?);
+            } else {
+                print!("{}", dictionary::table(&rows));
+            }
+        }
+        Command::Set { name, value, json } => {
+            let mut c = connect(&cli)?;
+            let row = commands::set(&mut c, name, value, cli.key_file.as_deref())?;
+            print_rows(&[row], *json)?;
+        }
+        Command::Unlock => {
+            let key = commands::access_key(cli.key_file.as_deref())?;
+            let mut c = connect(&cli)?;
+            c.unlock(key)?;
+            println!("unlocked");
+        }
+        Command::Store => {
+            let mut c = connect(&cli)?;
+            c.download(0x1010, 1, &myohand_od::table::STORE_SIGNATURE.to_le_bytes()).context("storing")?;
+            println!("stored");
+        }
+        Command::Grip { action, value, speed, duration, json } => {
+            let code = commands::grip_code(action)?;
+            let speed_e = myohand_od::by_name("command.speed").expect("entry");
+            let speed = speed_e.parse_value(speed).map_err(|e| anyhow::anyhow!("--speed {speed}: {e}"))? as u16;
+            let (mut ap, mut force) = (0u16, 0u16);
+            let need = |what: &str| anyhow::anyhow!("`grip {action}` needs a value, e.g. `grip {action} {what}`");
+            match code {
+                myohand_od::table::command::APERTURE => {
+                    let v = value.as_deref().ok_or_else(|| need("50mm"))?;
+                    ap = myohand_od::by_name("command.aperture")
+                        .expect("entry")
+                        .parse_value(v)
+                        .map_err(|e| anyhow::anyhow!("{v}: {e}"))? as u16;
+                }
+                myohand_od::table::command::FORCE => {
+                    let v = value.as_deref().ok_or_else(|| need("30N"))?;
+                    force = myohand_od::by_name("command.force")
+                        .expect("entry")
+                        .parse_value(v)
+                        .map_err(|e| anyhow::anyhow!("{v}: {e}"))? as u16;
+                }
+                _ if value.is_some() => anyhow::bail!("`grip {action}` takes no value"),
+                _ => {}
+            }
+            let ms = duration_ms(duration)?;
+            let mut c = connect(&cli)?;
+            commands::grip(&mut c, code, speed, ap, force, ms)?;
+            let st = commands::status(&mut c)?;
+            if *json {
+                println!("{}", serde_json::to_string_pretty(&st)?);
+            } else {
+                demo::print_status(&st);
+            }
+        }
+        Command::Demo { out } => demo::run(cli.node, out)?,
         Command::Dictionary { group, json } => {
             let rows: Vec<_> = dictionary::select(group.as_deref())?
                 .iter()
                 .map(|e| dictionary::row(e, dictionary::default_raw(e, cli.node), cli.node))
                 .collect();
-            if json {
-                println!("{}", serde_json::to_string_pretty(&rows)?);
-            } else {
-                print!("{}", dictionary::table(&rows));
-            }
-            Ok(())
+            print_rows(&rows, *json)?;
         }
-        Command::Eds { output } => write_out(output, &myohand_od::eds::generate()),
-        Command::Kinematics { which, plots, json } => {
-            if let Some(dir) = plots {
-                for f in kinematics::plots(&dir)? {
-                    eprintln!("wrote {}", f.display());
-                }
-                if which.is_none() {
-                    return Ok(());
-                }
-            }
-            let values = match which {
-                Some(KinematicsCommand::Tridigital) => vec![kinematics::tridigital()],
-                Some(KinematicsCommand::Cable { grip }) => vec![kinematics::cable(kinematics::parse_grip(&grip)?)],
-                Some(KinematicsCommand::Optimize) => {
-                    let v = kinematics::optimize();
-                    if json {
-                        println!("{}", serde_json::to_string_pretty(&v)?);
-                    } else {
-                        kinematics::print_optimize(&v);
-                    }
-                    return Ok(());
-                }
-                None => vec![
-                    kinematics::tridigital(),
-                    kinematics::cable(myohand_kinematics::GripMode::Opposed),
-                    kinematics::cable(myohand_kinematics::GripMode::Lateral),
-                ],
-            };
-            if json {
-                let out = if values.len() == 1 { values[0].clone() } else { serde_json::Value::Array(values) };
-                println!("{}", serde_json::to_string_pretty(&out)?);
-            } else {
-                values.iter().for_each(kinematics::print_summary);
-            }
-            Ok(())
-        }
-        Command::Objects { output } => write_out(output, &myohand_od::docs::generate()),
+        Command::Eds { output } => write_out(output.clone(), &myohand_od::eds::generate())?,
+        Command::Objects { output } => write_out(output.clone(), &myohand_od::docs::generate())?,
+        Command::Kinematics { which, plots, json } => kinematics::command(
+            which.as_ref().map(|w| match w {
+                KinematicsCommand::Tridigital => kinematics::Which::Tridigital,
+                KinematicsCommand::Cable { grip } => kinematics::Which::Cable(grip.clone()),
+                KinematicsCommand::Optimize => kinematics::Which::Optimize,
+            }),
+            plots.as_deref(),
+            *json,
+        )?,
     }
+    Ok(())
 }
 
 fn main() -> std::process::ExitCode {

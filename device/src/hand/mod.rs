@@ -108,6 +108,8 @@ fn u(v: &Values, slot: usize) -> f32 {
 /// Overshoot of a full-speed closing onto a rigid object through the glove's padding, before
 /// the contact shows in the motor current (measured on the simulated hand: 11 N).
 const IMPACT_N: f32 = 12.0;
+/// Position margin at the end stops (deg): three counts of the finger sensor.
+const END_MARGIN_DEG: f32 = 0.3;
 /// The rotor reaches speed within a few of its 1.3 ms time constants; after this the current is load.
 const STARTUP_MS: f32 = 30.0;
 /// The motor stops when the force estimate reaches this share of the limit (the rest is the
@@ -484,12 +486,18 @@ impl Hand {
             self.held_force_n = 0.0;
         }
         // Soft end stops.
+        // A stop counts as reached within the position sensor's margin: pushing on into a
+        // hard stop at the zone's floor speed would stall the motor for nothing.
         let zone = u(v, END_ZONE) * 0.01;
-        if target < 0.0 {
-            target *= motion::end_stop_factor(table.open_deg - finger_deg, zone, 0.15);
+        let end_factor = if target < 0.0 {
+            motion::end_stop_factor(table.open_deg - finger_deg - END_MARGIN_DEG, zone, 0.15)
         } else if target > 0.0 {
-            target *= motion::end_stop_factor(finger_deg - table.closed_deg, zone, 0.15);
-        }
+            motion::end_stop_factor(finger_deg - table.closed_deg - END_MARGIN_DEG, zone, 0.15)
+        } else {
+            1.0
+        };
+        target *= end_factor;
+        let arrived = end_factor == 0.0; // at an end stop: stop now, not on the ramp
 
         // ---- stall (on the drive actually applied)
         let st = StallTuning {
@@ -514,7 +522,7 @@ impl Hand {
 
         // ---- the duty: slew-limited, safety stops at once, current-limited when closing
         let applied = self.duty; // what the current measured this tick flowed under
-        if immediate_stop || force_stop || stall_state != StallState::Running {
+        if immediate_stop || force_stop || arrived || stall_state != StallState::Running {
             self.duty = 0.0;
         } else if squeeze_cut {
             self.duty = target; // braking down to the squeeze speed is immediate, not slewed

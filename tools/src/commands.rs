@@ -1,0 +1,191 @@
+//! The commands that talk to a hand.
+
+use std::path::Path;
+
+use anyhow::{anyhow, bail, Context};
+use myohand_device::CanFrame;
+use myohand_od::table::{command, fault, grip_mode, state};
+use myohand_od::{by_name, suggest, EntryRef};
+use serde_json::json;
+
+use crate::client::{cli, Client, Value};
+use crate::dictionary;
+
+/// Looks up a CLI name, with the nearest name as a hint when it does not exist.
+pub fn entry(name: &str) -> anyhow::Result<EntryRef> {
+    by_name(name).ok_or_else(|| {
+        let hint = suggest(name).map(|e| format!(" (did you mean `{}`?)", cli(&e))).unwrap_or_default();
+        anyhow!("no entry named `{name}`{hint}; `myohand dictionary` lists them all")
+    })
+}
+
+/// Where the access key comes from: `--key-file`, `MYOHAND_KEY`, or a prompt on a terminal.
+pub fn access_key(key_file: Option<&Path>) -> anyhow::Result<u32> {
+    let text = if let Some(p) = key_file {
+        std::fs::read_to_string(p).with_context(|| format!("reading the key file {}", p.display()))?
+    } else if let Ok(k) = std::env::var("MYOHAND_KEY") {
+        k
+    } else if std::io::IsTerminal::is_terminal(&std::io::stdin()) {
+        rpassword::prompt_password("access key: ").context("reading the key")?
+    } else {
+        bail!(
+            "this needs the hand's access key: give it with --key-file FILE or MYOHAND_KEY \
+             (the built-in simulated hand has the factory key 0x4D594F48)"
+        );
+    };
+    parse_key(text.trim())
+}
+
+fn parse_key(t: &str) -> anyhow::Result<u32> {
+    let r = match t.strip_prefix("0x").or_else(|| t.strip_prefix("0X")) {
+        Some(h) => u32::from_str_radix(h, 16),
+        None => t.parse(),
+    };
+    r.map_err(|_| anyhow!("the access key must be a number (decimal or 0x hex), not `{t}`"))
+}
+
+/// `params [GROUP]` and `get NAME`: rows with the hand's values.
+pub fn rows(c: &mut Client, entries: &[EntryRef]) -> anyhow::Result<Vec<dictionary::Row>> {
+    entries
+        .iter()
+        .map(|e| {
+            let raw = if e.sub.access.readable() { c.read(e)?.json() } else { serde_json::Value::Null };
+            Ok(dictionary::row(e, raw, c.node))
+        })
+        .collect()
+}
+
+/// `set NAME VALUE`: checked here (name, unit, range, writability) before anything is sent.
+pub fn set(c: &mut Client, name: &str, value: &str, key_file: Option<&Path>) -> anyhow::Result<dictionary::Row> {
+    let e = entry(name)?;
+    if !e.sub.access.writable() {
+        bail!("{name} is read-only");
+    }
+    let text_entry = e.sub.data_type == myohand_od::DataType::VisibleString;
+    let raw =
+        if text_entry { None } else { Some(e.parse_value(value).map_err(|err| anyhow!("{name} = {value}: {err}"))?) };
+    if e.sub.needs_unlock {
+        let key = access_key(key_file)?;
+        c.unlock(key)?;
+    }
+    match raw {
+        Some(r) => c.write(&e, r)?,
+        None => c.write_text(&e, value)?,
+    }
+    let back = if e.sub.access.readable() { c.read(&e)?.json() } else { serde_json::Value::Null };
+    Ok(dictionary::row(&e, back, c.node))
+}
+
+fn status_u(c: &mut Client, sub: u8) -> anyhow::Result<i64> {
+    match c.read(&myohand_od::entry(0x2001, sub).expect("status entry"))? {
+        Value::Int(v) => Ok(v),
+        Value::Text(_) => Ok(0),
+    }
+}
+
+pub fn state_name(s: i64) -> &'static str {
+    match s as u8 {
+        state::HOLDING => "idle / holding",
+        state::OPENING => "opening",
+        state::CLOSING => "closing",
+        state::GRIPPING => "gripping at force",
+        state::STALLED => "stalled",
+        state::FAULT => "fault",
+        _ => "?",
+    }
+}
+
+pub fn mode_name(m: i64) -> &'static str {
+    match m as u8 {
+        grip_mode::OPPOSED => "opposed (tripod)",
+        grip_mode::LATERAL => "lateral (key)",
+        _ => "thumb between positions",
+    }
+}
+
+pub fn fault_names(bits: i64) -> Vec<&'static str> {
+    fault::NAMES.iter().enumerate().filter(|(i, _)| bits & (1 << i) != 0).map(|(_, n)| *n).collect()
+}
+
+/// The hand's status (0x2001) as JSON.
+pub fn status(c: &mut Client) -> anyhow::Result<serde_json::Value> {
+    let st = status_u(c, 1)?;
+    let mode = status_u(c, 2)?;
+    let faults = status_u(c, 9)?;
+    Ok(json!({
+        "state": state_name(st),
+        "grip_mode": mode_name(mode),
+        "aperture_mm": status_u(c, 3)? as f64 / 10.0,
+        "force_n": status_u(c, 4)? as f64 / 10.0,
+        "finger_deg": status_u(c, 5)? as f64 / 100.0,
+        "thumb_deg": status_u(c, 6)? as f64 / 100.0,
+        "current_ma": status_u(c, 7)?,
+        "battery_v": status_u(c, 8)? as f64 / 1000.0,
+        "faults": fault_names(faults),
+        "rotor_c": status_u(c, 10)? as f64 / 10.0,
+        "stator_c": status_u(c, 11)? as f64 / 10.0,
+    }))
+}
+
+/// `info`: identity, firmware, status, usage statistics.
+pub fn info(c: &mut Client) -> anyhow::Result<serde_json::Value> {
+    let mut read = |n: &str| -> anyhow::Result<serde_json::Value> { Ok(c.read(&entry(n)?)?.json()) };
+    let identity = json!({
+        "device": read("device-name")?,
+        "hardware": read("hardware-version")?,
+        "firmware": read("software-version")?,
+        "vendor_id": read("identity.vendor-id")?,
+        "product_code": read("identity.product-code")?,
+        "revision": read("identity.revision")?,
+        "serial": read("identity.serial")?,
+        "label": read("label")?,
+    });
+    let usage = json!({
+        "grip_cycles": read("usage.grip-cycles")?,
+        "direction_changes": read("usage.direction-changes")?,
+        "operating_time_s": read("usage.operating-time")?,
+        "stalls": read("usage.stalls")?,
+        "thermal_alerts": read("usage.thermal-alerts")?,
+        "undervoltage_events": read("usage.undervoltage-events")?,
+        "highest_force_n": c.read(&entry("usage.highest-force")?)?.json().as_f64().map(|v| v / 10.0),
+    });
+    Ok(json!({ "node": c.node, "identity": identity, "status": status(c)?, "usage": usage }))
+}
+
+/// The grip command codes by name.
+pub fn grip_code(action: &str) -> anyhow::Result<u8> {
+    Ok(match action {
+        "stop" => command::STOP,
+        "open" => command::OPEN,
+        "close" => command::CLOSE,
+        "aperture" => command::APERTURE,
+        "force" => command::FORCE,
+        "release" => command::RELEASE,
+        other => bail!("unknown grip action `{other}`: use open, close, stop, release, aperture VALUE or force VALUE"),
+    })
+}
+
+/// Starts the node and streams a grip command by RPDO1 for `ms` (a master's 100 ms rhythm).
+pub fn grip(
+    c: &mut Client,
+    code: u8,
+    speed_permille: u16,
+    aperture_dmm: u16,
+    force_dn: u16,
+    ms: u64,
+) -> anyhow::Result<()> {
+    c.link.send(CanFrame::new(0, &[0x01, c.node]).expect("NMT frame"));
+    c.wait(5);
+    let s = speed_permille.to_le_bytes();
+    let a = aperture_dmm.to_le_bytes();
+    let f = force_dn.to_le_bytes();
+    let frame = CanFrame::new(0x200 + c.node as u16, &[code, s[0], s[1], a[0], a[1], f[0], f[1]]).expect("RPDO1");
+    let mut left = ms;
+    while left > 0 {
+        c.link.send(frame);
+        let step = left.min(100);
+        c.wait(step);
+        left -= step;
+    }
+    Ok(())
+}

@@ -1,0 +1,123 @@
+//! `myohand` against the built-in simulated hand: the interfaces scripts rely on, and every
+//! bad input gets a clear message and a non-zero exit.
+
+use std::process::{Command, Output};
+
+fn myohand(args: &[&str], key: Option<&str>) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_myohand"));
+    c.args(args).env_remove("MYOHAND_KEY");
+    if let Some(k) = key {
+        c.env("MYOHAND_KEY", k);
+    }
+    c.output().unwrap()
+}
+
+fn ok_json(args: &[&str], key: Option<&str>) -> serde_json::Value {
+    let o = myohand(args, key);
+    assert!(o.status.success(), "{args:?}: {}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+fn err(args: &[&str], key: Option<&str>) -> String {
+    let o = myohand(args, key);
+    assert_eq!(o.status.code(), Some(1), "{args:?} should fail: {}", String::from_utf8_lossy(&o.stdout));
+    String::from_utf8_lossy(&o.stderr).to_string()
+}
+
+#[test]
+fn params_json_has_the_keys_scripts_rely_on() {
+    let v = ok_json(&["params", "grip", "--json"], None);
+    let rows = v.as_array().unwrap();
+    assert_eq!(rows.len(), 10);
+    for k in ["name", "index", "subindex", "value", "unit", "min", "max", "default"] {
+        assert!(rows.iter().all(|r| r.get(k).is_some()), "{k}");
+    }
+    let f = rows.iter().find(|r| r["name"] == "grip.max-force.opposed").unwrap();
+    assert_eq!((f["index"].as_u64(), f["subindex"].as_u64()), (Some(0x2100), Some(1)));
+    assert_eq!(f["value"].as_f64(), Some(40.0));
+    assert_eq!(f["unit"], "N");
+    assert_eq!(f["max"].as_f64(), Some(100.0));
+}
+
+#[test]
+fn get_reads_one_entry_from_the_hand() {
+    let v = ok_json(&["get", "comm.heartbeat.producer", "--json"], None);
+    assert_eq!(v["value"].as_f64(), Some(1000.0));
+    assert_eq!(v["unit"], "ms");
+}
+
+#[test]
+fn set_converts_units_unlocks_and_reads_back() {
+    let v = ok_json(&["set", "grip.max-force.opposed", "45N", "--json"], Some("0x4D594F48"));
+    assert_eq!(v[0]["value"].as_f64(), Some(45.0));
+    let v = ok_json(&["set", "grip.timeout", "0.25s", "--json"], Some("0x4D594F48"));
+    assert_eq!(v[0]["value"].as_f64(), Some(250.0));
+}
+
+#[test]
+fn a_wrong_unit_a_missing_unit_and_out_of_range_are_refused_before_sending() {
+    assert!(err(&["set", "grip.max-force.opposed", "45mm"], Some("0x4D594F48")).contains("wrong unit"));
+    assert!(err(&["set", "grip.max-force.opposed", "45"], Some("0x4D594F48")).contains("missing unit"));
+    assert!(err(&["set", "grip.max-force.opposed", "450N"], Some("0x4D594F48"))
+        .contains("out of range: allowed 0 to 100 N"));
+}
+
+#[test]
+fn an_unknown_name_suggests_the_nearest() {
+    assert!(err(&["get", "grip.max-forse.opposed"], None).contains("did you mean `grip.max-force.opposed`"));
+}
+
+#[test]
+fn a_locked_entry_without_a_key_says_how_to_give_it() {
+    let e = err(&["set", "grip.max-force.opposed", "45N"], None);
+    assert!(e.contains("--key-file") && e.contains("MYOHAND_KEY"), "{e}");
+}
+
+#[test]
+fn a_wrong_key_is_refused_by_the_hand() {
+    assert!(err(&["set", "grip.max-force.opposed", "45N"], Some("1234")).contains("refused the access key"));
+}
+
+#[test]
+fn a_read_only_entry_cannot_be_set() {
+    assert!(err(&["set", "status.aperture", "10mm"], None).contains("read-only"));
+}
+
+#[test]
+fn grip_close_then_status() {
+    let v = ok_json(&["grip", "close", "--json"], None);
+    assert!(v["aperture_mm"].as_f64().unwrap() < 2.0, "{v}");
+    let v = ok_json(&["grip", "aperture", "60mm", "--duration", "1.5s", "--json"], None);
+    assert!((v["aperture_mm"].as_f64().unwrap() - 60.0).abs() < 2.0, "{v}");
+}
+
+#[test]
+fn grip_with_bad_values_fails_clearly() {
+    assert!(err(&["grip", "squeeze"], None).contains("unknown grip action"));
+    assert!(err(&["grip", "force"], None).contains("needs a value"));
+    assert!(err(&["grip", "force", "30mm"], None).contains("wrong unit"));
+    assert!(err(&["grip", "close", "--speed", "150%"], None).contains("out of range"));
+}
+
+#[test]
+fn info_reports_identity_status_and_usage() {
+    let v = ok_json(&["info", "--json"], None);
+    assert_eq!(v["identity"]["device"], "myohand");
+    assert_eq!(v["status"]["grip_mode"], "opposed (tripod)");
+    assert!(v["usage"]["grip_cycles"].is_number());
+}
+
+#[test]
+fn the_demo_tours_the_hand_and_writes_its_plots() {
+    let dir = std::env::temp_dir().join(format!("myohand-demo-{}", std::process::id()));
+    let o = myohand(&["demo", "--out", dir.to_str().unwrap()], None);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    for step in
+        ["gripping at force", "lateral (key)", "thumb left lateral while gripping", "command timeout", "master lost"]
+    {
+        assert!(text.contains(step), "{step} missing from the tour");
+    }
+    assert!(dir.join("demo_tour.png").exists());
+    let _ = std::fs::remove_dir_all(dir);
+}
