@@ -10,6 +10,7 @@ pub mod bus;
 pub mod hand;
 pub mod nvm_file;
 pub mod plant;
+pub mod serve;
 pub mod sim;
 pub mod socketcand;
 pub mod timing;

@@ -1,0 +1,135 @@
+//! The simulated hand in real time, served over socketcand: the loop of `myohand-sim`, as a
+//! library function so tests and tools can run it in a thread.
+
+use std::io::{ErrorKind, Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use myohand_device::NvmDevice;
+
+use crate::bus::{EndpointId, VirtualBus};
+use crate::hand::SimHand;
+use crate::plant::PlantParams;
+use crate::sim::Device;
+use crate::socketcand::{frame_text, Action, Session};
+
+/// What to serve.
+#[derive(Clone, Debug)]
+pub struct Options {
+    pub node_id: u8,
+    pub serial: u32,
+    pub bitrate: u32,
+    pub plant: PlantParams,
+}
+
+struct Client {
+    stream: TcpStream,
+    session: Session,
+    ep: EndpointId,
+}
+
+/// Statistics at the end of a run.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Served {
+    pub frames: u64,
+    pub load: f64,
+}
+
+/// Binds the socketcand listener (port 0 picks a free one).
+pub fn bind(addr: &str) -> std::io::Result<TcpListener> {
+    let l = TcpListener::bind(addr)?;
+    l.set_nonblocking(true)?;
+    Ok(l)
+}
+
+/// Runs the simulated hand on a real-time virtual bus until `stop`, serving socketcand
+/// clients on `listener`.
+pub fn run<D: NvmDevice + 'static>(
+    opts: &Options,
+    nvm: D,
+    listener: TcpListener,
+    stop: Arc<AtomicBool>,
+) -> std::io::Result<Served> {
+    let start = Instant::now();
+    let now_us = || start.elapsed().as_micros() as u64;
+    let mut bus = VirtualBus::new(opts.bitrate);
+    let hand_ep = bus.attach();
+    let mut hand = SimHand::new(opts.node_id, nvm, opts.plant, opts.serial as u64);
+    hand.node.set_serial(opts.serial);
+    let mut clients: Vec<Client> = Vec::new();
+    let mut buf = [0u8; 4096];
+    while !stop.load(Ordering::SeqCst) {
+        let now = now_us();
+        while let Ok((stream, _)) = listener.accept() {
+            stream.set_nonblocking(true)?;
+            stream.set_nodelay(true)?;
+            let mut c = Client { stream, session: Session::new(), ep: bus.attach() };
+            let _ = c.stream.write_all(Session::greeting().as_bytes());
+            clients.push(c);
+        }
+        let mut gone = vec![];
+        for (i, c) in clients.iter_mut().enumerate() {
+            loop {
+                match c.stream.read(&mut buf) {
+                    Ok(0) => {
+                        gone.push(i);
+                        break;
+                    }
+                    Ok(n) => {
+                        let mut actions = vec![];
+                        c.session.receive(&buf[..n], &mut actions);
+                        for a in actions {
+                            match a {
+                                Action::Reply(t) => {
+                                    let _ = c.stream.write_all(t.as_bytes());
+                                }
+                                Action::Send(f) => bus.send(c.ep, f),
+                            }
+                        }
+                    }
+                    Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                    Err(_) => {
+                        gone.push(i);
+                        break;
+                    }
+                }
+            }
+        }
+        for i in gone.into_iter().rev() {
+            let c = clients.remove(i);
+            bus.set_bus_off(c.ep, true); // a vanished client leaves the bus
+        }
+        loop {
+            while let Some(f) = hand.poll_transmit() {
+                bus.send(hand_ep, f);
+            }
+            let delivered = bus.advance(now * 1000, true);
+            while let Some((at_ns, f)) = bus.recv(hand_ep) {
+                hand.handle_frame(at_ns / 1000, &f);
+            }
+            for c in clients.iter_mut() {
+                while let Some((at_ns, f)) = bus.recv(c.ep) {
+                    if c.session.raw() {
+                        let _ = c.stream.write_all(frame_text(&f, at_ns / 1000).as_bytes());
+                    }
+                }
+            }
+            if !delivered {
+                break;
+            }
+        }
+        hand.handle_timeout(now);
+        while let Some(f) = hand.poll_transmit() {
+            bus.send(hand_ep, f);
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    Ok(Served { frames: bus.stats().frames, load: bus.load() })
+}
+
+/// Where a listener ended up (for port 0).
+pub fn local_addr(l: &TcpListener) -> std::io::Result<SocketAddr> {
+    l.local_addr()
+}

@@ -1,0 +1,22 @@
+//! Interoperability: python-canopen as the master (over python-can's socketcand interface)
+//! against the simulated hand: NMT, heartbeat, SDO expedited/segmented/block, abort codes,
+//! PDO configuration of the remote node, EMCY, store. Over SocketCAN the same scenario runs
+//! with `--interface socketcan --channel vcan0`.
+
+use std::process::Command;
+
+use myohand_tests::{python, root, ServedHand};
+
+#[test]
+fn python_canopen_drives_the_hand_nmt_heartbeat_sdo_block_pdo_emcy_store() {
+    let hand = ServedHand::start(16);
+    let out = Command::new(python())
+        .arg(root().join("tests/python/interop_node.py"))
+        .arg(root().join("od/myohand.eds"))
+        .args(["--interface", "socketcand", "--host", "127.0.0.1", "--port", &hand.port.to_string()])
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {}: {e}; run tools/setup", python()));
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "python-canopen scenario failed (is canopen installed? tools/setup):\n{text}");
+    assert!(text.contains("9 passed, 0 failed"), "{text}");
+}
