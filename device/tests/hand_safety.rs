@@ -94,16 +94,20 @@ impl Run {
     }
 }
 
-/// The stall current at this duty, as a force (N), by the drive-train constants and the
-/// opposed cable hand's highest force per N.m along the stroke (8.04 N, the worst case).
-fn stall_force_n(duty: i16, battery_counts: u16) -> f32 {
+/// The stall current at this duty, as a grip force (N), by the drive-train constants and the
+/// opposed cable hand's kinematics at this finger angle.
+fn stall_force_n(duty: i16, battery_counts: u16, finger_deg: f32) -> f32 {
+    use myohand_kinematics::{CableHand, GripMode, Mechanism};
+    let h = CableHand::paper(GripMode::Opposed);
+    let (lo, hi) = h.finger_range();
+    let fpn = h.state((finger_deg.to_radians() as f64).clamp(lo, hi)).unwrap().grip_force_n(1.0) as f32;
     let vbat = battery_counts as f32 * 9.775e-3;
     let i = duty as f32 / 1000.0 * vbat / 0.65;
-    0.009 * (i - 0.05).max(0.0) * 336.0 * 0.345 * 0.87 * 8.05
+    0.009 * (i - 0.05).max(0.0) * 336.0 * 0.345 * 0.87 * fpn
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(300))]
+    #![proptest_config(ProptestConfig::with_cases(if std::env::var("MYOHAND_FUZZ").is_ok() { 20_000 } else { 300 }))]
 
     #[test]
     fn in_a_fault_state_the_drive_is_zero_except_an_opening_release(steps in proptest::collection::vec(step(), 1..150)) {
@@ -167,8 +171,9 @@ proptest! {
             } else {
                 blocked_ms += s.dt_ms;
                 if blocked_ms > 30 && duty > 0 {
-                    let f = stall_force_n(duty, s.battery_counts);
-                    prop_assert!(f <= 40.0 * 1.03, "duty {duty}: {f} N after {blocked_ms} ms blocked");
+                    // 2 %: the current sense's 35 mA steps and the duty's per-mille rounding.
+                    let f = stall_force_n(duty, s.battery_counts, finger);
+                    prop_assert!(f <= 40.0 * 1.02, "duty {duty}: {f} N after {blocked_ms} ms blocked");
                 }
             }
         }
