@@ -28,6 +28,7 @@ fn main() {
         println!("node_ram_bytes {}", std::mem::size_of::<Node<NullNvm>>());
         println!("values_bytes {}", std::mem::size_of::<myohand_device::values::Values>());
         println!("entries {}", myohand_od::ENTRY_COUNT);
+        println!("hand_ram_bytes {}", std::mem::size_of::<Hand>());
         return;
     }
     let mut node = Node::new(16, NullNvm, 0);

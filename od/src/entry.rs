@@ -120,8 +120,11 @@ impl Sub {
         self.needs_unlock = true;
         self
     }
+    /// The description (kept where `std` is on: tools, EDS, docs; the firmware needs none).
     pub const fn desc(mut self, d: &'static str) -> Sub {
-        self.description = d;
+        if cfg!(feature = "std") {
+            self.description = d;
+        }
         self
     }
 }

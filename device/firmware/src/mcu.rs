@@ -1,0 +1,192 @@
+//! The hardware shell: drivers of `stm32g4xx-hal` feeding the sans-I/O firmware.
+
+use core::num::{NonZeroU16, NonZeroU8};
+
+use cortex_m::peripheral::syst::SystClkSource;
+use cortex_m_rt::entry;
+use embedded_storage::nor_flash::{ErrorType, NorFlash, NorFlashError, NorFlashErrorKind, ReadNorFlash};
+use fdcan::config::NominalBitTiming;
+use fdcan::filter::{StandardFilter, StandardFilterSlot};
+use fdcan::frame::{FrameFormat, TxFrameHeader};
+use fdcan::id::{Id, StandardId};
+use hal::adc::config::{AdcConfig, SampleTime};
+use hal::adc::{AdcClaim, AdcCommonExt};
+use hal::can::CanExt;
+use hal::flash::{FlashExt, FlashSize, FlashWriter, Parts};
+use hal::gpio::GpioExt;
+use hal::prelude::*;
+use hal::pwr::PwrExt;
+use hal::rcc::{Config, RccExt};
+use hal::stm32::Peripherals;
+use hal::time::RateExtU32;
+use myohand_device::flash::FlashNvm;
+use myohand_device::hand::{Hand, HandHooks, Sensors};
+use myohand_device::{CanFrame, Node};
+use panic_halt as _;
+use stm32g4xx_hal as hal;
+
+use crate::board;
+
+/// The HAL's flash writer as `embedded-storage` NOR flash, over the NVM pages.
+struct Flash {
+    w: FlashWriter<'static, { board::PAGE as u32 }>,
+}
+
+#[derive(Debug)]
+struct FlashError;
+impl NorFlashError for FlashError {
+    fn kind(&self) -> NorFlashErrorKind {
+        NorFlashErrorKind::Other
+    }
+}
+impl ErrorType for Flash {
+    type Error = FlashError;
+}
+impl ReadNorFlash for Flash {
+    const READ_SIZE: usize = 1;
+    fn read(&mut self, offset: u32, bytes: &mut [u8]) -> Result<(), FlashError> {
+        let data = self.w.read(board::NVM_OFFSET + offset, bytes.len()).map_err(|_| FlashError)?;
+        bytes.copy_from_slice(data);
+        Ok(())
+    }
+    fn capacity(&self) -> usize {
+        8 * board::PAGE
+    }
+}
+impl NorFlash for Flash {
+    const WRITE_SIZE: usize = 8;
+    const ERASE_SIZE: usize = board::PAGE;
+    fn erase(&mut self, from: u32, _to: u32) -> Result<(), FlashError> {
+        self.w.page_erase(board::NVM_OFFSET + from).map_err(|_| FlashError)
+    }
+    fn write(&mut self, offset: u32, bytes: &[u8]) -> Result<(), FlashError> {
+        self.w.write(board::NVM_OFFSET + offset, bytes, true).map_err(|_| FlashError)
+    }
+}
+
+fn to_frame(id: Id, data: &[u8]) -> Option<CanFrame> {
+    match id {
+        Id::Standard(s) => CanFrame::new(s.as_raw(), data),
+        Id::Extended(_) => None,
+    }
+}
+
+#[entry]
+fn main() -> ! {
+    let dp = Peripherals::take().expect("peripherals");
+    let cp = cortex_m::Peripherals::take().expect("core peripherals");
+    let pwr = dp.PWR.constrain().freeze();
+    let mut rcc = dp.RCC.constrain().freeze(Config::hse(24.MHz()), pwr);
+
+    // Storage on the last flash pages.
+    let parts: &'static mut Parts = cortex_m::singleton!(: Parts = dp.FLASH.constrain()).expect("flash once");
+    let nvm = FlashNvm::new(Flash { w: parts.writer(FlashSize::Sz128K) }, 0).expect("banks fit the pages");
+
+    // The node and the application.
+    let mut node = Node::new(board::NODE_ID, nvm, 0);
+    let mut hand = Hand::new(&node);
+    let mut hooks = HandHooks;
+
+    // FDCAN1, classic CAN, 1 Mbit/s from a 24 MHz kernel clock: 24 quanta, sample point 87.5 %.
+    let gpioa = dp.GPIOA.split(&mut rcc);
+    let gpiob = dp.GPIOB.split(&mut rcc);
+    let mut can = {
+        let rx = gpioa.pa11.into_alternate();
+        let tx = gpioa.pa12.into_alternate();
+        let mut can = dp.FDCAN1.fdcan(tx, rx, &mut rcc);
+        can.set_protocol_exception_handling(false);
+        can.set_nominal_bit_timing(NominalBitTiming {
+            prescaler: NonZeroU16::new(1).expect("nonzero"),
+            seg1: NonZeroU8::new(20).expect("nonzero"),
+            seg2: NonZeroU8::new(3).expect("nonzero"),
+            sync_jump_width: NonZeroU8::new(3).expect("nonzero"),
+        });
+        can.set_standard_filter(StandardFilterSlot::_0, StandardFilter::accept_all_into_fifo0());
+        can.into_normal()
+    };
+
+    // Sensors: ADC1 (current PA0, battery PA1, finger PA2, thumb PA3), ADC2 (temperature PA6,
+    // EMG close PA7); EMG open on ADC1 PB1.
+    let mut delay = cortex_m::delay::Delay::new(cp.SYST, rcc.clocks.ahb_clk.raw());
+    let common = dp.ADC12_COMMON.claim(Default::default(), &mut rcc);
+    let mut adc1 = common.claim_and_configure(dp.ADC1, AdcConfig::default(), &mut delay);
+    let mut adc2 = common.claim_and_configure(dp.ADC2, AdcConfig::default(), &mut delay);
+    let (pa0, pa1, pa2, pa3) =
+        (gpioa.pa0.into_analog(), gpioa.pa1.into_analog(), gpioa.pa2.into_analog(), gpioa.pa3.into_analog());
+    let (pa6, pa7, pb1) = (gpioa.pa6.into_analog(), gpioa.pa7.into_analog(), gpiob.pb1.into_analog());
+    let mut syst = delay.free();
+
+    // H-bridge: PWM on TIM1 CH1 (PA8), direction INA PB4, INB PB5 (both low: brake).
+    let mut pwm = dp.TIM1.pwm(gpioa.pa8.into_alternate(), board::PWM_HZ.Hz(), &mut rcc);
+    pwm.enable();
+    let mut ina = gpiob.pb4.into_push_pull_output();
+    let mut inb = gpiob.pb5.into_push_pull_output();
+
+    // SysTick: one wrap per control tick.
+    let sysclk = rcc.clocks.sys_clk.raw();
+    syst.set_clock_source(SystClkSource::Core);
+    syst.set_reload(sysclk / 1000 - 1);
+    syst.clear_current();
+    syst.enable_counter();
+
+    let mut now_us: u64 = 0;
+    let mut buf = [0u8; 8];
+    loop {
+        // Frames in: every one waiting, as soon as it arrives.
+        while let Ok(rx) = can.receive0(&mut buf) {
+            let info = rx.unwrap();
+            if !info.rtr {
+                if let Some(f) = to_frame(info.id, &buf[..info.len as usize]) {
+                    node.handle_frame(now_us, &f, &mut hooks);
+                }
+            }
+        }
+        if syst.has_wrapped() {
+            now_us += board::TICK_US;
+            node.handle_timeout(now_us);
+            while let Some(e) = node.poll_event() {
+                hand.on_event(now_us, &e, &mut node);
+            }
+            let s = Sensors {
+                current_counts: board::to_10_bit(adc1.convert(&pa0, SampleTime::Cycles_24_5)),
+                battery_counts: board::to_10_bit(adc1.convert(&pa1, SampleTime::Cycles_24_5)),
+                finger_counts: board::to_10_bit(adc1.convert(&pa2, SampleTime::Cycles_24_5)),
+                thumb_counts: board::to_10_bit(adc1.convert(&pa3, SampleTime::Cycles_24_5)),
+                temperature_counts: board::to_10_bit(adc2.convert(&pa6, SampleTime::Cycles_24_5)),
+                emg_close: board::to_10_bit(adc2.convert(&pa7, SampleTime::Cycles_24_5)),
+                emg_open: board::to_10_bit(adc1.convert(&pb1, SampleTime::Cycles_24_5)),
+            };
+            let d = hand.tick(now_us, &s, &mut node);
+            let magnitude = d.duty_permille.unsigned_abs().min(1000) as u32;
+            let _ = pwm.set_duty_cycle_fraction(magnitude as u16, 1000);
+            match (d.duty_permille.signum(), d.brake) {
+                (1, _) => {
+                    ina.set_high();
+                    inb.set_low();
+                }
+                (-1, _) => {
+                    ina.set_low();
+                    inb.set_high();
+                }
+                _ => {
+                    // Brake: both low shorts the motor to ground through the low sides.
+                    ina.set_low();
+                    inb.set_low();
+                }
+            }
+        }
+        // Frames out, while the controller has room.
+        while let Some(f) = node.poll_transmit() {
+            let header = TxFrameHeader {
+                len: f.len() as u8,
+                id: StandardId::new(f.id()).expect("11-bit id").into(),
+                frame_format: FrameFormat::Standard,
+                bit_rate_switching: false,
+                marker: None,
+            };
+            if can.transmit(header, f.data()).is_err() {
+                break; // mailboxes full: the rest waits for the next loop
+            }
+        }
+    }
+}
