@@ -23,6 +23,9 @@ struct Args {
     /// Serve the simulated bus over socketcand here (port 0: any free port).
     #[arg(long, default_value = "127.0.0.1:29536")]
     socketcand: String,
+    /// Put the hand on this SocketCAN interface instead (vcan0, can0): real SocketCAN.
+    #[arg(long, value_name = "IFACE")]
+    bus: Option<String>,
     /// Non-volatile memory file: parameters stored with 0x1010 survive restarts.
     #[arg(long)]
     nvm: Option<PathBuf>,
@@ -59,6 +62,20 @@ fn go<D: NvmDevice + 'static>(args: &Args, nvm: D) -> anyhow::Result<()> {
             std::thread::sleep(std::time::Duration::from_secs(secs));
             s.store(true, Ordering::SeqCst);
         });
+    }
+    let opts = serve::Options {
+        node_id: args.node_id,
+        serial: args.serial,
+        bitrate: args.bitrate,
+        plant: PlantParams::default(),
+    };
+    if let Some(iface) = &args.bus {
+        eprintln!("myohand-sim: hand node {} on SocketCAN {iface}", args.node_id);
+        let served = serve::run_socketcan(&opts, nvm, iface, stop).with_context(|| {
+            format!("SocketCAN {iface} (is it up? `ip link add dev {iface} type vcan; ip link set up {iface}`)")
+        })?;
+        eprintln!("myohand-sim: stopped ({} frames through {iface})", served.frames);
+        return Ok(());
     }
     let listener = serve::bind(&args.socketcand).with_context(|| format!("cannot listen on {}", args.socketcand))?;
     eprintln!(

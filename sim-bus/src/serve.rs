@@ -133,3 +133,63 @@ pub fn run<D: NvmDevice + 'static>(
 pub fn local_addr(l: &TcpListener) -> std::io::Result<SocketAddr> {
     l.local_addr()
 }
+
+/// Runs the simulated hand in real time directly on a SocketCAN interface (vcan0, can0)
+/// until `stop`. Error frames (bus errors, bus-off) are counted and reported at the end.
+pub fn run_socketcan<D: NvmDevice + 'static>(
+    opts: &Options,
+    nvm: D,
+    iface: &str,
+    stop: Arc<AtomicBool>,
+) -> std::io::Result<Served> {
+    use socketcan::{CanSocket, Socket, SocketOptions};
+    let sock = CanSocket::open(iface)?;
+    sock.set_nonblocking(true)?;
+    sock.set_error_filter_accept_all()?;
+    let start = Instant::now();
+    let now_us = || start.elapsed().as_micros() as u64;
+    let mut hand = SimHand::new(opts.node_id, nvm, opts.plant, opts.serial as u64);
+    hand.node.set_serial(opts.serial);
+    let mut pending: std::collections::VecDeque<myohand_device::CanFrame> = Default::default();
+    let mut served = Served::default();
+    let mut errors = 0u64;
+    while !stop.load(Ordering::SeqCst) {
+        let now = now_us();
+        loop {
+            match sock.read_frame() {
+                Ok(socketcan::CanFrame::Error(_)) => errors += 1,
+                Ok(f) => {
+                    served.frames += 1;
+                    if let Some(cf) = myohand_device::CanFrame::from_frame(&f) {
+                        hand.handle_frame(now, &cf);
+                    }
+                }
+                Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                Err(e) => return Err(e),
+            }
+        }
+        hand.handle_timeout(now);
+        while let Some(f) = hand.poll_transmit() {
+            pending.push_back(f);
+        }
+        while let Some(f) = pending.front() {
+            let Some(sf) = f.to_frame::<socketcan::CanFrame>() else {
+                pending.pop_front();
+                continue;
+            };
+            match sock.write_frame(&sf) {
+                Ok(()) => {
+                    served.frames += 1;
+                    pending.pop_front();
+                }
+                Err(e) if e.kind() == ErrorKind::WouldBlock || e.raw_os_error() == Some(105) => break, // ENOBUFS: retry
+                Err(e) => return Err(e),
+            }
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    if errors > 0 {
+        eprintln!("myohand-sim: {errors} error frames on {iface}");
+    }
+    Ok(served)
+}

@@ -1,0 +1,45 @@
+#!/bin/sh
+# The end-to-end scenarios over real SocketCAN, run with vcan0 up (tools/vcan-vm runs this
+# inside a VM where the host kernel has no CAN): the simulated hand on vcan0, python-canopen
+# and python-can as the peers, can-utils' cansend injecting malformed frames and candump
+# recording what crosses. Ends with "vcan: N passed, N failed".
+set -u
+py=${MYOHAND_PYTHON:-python3}
+sim=${MYOHAND_SIM:-target/debug/myohand-sim}
+dump=/tmp/vcan-candump.log
+pass=0
+fail=0
+run() {
+  desc=$1
+  shift
+  if "$@" > /tmp/vcan-step.log 2>&1; then
+    pass=$((pass + 1)); echo "ok   $desc"
+  else
+    fail=$((fail + 1)); echo "FAIL $desc"; cat /tmp/vcan-step.log
+  fi
+}
+fresh_hand() {
+  [ -n "${simpid:-}" ] && kill "$simpid" 2>/dev/null && wait "$simpid" 2>/dev/null
+  "$sim" --bus vcan0 --seconds 300 2>/tmp/vcan-sim.log &
+  simpid=$!
+  sleep 1
+}
+
+candump -L -r 16777216 vcan0 > "$dump" &
+dumppid=$!
+fresh_hand
+run "python-canopen drives the hand over SocketCAN (NMT, heartbeat, SDO expedited/segmented/block, PDO, EMCY, store)" \
+  sh -c "$py tests/python/interop_node.py od/myohand.eds --interface socketcan --channel vcan0 | tee /dev/stderr | grep -q '9 passed, 0 failed'"
+fresh_hand
+run "malformed frames from cansend get no answer and change nothing" $py tests/python/vcan_checks.py malformed
+fresh_hand
+run "a command timeout stops the hand with EMCY 0xFF01" $py tests/python/vcan_checks.py command-timeout
+fresh_hand
+run "master heartbeat loss: EMCY 0x8130, then the error reset" $py tests/python/vcan_checks.py heartbeat-loss
+kill "$simpid" 2>/dev/null
+sleep 0.2
+kill "$dumppid" 2>/dev/null
+run "candump recorded boot-up, heartbeats, SDO and EMCY traffic in its log format" \
+  sh -c "grep -q ' vcan0 710#00$' $dump && grep -q ' vcan0 710#7F$' $dump && grep -q ' vcan0 590#' $dump && grep -q ' vcan0 090#3081' $dump"
+echo "vcan: $pass passed, $fail failed"
+[ "$fail" -eq 0 ]
