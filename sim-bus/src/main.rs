@@ -68,6 +68,7 @@ fn go<D: NvmDevice + 'static>(args: &Args, nvm: D) -> anyhow::Result<()> {
         serial: args.serial,
         bitrate: args.bitrate,
         plant: PlantParams::default(),
+        reset_after_downloads: None,
     };
     if let Some(iface) = &args.bus {
         eprintln!("myohand-sim: hand node {} on SocketCAN {iface}", args.node_id);
@@ -84,12 +85,6 @@ fn go<D: NvmDevice + 'static>(args: &Args, nvm: D) -> anyhow::Result<()> {
         args.bitrate / 1000,
         serve::local_addr(&listener)?
     );
-    let opts = serve::Options {
-        node_id: args.node_id,
-        serial: args.serial,
-        bitrate: args.bitrate,
-        plant: PlantParams::default(),
-    };
     let served = serve::run(&opts, nvm, listener, stop)?;
     eprintln!("myohand-sim: stopped ({} frames on the bus, load {:.2} %)", served.frames, served.load * 100.0);
     Ok(())

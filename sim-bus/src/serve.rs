@@ -22,6 +22,9 @@ pub struct Options {
     pub serial: u32,
     pub bitrate: u32,
     pub plant: PlantParams,
+    /// Fault injection: an NMT reset of the hand right after this many SDO downloads (a
+    /// power glitch in the middle of a configuration), for tests of interrupted imports.
+    pub reset_after_downloads: Option<u32>,
 }
 
 struct Client {
@@ -60,6 +63,7 @@ pub fn run<D: NvmDevice + 'static>(
     hand.node.set_serial(opts.serial);
     let mut clients: Vec<Client> = Vec::new();
     let mut buf = [0u8; 4096];
+    let mut downloads = 0u32;
     while !stop.load(Ordering::SeqCst) {
         let now = now_us();
         while let Ok((stream, _)) = listener.accept() {
@@ -85,7 +89,18 @@ pub fn run<D: NvmDevice + 'static>(
                                 Action::Reply(t) => {
                                     let _ = c.stream.write_all(t.as_bytes());
                                 }
-                                Action::Send(f) => bus.send(c.ep, f),
+                                Action::Send(f) => {
+                                    bus.send(c.ep, f);
+                                    let d = f.data();
+                                    if f.id() == 0x600 + opts.node_id as u16 && d.len() == 8 && d[0] >> 5 == 1 {
+                                        downloads += 1;
+                                        if opts.reset_after_downloads == Some(downloads) {
+                                            let reset =
+                                                myohand_device::CanFrame::new(0, &[0x81, opts.node_id]).expect("NMT");
+                                            bus.send(c.ep, reset);
+                                        }
+                                    }
+                                }
                             }
                         }
                     }

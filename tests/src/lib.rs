@@ -19,11 +19,22 @@ pub struct ServedHand {
 
 impl ServedHand {
     pub fn start(node_id: u8) -> ServedHand {
+        ServedHand::with_fault(node_id, None)
+    }
+
+    /// A served hand that resets itself after this many SDO downloads.
+    pub fn with_fault(node_id: u8, reset_after_downloads: Option<u32>) -> ServedHand {
         let listener = serve::bind("127.0.0.1:0").expect("a free loopback port");
         let port = listener.local_addr().expect("bound").port();
         let stop = Arc::new(AtomicBool::new(false));
         let s = stop.clone();
-        let opts = serve::Options { node_id, serial: 7, bitrate: 1_000_000, plant: PlantParams::default() };
+        let opts = serve::Options {
+            node_id,
+            serial: 7,
+            bitrate: 1_000_000,
+            plant: PlantParams::default(),
+            reset_after_downloads,
+        };
         let thread = std::thread::spawn(move || serve::run(&opts, RamNvm::default(), listener, s));
         ServedHand { port, stop, thread: Some(thread) }
     }

@@ -15,6 +15,7 @@ mod dictionary;
 mod kinematics;
 mod link;
 mod plot;
+mod profile;
 
 #[derive(Parser)]
 #[command(name = "myohand", version, about = "Tune, test and inspect a myohand prosthetic hand over CANopen")]
@@ -84,6 +85,11 @@ enum Command {
         #[arg(long, default_value = "myohand-demo")]
         out: PathBuf,
     },
+    /// Patient profiles: export, diff, import (validated, confirmed, all or nothing, stored).
+    Profile {
+        #[command(subcommand)]
+        action: ProfileCommand,
+    },
     /// What the object dictionary declares: every entry with default, limits and unit.
     Dictionary {
         /// Only this group or entry (e.g. `grip`, `stall.ratio`).
@@ -110,6 +116,26 @@ enum Command {
     Objects {
         #[arg(short, long)]
         output: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand)]
+enum ProfileCommand {
+    /// Writes the hand's settings to FILE (TOML; written atomically).
+    Export {
+        file: PathBuf,
+        /// A note kept in the profile (patient, fitting, date).
+        #[arg(long, default_value = "")]
+        comment: String,
+    },
+    /// Shows what importing FILE would change.
+    Diff { file: PathBuf },
+    /// Validates FILE, shows the changes, asks, writes all or nothing, stores, verifies.
+    Import {
+        file: PathBuf,
+        /// Do not ask for confirmation.
+        #[arg(long)]
+        yes: bool,
     },
 }
 
@@ -238,6 +264,49 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Demo { out } => demo::run(cli.node, out)?,
+        Command::Profile { action } => match action {
+            ProfileCommand::Export { file, comment } => {
+                let mut c = connect(&cli)?;
+                let n = profile::export(&mut c, file, comment)?;
+                println!("exported {n} settings to {}", file.display());
+            }
+            ProfileCommand::Diff { file } => {
+                let p = profile::load(file)?;
+                let mut c = connect(&cli)?;
+                let changes = profile::plan(&mut c, &p)?;
+                if changes.is_empty() {
+                    println!("the hand already has every setting of {}", file.display());
+                } else {
+                    print!("{}", profile::describe(&changes));
+                }
+            }
+            ProfileCommand::Import { file, yes } => {
+                let p = profile::load(file)?;
+                let mut c = connect(&cli)?;
+                let changes = profile::plan(&mut c, &p)?;
+                if changes.is_empty() {
+                    println!("nothing to change: the hand already has every setting of {}", file.display());
+                    return Ok(());
+                }
+                print!("{}", profile::describe(&changes));
+                if !yes {
+                    use std::io::{BufRead, IsTerminal, Write};
+                    if !std::io::stdin().is_terminal() {
+                        anyhow::bail!("not a terminal: confirm with --yes; nothing was written");
+                    }
+                    print!("write these {} settings to the hand? [y/N] ", changes.len());
+                    std::io::stdout().flush()?;
+                    let mut answer = String::new();
+                    std::io::stdin().lock().read_line(&mut answer)?;
+                    if !matches!(answer.trim(), "y" | "Y" | "yes") {
+                        anyhow::bail!("cancelled; nothing was written");
+                    }
+                }
+                let key = commands::access_key(cli.key_file.as_deref())?;
+                profile::apply(&mut c, &changes, key)?;
+                println!("imported {} settings, stored and verified", changes.len());
+            }
+        },
         Command::Dictionary { group, json } => {
             let rows: Vec<_> = dictionary::select(group.as_deref())?
                 .iter()

@@ -1,0 +1,156 @@
+//! Patient profiles: export, diff, import all or nothing, and every bad input refused with
+//! nothing written.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use myohand_tests::ServedHand;
+
+fn run(port: Option<u16>, args: &[&str]) -> (bool, String, String) {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_myohand"));
+    if let Some(p) = port {
+        c.args(["--socketcand", &format!("127.0.0.1:{p}")]);
+    }
+    let o = c.args(args).env("MYOHAND_KEY", "0x4D594F48").output().unwrap();
+    (o.status.success(), String::from_utf8_lossy(&o.stdout).into(), String::from_utf8_lossy(&o.stderr).into())
+}
+
+fn tmp(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("myohand-profile-{}-{name}.toml", std::process::id()))
+}
+
+fn edit(path: &PathBuf, from: &str, to: &str) {
+    let t = std::fs::read_to_string(path).unwrap();
+    assert!(t.contains(from), "{from} not in the profile:\n{t}");
+    std::fs::write(path, t.replace(from, to)).unwrap();
+}
+
+fn value(port: u16, name: &str) -> f64 {
+    let (ok, out, err) = run(Some(port), &["get", name, "--json"]);
+    assert!(ok, "{err}");
+    serde_json::from_str::<serde_json::Value>(&out).unwrap()["value"].as_f64().unwrap()
+}
+
+#[test]
+fn export_writes_the_header_and_every_setting_with_units() {
+    let f = tmp("export");
+    let (ok, out, err) = run(None, &["profile", "export", f.to_str().unwrap(), "--comment", "left hand"]);
+    assert!(ok, "{err}");
+    assert!(out.contains("exported"));
+    let t = std::fs::read_to_string(&f).unwrap();
+    for want in [
+        "product = \"myohand\"",
+        "comment = \"left hand\"",
+        "\"grip.max-force.opposed\" = \"40.0 N\"",
+        "\"grip.timeout\" = \"300 ms\"",
+    ] {
+        assert!(t.contains(want), "{want} missing:\n{t}");
+    }
+    let _ = std::fs::remove_file(f);
+}
+
+#[test]
+fn import_changes_diff_then_applies_stores_and_verifies() {
+    let hand = ServedHand::start(16);
+    let f = tmp("import");
+    assert!(run(Some(hand.port), &["profile", "export", f.to_str().unwrap()]).0);
+    edit(&f, "\"grip.max-force.opposed\" = \"40.0 N\"", "\"grip.max-force.opposed\" = \"45.5 N\"");
+    edit(&f, "\"grip.timeout\" = \"300 ms\"", "\"grip.timeout\" = \"0.25 s\"");
+    let (ok, out, _) = run(Some(hand.port), &["profile", "diff", f.to_str().unwrap()]);
+    assert!(ok && out.contains("40.0 N -> 45.5 N") && out.contains("300 ms -> 250 ms"), "{out}");
+    let (ok, out, err) = run(Some(hand.port), &["profile", "import", f.to_str().unwrap(), "--yes"]);
+    assert!(ok, "{err}");
+    assert!(out.contains("imported 2 settings, stored and verified"), "{out}");
+    assert_eq!(value(hand.port, "grip.max-force.opposed"), 45.5);
+    let (ok, out, _) = run(Some(hand.port), &["profile", "diff", f.to_str().unwrap()]);
+    assert!(ok && out.contains("already has every setting"), "{out}");
+    let _ = std::fs::remove_file(f);
+}
+
+#[test]
+fn a_bad_profile_is_refused_with_every_reason_and_nothing_written() {
+    let hand = ServedHand::start(16);
+    let f = tmp("bad");
+    assert!(run(Some(hand.port), &["profile", "export", f.to_str().unwrap()]).0);
+    edit(&f, "\"grip.max-force.opposed\" = \"40.0 N\"", "\"grip.max-force.opposed\" = \"450 N\"");
+    edit(&f, "\"grip.timeout\" = \"300 ms\"", "\"grip.timeout\" = \"300 mm\"");
+    let t = std::fs::read_to_string(&f)
+        .unwrap()
+        .replace("[values]", "[values]\n\"no.such-entry\" = \"1\"\n\"status.aperture\" = \"1 mm\"");
+    std::fs::write(&f, t).unwrap();
+    let (ok, _, err) = run(Some(hand.port), &["profile", "import", f.to_str().unwrap(), "--yes"]);
+    assert!(!ok);
+    for want in [
+        "nothing was written",
+        "out of range",
+        "wrong unit",
+        "no.such-entry: no such entry",
+        "status.aperture: not a profile setting",
+    ] {
+        assert!(err.contains(want), "{want}:\n{err}");
+    }
+    assert_eq!(value(hand.port, "grip.max-force.opposed"), 40.0);
+    let _ = std::fs::remove_file(f);
+}
+
+#[test]
+fn a_profile_for_another_product_or_firmware_or_a_malformed_file_is_refused() {
+    let f = tmp("other");
+    assert!(run(None, &["profile", "export", f.to_str().unwrap()]).0);
+    edit(&f, "product_code = 1", "product_code = 2");
+    edit(&f, "firmware = \"0.1.0\"", "firmware = \"2.0.0\"");
+    let (ok, _, err) = run(None, &["profile", "import", f.to_str().unwrap(), "--yes"]);
+    assert!(!ok && err.contains("product code 2") && err.contains("firmware 2.0.0"), "{err}");
+    std::fs::write(&f, "[profile]\nproduct = \"myohand\"\nthis is not toml").unwrap();
+    let (ok, _, err) = run(None, &["profile", "import", f.to_str().unwrap(), "--yes"]);
+    assert!(!ok && err.contains("is not a valid profile"), "{err}");
+    let (ok, _, err) = run(None, &["profile", "import", "/nonexistent/profile.toml", "--yes"]);
+    assert!(!ok && err.contains("cannot read"), "{err}");
+    let _ = std::fs::remove_file(f);
+}
+
+#[test]
+fn without_yes_and_without_a_terminal_nothing_is_written() {
+    let f = tmp("noyes");
+    assert!(run(None, &["profile", "export", f.to_str().unwrap()]).0);
+    edit(&f, "\"grip.max-force.opposed\" = \"40.0 N\"", "\"grip.max-force.opposed\" = \"41.0 N\"");
+    let (ok, _, err) = run(None, &["profile", "import", f.to_str().unwrap()]);
+    assert!(!ok && err.contains("--yes") && err.contains("nothing was written"), "{err}");
+    let _ = std::fs::remove_file(f);
+}
+
+#[test]
+fn a_value_the_hand_refuses_undoes_the_whole_import() {
+    // Dead zone 700 counts above any full scale the profile sets: the hand refuses it in any
+    // order, so everything already written is put back.
+    let hand = ServedHand::start(16);
+    let f = tmp("undo");
+    assert!(run(Some(hand.port), &["profile", "export", f.to_str().unwrap()]).0);
+    edit(&f, "\"grip.max-force.opposed\" = \"40.0 N\"", "\"grip.max-force.opposed\" = \"45.0 N\"");
+    edit(&f, "\"emg.dead-zone.close\" = \"80 counts\"", "\"emg.dead-zone.close\" = \"700 counts\"");
+    edit(&f, "\"emg.full-scale.close\" = \"600 counts\"", "\"emg.full-scale.close\" = \"650 counts\"");
+    let (ok, _, err) = run(Some(hand.port), &["profile", "import", f.to_str().unwrap(), "--yes"]);
+    assert!(!ok && err.contains("undone"), "{err}");
+    assert_eq!(value(hand.port, "grip.max-force.opposed"), 40.0);
+    assert_eq!(value(hand.port, "emg.full-scale.close"), 600.0);
+    let _ = std::fs::remove_file(f);
+}
+
+#[test]
+fn a_reset_of_the_hand_half_way_leaves_its_previous_settings() {
+    let hand = ServedHand::with_fault(16, Some(4)); // the unlock, then two settings, then a reset
+    let f = tmp("reset");
+    assert!(run(Some(hand.port), &["profile", "export", f.to_str().unwrap()]).0);
+    edit(&f, "\"grip.max-force.opposed\" = \"40.0 N\"", "\"grip.max-force.opposed\" = \"45.0 N\"");
+    edit(&f, "\"grip.max-force.lateral\" = \"30.0 N\"", "\"grip.max-force.lateral\" = \"25.0 N\"");
+    edit(&f, "\"grip.timeout\" = \"300 ms\"", "\"grip.timeout\" = \"250 ms\"");
+    edit(&f, "\"grip.accel\" = \"35 permille/10ms\"", "\"grip.accel\" = \"40 permille/10ms\"");
+    let (ok, _, err) = run(Some(hand.port), &["profile", "import", f.to_str().unwrap(), "--yes"]);
+    assert!(!ok, "the import must report the interruption");
+    assert!(err.contains("undo") || err.contains("previous"), "{err}");
+    assert_eq!(value(hand.port, "grip.max-force.opposed"), 40.0);
+    assert_eq!(value(hand.port, "grip.max-force.lateral"), 30.0);
+    assert_eq!(value(hand.port, "grip.timeout"), 300.0);
+    assert_eq!(value(hand.port, "grip.accel"), 35.0);
+    let _ = std::fs::remove_file(f);
+}
