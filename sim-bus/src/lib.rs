@@ -7,6 +7,7 @@
 //!   reaches a simulated bus on a machine without CAN.
 
 pub mod bus;
+pub mod candump;
 pub mod hand;
 pub mod nvm_file;
 pub mod plant;

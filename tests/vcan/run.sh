@@ -41,5 +41,16 @@ sleep 0.2
 kill "$dumppid" 2>/dev/null
 run "candump recorded boot-up, heartbeats, SDO and EMCY traffic in its log format" \
   sh -c "grep -q ' vcan0 710#00$' $dump && grep -q ' vcan0 710#7F$' $dump && grep -q ' vcan0 590#' $dump && grep -q ' vcan0 090#3081' $dump"
+tool=${MYOHAND_TOOL:-target/debug/myohand}
+run "myohand reads the log candump wrote" sh -c "$tool log check $dump | grep -q ' frames over '"
+# And the other way: canplayer replays a log myohand recorded, candump sees its frames.
+"$tool" log record /tmp/vcan-ours.log --duration 300ms --start > /dev/null
+candump -n 10 vcan0 > /tmp/vcan-replayed.log &
+catcher=$!
+sleep 0.3
+canplayer -I /tmp/vcan-ours.log
+sleep 0.3
+kill "$catcher" 2>/dev/null
+run "canplayer replays a log myohand recorded" sh -c "grep -q '190' /tmp/vcan-replayed.log"
 echo "vcan: $pass passed, $fail failed"
 [ "$fail" -eq 0 ]

@@ -14,6 +14,7 @@ mod demo;
 mod dictionary;
 mod kinematics;
 mod link;
+mod log;
 mod plot;
 mod profile;
 
@@ -90,6 +91,11 @@ enum Command {
         #[command(subcommand)]
         action: ProfileCommand,
     },
+    /// Bus logs in can-utils' candump format: record, replay, check.
+    Log {
+        #[command(subcommand)]
+        action: LogCommand,
+    },
     /// What the object dictionary declares: every entry with default, limits and unit.
     Dictionary {
         /// Only this group or entry (e.g. `grip`, `stall.ratio`).
@@ -116,6 +122,32 @@ enum Command {
     Objects {
         #[arg(short, long)]
         output: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand)]
+enum LogCommand {
+    /// Records the bus for a while (starting the hand first with --start) into FILE.
+    Record {
+        file: PathBuf,
+        #[arg(long, default_value = "2s")]
+        duration: String,
+        /// Send NMT start first (the hand then streams its TPDOs).
+        #[arg(long)]
+        start: bool,
+    },
+    /// Sends the frames of FILE with their timing (from candump -l, or `log record`).
+    Replay {
+        file: PathBuf,
+        /// Replay faster (2.0) or slower (0.5).
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+    },
+    /// Parses FILE and summarises it (frames, duration, frames per identifier).
+    Check {
+        file: PathBuf,
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -264,6 +296,45 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Demo { out } => demo::run(cli.node, out)?,
+        Command::Log { action } => match action {
+            LogCommand::Record { file, duration, start } => {
+                let ms = duration_ms(duration)?;
+                let c = connect(&cli)?;
+                let mut rec = log::Recorder::new(c.link);
+                if *start {
+                    link::Link::send(&mut rec, myohand_device::CanFrame::new(0, &[0x01, cli.node]).expect("NMT"));
+                }
+                link::Link::wait(&mut rec, ms);
+                let n = rec.save(file)?;
+                println!("recorded {n} frames in {}", file.display());
+            }
+            LogCommand::Replay { file, speed } => {
+                if !(*speed > 0.0 && speed.is_finite()) {
+                    anyhow::bail!("--speed must be a positive number, not {speed}");
+                }
+                let entries = log::load(file)?;
+                let mut c = connect(&cli)?;
+                let n = log::replay(c.link.as_mut(), &entries, *speed);
+                println!("replayed {n} frames from {}", file.display());
+            }
+            LogCommand::Check { file, json } => {
+                let entries = log::load(file)?;
+                let s = log::summary(&entries);
+                if *json {
+                    println!("{}", serde_json::to_string_pretty(&s)?);
+                } else {
+                    println!(
+                        "{}: {} frames over {:.3} s",
+                        file.display(),
+                        s["frames"],
+                        s["duration_s"].as_f64().unwrap_or(0.0)
+                    );
+                    for (id, n) in s["by_id"].as_object().into_iter().flatten() {
+                        println!("  {id}  {n}");
+                    }
+                }
+            }
+        },
         Command::Profile { action } => match action {
             ProfileCommand::Export { file, comment } => {
                 let mut c = connect(&cli)?;
