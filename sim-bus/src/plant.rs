@@ -203,7 +203,8 @@ impl Plant {
 
     /// Advances `dt_s` with the H-bridge at `duty_permille` (brake when 0 and `brake`).
     pub fn step(&mut self, dt_s: f64, duty_permille: i16, brake: bool) {
-        let sub = 20;
+        // 100 us steps: a tenth of the motor's 1.3 ms mechanical time constant.
+        let sub = 10;
         let h = dt_s / sub as f64;
         let p = self.p;
         let (lo, hi) = self.finger_range();
