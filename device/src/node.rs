@@ -78,7 +78,17 @@ pub enum Event {
     /// Parameters were stored (0x1010) or the defaults scheduled (0x1011).
     Stored,
     DefaultsRestored,
+    /// LSS "activate bit timing": the shell switches the controller to this bit rate after
+    /// the delay (CiA 305: wait, switch, wait again before sending).
+    ActivateBitRate {
+        kbit: u16,
+        delay_ms: u16,
+    },
 }
+
+/// CiA 305 standard bit timing table (index -> kbit/s); index 5 is reserved.
+pub const LSS_BIT_RATES: [Option<u16>; 9] =
+    [Some(1000), Some(800), Some(500), Some(250), Some(125), None, Some(50), Some(20), Some(10)];
 
 /// The application's say on every write, before it takes effect (SDO and RPDO alike).
 pub trait Hooks {
@@ -114,6 +124,9 @@ pub struct Node<D: NvmDevice> {
     emcy: Emcy,
     lss: LssSlave,
     unlocked_until_us: Option<u64>,
+    /// LSS bit timing: the one in force and the one configured (applied on activation).
+    bit_rate_kbit: u16,
+    pending_bit_rate: Option<u8>,
     tx: Deque<CanFrame, 48>,
     events: Deque<Event, 32>,
     /// Frames and events dropped because the shell did not drain them.
@@ -126,9 +139,14 @@ impl<D: NvmDevice> Node<D> {
     pub fn new(node_id: u8, nvm: D, now_us: u64) -> Node<D> {
         let mut store = ParamStore::new(nvm);
         let mut buf = [0u8; BANK_SIZE];
-        let id = match store.load(Group::Lss, &mut buf) {
+        let stored = store.load(Group::Lss, &mut buf);
+        let id = match stored {
             Some(1..) if (1..=127).contains(&buf[0]) => buf[0],
             _ => node_id,
+        };
+        let bit_rate_kbit = match stored {
+            Some(2..) => LSS_BIT_RATES.get(buf[1] as usize).copied().flatten().unwrap_or(1000),
+            _ => 1000,
         };
         let address = LssAddress {
             vendor_id: myohand_od::table::VENDOR_ID,
@@ -151,6 +169,8 @@ impl<D: NvmDevice> Node<D> {
             emcy: Emcy::default(),
             lss: LssSlave::new(address, id),
             unlocked_until_us: None,
+            bit_rate_kbit,
+            pending_bit_rate: None,
             tx: Deque::new(),
             events: Deque::new(),
             overflows: 0,
@@ -214,6 +234,10 @@ impl<D: NvmDevice> Node<D> {
     }
     pub fn storage(&mut self) -> &mut ParamStore<D> {
         &mut self.store
+    }
+    /// The bus bit rate in force (kbit/s): stored by LSS, 1000 by default.
+    pub fn bit_rate_kbit(&self) -> u16 {
+        self.bit_rate_kbit
     }
     /// Is an SDO segmented or block transfer in progress?
     pub fn sdo_busy(&self) -> bool {
@@ -420,14 +444,39 @@ impl<D: NvmDevice> Node<D> {
 
     fn lss_frame(&mut self, now_us: u64, data: &[u8]) {
         let Ok(req) = <[u8; 8]>::try_from(data) else { return };
+        let configuring = self.lss.state() == canopen_rs::lss::LssState::Configuration;
+        match req[0] {
+            // Configure bit timing (canopen-rs has none): table 0 is CiA 305's standard one.
+            0x13 if configuring => {
+                let ok = req[1] == 0 && LSS_BIT_RATES.get(req[2] as usize).copied().flatten().is_some();
+                if ok {
+                    self.pending_bit_rate = Some(req[2]);
+                }
+                self.send(LSS_SLAVE_ID, &[0x13, if ok { 0 } else { 1 }, 0, 0, 0, 0, 0, 0]);
+                return;
+            }
+            // Activate bit timing: the shell switches after the delay; no answer.
+            0x15 => {
+                if let Some(i) = self.pending_bit_rate {
+                    let kbit = LSS_BIT_RATES[i as usize].unwrap_or(1000);
+                    self.bit_rate_kbit = kbit;
+                    self.event(Event::ActivateBitRate { kbit, delay_ms: u16::from_le_bytes([req[1], req[2]]) });
+                }
+                return;
+            }
+            _ => {}
+        }
         let before = self.lss.pending_node_id();
         if let Some(resp) = self.lss.handle(&req) {
             self.send(LSS_SLAVE_ID, &resp);
         }
-        // LSS "store configuration" (cs 0x17) keeps the assigned id across power cycles.
+        // LSS "store configuration" (cs 0x17) keeps the assigned id and bit rate across power cycles.
         if req[0] == 0x17 {
             let id = self.lss.pending_node_id();
-            let _ = self.store.save(Group::Lss, &[id]);
+            let rate = self.pending_bit_rate.unwrap_or_else(|| {
+                LSS_BIT_RATES.iter().position(|r| *r == Some(self.bit_rate_kbit)).unwrap_or(0) as u8
+            });
+            let _ = self.store.save(Group::Lss, &[id, rate]);
         }
         // Back to waiting with a new id: an unconfigured node starts (CiA 305 8.3.2).
         if req[0] == 0x04 && req[1] == 0 && self.node_id == UNCONFIGURED && before != UNCONFIGURED {

@@ -291,3 +291,29 @@ fn lss_fastscan_finds_an_unconfigured_hand_by_its_identity_and_configures_it() {
     node.handle_frame(0, &myohand_device::CanFrame::new(0x7E5, &lss::encode_switch_global(false)).unwrap(), &mut ());
     assert_eq!(node.node_id(), 0x30);
 }
+
+#[test]
+fn lss_sets_the_bit_rate_activates_it_and_keeps_it() {
+    use canopen_rs::lss;
+    let mut node = myohand_device::Node::new(16, RamNvm::default(), 0);
+    let send = |node: &mut myohand_device::Node<RamNvm>, d: [u8; 8]| {
+        node.handle_frame(0, &myohand_device::CanFrame::new(0x7E5, &d).unwrap(), &mut ());
+        let mut out = vec![];
+        while let Some(f) = node.poll_transmit() {
+            if f.id() == 0x7E4 {
+                out.push(f.data().to_vec());
+            }
+        }
+        out
+    };
+    assert!(send(&mut node, [0x13, 0, 4, 0, 0, 0, 0, 0]).is_empty(), "only in configuration state");
+    send(&mut node, lss::encode_switch_global(true));
+    assert_eq!(send(&mut node, [0x13, 0, 9, 0, 0, 0, 0, 0]), vec![vec![0x13, 1, 0, 0, 0, 0, 0, 0]], "no such rate");
+    assert_eq!(send(&mut node, [0x13, 0, 4, 0, 0, 0, 0, 0]), vec![vec![0x13, 0, 0, 0, 0, 0, 0, 0]], "125 kbit/s");
+    send(&mut node, lss::encode_store());
+    while node.poll_event().is_some() {}
+    send(&mut node, [0x15, 0xF4, 0x01, 0, 0, 0, 0, 0]);
+    assert!(std::iter::from_fn(|| node.poll_event()).any(|e| e == Event::ActivateBitRate { kbit: 125, delay_ms: 500 }));
+    let again = myohand_device::Node::new(16, node.storage().device.clone(), 0);
+    assert_eq!(again.bit_rate_kbit(), 125, "stored");
+}
