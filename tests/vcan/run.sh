@@ -7,6 +7,7 @@ set -u
 py=${MYOHAND_PYTHON:-python3}
 sim=${MYOHAND_SIM:-target/debug/myohand-sim}
 dump=/tmp/vcan-candump.log
+tool=${MYOHAND_TOOL:-target/debug/myohand}
 pass=0
 fail=0
 run() {
@@ -36,12 +37,16 @@ fresh_hand
 run "a command timeout stops the hand with EMCY 0xFF01" $py tests/python/vcan_checks.py command-timeout
 fresh_hand
 run "master heartbeat loss: EMCY 0x8130, then the error reset" $py tests/python/vcan_checks.py heartbeat-loss
+fresh_hand
+run "myohand over SocketCAN: set with a unit, read back, grip" sh -c \
+  "MYOHAND_KEY=0x4D594F48 $tool --bus vcan0 set grip.max-force.opposed 42N >/dev/null && \
+   $tool --bus vcan0 get grip.max-force.opposed --json | grep -q '\"value\": 42.0' && \
+   $tool --bus vcan0 grip close --duration 900ms --json | grep -q '\"aperture_mm\"'"
 kill "$simpid" 2>/dev/null
 sleep 0.2
 kill "$dumppid" 2>/dev/null
 run "candump recorded boot-up, heartbeats, SDO and EMCY traffic in its log format" \
   sh -c "grep -q ' vcan0 710#00$' $dump && grep -q ' vcan0 710#7F$' $dump && grep -q ' vcan0 590#' $dump && grep -q ' vcan0 090#3081' $dump"
-tool=${MYOHAND_TOOL:-target/debug/myohand}
 run "myohand reads the log candump wrote" sh -c "$tool log check $dump | grep -q ' frames over '"
 # And the other way: canplayer replays a log myohand recorded, candump sees its frames.
 "$tool" log record /tmp/vcan-ours.log --duration 300ms --start > /dev/null

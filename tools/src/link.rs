@@ -179,3 +179,72 @@ impl Link for SocketcandLink {
         true
     }
 }
+
+/// A real-time SocketCAN link (can0, vcan0); this tool is node 1 and sends its heartbeat.
+pub struct SocketCanLink {
+    sock: socketcan::CanSocket,
+    start: std::time::Instant,
+    heartbeat_ms: Option<u64>,
+    next_hb_us: u64,
+}
+
+impl SocketCanLink {
+    pub fn open(iface: &str) -> anyhow::Result<SocketCanLink> {
+        use socketcan::Socket;
+        let sock = socketcan::CanSocket::open(iface).map_err(|e| {
+            anyhow::anyhow!(
+                "cannot open SocketCAN {iface}: {e} (is it up? on a machine without CAN: tools/vcan-vm -- myohand ...)"
+            )
+        })?;
+        sock.set_nonblocking(true)?;
+        Ok(SocketCanLink { sock, start: std::time::Instant::now(), heartbeat_ms: Some(100), next_hb_us: 0 })
+    }
+
+    fn write(&self, f: &CanFrame) {
+        use socketcan::Socket;
+        if let Some(sf) = f.to_frame::<socketcan::CanFrame>() {
+            // A full transmit queue drops the frame; the SDO client's timeout reports it.
+            let _ = self.sock.write_frame(&sf);
+        }
+    }
+}
+
+impl Link for SocketCanLink {
+    fn send(&mut self, frame: CanFrame) {
+        self.write(&frame);
+    }
+
+    fn wait(&mut self, ms: u64) -> Vec<(u64, CanFrame)> {
+        use socketcan::Socket;
+        let end = self.now_us() + ms * 1000;
+        let mut out = Vec::new();
+        loop {
+            if let Some(p) = self.heartbeat_ms {
+                if self.now_us() >= self.next_hb_us {
+                    self.write(&CanFrame::new(0x701, &[0x05]).expect("heartbeat"));
+                    self.next_hb_us = self.now_us() + p * 1000;
+                }
+            }
+            match self.sock.read_frame() {
+                Ok(f) => {
+                    if let Some(cf) = CanFrame::from_frame(&f) {
+                        out.push((self.now_us(), cf));
+                    }
+                }
+                Err(_) => std::thread::sleep(std::time::Duration::from_micros(100)),
+            }
+            if self.now_us() >= end {
+                return out;
+            }
+        }
+    }
+
+    fn now_us(&self) -> u64 {
+        self.start.elapsed().as_micros() as u64
+    }
+
+    fn set_heartbeat(&mut self, period_ms: Option<u64>) -> bool {
+        self.heartbeat_ms = period_ms;
+        true
+    }
+}

@@ -30,6 +30,9 @@ struct Cli {
     /// Talk over socketcand (HOST:PORT), e.g. to `myohand-sim --socketcand 127.0.0.1:29536`.
     #[arg(long, global = true, value_name = "HOST:PORT", conflicts_with = "sim")]
     socketcand: Option<String>,
+    /// Talk on a SocketCAN interface (vcan0, can0) directly.
+    #[arg(long, global = true, value_name = "IFACE", conflicts_with_all = ["sim", "socketcand"])]
+    bus: Option<String>,
     /// The access key, from a file (else MYOHAND_KEY, else a prompt on a terminal).
     #[arg(long, global = true, value_name = "FILE")]
     key_file: Option<PathBuf>,
@@ -196,9 +199,10 @@ fn write_out(output: Option<PathBuf>, text: &str) -> anyhow::Result<()> {
 }
 
 fn connect(cli: &Cli) -> anyhow::Result<client::Client> {
-    let link: Box<dyn link::Link> = match &cli.socketcand {
-        Some(addr) => Box::new(link::SocketcandLink::connect(addr, "vcan0")?),
-        None => Box::new(link::SimLink::new(cli.node)),
+    let link: Box<dyn link::Link> = match (&cli.socketcand, &cli.bus) {
+        (Some(addr), _) => Box::new(link::SocketcandLink::connect(addr, "vcan0")?),
+        (_, Some(iface)) => Box::new(link::SocketCanLink::open(iface)?),
+        _ => Box::new(link::SimLink::new(cli.node)),
     };
     Ok(client::Client::new(link, cli.node))
 }
