@@ -8,6 +8,7 @@
 
 pub mod bus;
 pub mod candump;
+pub mod fault;
 pub mod hand;
 pub mod nvm_file;
 pub mod plant;

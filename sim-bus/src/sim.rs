@@ -136,6 +136,10 @@ struct Slot {
     ep: EndpointId,
     device: Box<dyn Device>,
     serviced_at_us: Option<u64>,
+    /// Faults applied to what this device sends.
+    faults: Option<crate::fault::Injector>,
+    /// Delayed frames: (due time in us, frame).
+    delayed: std::collections::VecDeque<(u64, CanFrame)>,
 }
 
 /// The simulation: a bus and its devices.
@@ -152,7 +156,7 @@ impl Sim {
     /// Adds a device; returns its handle for [`Sim::device`].
     pub fn add(&mut self, device: Box<dyn Device>) -> usize {
         let ep = self.bus.attach();
-        self.slots.push(Slot { ep, device, serviced_at_us: None });
+        self.slots.push(Slot { ep, device, serviced_at_us: None, faults: None, delayed: Default::default() });
         self.slots.len() - 1
     }
 
@@ -170,16 +174,54 @@ impl Sim {
         self.bus.now_ns() / 1000
     }
 
+    /// Makes what a device sends faulty (see [`crate::fault`]).
+    pub fn set_faults(&mut self, handle: usize, faults: crate::fault::Faults) {
+        self.slots[handle].faults = Some(crate::fault::Injector::new(faults));
+    }
+
+    /// The injector of a device (its counters).
+    pub fn injector(&self, handle: usize) -> Option<&crate::fault::Injector> {
+        self.slots[handle].faults.as_ref()
+    }
+
+    /// Error frames seen on the bus (corrupted frames).
+    pub fn error_frames(&self) -> u64 {
+        self.slots.iter().filter_map(|s| s.faults.as_ref()).map(|f| f.corrupted).sum()
+    }
+
     fn flush(&mut self) {
+        let now = self.bus.now_ns() / 1000;
         for s in &mut self.slots {
             while let Some(f) = s.device.poll_transmit() {
+                match s.faults.as_mut() {
+                    None => self.bus.send(s.ep, f),
+                    Some(inj) => {
+                        let due = now + inj.faults.delay_us;
+                        match inj.fate() {
+                            crate::fault::Fate::Drop | crate::fault::Fate::Corrupt => {}
+                            crate::fault::Fate::Deliver => s.delayed.push_back((due, f)),
+                            crate::fault::Fate::Duplicate => {
+                                s.delayed.push_back((due, f));
+                                s.delayed.push_back((due, f));
+                            }
+                        }
+                    }
+                }
+            }
+            while let Some(&(due, f)) = s.delayed.front() {
+                if due > now {
+                    break;
+                }
+                s.delayed.pop_front();
                 self.bus.send(s.ep, f);
             }
         }
     }
 
     fn device_deadline_ns(&self) -> Option<u64> {
-        self.slots
+        let delayed = self.slots.iter().filter_map(|s| s.delayed.front().map(|(t, _)| t * 1000)).min();
+        let devices = self
+            .slots
             .iter()
             .filter_map(|s| {
                 let d = s.device.poll_timeout()?;
@@ -190,7 +232,11 @@ impl Sim {
                 };
                 Some(d * 1000)
             })
-            .min()
+            .min();
+        match (delayed, devices) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
     }
 
     /// Runs the simulation until `t_us`.

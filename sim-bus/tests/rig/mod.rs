@@ -29,6 +29,13 @@ impl Rig {
         r
     }
 
+    pub fn hand_handle(&self) -> usize {
+        self.hand
+    }
+    pub fn master_handle(&self) -> usize {
+        self.master
+    }
+
     pub fn hand(&mut self) -> &mut SimHand<RamNvm> {
         self.sim.get::<SimHand<RamNvm>>(self.hand).unwrap()
     }
