@@ -189,3 +189,52 @@ pub fn grip(
     }
     Ok(())
 }
+
+/// `scan`: asks every node id for its device type and identity (short SDO timeouts).
+pub fn scan(c: &mut Client, up_to: u8) -> anyhow::Result<serde_json::Value> {
+    // Heartbeats tell the states: a little over one default period (1 s) collects them.
+    let mut states = std::collections::BTreeMap::new();
+    for (_, f) in c.wait(1100) {
+        if (0x701..=0x77F).contains(&f.id()) && f.len() == 1 {
+            states.insert((f.id() - 0x700) as u8, f.data()[0] & 0x7F);
+        }
+    }
+    let mut found = Vec::new();
+    for id in 1..=up_to {
+        if id == 1 {
+            continue; // this tool
+        }
+        let mut probe = Client::new_on(c, id);
+        probe.set_timeout_ms(30);
+        let answer = probe.upload(0x1000, 0);
+        let Ok(device_type) = answer else {
+            probe.release(c);
+            continue;
+        };
+        let read = |p: &mut Client, sub: u8| {
+            p.upload(0x1018, sub).ok().map(|b| {
+                let mut a = [0u8; 4];
+                a[..b.len().min(4)].copy_from_slice(&b[..b.len().min(4)]);
+                u32::from_le_bytes(a)
+            })
+        };
+        let vendor = read(&mut probe, 1);
+        let product = read(&mut probe, 2);
+        let revision = read(&mut probe, 3);
+        let serial = read(&mut probe, 4);
+        let state = match states.get(&id) {
+            Some(0x05) => "operational",
+            Some(0x7F) => "pre-op",
+            Some(0x04) => "stopped",
+            Some(0x00) => "booting",
+            _ => "unknown",
+        };
+        let myohand = vendor == Some(myohand_od::table::VENDOR_ID) && product == Some(myohand_od::table::PRODUCT_CODE);
+        found.push(json!({
+            "node": id, "state": state, "device_type": u32::from_le_bytes(device_type.get(..4).and_then(|b| b.try_into().ok()).unwrap_or([0; 4])),
+            "vendor_id": vendor, "product_code": product, "revision": revision, "serial": serial, "myohand": myohand,
+        }));
+        probe.release(c);
+    }
+    Ok(serde_json::Value::Array(found))
+}

@@ -66,8 +66,24 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Nodes on the bus: identity, state, and whether the EDS of the hand describes them.
+    Scan {
+        /// Highest node id to try (1..=127).
+        #[arg(long, default_value_t = 127, value_parser = clap::value_parser!(u8).range(1..=127))]
+        up_to: u8,
+        #[arg(long)]
+        json: bool,
+    },
     /// Enters the access key (from --key-file, MYOHAND_KEY or a prompt).
     Unlock,
+    /// Restores the factory defaults (0x1011, "load"); they take effect at the next reset.
+    RestoreDefaults {
+        /// Do not ask for confirmation.
+        #[arg(long)]
+        yes: bool,
+    },
+    /// Prints a shell completion script (bash, zsh, fish, elvish, powershell).
+    Completions { shell: clap_complete::Shell },
     /// Stores the parameters in the hand's memory (0x1010, "save").
     Store,
     /// Moves the hand: open, close, stop, release, aperture 50mm, force 30N.
@@ -253,6 +269,58 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let mut c = connect(&cli)?;
             let row = commands::set(&mut c, name, value, cli.key_file.as_deref())?;
             print_rows(&[row], *json)?;
+        }
+        Command::Scan { up_to, json } => {
+            let mut c = connect(&cli)?;
+            let found = commands::scan(&mut c, *up_to)?;
+            if *json {
+                println!("{}", serde_json::to_string_pretty(&found)?);
+            } else if found.as_array().is_none_or(|a| a.is_empty()) {
+                println!("no node answered (ids 1..={up_to})");
+            } else {
+                for n in found.as_array().into_iter().flatten() {
+                    println!(
+                        "node {:>3}  {:<10} vendor 0x{:08X} product 0x{:08X} rev 0x{:08X} serial {}{}",
+                        n["node"],
+                        n["state"].as_str().unwrap_or("?"),
+                        n["vendor_id"].as_u64().unwrap_or(0),
+                        n["product_code"].as_u64().unwrap_or(0),
+                        n["revision"].as_u64().unwrap_or(0),
+                        n["serial"],
+                        if n["myohand"] == true { "  myohand (od/myohand.eds)" } else { "" }
+                    );
+                }
+            }
+        }
+        Command::RestoreDefaults { yes } => {
+            if !yes {
+                use std::io::{BufRead, IsTerminal, Write};
+                if !std::io::stdin().is_terminal() {
+                    anyhow::bail!("not a terminal: confirm with --yes; nothing was changed");
+                }
+                print!("restore the factory defaults of node {} at its next reset? [y/N] ", cli.node);
+                std::io::stdout().flush()?;
+                let mut answer = String::new();
+                std::io::stdin().lock().read_line(&mut answer)?;
+                if !matches!(answer.trim(), "y" | "Y" | "yes") {
+                    anyhow::bail!("cancelled; nothing was changed");
+                }
+            }
+            let mut c = connect(&cli)?;
+            c.download(0x1011, 1, &myohand_od::table::RESTORE_SIGNATURE.to_le_bytes())
+                .context("restoring the defaults")?;
+            println!("the defaults take effect at the next reset of node {} (the access key is kept)", cli.node);
+        }
+        Command::Completions { shell } => {
+            use clap::CommandFactory;
+            // Into a buffer first: clap_complete panics on a write error (a closed pipe).
+            let mut buf = Vec::new();
+            clap_complete::generate(*shell, &mut Cli::command(), "myohand", &mut buf);
+            use std::io::Write;
+            match std::io::stdout().write_all(&buf) {
+                Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => return Err(e.into()),
+                _ => {}
+            }
         }
         Command::Unlock => {
             let key = commands::access_key(cli.key_file.as_deref())?;

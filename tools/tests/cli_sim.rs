@@ -121,3 +121,28 @@ fn the_demo_tours_the_hand_and_writes_its_plots() {
     assert!(dir.join("demo_tour.png").exists());
     let _ = std::fs::remove_dir_all(dir);
 }
+
+#[test]
+fn scan_finds_the_hand_with_its_identity_and_state() {
+    let v = ok_json(&["scan", "--up-to", "20", "--json"], None);
+    let nodes = v.as_array().unwrap();
+    assert_eq!(nodes.len(), 1);
+    assert_eq!(nodes[0]["node"], 16);
+    assert_eq!(nodes[0]["myohand"], true);
+    assert_eq!(nodes[0]["state"], "pre-op");
+}
+
+#[test]
+fn restore_defaults_asks_first_and_works_with_yes() {
+    assert!(err(&["restore-defaults"], None).contains("--yes"));
+    let o = myohand(&["restore-defaults", "--yes"], None);
+    assert!(o.status.success() && String::from_utf8_lossy(&o.stdout).contains("next reset"));
+}
+
+#[test]
+fn completions_are_generated_for_bash() {
+    let o = myohand(&["completions", "bash"], None);
+    assert!(o.status.success());
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(s.contains("_myohand()") && s.contains("profile"));
+}
