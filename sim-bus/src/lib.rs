@@ -12,6 +12,7 @@ pub mod fault;
 pub mod hand;
 pub mod nvm_file;
 pub mod plant;
+pub mod scenario;
 pub mod serve;
 pub mod sim;
 pub mod socketcand;

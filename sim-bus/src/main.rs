@@ -35,13 +35,43 @@ struct Args {
     /// Bus bit rate (bit/s).
     #[arg(long, default_value_t = 1_000_000)]
     bitrate: u32,
+    /// A scripted scenario (TOML): objects, thumb, battery, a master's commands.
+    #[arg(long, value_name = "FILE")]
+    scenario: Option<PathBuf>,
+    /// Run the scenario on the in-process bus (simulated time) and print its summary.
+    #[arg(long, requires = "scenario")]
+    in_process: bool,
     /// Stop after this many seconds (0: run until Ctrl-C).
     #[arg(long, default_value_t = 0)]
     seconds: u64,
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("myohand-sim: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> anyhow::Result<()> {
     let args = Args::parse();
+    let scenario = match &args.scenario {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+            Some(myohand_sim::scenario::Scenario::parse(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?)
+        }
+        None => None,
+    };
+    if let (Some(s), true) = (&scenario, args.in_process) {
+        println!("{}", serde_json::to_string(&myohand_sim::scenario::run_in_process(s))?);
+        return Ok(());
+    }
+    if scenario.is_some() && args.bus.is_none() {
+        anyhow::bail!("a scenario runs --in-process or on --bus IFACE");
+    }
     if !(1..=127).contains(&args.node_id) && args.node_id != 0xFF {
         anyhow::bail!("--node-id must be 1-127 (or 255 for an unconfigured hand), not {}", args.node_id);
     }
@@ -70,6 +100,13 @@ fn go<D: NvmDevice + 'static>(args: &Args, nvm: D) -> anyhow::Result<()> {
         plant: PlantParams::default(),
         reset_after_downloads: None,
     };
+    if let (Some(iface), Some(path)) = (&args.bus, &args.scenario) {
+        let text = std::fs::read_to_string(path)?;
+        let s = myohand_sim::scenario::Scenario::parse(&text).map_err(|e| anyhow::anyhow!(e))?;
+        let (_, summary) = serve::run_socketcan_scenario(&opts, nvm, iface, stop, Some(&s))?;
+        println!("{}", serde_json::to_string(&summary)?);
+        return Ok(());
+    }
     if let Some(iface) = &args.bus {
         eprintln!("myohand-sim: hand node {} on SocketCAN {iface}", args.node_id);
         let served = serve::run_socketcan(&opts, nvm, iface, stop).with_context(|| {

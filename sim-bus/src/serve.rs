@@ -157,10 +157,28 @@ pub fn run_socketcan<D: NvmDevice + 'static>(
     iface: &str,
     stop: Arc<AtomicBool>,
 ) -> std::io::Result<Served> {
+    run_socketcan_scenario(opts, nvm, iface, stop, None).map(|(s, _)| s)
+}
+
+/// The same with a scripted scenario: its master gets a socket of its own (frames from one
+/// socket reach the others through the kernel's loopback), the plant follows its steps, and
+/// the run ends after its duration with the summary.
+pub fn run_socketcan_scenario<D: NvmDevice + 'static>(
+    opts: &Options,
+    nvm: D,
+    iface: &str,
+    stop: Arc<AtomicBool>,
+    scenario: Option<&crate::scenario::Scenario>,
+) -> std::io::Result<(Served, Option<crate::scenario::Summary>)> {
     use socketcan::{CanSocket, Socket, SocketOptions};
     let sock = CanSocket::open(iface)?;
     sock.set_nonblocking(true)?;
     sock.set_error_filter_accept_all()?;
+    let master = match scenario {
+        Some(_) => Some(CanSocket::open(iface)?),
+        None => None,
+    };
+    let mut next_ms = 0u64;
     let start = Instant::now();
     let now_us = || start.elapsed().as_micros() as u64;
     let mut hand = SimHand::new(opts.node_id, nvm, opts.plant, opts.serial as u64);
@@ -170,6 +188,24 @@ pub fn run_socketcan<D: NvmDevice + 'static>(
     let mut errors = 0u64;
     while !stop.load(Ordering::SeqCst) {
         let now = now_us();
+        if let (Some(scn), Some(m)) = (scenario, master.as_ref()) {
+            while next_ms * 1000 <= now {
+                let mut frames = scn.frames_at(next_ms, opts.node_id);
+                if next_ms % 100 == 0 {
+                    frames.insert(0, myohand_device::CanFrame::new(0x701, &[0x05]).expect("heartbeat"));
+                }
+                for f in frames {
+                    if let Some(sf) = f.to_frame::<socketcan::CanFrame>() {
+                        let _ = m.write_frame(&sf);
+                    }
+                }
+                scn.apply_plant(next_ms, &mut hand.plant);
+                next_ms += 1;
+            }
+            if next_ms > scn.duration_ms {
+                break;
+            }
+        }
         loop {
             match sock.read_frame() {
                 Ok(socketcan::CanFrame::Error(_)) => errors += 1,
@@ -206,5 +242,6 @@ pub fn run_socketcan<D: NvmDevice + 'static>(
     if errors > 0 {
         eprintln!("myohand-sim: {errors} error frames on {iface}");
     }
-    Ok(served)
+    let summary = scenario.map(|_| crate::scenario::Summary::of(&hand.node));
+    Ok((served, summary))
 }
