@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 
+mod bench;
 mod client;
 mod commands;
 mod demo;
@@ -82,6 +83,11 @@ enum Command {
         #[arg(long)]
         yes: bool,
     },
+    /// Measures the hand: `closing-time` (open, then close at full speed) or `grip-force`.
+    Test {
+        #[command(subcommand)]
+        which: TestCommand,
+    },
     /// Prints a shell completion script (bash, zsh, fish, elvish, powershell).
     Completions { shell: clap_complete::Shell },
     /// Stores the parameters in the hand's memory (0x1010, "save").
@@ -141,6 +147,23 @@ enum Command {
     Objects {
         #[arg(short, long)]
         output: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand)]
+enum TestCommand {
+    /// Opens fully, closes at full speed, reports the time and compares it with the paper's < 0.4 s.
+    ClosingTime {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Grips a force gauge at full force: force and current along the stroke, and a plot.
+    GripForce {
+        /// Write the plot (SVG and PNG) here.
+        #[arg(long, value_name = "DIR")]
+        plot: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -310,6 +333,42 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             c.download(0x1011, 1, &myohand_od::table::RESTORE_SIGNATURE.to_le_bytes())
                 .context("restoring the defaults")?;
             println!("the defaults take effect at the next reset of node {} (the access key is kept)", cli.node);
+        }
+        Command::Test { which } => {
+            let mut c = connect(&cli)?;
+            match which {
+                TestCommand::ClosingTime { json } => {
+                    let v = bench::closing_time(&mut c)?;
+                    if *json {
+                        println!("{}", serde_json::to_string_pretty(&v)?);
+                    } else {
+                        println!(
+                            "closing time {:.3} s from {:.0} mm to contact ({} the paper's < 0.4 s; {})",
+                            v["closing_time_s"].as_f64().unwrap_or(0.0),
+                            v["from_aperture_mm"].as_f64().unwrap_or(0.0),
+                            if v["meets_paper"] == true { "meets" } else { "misses" },
+                            v["note"].as_str().unwrap_or("")
+                        );
+                    }
+                }
+                TestCommand::GripForce { plot, json } => {
+                    let v = bench::grip_force(&mut c, plot.as_deref())?;
+                    if *json {
+                        println!("{}", serde_json::to_string_pretty(&v)?);
+                    } else {
+                        println!(
+                            "peak force {:.1} N, held {:.1} N, peak current {:.2} A ({} samples)",
+                            v["peak_force_n"].as_f64().unwrap_or(0.0),
+                            v["held_force_n"].as_f64().unwrap_or(0.0),
+                            v["peak_current_a"].as_f64().unwrap_or(0.0),
+                            v["samples"]
+                        );
+                        for f in v["plots"].as_array().into_iter().flatten() {
+                            println!("  {}", f.as_str().unwrap_or(""));
+                        }
+                    }
+                }
+            }
         }
         Command::Completions { shell } => {
             use clap::CommandFactory;

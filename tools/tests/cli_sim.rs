@@ -146,3 +146,22 @@ fn completions_are_generated_for_bash() {
     let s = String::from_utf8_lossy(&o.stdout);
     assert!(s.contains("_myohand()") && s.contains("profile"));
 }
+
+#[test]
+fn test_closing_time_measures_open_to_contact() {
+    let v = ok_json(&["test", "closing-time", "--json"], None);
+    let t = v["closing_time_s"].as_f64().unwrap();
+    assert!(t > 0.25 && t < 0.6, "{v}");
+    assert_eq!(v["meets_paper"], t < 0.4);
+}
+
+#[test]
+fn test_grip_force_stays_within_the_maximum_and_plots() {
+    let dir = std::env::temp_dir().join(format!("myohand-gf-{}", std::process::id()));
+    let v = ok_json(&["test", "grip-force", "--plot", dir.to_str().unwrap(), "--json"], None);
+    let peak = v["peak_force_n"].as_f64().unwrap();
+    assert!(peak > 30.0 && peak <= 40.0, "{v}");
+    assert_eq!(v["final_state"], "gripping at force");
+    assert!(dir.join("grip_force.png").exists());
+    let _ = std::fs::remove_dir_all(dir);
+}

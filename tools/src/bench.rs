@@ -1,0 +1,127 @@
+//! `myohand test`: the hand's closing time and grip force, measured from its own status
+//! stream (TPDO1: state, grip mode, aperture, force, current).
+
+use std::path::Path;
+
+use anyhow::bail;
+use myohand_device::CanFrame;
+use myohand_od::table::command;
+use serde_json::json;
+
+use crate::client::Client;
+
+/// One TPDO1 sample.
+#[derive(Clone, Copy, Debug)]
+pub struct Sample {
+    pub t_us: u64,
+    pub state: u8,
+    pub aperture_mm: f64,
+    pub force_n: f64,
+    pub current_a: f64,
+}
+
+fn tpdo1(node: u8, t_us: u64, f: &CanFrame) -> Option<Sample> {
+    let d = f.data();
+    (f.id() == 0x180 + node as u16 && d.len() == 8).then(|| Sample {
+        t_us,
+        state: d[0],
+        aperture_mm: u16::from_le_bytes([d[2], d[3]]) as f64 / 10.0,
+        force_n: u16::from_le_bytes([d[4], d[5]]) as f64 / 10.0,
+        current_a: i16::from_le_bytes([d[6], d[7]]) as f64 / 1000.0,
+    })
+}
+
+/// Streams a command every 100 ms for `ms`, collecting TPDO1 samples; a progress bar when
+/// the terminal shows one.
+fn stream(c: &mut Client, code: u8, force_dn: u16, ms: u64, label: &str) -> Vec<Sample> {
+    let node = c.node;
+    let f = force_dn.to_le_bytes();
+    let frame = CanFrame::new(0x200 + node as u16, &[code, 0xE8, 0x03, 0, 0, f[0], f[1]]).expect("RPDO1");
+    let bar = indicatif::ProgressBar::new(ms);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} ms")
+            .expect("style")
+            .progress_chars("=> "),
+    );
+    bar.set_message(label.to_string());
+    if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut out = Vec::new();
+    let mut left = ms;
+    while left > 0 {
+        c.link.send(frame);
+        let step = left.min(100);
+        for (t, f) in c.wait(step) {
+            out.extend(tpdo1(node, t, &f));
+        }
+        left -= step;
+        bar.inc(step);
+    }
+    bar.finish_and_clear();
+    out
+}
+
+fn start(c: &mut Client) {
+    c.link.send(CanFrame::new(0, &[0x01, c.node]).expect("NMT"));
+    c.wait(10);
+}
+
+/// Opens fully, then closes at full speed: the time from the command to contact.
+pub fn closing_time(c: &mut Client) -> anyhow::Result<serde_json::Value> {
+    start(c);
+    let opened = stream(c, command::RELEASE, 0, 1200, "opening");
+    let open_mm = opened.last().map(|s| s.aperture_mm).unwrap_or(0.0);
+    if open_mm < 90.0 {
+        bail!("the hand did not open (aperture {open_mm:.1} mm): is something in the way, or a fault active? (myohand info)");
+    }
+    let t0 = c.link.now_us();
+    let closing = stream(c, command::CLOSE, 0, 1200, "closing");
+    let Some(contact) = closing.iter().find(|s| s.aperture_mm < 1.0) else {
+        bail!("the hand did not close to contact within 1.2 s (remove any object between the fingers)");
+    };
+    let t = (contact.t_us - t0) as f64 / 1e6;
+    Ok(json!({
+        "closing_time_s": t,
+        "from_aperture_mm": open_mm,
+        "paper_target_s": 0.4,
+        "meets_paper": t < 0.4,
+        "note": "includes the motor's acceleration and the tuned slew limits (grip.accel)",
+    }))
+}
+
+/// Closes on an object (a force gauge) at full force; force and current along the stroke.
+pub fn grip_force(c: &mut Client, out: Option<&Path>) -> anyhow::Result<serde_json::Value> {
+    start(c);
+    if let Some(h) = c.link.sim_hand() {
+        // The simulated prosthetist holds a force gauge: 40 mm, 10 N/mm.
+        h.plant.set_object(Some(myohand_sim::plant::Object { size_mm: 40.0, stiffness_n_per_mm: 10.0 }));
+    }
+    stream(c, command::RELEASE, 0, 1200, "opening");
+    let samples = stream(c, command::FORCE, 1500, 2000, "gripping");
+    let peak = samples.iter().map(|s| s.force_n).fold(0.0, f64::max);
+    let held = samples.last().map(|s| s.force_n).unwrap_or(0.0);
+    let peak_current = samples.iter().map(|s| s.current_a.abs()).fold(0.0, f64::max);
+    let mut files = Vec::new();
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir)?;
+        crate::plot::register_font()?;
+        let force: Vec<(f64, f64)> = samples.iter().map(|s| (s.aperture_mm, s.force_n)).collect();
+        let current: Vec<(f64, f64)> = samples.iter().map(|s| (s.aperture_mm, s.current_a * 10.0)).collect();
+        files = crate::plot::lines(
+            dir,
+            "grip_force",
+            "Grip force and motor current along the stroke",
+            "aperture (mm)",
+            "force (N), current (0.1 A)",
+            &[("grip force (N)".into(), force), ("motor current (0.1 A)".into(), current)],
+        )?
+        .into_iter()
+        .map(|p| p.display().to_string())
+        .collect();
+    }
+    let state = samples.last().map(|s| crate::commands::state_name(s.state as i64)).unwrap_or("?");
+    Ok(
+        json!({ "peak_force_n": peak, "held_force_n": held, "peak_current_a": peak_current, "final_state": state, "samples": samples.len(), "plots": files }),
+    )
+}
