@@ -71,14 +71,38 @@ impl Link for SimLink {
     }
 }
 
+/// This tool's heartbeat as the master (node 1, operational) on a real-time link.
+struct Heartbeat {
+    period_ms: Option<u64>,
+    next_us: u64,
+}
+
+impl Heartbeat {
+    fn every_ms(ms: u64) -> Heartbeat {
+        Heartbeat { period_ms: Some(ms), next_us: 0 }
+    }
+    /// True when one is due at `now_us` (and schedules the next).
+    fn due(&mut self, now_us: u64) -> bool {
+        match self.period_ms {
+            Some(p) if now_us >= self.next_us => {
+                self.next_us = now_us + p * 1000;
+                true
+            }
+            _ => false,
+        }
+    }
+    fn frame() -> CanFrame {
+        CanFrame::new(0x701, &[0x05]).expect("a valid heartbeat frame")
+    }
+}
+
 /// A real-time link to a socketcand server (`myohand-sim --socketcand`, or socketcand itself
 /// on a Linux box with a CAN interface); this tool is node 1 and sends its heartbeat.
 pub struct SocketcandLink {
     stream: std::net::TcpStream,
     buf: String,
     start: std::time::Instant,
-    heartbeat_ms: Option<u64>,
-    next_hb_us: u64,
+    heartbeat: Heartbeat,
 }
 
 impl SocketcandLink {
@@ -94,8 +118,7 @@ impl SocketcandLink {
             stream,
             buf: String::new(),
             start: std::time::Instant::now(),
-            heartbeat_ms: Some(100),
-            next_hb_us: 0,
+            heartbeat: Heartbeat::every_ms(100),
         };
         let expect = |s: &mut SocketcandLink, what: &str| -> anyhow::Result<()> {
             let mut b = [0u8; 256];
@@ -134,11 +157,8 @@ impl Link for SocketcandLink {
         let end = self.now_us() + ms * 1000;
         let mut out = Vec::new();
         loop {
-            if let Some(p) = self.heartbeat_ms {
-                if self.now_us() >= self.next_hb_us {
-                    self.write(&CanFrame::new(0x701, &[0x05]).expect("heartbeat"));
-                    self.next_hb_us = self.now_us() + p * 1000;
-                }
+            if self.heartbeat.due(self.now_us()) {
+                self.write(&Heartbeat::frame());
             }
             let mut b = [0u8; 4096];
             match self.stream.read(&mut b) {
@@ -175,7 +195,7 @@ impl Link for SocketcandLink {
     }
 
     fn set_heartbeat(&mut self, period_ms: Option<u64>) -> bool {
-        self.heartbeat_ms = period_ms;
+        self.heartbeat.period_ms = period_ms;
         true
     }
 }
@@ -184,8 +204,7 @@ impl Link for SocketcandLink {
 pub struct SocketCanLink {
     sock: socketcan::CanSocket,
     start: std::time::Instant,
-    heartbeat_ms: Option<u64>,
-    next_hb_us: u64,
+    heartbeat: Heartbeat,
 }
 
 impl SocketCanLink {
@@ -197,7 +216,7 @@ impl SocketCanLink {
             )
         })?;
         sock.set_nonblocking(true)?;
-        Ok(SocketCanLink { sock, start: std::time::Instant::now(), heartbeat_ms: Some(100), next_hb_us: 0 })
+        Ok(SocketCanLink { sock, start: std::time::Instant::now(), heartbeat: Heartbeat::every_ms(100) })
     }
 
     fn write(&self, f: &CanFrame) {
@@ -219,11 +238,8 @@ impl Link for SocketCanLink {
         let end = self.now_us() + ms * 1000;
         let mut out = Vec::new();
         loop {
-            if let Some(p) = self.heartbeat_ms {
-                if self.now_us() >= self.next_hb_us {
-                    self.write(&CanFrame::new(0x701, &[0x05]).expect("heartbeat"));
-                    self.next_hb_us = self.now_us() + p * 1000;
-                }
+            if self.heartbeat.due(self.now_us()) {
+                self.write(&Heartbeat::frame());
             }
             match self.sock.read_frame() {
                 Ok(f) => {
@@ -244,7 +260,7 @@ impl Link for SocketCanLink {
     }
 
     fn set_heartbeat(&mut self, period_ms: Option<u64>) -> bool {
-        self.heartbeat_ms = period_ms;
+        self.heartbeat.period_ms = period_ms;
         true
     }
 }
