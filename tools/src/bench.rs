@@ -125,3 +125,83 @@ pub fn grip_force(c: &mut Client, out: Option<&Path>) -> anyhow::Result<serde_js
         json!({ "peak_force_n": peak, "held_force_n": held, "peak_current_a": peak_current, "final_state": state, "samples": samples.len(), "plots": files }),
     )
 }
+
+/// `monitor`: the hand's live status from its TPDOs (and EMCYs), for `ms`; every sample into
+/// `csv` when given; a refreshing line on a terminal, a line per `every_ms` otherwise.
+pub fn monitor(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) -> anyhow::Result<usize> {
+    use std::io::Write;
+    start(c);
+    let node = c.node;
+    let mut file = match csv {
+        Some(p) => {
+            let mut f = std::fs::File::create(p).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", p.display()))?;
+            writeln!(f, "t_s,state,grip_mode,aperture_mm,force_n,current_a,faults,battery_v")?;
+            Some(f)
+        }
+        None => None,
+    };
+    let tty = std::io::IsTerminal::is_terminal(&std::io::stdout());
+    let (mut faults, mut battery_v, mut mode) = (0u32, 0.0f64, 0u8);
+    let t0 = c.link.now_us();
+    let mut rows = 0;
+    let mut last: Option<Sample> = None;
+    let mut next_print = 0u64;
+    while c.link.now_us() - t0 < ms * 1000 {
+        for (t, f) in c.wait(every_ms.min(100)) {
+            let d = f.data();
+            if f.id() == 0x280 + node as u16 && d.len() == 8 {
+                faults = u32::from_le_bytes([d[0], d[1], d[2], d[3]]);
+                battery_v = u16::from_le_bytes([d[4], d[5]]) as f64 / 1000.0;
+            } else if f.id() == 0x80 + node as u16 && d.len() == 8 {
+                let e = myohand_gateway::emcy::Emcy::decode(f.id(), d).expect("an EMCY frame");
+                println!("{}EMCY 0x{:04X} {}", if tty { "\n" } else { "" }, e.code, e.meaning());
+            } else if let Some(s) = tpdo1(node, t, &f) {
+                mode = f.data()[1];
+                if let Some(w) = file.as_mut() {
+                    writeln!(
+                        w,
+                        "{:.3},{},{},{:.1},{:.1},{:.3},{},{:.3}",
+                        (t - t0) as f64 / 1e6,
+                        s.state,
+                        mode,
+                        s.aperture_mm,
+                        s.force_n,
+                        s.current_a,
+                        faults,
+                        battery_v
+                    )?;
+                }
+                rows += 1;
+                last = Some(s);
+            }
+        }
+        let now = c.link.now_us() - t0;
+        if let Some(s) = last.filter(|_| now >= next_print) {
+            next_print = now + every_ms * 1000;
+            let line = format!(
+                "{:7.2} s  {:<18} {:<24} aperture {:5.1} mm  force {:5.1} N  current {:5.2} A  battery {:4.2} V  faults: {}",
+                now as f64 / 1e6,
+                crate::commands::state_name(s.state as i64),
+                crate::commands::mode_name(mode as i64),
+                s.aperture_mm,
+                s.force_n,
+                s.current_a,
+                battery_v,
+                match crate::commands::fault_names(faults as i64) {
+                    v if v.is_empty() => "none".to_string(),
+                    v => v.join(", "),
+                }
+            );
+            if tty {
+                print!("\r{line}\x1b[K");
+                std::io::stdout().flush()?;
+            } else {
+                println!("{line}");
+            }
+        }
+    }
+    if tty {
+        println!();
+    }
+    Ok(rows)
+}

@@ -83,6 +83,18 @@ enum Command {
         #[arg(long)]
         yes: bool,
     },
+    /// Live status from the hand's TPDOs: state, grip mode, aperture, force, current, faults.
+    Monitor {
+        /// How long (e.g. 10s, 1min).
+        #[arg(long, default_value = "10s")]
+        duration: String,
+        /// Print (or refresh) every.
+        #[arg(long, default_value = "200ms")]
+        every: String,
+        /// Record every sample in a CSV file.
+        #[arg(long, value_name = "FILE")]
+        csv: Option<PathBuf>,
+    },
     /// Measures the hand: `closing-time` (open, then close at full speed) or `grip-force`.
     Test {
         #[command(subcommand)]
@@ -333,6 +345,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             c.download(0x1011, 1, &myohand_od::table::RESTORE_SIGNATURE.to_le_bytes())
                 .context("restoring the defaults")?;
             println!("the defaults take effect at the next reset of node {} (the access key is kept)", cli.node);
+        }
+        Command::Monitor { duration, every, csv } => {
+            let ms = duration_ms(duration)?;
+            let every_ms = duration_ms(every)?;
+            let mut c = connect(&cli)?;
+            let n = bench::monitor(&mut c, ms, every_ms, csv.as_deref())?;
+            if let Some(p) = csv {
+                eprintln!("recorded {n} samples in {}", p.display());
+            }
         }
         Command::Test { which } => {
             let mut c = connect(&cli)?;

@@ -165,3 +165,21 @@ fn test_grip_force_stays_within_the_maximum_and_plots() {
     assert!(dir.join("grip_force.png").exists());
     let _ = std::fs::remove_dir_all(dir);
 }
+
+#[test]
+fn monitor_prints_the_status_and_records_csv() {
+    let f = std::env::temp_dir().join(format!("myohand-monitor-{}.csv", std::process::id()));
+    let o = myohand(&["monitor", "--duration", "1s", "--every", "250ms", "--csv", f.to_str().unwrap()], None);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("idle / holding") && out.contains("opposed (tripod)") && out.contains("faults: none"),
+        "{out}"
+    );
+    let csv = std::fs::read_to_string(&f).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next(), Some("t_s,state,grip_mode,aperture_mm,force_n,current_a,faults,battery_v"));
+    assert!(lines.count() >= 20, "TPDO1 at least every 20 ms");
+    assert!(err(&["monitor", "--duration", "1 parsec"], None).contains("--duration"));
+    let _ = std::fs::remove_file(f);
+}
