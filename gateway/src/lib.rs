@@ -4,6 +4,8 @@
 //! tokio gateway of the gateway issue) drive them with frames and time.
 //! - [`sdo_client`]: SDO client, expedited and segmented, strict on what it accepts.
 //! - [`emcy`]: EMCY decoding into words.
+//! - [`nmt_master`]: NMT master and heartbeat monitor (node table, events, auto-start).
 
 pub mod emcy;
+pub mod nmt_master;
 pub mod sdo_client;

@@ -174,6 +174,11 @@ impl Sim {
         self.bus.now_ns() / 1000
     }
 
+    /// The bus endpoint of a device (for bus-off and statistics).
+    pub fn endpoint(&self, handle: usize) -> EndpointId {
+        self.slots[handle].ep
+    }
+
     /// Makes what a device sends faulty (see [`crate::fault`]).
     pub fn set_faults(&mut self, handle: usize, faults: crate::fault::Faults) {
         self.slots[handle].faults = Some(crate::fault::Injector::new(faults));
