@@ -1,0 +1,308 @@
+//! CiA 309-3 ASCII gateway commands, sans-I/O: one request line parsed into a typed command,
+//! and answers formatted as CANopenLinux's `canopend` gives them to `cocomm`:
+//! `[1] 16 read 0x1017 0 u16` -> `[1] 1000`; `[2] 16 write 0x1017 0 u16 500` -> `[2] OK`;
+//! errors `[seq] ERROR: <code> #<text>` (100-108 request errors, 0x... SDO aborts).
+
+use myohand_device::AbortCode;
+
+/// Longest request accepted (a longer line is refused, never buffered without bound).
+pub const MAX_LINE: usize = 512;
+
+/// Data types of 309-3 (the subset the hand's dictionary uses).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Type {
+    B,
+    I8,
+    I16,
+    I32,
+    U8,
+    U16,
+    U32,
+    Vs,
+}
+
+impl Type {
+    fn parse(s: &str) -> Option<Type> {
+        Some(match s {
+            "b" => Type::B,
+            "i8" => Type::I8,
+            "i16" => Type::I16,
+            "i32" => Type::I32,
+            "u8" => Type::U8,
+            "u16" => Type::U16,
+            "u32" => Type::U32,
+            "vs" => Type::Vs,
+            _ => return None,
+        })
+    }
+    pub fn size(self) -> Option<usize> {
+        match self {
+            Type::B | Type::I8 | Type::U8 => Some(1),
+            Type::I16 | Type::U16 => Some(2),
+            Type::I32 | Type::U32 => Some(4),
+            Type::Vs => None,
+        }
+    }
+}
+
+/// A parsed request.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Command {
+    Read {
+        node: u8,
+        index: u16,
+        sub: u8,
+        ty: Type,
+    },
+    Write {
+        node: u8,
+        index: u16,
+        sub: u8,
+        ty: Type,
+        data: Vec<u8>,
+    },
+    /// NMT: start, stop, preop, reset node, reset communication (code as on the bus).
+    Nmt {
+        node: u8,
+        cs: u8,
+    },
+    SetSdoTimeout {
+        ms: u64,
+    },
+    Help,
+}
+
+/// A request error (309-3 codes 100-108).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RequestError {
+    /// 100: request not supported.
+    NotSupported,
+    /// 101: syntax error.
+    Syntax,
+    /// 102: request not processed due to internal state.
+    State,
+    /// 103: time-out.
+    Timeout,
+    /// 106: value out of range (node, number, type).
+    Range,
+}
+
+impl RequestError {
+    pub fn code(self) -> u16 {
+        match self {
+            RequestError::NotSupported => 100,
+            RequestError::Syntax => 101,
+            RequestError::State => 102,
+            RequestError::Timeout => 103,
+            RequestError::Range => 106,
+        }
+    }
+    pub fn text(self) -> &'static str {
+        match self {
+            RequestError::NotSupported => "Request not supported.",
+            RequestError::Syntax => "Syntax error.",
+            RequestError::State => "Request not processed due to internal state.",
+            RequestError::Timeout => "Time-out.",
+            RequestError::Range => "Value out of range.",
+        }
+    }
+}
+
+fn number(s: &str) -> Option<u64> {
+    match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
+        Some(h) => u64::from_str_radix(h, 16).ok(),
+        None => s.parse().ok(),
+    }
+}
+
+fn value(ty: Type, s: &str) -> Result<Vec<u8>, RequestError> {
+    let (lo, hi): (i64, i64) = match ty {
+        Type::B => (0, 1),
+        Type::I8 => (i8::MIN as i64, i8::MAX as i64),
+        Type::I16 => (i16::MIN as i64, i16::MAX as i64),
+        Type::I32 => (i32::MIN as i64, i32::MAX as i64),
+        Type::U8 => (0, u8::MAX as i64),
+        Type::U16 => (0, u16::MAX as i64),
+        Type::U32 => (0, u32::MAX as i64),
+        Type::Vs => return Ok(s.as_bytes().to_vec()),
+    };
+    let v: i64 = if let Some(h) = s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
+        i64::from_str_radix(h, 16).map_err(|_| RequestError::Syntax)?
+    } else {
+        s.parse().map_err(|_| RequestError::Syntax)?
+    };
+    if v < lo || v > hi {
+        return Err(RequestError::Range);
+    }
+    Ok((v as u32).to_le_bytes()[..ty.size().unwrap_or(4)].to_vec())
+}
+
+/// Parses one line: `[seq] [net] node command ...`. Returns the sequence number (for the
+/// answer) and the command or why it is refused.
+pub fn parse(line: &str) -> (Option<u32>, Result<Command, RequestError>) {
+    if line.len() > MAX_LINE {
+        return (None, Err(RequestError::Syntax));
+    }
+    let mut words = line.split_whitespace().peekable();
+    let seq = match words.peek().and_then(|w| w.strip_prefix('[')).and_then(|w| w.strip_suffix(']')) {
+        Some(n) => {
+            let s = n.parse().ok();
+            words.next();
+            if s.is_none() {
+                return (None, Err(RequestError::Syntax));
+            }
+            s
+        }
+        None => None,
+    };
+    let w: Vec<&str> = words.collect();
+    let r = (|| {
+        match w.as_slice() {
+            ["help"] => return Ok(Command::Help),
+            ["set", "sdo_timeout", ms] => {
+                return number(ms).map(|ms| Command::SetSdoTimeout { ms }).ok_or(RequestError::Syntax)
+            }
+            _ => {}
+        }
+        let (node, rest) = match w.split_first() {
+            Some((n, rest)) => (number(n).ok_or(RequestError::Syntax)?, rest),
+            None => return Err(RequestError::Syntax),
+        };
+        // Node 0 (every node) only for NMT commands.
+        let broadcast_nmt = node == 0 && matches!(rest.first(), Some(&"start" | &"stop" | &"preop" | &"reset"));
+        if !((1..=127).contains(&node) || broadcast_nmt) {
+            return Err(RequestError::Range);
+        }
+        let node = node as u8;
+        let addr = |i: &str, s: &str| -> Result<(u16, u8), RequestError> {
+            let i = number(i).ok_or(RequestError::Syntax)?;
+            let s = number(s).ok_or(RequestError::Syntax)?;
+            if i > 0xFFFF || s > 0xFF {
+                return Err(RequestError::Range);
+            }
+            Ok((i as u16, s as u8))
+        };
+        match rest {
+            ["read" | "r", i, s, t] => {
+                let (index, sub) = addr(i, s)?;
+                let ty = Type::parse(t).ok_or(RequestError::Syntax)?;
+                Ok(Command::Read { node, index, sub, ty })
+            }
+            ["write" | "w", i, s, t, v @ ..] if !v.is_empty() => {
+                let (index, sub) = addr(i, s)?;
+                let ty = Type::parse(t).ok_or(RequestError::Syntax)?;
+                let text = v.join(" ");
+                Ok(Command::Write { node, index, sub, ty, data: value(ty, &text)? })
+            }
+            ["start"] => Ok(Command::Nmt { node, cs: 0x01 }),
+            ["stop"] => Ok(Command::Nmt { node, cs: 0x02 }),
+            ["preop" | "preoperational"] => Ok(Command::Nmt { node, cs: 0x80 }),
+            ["reset", "node"] => Ok(Command::Nmt { node, cs: 0x81 }),
+            ["reset", "comm" | "communication"] => Ok(Command::Nmt { node, cs: 0x82 }),
+            [] => Err(RequestError::Syntax),
+            [cmd, ..] if ["read", "r", "write", "w", "start", "stop", "preop", "reset"].contains(cmd) => {
+                Err(RequestError::Syntax)
+            }
+            _ => Err(RequestError::NotSupported),
+        }
+    })();
+    (seq, r)
+}
+
+fn prefix(seq: Option<u32>) -> String {
+    seq.map(|s| format!("[{s}] ")).unwrap_or_default()
+}
+
+/// `[seq] OK`.
+pub fn ok(seq: Option<u32>) -> String {
+    format!("{}OK", prefix(seq))
+}
+
+/// A read's answer: the value in decimal (text as is).
+pub fn value_answer(seq: Option<u32>, ty: Type, bytes: &[u8]) -> String {
+    let mut b = [0u8; 4];
+    let n = bytes.len().min(4);
+    b[..n].copy_from_slice(&bytes[..n]);
+    let raw = u32::from_le_bytes(b);
+    let text = match ty {
+        Type::Vs => String::from_utf8_lossy(bytes).to_string(),
+        Type::I8 => (raw as u8 as i8).to_string(),
+        Type::I16 => (raw as u16 as i16).to_string(),
+        Type::I32 => (raw as i32).to_string(),
+        _ => raw.to_string(),
+    };
+    format!("{}{text}", prefix(seq))
+}
+
+/// `[seq] ERROR: 101 #Syntax error.`
+pub fn request_error(seq: Option<u32>, e: RequestError) -> String {
+    format!("{}ERROR: {} #{}", prefix(seq), e.code(), e.text())
+}
+
+/// `[seq] ERROR: 0x06090011 #Sub-index does not exist.`
+pub fn abort_error(seq: Option<u32>, code: AbortCode) -> String {
+    format!("{}ERROR: 0x{:08X} #{}", prefix(seq), code.0, code.meaning())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn cocomm_requests_parse() {
+        assert_eq!(
+            parse("[1] 16 read 0x1017 0 u16"),
+            (Some(1), Ok(Command::Read { node: 16, index: 0x1017, sub: 0, ty: Type::U16 }))
+        );
+        assert_eq!(
+            parse("[2] 16 write 0x1017 0 u16 500"),
+            (Some(2), Ok(Command::Write { node: 16, index: 0x1017, sub: 0, ty: Type::U16, data: vec![0xF4, 0x01] }))
+        );
+        assert_eq!(parse("[3] 16 start").1, Ok(Command::Nmt { node: 16, cs: 0x01 }));
+        assert_eq!(parse("[4] 0 reset node").1, Ok(Command::Nmt { node: 0, cs: 0x81 }));
+        assert_eq!(parse("[5] 16 reset comm").1, Ok(Command::Nmt { node: 16, cs: 0x82 }));
+        assert_eq!(parse("[6] set sdo_timeout 500").1, Ok(Command::SetSdoTimeout { ms: 500 }));
+        assert_eq!(parse("help").1, Ok(Command::Help));
+        assert_eq!(
+            parse("16 w 0x2F01 0 vs fitting 2026").1.unwrap(),
+            Command::Write { node: 16, index: 0x2F01, sub: 0, ty: Type::Vs, data: b"fitting 2026".to_vec() }
+        );
+    }
+
+    #[test]
+    fn bad_requests_get_the_protocols_error_codes() {
+        for (line, code) in [
+            ("[1] 16 read 0x1017 0", 101),
+            ("[1] 16 read 0x1017 0 u17", 101),
+            ("[1] 200 read 0x1017 0 u16", 106),
+            ("[1] 0 read 0x1017 0 u16", 106),
+            ("[1] 16 read 0x10170 0 u16", 106),
+            ("[1] 16 write 0x1017 0 u8 300", 106),
+            ("[1] 16 write 0x1017 0 u16 abc", 101),
+            ("[1] 16 fly away", 100),
+            ("[x] 16 start", 101),
+            ("", 101),
+        ] {
+            let (_, r) = parse(line);
+            assert_eq!(r.map_err(|e| e.code()), Err(code), "{line}");
+        }
+        assert_eq!(parse(&"x".repeat(MAX_LINE + 1)).1, Err(RequestError::Syntax));
+    }
+
+    #[test]
+    fn answers_are_formatted_as_canopend_does() {
+        assert_eq!(value_answer(Some(1), Type::U16, &[0xE8, 0x03]), "[1] 1000");
+        assert_eq!(value_answer(Some(2), Type::I16, &[0xFF, 0xFF]), "[2] -1");
+        assert_eq!(ok(Some(3)), "[3] OK");
+        assert_eq!(request_error(Some(4), RequestError::Syntax), "[4] ERROR: 101 #Syntax error.");
+        assert!(abort_error(Some(5), AbortCode::NO_SUB).starts_with("[5] ERROR: 0x06090011 #"));
+    }
+
+    proptest! {
+        #[test]
+        fn any_line_parses_or_errs_without_panic(s in "\\PC{0,80}") {
+            let _ = parse(&s);
+        }
+    }
+}
