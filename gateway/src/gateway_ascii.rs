@@ -8,42 +8,8 @@ use myohand_device::AbortCode;
 /// Longest request accepted (a longer line is refused, never buffered without bound).
 pub const MAX_LINE: usize = 512;
 
-/// Data types of 309-3 (the subset the hand's dictionary uses).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Type {
-    B,
-    I8,
-    I16,
-    I32,
-    U8,
-    U16,
-    U32,
-    Vs,
-}
-
-impl Type {
-    fn parse(s: &str) -> Option<Type> {
-        Some(match s {
-            "b" => Type::B,
-            "i8" => Type::I8,
-            "i16" => Type::I16,
-            "i32" => Type::I32,
-            "u8" => Type::U8,
-            "u16" => Type::U16,
-            "u32" => Type::U32,
-            "vs" => Type::Vs,
-            _ => return None,
-        })
-    }
-    pub fn size(self) -> Option<usize> {
-        match self {
-            Type::B | Type::I8 | Type::U8 => Some(1),
-            Type::I16 | Type::U16 => Some(2),
-            Type::I32 | Type::U32 => Some(4),
-            Type::Vs => None,
-        }
-    }
-}
+/// Data types of 309-3 requests: the dictionary's own, by their short names (`u16`, `vs`...).
+pub use myohand_od::DataType as Type;
 
 /// A parsed request.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -116,25 +82,19 @@ fn number(s: &str) -> Option<u64> {
 }
 
 fn value(ty: Type, s: &str) -> Result<Vec<u8>, RequestError> {
-    let (lo, hi): (i64, i64) = match ty {
-        Type::B => (0, 1),
-        Type::I8 => (i8::MIN as i64, i8::MAX as i64),
-        Type::I16 => (i16::MIN as i64, i16::MAX as i64),
-        Type::I32 => (i32::MIN as i64, i32::MAX as i64),
-        Type::U8 => (0, u8::MAX as i64),
-        Type::U16 => (0, u16::MAX as i64),
-        Type::U32 => (0, u32::MAX as i64),
-        Type::Vs => return Ok(s.as_bytes().to_vec()),
+    let Some(size) = ty.size_bytes() else {
+        return Ok(s.as_bytes().to_vec()); // text
     };
     let v: i64 = if let Some(h) = s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
         i64::from_str_radix(h, 16).map_err(|_| RequestError::Syntax)?
     } else {
         s.parse().map_err(|_| RequestError::Syntax)?
     };
+    let (lo, hi) = ty.type_bounds();
     if v < lo || v > hi {
         return Err(RequestError::Range);
     }
-    Ok((v as u32).to_le_bytes()[..ty.size().unwrap_or(4)].to_vec())
+    Ok((v as u32).to_le_bytes()[..size].to_vec())
 }
 
 /// Parses one line: `[seq] [net] node command ...`. Returns the sequence number (for the
@@ -185,12 +145,12 @@ pub fn parse(line: &str) -> (Option<u32>, Result<Command, RequestError>) {
         match rest {
             ["read" | "r", i, s, t] => {
                 let (index, sub) = addr(i, s)?;
-                let ty = Type::parse(t).ok_or(RequestError::Syntax)?;
+                let ty = Type::from_short_name(t).ok_or(RequestError::Syntax)?;
                 Ok(Command::Read { node, index, sub, ty })
             }
             ["write" | "w", i, s, t, v @ ..] if !v.is_empty() => {
                 let (index, sub) = addr(i, s)?;
-                let ty = Type::parse(t).ok_or(RequestError::Syntax)?;
+                let ty = Type::from_short_name(t).ok_or(RequestError::Syntax)?;
                 let text = v.join(" ");
                 Ok(Command::Write { node, index, sub, ty, data: value(ty, &text)? })
             }
@@ -220,16 +180,13 @@ pub fn ok(seq: Option<u32>) -> String {
 
 /// A read's answer: the value in decimal (text as is).
 pub fn value_answer(seq: Option<u32>, ty: Type, bytes: &[u8]) -> String {
-    let mut b = [0u8; 4];
-    let n = bytes.len().min(4);
-    b[..n].copy_from_slice(&bytes[..n]);
-    let raw = u32::from_le_bytes(b);
-    let text = match ty {
-        Type::Vs => String::from_utf8_lossy(bytes).to_string(),
-        Type::I8 => (raw as u8 as i8).to_string(),
-        Type::I16 => (raw as u16 as i16).to_string(),
-        Type::I32 => (raw as i32).to_string(),
-        _ => raw.to_string(),
+    let text = if ty == Type::VisibleString {
+        String::from_utf8_lossy(bytes).to_string()
+    } else {
+        let mut b = [0u8; 4];
+        let n = bytes.len().min(4);
+        b[..n].copy_from_slice(&bytes[..n]);
+        ty.from_raw_u32(u32::from_le_bytes(b)).to_string()
     };
     format!("{}{text}", prefix(seq))
 }
@@ -253,11 +210,14 @@ mod tests {
     fn cocomm_requests_parse() {
         assert_eq!(
             parse("[1] 16 read 0x1017 0 u16"),
-            (Some(1), Ok(Command::Read { node: 16, index: 0x1017, sub: 0, ty: Type::U16 }))
+            (Some(1), Ok(Command::Read { node: 16, index: 0x1017, sub: 0, ty: Type::Unsigned16 }))
         );
         assert_eq!(
             parse("[2] 16 write 0x1017 0 u16 500"),
-            (Some(2), Ok(Command::Write { node: 16, index: 0x1017, sub: 0, ty: Type::U16, data: vec![0xF4, 0x01] }))
+            (
+                Some(2),
+                Ok(Command::Write { node: 16, index: 0x1017, sub: 0, ty: Type::Unsigned16, data: vec![0xF4, 0x01] })
+            )
         );
         assert_eq!(parse("[3] 16 start").1, Ok(Command::Nmt { node: 16, cs: 0x01 }));
         assert_eq!(parse("[4] 0 reset node").1, Ok(Command::Nmt { node: 0, cs: 0x81 }));
@@ -266,7 +226,7 @@ mod tests {
         assert_eq!(parse("help").1, Ok(Command::Help));
         assert_eq!(
             parse("16 w 0x2F01 0 vs fitting 2026").1.unwrap(),
-            Command::Write { node: 16, index: 0x2F01, sub: 0, ty: Type::Vs, data: b"fitting 2026".to_vec() }
+            Command::Write { node: 16, index: 0x2F01, sub: 0, ty: Type::VisibleString, data: b"fitting 2026".to_vec() }
         );
     }
 
@@ -292,8 +252,8 @@ mod tests {
 
     #[test]
     fn answers_are_formatted_as_canopend_does() {
-        assert_eq!(value_answer(Some(1), Type::U16, &[0xE8, 0x03]), "[1] 1000");
-        assert_eq!(value_answer(Some(2), Type::I16, &[0xFF, 0xFF]), "[2] -1");
+        assert_eq!(value_answer(Some(1), Type::Unsigned16, &[0xE8, 0x03]), "[1] 1000");
+        assert_eq!(value_answer(Some(2), Type::Integer16, &[0xFF, 0xFF]), "[2] -1");
         assert_eq!(ok(Some(3)), "[3] OK");
         assert_eq!(request_error(Some(4), RequestError::Syntax), "[4] ERROR: 101 #Syntax error.");
         assert!(abort_error(Some(5), AbortCode::NO_SUB).starts_with("[5] ERROR: 0x06090011 #"));

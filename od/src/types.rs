@@ -78,6 +78,22 @@ impl DataType {
         }
     }
 
+    /// The type named by its short name (the CiA 309-3 spelling: `u16`, `i8`, `vs`, `b`).
+    pub fn from_short_name(name: &str) -> Option<DataType> {
+        [
+            DataType::Boolean,
+            DataType::Integer8,
+            DataType::Integer16,
+            DataType::Integer32,
+            DataType::Unsigned8,
+            DataType::Unsigned16,
+            DataType::Unsigned32,
+            DataType::VisibleString,
+        ]
+        .into_iter()
+        .find(|t| t.short_name() == name)
+    }
+
     /// Sign-extends or zero-extends the little-endian `raw` bits of this type.
     pub const fn from_raw_u32(self, raw: u32) -> i64 {
         match self {

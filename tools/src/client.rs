@@ -35,15 +35,16 @@ impl Client {
         Client { link, node, sdo: SdoClient::new(node) }
     }
 
-    /// A client for another node on the same link (borrowed; give it back with `release`).
-    pub fn new_on(c: &mut Client, node: u8) -> Client {
-        let link = std::mem::replace(&mut c.link, Box::new(NoLink));
-        Client { link, node, sdo: SdoClient::new(node) }
+    /// Points the client at another node of the same link (its SDO channel and id).
+    pub fn retarget(&mut self, node: u8) {
+        let timeout = self.sdo.timeout_ms;
+        self.node = node;
+        self.sdo = SdoClient::new(node);
+        self.sdo.timeout_ms = timeout;
     }
 
-    /// Gives the borrowed link back.
-    pub fn release(self, c: &mut Client) {
-        c.link = self.link;
+    pub fn timeout_ms(&self) -> u64 {
+        self.sdo.timeout_ms
     }
 
     pub fn set_timeout_ms(&mut self, ms: u64) {
@@ -118,18 +119,6 @@ impl Client {
     /// Lets time pass on the link (simulated or real).
     pub fn wait(&mut self, ms: u64) -> Vec<(u64, CanFrame)> {
         self.link.wait(ms)
-    }
-}
-
-/// The placeholder link while a probe borrows the real one.
-struct NoLink;
-impl Link for NoLink {
-    fn send(&mut self, _frame: CanFrame) {}
-    fn wait(&mut self, _ms: u64) -> Vec<(u64, CanFrame)> {
-        Vec::new()
-    }
-    fn now_us(&self) -> u64 {
-        0
     }
 }
 

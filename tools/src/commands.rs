@@ -200,17 +200,14 @@ pub fn scan(c: &mut Client, up_to: u8) -> anyhow::Result<serde_json::Value> {
         }
     }
     let mut found = Vec::new();
+    let (node, timeout) = (c.node, c.timeout_ms());
+    c.set_timeout_ms(30);
     for id in 1..=up_to {
         if id == 1 {
             continue; // this tool
         }
-        let mut probe = Client::new_on(c, id);
-        probe.set_timeout_ms(30);
-        let answer = probe.upload(0x1000, 0);
-        let Ok(device_type) = answer else {
-            probe.release(c);
-            continue;
-        };
+        c.retarget(id);
+        let Ok(device_type) = c.upload(0x1000, 0) else { continue };
         let read = |p: &mut Client, sub: u8| {
             p.upload(0x1018, sub).ok().map(|b| {
                 let mut a = [0u8; 4];
@@ -218,10 +215,10 @@ pub fn scan(c: &mut Client, up_to: u8) -> anyhow::Result<serde_json::Value> {
                 u32::from_le_bytes(a)
             })
         };
-        let vendor = read(&mut probe, 1);
-        let product = read(&mut probe, 2);
-        let revision = read(&mut probe, 3);
-        let serial = read(&mut probe, 4);
+        let vendor = read(c, 1);
+        let product = read(c, 2);
+        let revision = read(c, 3);
+        let serial = read(c, 4);
         let state = match states.get(&id) {
             Some(0x05) => "operational",
             Some(0x7F) => "pre-op",
@@ -234,7 +231,8 @@ pub fn scan(c: &mut Client, up_to: u8) -> anyhow::Result<serde_json::Value> {
             "node": id, "state": state, "device_type": u32::from_le_bytes(device_type.get(..4).and_then(|b| b.try_into().ok()).unwrap_or([0; 4])),
             "vendor_id": vendor, "product_code": product, "revision": revision, "serial": serial, "myohand": myohand,
         }));
-        probe.release(c);
     }
+    c.retarget(node);
+    c.set_timeout_ms(timeout);
     Ok(serde_json::Value::Array(found))
 }
