@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 use myohand_device::NvmDevice;
 
 use crate::bus::{EndpointId, VirtualBus};
+use crate::canbus::{BusError, BusErrorKind, BusEvent, CanBus, Received, Reconnecting, SocketCan};
 use crate::hand::SimHand;
 use crate::plant::PlantParams;
 use crate::sim::Device;
@@ -150,13 +151,13 @@ pub fn local_addr(l: &TcpListener) -> std::io::Result<SocketAddr> {
 }
 
 /// Runs the simulated hand in real time directly on a SocketCAN interface (vcan0, can0)
-/// until `stop`. Error frames (bus errors, bus-off) are counted and reported at the end.
+/// until `stop`. The interface may go down and come back: the hand reopens it.
 pub fn run_socketcan<D: NvmDevice + 'static>(
     opts: &Options,
     nvm: D,
     iface: &str,
     stop: Arc<AtomicBool>,
-) -> std::io::Result<Served> {
+) -> Result<Served, BusError> {
     run_socketcan_scenario(opts, nvm, iface, stop, None).map(|(s, _)| s)
 }
 
@@ -169,35 +170,43 @@ pub fn run_socketcan_scenario<D: NvmDevice + 'static>(
     iface: &str,
     stop: Arc<AtomicBool>,
     scenario: Option<&crate::scenario::Scenario>,
-) -> std::io::Result<(Served, Option<crate::scenario::Summary>)> {
-    use socketcan::{CanSocket, Socket, SocketOptions};
-    let sock = CanSocket::open(iface)?;
-    sock.set_nonblocking(true)?;
-    sock.set_error_filter_accept_all()?;
+) -> Result<(Served, Option<crate::scenario::Summary>), BusError> {
+    let bus = Reconnecting::open(iface)?;
     let master = match scenario {
-        Some(_) => Some(CanSocket::open(iface)?),
+        Some(s) => Some((SocketCan::open(iface)?, s)),
         None => None,
     };
+    run_on_bus(opts, nvm, bus, master, stop)
+}
+
+/// The simulated hand in real time on any bus backend (SocketCAN, a [`crate::canbus::Hub`]
+/// port, middleware over either), with an optional scripted master on a second endpoint.
+/// Bus errors are counted and bus-off and restarts reported on stderr; a full transmit queue
+/// holds frames back until there is room, as a controller does.
+pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
+    opts: &Options,
+    nvm: D,
+    mut bus: B,
+    mut master: Option<(M, &crate::scenario::Scenario)>,
+    stop: Arc<AtomicBool>,
+) -> Result<(Served, Option<crate::scenario::Summary>), BusError> {
     let mut next_ms = 0u64;
-    let start = Instant::now();
-    let now_us = || start.elapsed().as_micros() as u64;
     let mut hand = SimHand::new(opts.node_id, nvm, opts.plant, opts.serial as u64);
     hand.node.set_serial(opts.serial);
     let mut pending: std::collections::VecDeque<myohand_device::CanFrame> = Default::default();
     let mut served = Served::default();
     let mut errors = 0u64;
+    let t0 = bus.now_us();
     while !stop.load(Ordering::SeqCst) {
-        let now = now_us();
-        if let (Some(scn), Some(m)) = (scenario, master.as_ref()) {
+        let now = bus.now_us() - t0;
+        if let Some((m, scn)) = master.as_mut() {
             while next_ms * 1000 <= now {
                 let mut frames = scn.frames_at(next_ms, opts.node_id);
                 if next_ms % 100 == 0 {
                     frames.insert(0, myohand_device::CanFrame::new(0x701, &[0x05]).expect("heartbeat"));
                 }
                 for f in frames {
-                    if let Some(sf) = f.to_frame::<socketcan::CanFrame>() {
-                        let _ = m.write_frame(&sf);
-                    }
+                    let _ = m.send(&f);
                 }
                 scn.apply_plant(next_ms, &mut hand.plant);
                 next_ms += 1;
@@ -205,43 +214,59 @@ pub fn run_socketcan_scenario<D: NvmDevice + 'static>(
             if next_ms > scn.duration_ms {
                 break;
             }
+            // The scripted master hears the bus too; it has nothing to do with it.
+            while let Ok(Some(_)) = m.recv(Duration::ZERO) {}
         }
+        // Wait for a frame until the next control tick (1 ms at most).
+        let mut wait = Duration::from_micros(hand.poll_timeout().map_or(1000, |t| t.saturating_sub(now).min(1000)));
         loop {
-            match sock.read_frame() {
-                Ok(socketcan::CanFrame::Error(_)) => errors += 1,
-                Ok(f) => {
+            match bus.recv(wait) {
+                Ok(Some(Received { event: BusEvent::Frame(f), at_us })) => {
                     served.frames += 1;
-                    if let Some(cf) = myohand_device::CanFrame::from_frame(&f) {
-                        hand.handle_frame(now, &cf);
+                    hand.handle_frame(at_us.saturating_sub(t0), &f);
+                }
+                Ok(Some(Received { event: BusEvent::Error(kind), .. })) => {
+                    errors += 1;
+                    if matches!(kind, BusErrorKind::BusOff | BusErrorKind::Restarted) {
+                        eprintln!("myohand-sim: {kind}");
                     }
                 }
-                Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                Ok(None) => break,
+                Err(BusError::Down(i)) => {
+                    eprintln!("myohand-sim: {i} is down; waiting for it to come back");
+                    break;
+                }
+                Err(BusError::BusOff) => break,
                 Err(e) => return Err(e),
             }
+            wait = Duration::ZERO;
         }
+        let now = bus.now_us() - t0;
         hand.handle_timeout(now);
         while let Some(f) = hand.poll_transmit() {
             pending.push_back(f);
         }
         while let Some(f) = pending.front() {
-            let Some(sf) = f.to_frame::<socketcan::CanFrame>() else {
-                pending.pop_front();
-                continue;
-            };
-            match sock.write_frame(&sf) {
+            match bus.send(f) {
                 Ok(()) => {
                     served.frames += 1;
                     pending.pop_front();
                 }
-                Err(e) if e.kind() == ErrorKind::WouldBlock || e.raw_os_error() == Some(105) => break, // ENOBUFS: retry
+                Err(BusError::QueueFull) => break,
+                // Down or bus-off: the frame is lost, as a controller off the bus loses it.
+                Err(BusError::Down(_)) | Err(BusError::BusOff) => {
+                    pending.pop_front();
+                }
                 Err(e) => return Err(e),
             }
         }
-        std::thread::sleep(Duration::from_micros(200));
+        if pending.len() > 256 {
+            pending.drain(..pending.len() - 256);
+        }
     }
     if errors > 0 {
-        eprintln!("myohand-sim: {errors} error frames on {iface}");
+        eprintln!("myohand-sim: {errors} error frames");
     }
-    let summary = scenario.map(|_| crate::scenario::Summary::of(&hand.node));
+    let summary = master.map(|_| crate::scenario::Summary::of(&hand.node));
     Ok((served, summary))
 }

@@ -117,6 +117,123 @@ pub fn frame_text(frame: &CanFrame, t_us: u64) -> String {
     format!("< frame {:03X} {}.{:06} {} >", frame.id(), t_us / 1_000_000, t_us % 1_000_000, hex)
 }
 
+/// Parses one `frame ID SECONDS.MICROS HEXDATA` message (without the angle brackets).
+pub fn parse_frame_message(msg: &str) -> Option<CanFrame> {
+    let w: Vec<&str> = msg.split_whitespace().collect();
+    let ["frame", id, _t, rest @ ..] = w.as_slice() else { return None };
+    let hex = rest.concat();
+    if hex.len() % 2 != 0 || hex.len() > 16 {
+        return None;
+    }
+    let data: Option<Vec<u8>> =
+        (0..hex.len() / 2).map(|i| u8::from_str_radix(hex.get(2 * i..2 * i + 2)?, 16).ok()).collect();
+    CanFrame::new(u16::from_str_radix(id, 16).ok()?, &data?)
+}
+
+/// The client side: a [`crate::canbus::CanBus`] over a socketcand server (this crate's
+/// `myohand-sim --socketcand`, or socketcand on a Linux box with a CAN interface).
+pub struct Client {
+    stream: std::net::TcpStream,
+    buf: String,
+    start: std::time::Instant,
+    queue: std::collections::VecDeque<CanFrame>,
+}
+
+impl Client {
+    pub fn connect(addr: &str, channel: &str) -> Result<Client, crate::canbus::BusError> {
+        use std::io::{Error, ErrorKind, Read, Write};
+        let down = |e: Error| {
+            crate::canbus::BusError::Io(Error::new(
+                e.kind(),
+                format!("cannot reach socketcand at {addr}: {e} (is `myohand-sim --socketcand {addr}` running?)"),
+            ))
+        };
+        let mut stream = std::net::TcpStream::connect(addr).map_err(down)?;
+        stream.set_nodelay(true)?;
+        stream.set_read_timeout(Some(std::time::Duration::from_secs(2)))?;
+        let expect = |stream: &mut std::net::TcpStream, what: &str| -> std::io::Result<()> {
+            let mut b = [0u8; 256];
+            let n = stream.read(&mut b)?;
+            let got = String::from_utf8_lossy(&b[..n]).to_string();
+            if got.contains(what) {
+                Ok(())
+            } else {
+                Err(Error::new(ErrorKind::InvalidData, format!("socketcand at {addr} said `{got}`, expected `{what}`")))
+            }
+        };
+        expect(&mut stream, "< hi >")?;
+        stream.write_all(format!("< open {channel} >").as_bytes())?;
+        expect(&mut stream, "< ok >")?;
+        stream.write_all(b"< rawmode >")?;
+        expect(&mut stream, "< ok >")?;
+        Ok(Client { stream, buf: String::new(), start: std::time::Instant::now(), queue: Default::default() })
+    }
+
+    fn parse_buffer(&mut self) {
+        while let (Some(a), Some(z)) = (self.buf.find('<'), self.buf.find('>')) {
+            if z < a {
+                self.buf.drain(..=z);
+                continue;
+            }
+            if let Some(f) = parse_frame_message(&self.buf[a + 1..z]) {
+                self.queue.push_back(f);
+            }
+            self.buf.drain(..=z);
+        }
+        if self.buf.len() > 4 * MAX_COMMAND {
+            self.buf.clear(); // a server that never closes its messages
+        }
+    }
+}
+
+impl crate::canbus::CanBus for Client {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), crate::canbus::BusError> {
+        use std::io::Write;
+        let bytes: Vec<String> = frame.data().iter().map(|b| format!("{b:x}")).collect();
+        let text = format!("< send {:03X} {:X} {} >", frame.id(), frame.len(), bytes.join(" "));
+        self.stream.write_all(text.as_bytes()).map_err(crate::canbus::BusError::Io)
+    }
+
+    fn recv(
+        &mut self,
+        timeout: std::time::Duration,
+    ) -> Result<Option<crate::canbus::Received>, crate::canbus::BusError> {
+        use std::io::Read;
+        let end = std::time::Instant::now() + timeout;
+        loop {
+            if let Some(f) = self.queue.pop_front() {
+                let at_us = self.start.elapsed().as_micros() as u64;
+                return Ok(Some(crate::canbus::Received { at_us, event: crate::canbus::BusEvent::Frame(f) }));
+            }
+            let left = end.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                self.stream.set_nonblocking(true)?;
+            } else {
+                self.stream.set_nonblocking(false)?;
+                self.stream.set_read_timeout(Some(left))?;
+            }
+            let mut b = [0u8; 4096];
+            match self.stream.read(&mut b) {
+                Ok(0) => return Err(crate::canbus::BusError::Closed),
+                Ok(n) => {
+                    self.buf.push_str(&String::from_utf8_lossy(&b[..n]));
+                    self.parse_buffer();
+                }
+                Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
+                    if self.queue.is_empty() {
+                        return Ok(None);
+                    }
+                }
+                Err(e) => return Err(crate::canbus::BusError::Io(e)),
+            }
+        }
+    }
+
+    fn now_us(&self) -> u64 {
+        self.start.elapsed().as_micros() as u64
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

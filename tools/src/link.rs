@@ -1,10 +1,13 @@
 //! How the CLI reaches a hand: the built-in simulated hand on the in-process bus (simulated
-//! time: as fast as the CPU allows), more links with the gateway and bus issues.
+//! time: as fast as the CPU allows), or any real-time bus backend ([`BusLink`]).
 
 use myohand_device::{CanFrame, RamNvm};
+use myohand_sim::canbus::{BusErrorKind, BusEvent, CanBus, Received, Reconnecting};
 use myohand_sim::hand::SimHand;
 use myohand_sim::plant::PlantParams;
 use myohand_sim::sim::{Master, Sim};
+use myohand_sim::socketcand;
+use std::time::Duration;
 
 /// A CAN link as the CLI's master sees it.
 pub trait Link {
@@ -96,167 +99,74 @@ impl Heartbeat {
     }
 }
 
-/// A real-time link to a socketcand server (`myohand-sim --socketcand`, or socketcand itself
-/// on a Linux box with a CAN interface); this tool is node 1 and sends its heartbeat.
-pub struct SocketcandLink {
-    stream: std::net::TcpStream,
-    buf: String,
-    start: std::time::Instant,
+/// A real-time link on any bus backend of `myohand-sim`'s [`CanBus`]: SocketCAN (can0,
+/// vcan0; reopened when the interface comes back), a socketcand server (`myohand-sim
+/// --socketcand`, or socketcand on a Linux box). This tool is node 1 and sends its heartbeat.
+pub struct BusLink<B: CanBus> {
+    bus: B,
     heartbeat: Heartbeat,
+    /// Bus errors seen (error frames: bus-off, protocol errors...), for `monitor`.
+    pub errors: Vec<(u64, BusErrorKind)>,
 }
 
-impl SocketcandLink {
-    pub fn connect(addr: &str, channel: &str) -> anyhow::Result<SocketcandLink> {
-        use std::io::{Read, Write};
-        use std::time::Duration;
-        let stream = std::net::TcpStream::connect(addr).map_err(|e| {
-            anyhow::anyhow!("cannot reach socketcand at {addr}: {e} (is `myohand-sim --socketcand {addr}` running?)")
-        })?;
-        stream.set_nodelay(true)?;
-        stream.set_read_timeout(Some(Duration::from_secs(2)))?;
-        let mut s = SocketcandLink {
-            stream,
-            buf: String::new(),
-            start: std::time::Instant::now(),
-            heartbeat: Heartbeat::every_ms(100),
-        };
-        let expect = |s: &mut SocketcandLink, what: &str| -> anyhow::Result<()> {
-            let mut b = [0u8; 256];
-            let n = s.stream.read(&mut b)?;
-            let got = String::from_utf8_lossy(&b[..n]).to_string();
-            if !got.contains(what) {
-                anyhow::bail!("socketcand at {addr} said `{got}`, expected `{what}`");
-            }
-            Ok(())
-        };
-        expect(&mut s, "< hi >")?;
-        s.stream.write_all(format!("< open {channel} >").as_bytes())?;
-        expect(&mut s, "< ok >")?;
-        s.stream.write_all(b"< rawmode >")?;
-        expect(&mut s, "< ok >")?;
-        s.stream.set_nonblocking(true)?;
-        Ok(s)
-    }
-
-    fn write(&mut self, frame: &CanFrame) {
-        use std::io::Write;
-        let bytes: Vec<String> = frame.data().iter().map(|b| format!("{b:x}")).collect();
-        let _ = self
-            .stream
-            .write_all(format!("< send {:03X} {:X} {} >", frame.id(), frame.len(), bytes.join(" ")).as_bytes());
+impl BusLink<socketcand::Client> {
+    pub fn socketcand(addr: &str, channel: &str) -> anyhow::Result<Self> {
+        Ok(BusLink::new(socketcand::Client::connect(addr, channel)?))
     }
 }
 
-impl Link for SocketcandLink {
-    fn send(&mut self, frame: CanFrame) {
-        self.write(&frame);
-    }
-
-    fn wait(&mut self, ms: u64) -> Vec<(u64, CanFrame)> {
-        use std::io::Read;
-        let end = self.now_us() + ms * 1000;
-        let mut out = Vec::new();
-        loop {
-            if self.heartbeat.due(self.now_us()) {
-                self.write(&Heartbeat::frame());
-            }
-            let mut b = [0u8; 4096];
-            match self.stream.read(&mut b) {
-                Ok(n) if n > 0 => self.buf.push_str(&String::from_utf8_lossy(&b[..n])),
-                _ => std::thread::sleep(std::time::Duration::from_micros(200)),
-            }
-            while let (Some(a), Some(z)) = (self.buf.find('<'), self.buf.find('>')) {
-                if z < a {
-                    self.buf.drain(..=z);
-                    continue;
-                }
-                let msg: String = self.buf[a + 1..z].to_string();
-                self.buf.drain(..=z);
-                let w: Vec<&str> = msg.split_whitespace().collect();
-                if let ["frame", id, _t, rest @ ..] = w.as_slice() {
-                    let hex = rest.concat();
-                    let data: Option<Vec<u8>> =
-                        (0..hex.len() / 2).map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).ok()).collect();
-                    if let (Ok(id), Some(d)) = (u16::from_str_radix(id, 16), data) {
-                        if let Some(f) = CanFrame::new(id, &d) {
-                            out.push((self.now_us(), f));
-                        }
-                    }
-                }
-            }
-            if self.now_us() >= end {
-                return out;
-            }
-        }
-    }
-
-    fn now_us(&self) -> u64 {
-        self.start.elapsed().as_micros() as u64
-    }
-
-    fn set_heartbeat(&mut self, period_ms: Option<u64>) -> bool {
-        self.heartbeat.period_ms = period_ms;
-        true
-    }
-}
-
-/// A real-time SocketCAN link (can0, vcan0); this tool is node 1 and sends its heartbeat.
-pub struct SocketCanLink {
-    sock: socketcan::CanSocket,
-    start: std::time::Instant,
-    heartbeat: Heartbeat,
-}
-
-impl SocketCanLink {
-    pub fn open(iface: &str) -> anyhow::Result<SocketCanLink> {
-        use socketcan::Socket;
-        let sock = socketcan::CanSocket::open(iface).map_err(|e| {
+impl BusLink<Reconnecting> {
+    pub fn socketcan(iface: &str) -> anyhow::Result<Self> {
+        let bus = Reconnecting::open(iface).map_err(|e| {
             anyhow::anyhow!(
                 "cannot open SocketCAN {iface}: {e} (is it up? on a machine without CAN: tools/vcan-vm -- myohand ...)"
             )
         })?;
-        sock.set_nonblocking(true)?;
-        Ok(SocketCanLink { sock, start: std::time::Instant::now(), heartbeat: Heartbeat::every_ms(100) })
+        Ok(BusLink::new(bus))
+    }
+}
+
+impl<B: CanBus> BusLink<B> {
+    pub fn new(bus: B) -> Self {
+        BusLink { bus, heartbeat: Heartbeat::every_ms(100), errors: Vec::new() }
     }
 
-    fn write(&self, f: &CanFrame) {
-        use socketcan::Socket;
-        if let Some(sf) = f.to_frame::<socketcan::CanFrame>() {
-            // A full transmit queue drops the frame; the SDO client's timeout reports it.
-            let _ = self.sock.write_frame(&sf);
+    fn beat(&mut self) {
+        if self.heartbeat.due(self.bus.now_us()) {
+            // A lost heartbeat is what the hand's consumer is there to notice.
+            let _ = self.bus.send(&Heartbeat::frame());
         }
     }
 }
 
-impl Link for SocketCanLink {
+impl<B: CanBus> Link for BusLink<B> {
     fn send(&mut self, frame: CanFrame) {
-        self.write(&frame);
+        // A frame that cannot be sent (queue full, interface down) is lost; the SDO client's
+        // timeout reports it with a hint.
+        let _ = self.bus.send(&frame);
     }
 
     fn wait(&mut self, ms: u64) -> Vec<(u64, CanFrame)> {
-        use socketcan::Socket;
-        let end = self.now_us() + ms * 1000;
+        let end = self.bus.now_us() + ms * 1000;
         let mut out = Vec::new();
         loop {
-            if self.heartbeat.due(self.now_us()) {
-                self.write(&Heartbeat::frame());
-            }
-            match self.sock.read_frame() {
-                Ok(f) => {
-                    if let Some(cf) = CanFrame::from_frame(&f) {
-                        out.push((self.now_us(), cf));
-                    }
-                }
-                Err(_) => std::thread::sleep(std::time::Duration::from_micros(100)),
-            }
-            if self.now_us() >= end {
+            self.beat();
+            let now = self.bus.now_us();
+            if now >= end {
                 return out;
+            }
+            let left = (end - now).min(self.heartbeat.next_us.saturating_sub(now).max(100));
+            match self.bus.recv(Duration::from_micros(left)) {
+                Ok(Some(Received { at_us, event: BusEvent::Frame(f) })) => out.push((at_us, f)),
+                Ok(Some(Received { at_us, event: BusEvent::Error(k) })) => self.errors.push((at_us, k)),
+                Ok(None) => {}
+                Err(_) => std::thread::sleep(Duration::from_millis(1).min(Duration::from_micros(left))),
             }
         }
     }
 
     fn now_us(&self) -> u64 {
-        self.start.elapsed().as_micros() as u64
+        self.bus.now_us()
     }
 
     fn set_heartbeat(&mut self, period_ms: Option<u64>) -> bool {

@@ -251,8 +251,8 @@ fn write_out(output: Option<PathBuf>, text: &str) -> anyhow::Result<()> {
 
 fn connect(cli: &Cli) -> anyhow::Result<client::Client> {
     let link: Box<dyn link::Link> = match (&cli.socketcand, &cli.bus) {
-        (Some(addr), _) => Box::new(link::SocketcandLink::connect(addr, "vcan0")?),
-        (_, Some(iface)) => Box::new(link::SocketCanLink::open(iface)?),
+        (Some(addr), _) => Box::new(link::BusLink::socketcand(addr, "vcan0")?),
+        (_, Some(iface)) => Box::new(link::BusLink::socketcan(iface)?),
         _ => Box::new(link::SimLink::new(cli.node)),
     };
     Ok(client::Client::new(link, cli.node))

@@ -1,0 +1,595 @@
+//! The bus as every shell sees it: the simulated hand's real-time loop, the gateway and the
+//! CLI all talk to a [`CanBus`] (blocking) or an [`AsyncCanBus`] (tokio), whatever is behind:
+//!
+//! - [`SocketCan`] / [`AsyncSocketCan`]: a SocketCAN interface (vcan0, can0), with the
+//!   kernel's error frames decoded into [`BusEvent::Error`] (bus-off, restarted, error
+//!   passive, protocol violations, no ACK) and an interface going down reported as
+//!   [`BusError::Down`] so the shell can reopen it;
+//! - [`Hub`]: the in-process virtual bus ([`crate::bus::VirtualBus`]: arbitration, bit
+//!   timing, load) in real time, any number of [`Port`]s, blocking and async at once;
+//! - middleware over any of them, in the manner of smoltcp's `phy` wrappers:
+//!   [`crate::fault::Faulty`] (drop, corrupt, duplicate, delay, bus-off of this endpoint;
+//!   seeded) and [`crate::record::Recorded`] (a `candump -l` log of both directions).
+//!
+//! Frames are the stack's [`CanFrame`] (classic CAN, 11-bit ids: CANopen's), converted to and
+//! from `socketcan` 4 frames through `embedded-can`.
+
+use std::future::Future;
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
+
+pub use myohand_device::CanFrame;
+
+use crate::bus::{EndpointId, VirtualBus};
+
+/// A controller or bus condition, as the kernel's error frames report it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BusErrorKind {
+    /// The controller left the bus (transmit error counter over 255).
+    BusOff,
+    /// The controller is back on the bus after a bus-off.
+    Restarted,
+    /// Error counters past the warning (96) or passive (128) level.
+    ErrorPassive,
+    /// A frame was received with a protocol violation (stuffing, CRC, form); it is lost.
+    Protocol,
+    /// A transmitted frame was not acknowledged (nobody else on the bus).
+    NoAck,
+    /// A receive or transmit buffer overflowed: frames were lost.
+    Overflow,
+    /// Anything else the controller reports.
+    Other,
+}
+
+impl std::fmt::Display for BusErrorKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            BusErrorKind::BusOff => "bus-off",
+            BusErrorKind::Restarted => "controller restarted",
+            BusErrorKind::ErrorPassive => "error passive",
+            BusErrorKind::Protocol => "protocol violation (frame lost)",
+            BusErrorKind::NoAck => "no acknowledge",
+            BusErrorKind::Overflow => "buffer overflow (frames lost)",
+            BusErrorKind::Other => "controller error",
+        })
+    }
+}
+
+/// What arrives from the bus.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BusEvent {
+    Frame(CanFrame),
+    Error(BusErrorKind),
+}
+
+/// An event with its time (us since the bus was opened; a hub's own clock).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Received {
+    pub at_us: u64,
+    pub event: BusEvent,
+}
+
+impl Received {
+    pub fn frame(&self) -> Option<&CanFrame> {
+        match &self.event {
+            BusEvent::Frame(f) => Some(f),
+            BusEvent::Error(_) => None,
+        }
+    }
+}
+
+/// Why the bus cannot be used now.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error("CAN interface {0} is down or gone (it is reopened when it comes back)")]
+    Down(String),
+    #[error("this controller is bus-off: it neither sends nor receives until it restarts")]
+    BusOff,
+    #[error("the transmit queue is full: the frame was not sent")]
+    QueueFull,
+    #[error("the bus was closed")]
+    Closed,
+    #[error("CAN I/O error: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// A blocking bus endpoint.
+pub trait CanBus: Send {
+    /// Queues one frame for transmission (never blocks for long: a full queue is an error).
+    fn send(&mut self, frame: &CanFrame) -> Result<(), BusError>;
+    /// The next event, waiting at most `timeout`; `Ok(None)` when nothing came.
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, BusError>;
+    /// This endpoint's clock (us), the one `Received::at_us` is on.
+    fn now_us(&self) -> u64;
+}
+
+/// An async bus endpoint, shared (`&self`) by a reader task and any number of writers.
+pub trait AsyncCanBus: Send + Sync {
+    fn send(&self, frame: CanFrame) -> impl Future<Output = Result<(), BusError>> + Send;
+    fn recv(&self) -> impl Future<Output = Result<Received, BusError>> + Send;
+    fn now_us(&self) -> u64;
+}
+
+impl<B: CanBus + ?Sized> CanBus for Box<B> {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
+        (**self).send(frame)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, BusError> {
+        (**self).recv(timeout)
+    }
+    fn now_us(&self) -> u64 {
+        (**self).now_us()
+    }
+}
+
+impl<B: AsyncCanBus> AsyncCanBus for Arc<B> {
+    fn send(&self, frame: CanFrame) -> impl Future<Output = Result<(), BusError>> + Send {
+        (**self).send(frame)
+    }
+    fn recv(&self) -> impl Future<Output = Result<Received, BusError>> + Send {
+        (**self).recv()
+    }
+    fn now_us(&self) -> u64 {
+        (**self).now_us()
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// SocketCAN
+
+/// Decodes a kernel error frame into the condition that matters most.
+pub fn decode_error(e: &socketcan::CanError) -> BusErrorKind {
+    use socketcan::errors::ControllerProblems as P;
+    if e.is_bus_off() {
+        BusErrorKind::BusOff
+    } else if e.is_restarted() {
+        BusErrorKind::Restarted
+    } else if e.is_no_ack() {
+        BusErrorKind::NoAck
+    } else if let Some(p) = e.controller() {
+        if p.intersects(P::RX_OVERFLOW | P::TX_OVERFLOW) {
+            BusErrorKind::Overflow
+        } else if p.intersects(P::RX_PASSIVE | P::TX_PASSIVE | P::RX_WARNING | P::TX_WARNING) {
+            BusErrorKind::ErrorPassive
+        } else {
+            BusErrorKind::Other
+        }
+    } else if e.protocol().is_some() {
+        BusErrorKind::Protocol
+    } else {
+        BusErrorKind::Other
+    }
+}
+
+fn map_io(iface: &str, e: std::io::Error) -> BusError {
+    match e.raw_os_error() {
+        // ENETDOWN, ENODEV, ENXIO: the interface went down or was removed.
+        Some(100) | Some(19) | Some(6) => BusError::Down(iface.to_string()),
+        // ENOBUFS: the interface's transmit queue is full.
+        Some(105) => BusError::QueueFull,
+        _ if e.kind() == std::io::ErrorKind::WouldBlock => BusError::QueueFull,
+        _ => BusError::Io(e),
+    }
+}
+
+fn from_socketcan(f: socketcan::CanFrame) -> Option<BusEvent> {
+    match f {
+        socketcan::CanFrame::Error(e) => Some(BusEvent::Error(decode_error(&e.into_error()))),
+        // Remote and extended frames are not this bus's CANopen traffic.
+        f => CanFrame::from_frame(&f).map(BusEvent::Frame),
+    }
+}
+
+/// A SocketCAN interface, blocking. Error frames are enabled and decoded.
+pub struct SocketCan {
+    iface: String,
+    sock: socketcan::CanSocket,
+    start: Instant,
+    timeout: Option<Duration>,
+}
+
+impl SocketCan {
+    pub fn open(iface: &str) -> Result<SocketCan, BusError> {
+        use socketcan::{Socket, SocketOptions};
+        let sock = socketcan::CanSocket::open(iface).map_err(|e| map_io(iface, e))?;
+        sock.set_error_filter_accept_all()?;
+        sock.set_write_timeout(Duration::from_millis(10))?;
+        Ok(SocketCan { iface: iface.to_string(), sock, start: Instant::now(), timeout: None })
+    }
+
+    pub fn iface(&self) -> &str {
+        &self.iface
+    }
+}
+
+impl CanBus for SocketCan {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
+        use socketcan::Socket;
+        let f: socketcan::CanFrame = frame.to_frame().ok_or(BusError::Closed)?;
+        self.sock.write_frame(&f).map_err(|e| map_io(&self.iface, e))
+    }
+
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, BusError> {
+        use socketcan::Socket;
+        let timeout = timeout.max(Duration::from_micros(1));
+        if self.timeout != Some(timeout) {
+            self.sock.set_read_timeout(timeout)?;
+            self.timeout = Some(timeout);
+        }
+        loop {
+            match self.sock.read_frame() {
+                Ok(f) => match from_socketcan(f) {
+                    Some(event) => return Ok(Some(Received { at_us: self.now_us(), event })),
+                    None => continue,
+                },
+                Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
+                    return Ok(None)
+                }
+                Err(e) => return Err(map_io(&self.iface, e)),
+            }
+        }
+    }
+
+    fn now_us(&self) -> u64 {
+        self.start.elapsed().as_micros() as u64
+    }
+}
+
+/// A SocketCAN interface that survives the interface going down (or being deleted and
+/// created again): it reports `Down` to the caller once, then tries to reopen every
+/// `retry`; meanwhile `recv` waits and `send` fails with `Down`.
+pub struct Reconnecting {
+    iface: String,
+    sock: Option<SocketCan>,
+    start: Instant,
+    next_try: Instant,
+    pub retry: Duration,
+    /// Times the interface was reopened.
+    pub reconnects: u64,
+}
+
+impl Reconnecting {
+    /// Opens the interface now (an error if it does not exist at start).
+    pub fn open(iface: &str) -> Result<Reconnecting, BusError> {
+        let sock = SocketCan::open(iface)?;
+        Ok(Reconnecting {
+            iface: iface.to_string(),
+            sock: Some(sock),
+            start: Instant::now(),
+            next_try: Instant::now(),
+            retry: Duration::from_millis(100),
+            reconnects: 0,
+        })
+    }
+
+    pub fn is_up(&self) -> bool {
+        self.sock.is_some()
+    }
+
+    fn sock(&mut self) -> Option<&mut SocketCan> {
+        if self.sock.is_none() && Instant::now() >= self.next_try {
+            self.next_try = Instant::now() + self.retry;
+            if let Ok(s) = SocketCan::open(&self.iface) {
+                self.sock = Some(s);
+                self.reconnects += 1;
+            }
+        }
+        self.sock.as_mut()
+    }
+
+    fn lost<T>(&mut self, e: BusError) -> Result<T, BusError> {
+        if matches!(e, BusError::Down(_)) {
+            self.sock = None;
+            self.next_try = Instant::now() + self.retry;
+        }
+        Err(e)
+    }
+}
+
+impl CanBus for Reconnecting {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
+        let iface = self.iface.clone();
+        match self.sock() {
+            Some(s) => match s.send(frame) {
+                Ok(()) => Ok(()),
+                Err(e) => self.lost(e),
+            },
+            None => Err(BusError::Down(iface)),
+        }
+    }
+
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, BusError> {
+        let now = self.now_us();
+        match self.sock() {
+            Some(s) => match s.recv(timeout) {
+                Ok(r) => Ok(r.map(|r| Received { at_us: now, event: r.event })),
+                Err(e) => self.lost(e),
+            },
+            None => {
+                std::thread::sleep(timeout.min(self.retry));
+                Ok(None)
+            }
+        }
+    }
+
+    fn now_us(&self) -> u64 {
+        self.start.elapsed().as_micros() as u64
+    }
+}
+
+/// A SocketCAN interface on tokio.
+pub struct AsyncSocketCan {
+    iface: String,
+    sock: socketcan::tokio::CanSocket,
+    start: Instant,
+}
+
+impl AsyncSocketCan {
+    /// Opens the interface (inside a tokio runtime).
+    pub fn open(iface: &str) -> Result<AsyncSocketCan, BusError> {
+        use socketcan::SocketOptions;
+        let sock = socketcan::tokio::CanSocket::open(iface).map_err(|e| map_io(iface, e))?;
+        sock.set_error_filter_accept_all()?;
+        Ok(AsyncSocketCan { iface: iface.to_string(), sock, start: Instant::now() })
+    }
+}
+
+impl AsyncCanBus for AsyncSocketCan {
+    async fn send(&self, frame: CanFrame) -> Result<(), BusError> {
+        let f: socketcan::CanFrame = frame.to_frame().ok_or(BusError::Closed)?;
+        // A full queue waits for room a little, then gives up (the caller's timeouts speak).
+        match tokio::time::timeout(Duration::from_millis(10), self.sock.write_frame(f)).await {
+            Ok(r) => r.map_err(|e| map_io(&self.iface, e)),
+            Err(_) => Err(BusError::QueueFull),
+        }
+    }
+
+    async fn recv(&self) -> Result<Received, BusError> {
+        loop {
+            let f = self.sock.read_frame().await.map_err(|e| map_io(&self.iface, e))?;
+            if let Some(event) = from_socketcan(f) {
+                return Ok(Received { at_us: self.now_us(), event });
+            }
+        }
+    }
+
+    fn now_us(&self) -> u64 {
+        self.start.elapsed().as_micros() as u64
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// The in-process virtual bus in real time
+
+struct HubInner {
+    bus: Mutex<VirtualBus>,
+    arrived: Condvar,
+    notify: tokio::sync::Notify,
+    start: Instant,
+}
+
+impl HubInner {
+    fn wall_ns(&self) -> u64 {
+        self.start.elapsed().as_nanos() as u64
+    }
+
+    /// Runs the bus to now. Frames are delivered as soon as they are queued (their wire
+    /// time is accounted, so order, arbitration and load are the bus's): a real-time shell
+    /// cannot sleep for the 50-130 us a frame takes, and needs not.
+    fn settle(&self, bus: &mut VirtualBus) {
+        let now = self.wall_ns();
+        bus.advance(now.max(bus.now_ns()), false);
+        while let Some(t) = bus.next_event_ns() {
+            bus.advance(t, false);
+        }
+    }
+
+    fn now_us(&self) -> u64 {
+        let bus = self.bus.lock().expect("hub lock");
+        self.wall_ns().max(bus.now_ns()) / 1000
+    }
+}
+
+/// The virtual bus in real time, shared by threads and tasks: each [`Port`] is an endpoint.
+#[derive(Clone)]
+pub struct Hub {
+    inner: Arc<HubInner>,
+}
+
+impl Hub {
+    pub fn new(bitrate: u32) -> Hub {
+        Hub {
+            inner: Arc::new(HubInner {
+                bus: Mutex::new(VirtualBus::new(bitrate)),
+                arrived: Condvar::new(),
+                notify: tokio::sync::Notify::new(),
+                start: Instant::now(),
+            }),
+        }
+    }
+
+    /// A new endpoint on the bus.
+    pub fn port(&self) -> Port {
+        let ep = self.inner.bus.lock().expect("hub lock").attach();
+        Port { hub: self.clone(), ep }
+    }
+
+    /// A new endpoint for tokio tasks.
+    pub fn async_port(&self) -> AsyncPort {
+        AsyncPort(self.port())
+    }
+
+    /// Bus statistics and load so far.
+    pub fn stats(&self) -> (crate::bus::BusStats, f64) {
+        let mut bus = self.inner.bus.lock().expect("hub lock");
+        self.inner.settle(&mut bus);
+        (bus.stats(), bus.load())
+    }
+}
+
+/// One endpoint of a [`Hub`], blocking ([`CanBus`]).
+pub struct Port {
+    hub: Hub,
+    ep: EndpointId,
+}
+
+impl Port {
+    /// Takes this endpoint off the bus (bus-off) or back on.
+    pub fn set_bus_off(&self, off: bool) {
+        self.hub.inner.bus.lock().expect("hub lock").set_bus_off(self.ep, off);
+    }
+
+    fn try_recv(&self) -> Result<Option<Received>, BusError> {
+        let mut bus = self.hub.inner.bus.lock().expect("hub lock");
+        if bus.is_bus_off(self.ep) {
+            return Err(BusError::BusOff);
+        }
+        self.hub.inner.settle(&mut bus);
+        Ok(bus.recv(self.ep).map(|(t, f)| Received { at_us: t / 1000, event: BusEvent::Frame(f) }))
+    }
+
+    fn push(&self, frame: &CanFrame) -> Result<(), BusError> {
+        {
+            let mut bus = self.hub.inner.bus.lock().expect("hub lock");
+            if bus.is_bus_off(self.ep) {
+                return Err(BusError::BusOff);
+            }
+            self.hub.inner.settle(&mut bus);
+            bus.send(self.ep, *frame);
+            self.hub.inner.settle(&mut bus);
+        }
+        self.hub.inner.arrived.notify_all();
+        self.hub.inner.notify.notify_waiters();
+        Ok(())
+    }
+}
+
+impl Drop for Port {
+    fn drop(&mut self) {
+        // A closed endpoint leaves the bus: nobody queues frames for it any more.
+        if let Ok(mut bus) = self.hub.inner.bus.lock() {
+            bus.set_bus_off(self.ep, true);
+        }
+    }
+}
+
+impl CanBus for Port {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
+        self.push(frame)
+    }
+
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, BusError> {
+        let deadline = Instant::now() + timeout;
+        let inner = &self.hub.inner;
+        let mut bus = inner.bus.lock().expect("hub lock");
+        loop {
+            if bus.is_bus_off(self.ep) {
+                return Err(BusError::BusOff);
+            }
+            inner.settle(&mut bus);
+            if let Some((t, f)) = bus.recv(self.ep) {
+                return Ok(Some(Received { at_us: t / 1000, event: BusEvent::Frame(f) }));
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(None);
+            }
+            bus = inner.arrived.wait_timeout(bus, deadline - now).expect("hub lock").0;
+        }
+    }
+
+    fn now_us(&self) -> u64 {
+        self.hub.inner.now_us()
+    }
+}
+
+/// One endpoint of a [`Hub`] for tokio ([`AsyncCanBus`]).
+pub struct AsyncPort(Port);
+
+impl AsyncPort {
+    pub fn set_bus_off(&self, off: bool) {
+        self.0.set_bus_off(off)
+    }
+}
+
+impl AsyncCanBus for AsyncPort {
+    async fn send(&self, frame: CanFrame) -> Result<(), BusError> {
+        self.0.push(&frame)
+    }
+
+    async fn recv(&self) -> Result<Received, BusError> {
+        loop {
+            let notified = self.0.hub.inner.notify.notified();
+            tokio::pin!(notified);
+            notified.as_mut().enable();
+            if let Some(r) = self.0.try_recv()? {
+                return Ok(r);
+            }
+            notified.await;
+        }
+    }
+
+    fn now_us(&self) -> u64 {
+        self.0.hub.inner.now_us()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn f(id: u16, b: u8) -> CanFrame {
+        CanFrame::new(id, &[b]).unwrap()
+    }
+
+    #[test]
+    fn a_hub_broadcasts_to_every_other_port_in_order() {
+        let hub = Hub::new(1_000_000);
+        let (mut a, mut b, mut c) = (hub.port(), hub.port(), hub.port());
+        for i in 0..10 {
+            a.send(&f(0x200, i)).unwrap();
+        }
+        for p in [&mut b, &mut c] {
+            let got: Vec<u8> =
+                std::iter::from_fn(|| p.recv(Duration::ZERO).unwrap()).map(|r| r.frame().unwrap().data()[0]).collect();
+            assert_eq!(got, (0..10).collect::<Vec<_>>());
+        }
+        assert!(a.recv(Duration::ZERO).unwrap().is_none(), "no echo to the sender");
+        let (stats, load) = hub.stats();
+        assert_eq!(stats.frames, 10);
+        assert!(load > 0.0);
+    }
+
+    #[test]
+    fn a_blocking_receiver_wakes_when_a_frame_is_sent_from_another_thread() {
+        let hub = Hub::new(1_000_000);
+        let mut rx = hub.port();
+        let mut tx = hub.port();
+        let t = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(20));
+            tx.send(&f(0x181, 7)).unwrap();
+        });
+        let r = rx.recv(Duration::from_secs(5)).unwrap().expect("a frame");
+        assert_eq!(r.frame().unwrap().id(), 0x181);
+        t.join().unwrap();
+        assert!(rx.recv(Duration::from_millis(5)).unwrap().is_none());
+    }
+
+    #[test]
+    fn an_async_receiver_wakes_too_and_bus_off_is_an_error() {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        rt.block_on(async {
+            let hub = Hub::new(1_000_000);
+            let rx = Arc::new(hub.async_port());
+            let tx = hub.async_port();
+            let r2 = rx.clone();
+            let task = tokio::spawn(async move { r2.recv().await });
+            tokio::time::sleep(Duration::from_millis(5)).await;
+            tx.send(f(0x701, 5)).await.unwrap();
+            let r = task.await.unwrap().unwrap();
+            assert_eq!(r.frame().unwrap().id(), 0x701);
+            tx.set_bus_off(true);
+            assert!(matches!(tx.send(f(0x1, 1)).await, Err(BusError::BusOff)));
+        });
+    }
+}
