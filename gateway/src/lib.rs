@@ -6,8 +6,17 @@
 //! - [`emcy`]: EMCY decoding into words.
 //! - [`gateway_ascii`]: CiA 309-3 ASCII requests and answers (cocomm-compatible syntax).
 //! - [`nmt_master`]: NMT master and heartbeat monitor (node table, events, auto-start).
+//! - [`pdo`]: PDOs decoded into named signals (the hand's by `od/`, others' by [`eds`]).
+//! - [`access`], [`profile`]: dictionary entries by SDO, patient profiles (export, diff,
+//!   all-or-nothing import), shared by the CLI and the gateway's configuration manager.
+//! - [`master`]: all of them behind one core (per-node SDO queues, EMCY log, events).
 
+pub mod access;
+pub mod eds;
 pub mod emcy;
 pub mod gateway_ascii;
+pub mod master;
 pub mod nmt_master;
+pub mod pdo;
+pub mod profile;
 pub mod sdo_client;

@@ -78,20 +78,26 @@ impl DataType {
         }
     }
 
+    /// Every type of the dictionary.
+    pub const ALL: [DataType; 8] = [
+        DataType::Boolean,
+        DataType::Integer8,
+        DataType::Integer16,
+        DataType::Integer32,
+        DataType::Unsigned8,
+        DataType::Unsigned16,
+        DataType::Unsigned32,
+        DataType::VisibleString,
+    ];
+
     /// The type named by its short name (the CiA 309-3 spelling: `u16`, `i8`, `vs`, `b`).
     pub fn from_short_name(name: &str) -> Option<DataType> {
-        [
-            DataType::Boolean,
-            DataType::Integer8,
-            DataType::Integer16,
-            DataType::Integer32,
-            DataType::Unsigned8,
-            DataType::Unsigned16,
-            DataType::Unsigned32,
-            DataType::VisibleString,
-        ]
-        .into_iter()
-        .find(|t| t.short_name() == name)
+        DataType::ALL.into_iter().find(|t| t.short_name() == name)
+    }
+
+    /// The type with this CiA 301 code (EDS `DataType=`), if the dictionary has it.
+    pub fn from_code(code: u16) -> Option<DataType> {
+        DataType::ALL.into_iter().find(|t| t.code() == code)
     }
 
     /// Sign-extends or zero-extends the little-endian `raw` bits of this type.

@@ -8,7 +8,7 @@ use myohand_od::table::{command, fault, grip_mode, state};
 use myohand_od::{by_name, suggest, EntryRef};
 use serde_json::json;
 
-use crate::client::{cli, Client, Value};
+use crate::client::{cli, Client, Sdo, Value};
 use crate::dictionary;
 
 /// Looks up a CLI name, with the nearest name as a hint when it does not exist.

@@ -1,0 +1,79 @@
+//! The dictionary as a master reads and writes it: entries by SDO, decoded by their type,
+//! with every failure in words. One trait ([`Sdo`]) over whatever carries the transfers: the
+//! CLI's client on a bus, the gateway's core, the 309-3 client of the gateway.
+
+use anyhow::{anyhow, bail, Context};
+use myohand_od::{DataType, EntryRef};
+
+use crate::sdo_client::SdoError;
+
+/// A value read from the hand.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Value {
+    Int(i64),
+    Text(String),
+}
+
+impl Value {
+    pub fn json(&self) -> serde_json::Value {
+        match self {
+            Value::Int(v) => (*v).into(),
+            Value::Text(t) => t.clone().into(),
+        }
+    }
+}
+
+/// SDO transfers to one node.
+pub trait Sdo {
+    fn upload(&mut self, index: u16, sub: u8) -> Result<Vec<u8>, SdoError>;
+    fn download(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), SdoError>;
+
+    /// Reads an entry and decodes it by its type.
+    fn read(&mut self, e: &EntryRef) -> anyhow::Result<Value> {
+        let bytes = self.upload(e.index(), e.subindex()).map_err(|err| explain(e, err))?;
+        Ok(decode(e.sub.data_type, &bytes))
+    }
+
+    /// Writes a raw value (already checked against the entry's limits).
+    fn write(&mut self, e: &EntryRef, raw: i64) -> anyhow::Result<()> {
+        let n = e.sub.data_type.size_bytes().ok_or_else(|| anyhow!("{} is text", cli(e)))?;
+        let bytes = (raw as u32).to_le_bytes();
+        self.download(e.index(), e.subindex(), &bytes[..n]).map_err(|err| explain(e, err))
+    }
+
+    fn write_text(&mut self, e: &EntryRef, text: &str) -> anyhow::Result<()> {
+        self.download(e.index(), e.subindex(), text.as_bytes()).map_err(|err| explain(e, err))
+    }
+
+    /// Enters the access key (0x2F00:1).
+    fn unlock(&mut self, key: u32) -> anyhow::Result<()> {
+        match self.download(0x2F00, 1, &key.to_le_bytes()) {
+            Ok(()) => Ok(()),
+            Err(SdoError::Aborted(c)) if c.0 == 0x0800_0020 => {
+                bail!("the hand refused the access key (wrong key; attempts are counted)")
+            }
+            Err(e) => Err(e).context("unlocking"),
+        }
+    }
+}
+
+pub fn cli(e: &EntryRef) -> String {
+    let mut buf = [0u8; 64];
+    e.cli_name(&mut buf).to_string()
+}
+
+pub fn explain(e: &EntryRef, err: SdoError) -> anyhow::Error {
+    anyhow!("{} (0x{:04X}:{}): {err}", cli(e), e.index(), e.subindex())
+}
+
+pub fn decode(t: DataType, bytes: &[u8]) -> Value {
+    match t {
+        DataType::VisibleString => Value::Text(String::from_utf8_lossy(bytes).trim_end_matches('\0').to_string()),
+        _ => {
+            let mut b = [0u8; 4];
+            let n = bytes.len().min(4);
+            b[..n].copy_from_slice(&bytes[..n]);
+            Value::Int(t.from_raw_u32(u32::from_le_bytes(b)))
+        }
+    }
+}

@@ -1,0 +1,358 @@
+//! The master core, sans-I/O: every service of the gateway behind one state machine driven
+//! by frames and time. NMT master and heartbeats ([`NmtMaster`]), one SDO client per node
+//! with a bounded queue (one transfer per node at a time, nodes in parallel), EMCY collected
+//! into a bounded log, PDOs decoded into signals. Its outputs are frames to send and events;
+//! the tokio shell (`myohand-gateway`) only moves them.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use myohand_device::CanFrame;
+
+use crate::emcy::Emcy;
+use crate::nmt_master::{MasterEvent, NmtMaster};
+use crate::pdo::{PdoDecoder, Signal};
+use crate::sdo_client::{SdoClient, SdoError, Step};
+
+/// Identifies one submitted SDO transfer.
+pub type RequestId = u64;
+
+/// An SDO transfer to queue.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum SdoRequest {
+    Upload { index: u16, sub: u8 },
+    Download { index: u16, sub: u8, data: Vec<u8> },
+}
+
+/// What the core reports.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Event {
+    Nmt(MasterEvent),
+    Emcy { at_us: u64, emcy: Emcy },
+    Pdo { at_us: u64, node: u8, pdo: u8, signals: Vec<Signal> },
+    SdoDone { id: RequestId, node: u8, result: Result<Vec<u8>, SdoError> },
+}
+
+/// Why a request was not queued.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum SubmitError {
+    #[error("node id {0} is out of range (1-127)")]
+    BadNode(u8),
+    #[error("{0} transfers already wait for this node")]
+    QueueFull(usize),
+}
+
+/// Counters.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Stats {
+    pub frames_in: u64,
+    pub frames_out: u64,
+    /// Frames on a service's identifier with a wrong length (EMCY, heartbeat, SDO).
+    pub malformed: u64,
+    pub pdos: u64,
+    pub emcys: u64,
+    /// Events dropped because nobody drained them (the queue is bounded).
+    pub events_dropped: u64,
+}
+
+#[derive(Debug)]
+struct NodeSdo {
+    client: SdoClient,
+    queue: VecDeque<(RequestId, SdoRequest, u64)>,
+    current: Option<RequestId>,
+}
+
+/// The core.
+#[derive(Debug)]
+pub struct Core {
+    pub nmt: NmtMaster,
+    pub pdo: PdoDecoder,
+    /// Default SDO timeout for new transfers (309-3 `set sdo_timeout`).
+    pub sdo_timeout_ms: u64,
+    pub max_queue: usize,
+    pub max_events: usize,
+    pub emcy_capacity: usize,
+    sdo: BTreeMap<u8, NodeSdo>,
+    emcy_log: VecDeque<(u64, Emcy)>,
+    tx: VecDeque<CanFrame>,
+    events: VecDeque<Event>,
+    next_id: RequestId,
+    stats: Stats,
+}
+
+impl Core {
+    /// A master with node id `node_id` (heartbeat producer every 100 ms).
+    pub fn new(node_id: u8) -> Core {
+        Core {
+            nmt: NmtMaster::new(node_id),
+            pdo: PdoDecoder::new(),
+            sdo_timeout_ms: 1000,
+            max_queue: 64,
+            max_events: 16_384,
+            emcy_capacity: 1000,
+            sdo: BTreeMap::new(),
+            emcy_log: VecDeque::new(),
+            tx: VecDeque::new(),
+            events: VecDeque::new(),
+            next_id: 1,
+            stats: Stats::default(),
+        }
+    }
+
+    pub fn stats(&self) -> Stats {
+        self.stats
+    }
+
+    /// The EMCY log, oldest first.
+    pub fn emcy_log(&self) -> impl Iterator<Item = &(u64, Emcy)> {
+        self.emcy_log.iter()
+    }
+
+    fn event(&mut self, e: Event) {
+        if self.events.len() >= self.max_events {
+            self.events.pop_front();
+            self.stats.events_dropped += 1;
+        }
+        self.events.push_back(e);
+    }
+
+    /// Queues an SDO transfer; it starts at once when the node's channel is free.
+    pub fn submit(&mut self, now_us: u64, node: u8, req: SdoRequest) -> Result<RequestId, SubmitError> {
+        self.submit_with_timeout(now_us, node, req, self.sdo_timeout_ms)
+    }
+
+    pub fn submit_with_timeout(
+        &mut self,
+        now_us: u64,
+        node: u8,
+        req: SdoRequest,
+        timeout_ms: u64,
+    ) -> Result<RequestId, SubmitError> {
+        if !(1..=127).contains(&node) {
+            return Err(SubmitError::BadNode(node));
+        }
+        let max = self.max_queue;
+        let n = self.sdo.entry(node).or_insert_with(|| NodeSdo {
+            client: SdoClient::new(node),
+            queue: VecDeque::new(),
+            current: None,
+        });
+        if n.queue.len() >= max {
+            return Err(SubmitError::QueueFull(max));
+        }
+        let id = self.next_id;
+        self.next_id += 1;
+        n.queue.push_back((id, req, timeout_ms));
+        self.start_next(now_us, node);
+        Ok(id)
+    }
+
+    fn start_next(&mut self, now_us: u64, node: u8) {
+        let Some(n) = self.sdo.get_mut(&node) else { return };
+        if n.current.is_some() {
+            return;
+        }
+        let Some((id, req, timeout)) = n.queue.pop_front() else { return };
+        n.client.timeout_ms = timeout;
+        let first = match &req {
+            SdoRequest::Upload { index, sub } => n.client.upload(now_us, *index, *sub),
+            SdoRequest::Download { index, sub, data } => n.client.download(now_us, *index, *sub, data),
+        };
+        n.current = Some(id);
+        let rid = n.client.request_id();
+        self.tx.push_back(CanFrame::full(rid, first));
+    }
+
+    fn sdo_step(&mut self, now_us: u64, node: u8, step: Step) {
+        let Some(n) = self.sdo.get_mut(&node) else { return };
+        let rid = n.client.request_id();
+        match step {
+            Step::Send(f) => self.tx.push_back(CanFrame::full(rid, f)),
+            Step::Ignore => {}
+            Step::Done(result, abort) => {
+                if let Some(a) = abort {
+                    self.tx.push_back(CanFrame::full(rid, a));
+                }
+                if let Some(id) = n.current.take() {
+                    self.event(Event::SdoDone { id, node, result });
+                }
+                self.start_next(now_us, node);
+            }
+        }
+    }
+
+    /// An NMT command (0x01 start, 0x02 stop, 0x80 pre-operational, 0x81 reset node, 0x82
+    /// reset communication) to a node or to all (0).
+    pub fn nmt_command(&mut self, cs: u8, node: u8) {
+        self.nmt.command(cs, node);
+    }
+
+    /// Any frame to send on the bus (not through the core's services): LSS, SYNC, a tool's.
+    pub fn send_raw(&mut self, frame: CanFrame) {
+        self.tx.push_back(frame);
+    }
+
+    pub fn handle_frame(&mut self, now_us: u64, frame: &CanFrame) {
+        self.stats.frames_in += 1;
+        let id = frame.id();
+        match id {
+            0x701..=0x77F => {
+                if frame.len() != 1 {
+                    self.stats.malformed += 1;
+                }
+                self.nmt.handle_frame(now_us, frame);
+            }
+            0x581..=0x5FF => {
+                let node = (id - 0x580) as u8;
+                if let Some(n) = self.sdo.get_mut(&node) {
+                    if n.current.is_some() {
+                        let step = n.client.handle_response(now_us, frame.data());
+                        self.sdo_step(now_us, node, step);
+                    }
+                }
+            }
+            0x081..=0x0FF => match Emcy::decode(id, frame.data()) {
+                Some(emcy) => {
+                    self.stats.emcys += 1;
+                    if self.emcy_log.len() >= self.emcy_capacity {
+                        self.emcy_log.pop_front();
+                    }
+                    self.emcy_log.push_back((now_us, emcy));
+                    self.event(Event::Emcy { at_us: now_us, emcy });
+                }
+                None => self.stats.malformed += 1,
+            },
+            _ => {
+                if let Some((layout, signals)) = self.pdo.decode(id, frame.data()) {
+                    let (node, pdo) = (layout.node, layout.pdo);
+                    self.stats.pdos += 1;
+                    self.event(Event::Pdo { at_us: now_us, node, pdo, signals });
+                }
+            }
+        }
+        self.collect_nmt();
+    }
+
+    fn collect_nmt(&mut self) {
+        while let Some(e) = self.nmt.poll_event() {
+            self.event(Event::Nmt(e));
+        }
+    }
+
+    pub fn handle_timeout(&mut self, now_us: u64) {
+        self.nmt.handle_timeout(now_us);
+        self.collect_nmt();
+        let due: Vec<u8> = self
+            .sdo
+            .iter()
+            .filter(|(_, n)| n.client.deadline_us().is_some_and(|d| now_us >= d))
+            .map(|(k, _)| *k)
+            .collect();
+        for node in due {
+            let step = self.sdo.get_mut(&node).and_then(|n| n.client.handle_timeout(now_us));
+            if let Some(step) = step {
+                self.sdo_step(now_us, node, step);
+            }
+        }
+    }
+
+    pub fn poll_transmit(&mut self) -> Option<CanFrame> {
+        let f = self.nmt.poll_transmit().or_else(|| self.tx.pop_front());
+        if f.is_some() {
+            self.stats.frames_out += 1;
+        }
+        f
+    }
+
+    pub fn poll_event(&mut self) -> Option<Event> {
+        self.events.pop_front()
+    }
+
+    /// When `handle_timeout` must next be called.
+    pub fn poll_timeout(&self) -> u64 {
+        let sdo = self.sdo.values().filter_map(|n| n.client.deadline_us()).min();
+        let nmt = self.nmt.poll_timeout();
+        sdo.map_or(nmt, |s| s.min(nmt))
+    }
+
+    /// Transfers waiting or running for a node.
+    pub fn pending(&self, node: u8) -> usize {
+        self.sdo.get(&node).map_or(0, |n| n.queue.len() + usize::from(n.current.is_some()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn drain(c: &mut Core) -> Vec<CanFrame> {
+        std::iter::from_fn(|| c.poll_transmit()).collect()
+    }
+
+    #[test]
+    fn transfers_to_one_node_queue_and_to_two_nodes_run_in_parallel() {
+        let mut c = Core::new(1);
+        c.nmt.heartbeat_ms = 0;
+        let a = c.submit(0, 16, SdoRequest::Upload { index: 0x1000, sub: 0 }).unwrap();
+        let b = c.submit(0, 16, SdoRequest::Upload { index: 0x1017, sub: 0 }).unwrap();
+        let x = c.submit(0, 17, SdoRequest::Upload { index: 0x1000, sub: 0 }).unwrap();
+        let out = drain(&mut c);
+        assert_eq!(out.iter().map(|f| f.id()).collect::<Vec<_>>(), vec![0x610, 0x611], "one per node");
+        assert_eq!(c.pending(16), 2);
+        // Node 16 answers the first: the second starts.
+        c.handle_frame(10, &CanFrame::new(0x590, &[0x43, 0x00, 0x10, 0, 1, 2, 3, 4]).unwrap());
+        assert_eq!(c.poll_event(), Some(Event::SdoDone { id: a, node: 16, result: Ok(vec![1, 2, 3, 4]) }));
+        let out = drain(&mut c);
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].data()[1..3], [0x17, 0x10]);
+        // Node 17 never answers: timeout, abort on the bus.
+        c.handle_timeout(2_000_000);
+        let mut done = vec![];
+        while let Some(e) = c.poll_event() {
+            done.push(e);
+        }
+        assert!(done
+            .iter()
+            .any(|e| matches!(e, Event::SdoDone { id, result: Err(SdoError::Timeout(_)), .. } if *id == x)));
+        assert!(done.iter().any(|e| matches!(e, Event::SdoDone { id, .. } if *id == b)));
+        let aborts = drain(&mut c);
+        assert!(aborts.iter().all(|f| f.data()[0] == 0x80), "{aborts:?}");
+    }
+
+    #[test]
+    fn bad_nodes_and_full_queues_are_refused() {
+        let mut c = Core::new(1);
+        assert_eq!(c.submit(0, 0, SdoRequest::Upload { index: 0, sub: 0 }), Err(SubmitError::BadNode(0)));
+        assert_eq!(c.submit(0, 128, SdoRequest::Upload { index: 0, sub: 0 }), Err(SubmitError::BadNode(128)));
+        c.max_queue = 2;
+        for _ in 0..3 {
+            c.submit(0, 5, SdoRequest::Upload { index: 0x1000, sub: 0 }).unwrap();
+        }
+        assert_eq!(c.submit(0, 5, SdoRequest::Upload { index: 0x1000, sub: 0 }), Err(SubmitError::QueueFull(2)));
+    }
+
+    #[test]
+    fn emcy_pdo_and_malformed_frames() {
+        let mut c = Core::new(1);
+        c.pdo.add_hand(16);
+        c.handle_frame(5, &CanFrame::new(0x90, &[0x10, 0x42, 0x81, 0, 0, 0, 0, 0]).unwrap());
+        c.handle_frame(6, &CanFrame::new(0x90, &[0x10]).unwrap());
+        c.handle_frame(7, &CanFrame::new(0x190, &[2, 1, 0x10, 0x27, 0xC2, 0x01, 0, 0]).unwrap());
+        c.handle_frame(8, &CanFrame::new(0x710, &[0x05, 0x00]).unwrap());
+        let ev: Vec<Event> = std::iter::from_fn(|| c.poll_event()).collect();
+        assert!(matches!(ev[0], Event::Emcy { emcy: Emcy { node: 16, code: 0x4210, .. }, .. }));
+        assert!(matches!(&ev[1], Event::Pdo { node: 16, pdo: 1, signals, .. } if signals.len() == 5));
+        assert_eq!(c.stats().malformed, 2);
+        assert_eq!(c.emcy_log().count(), 1);
+    }
+
+    #[test]
+    fn the_event_queue_is_bounded() {
+        let mut c = Core::new(1);
+        c.max_events = 10;
+        for i in 0..100 {
+            c.handle_frame(i, &CanFrame::new(0x90, &[0, 0, 0, 0, 0, 0, 0, 0]).unwrap());
+        }
+        assert_eq!(std::iter::from_fn(|| c.poll_event()).count(), 10);
+        assert_eq!(c.stats().events_dropped, 90);
+    }
+}
