@@ -1,7 +1,7 @@
 //! # myohand-gateway: the CANopen master of the modular prosthesis bus
 //!
-//! Sans-I/O cores, one module per service; shells (the CLI's in-process master today, the
-//! tokio gateway of the gateway issue) drive them with frames and time.
+//! Sans-I/O cores, one module per service, and the tokio shell of `myohand-gateway`
+//! ([`shell`], [`ascii_server`], [`http`], [`config`]) that drives them with frames and time.
 //! - [`sdo_client`]: SDO client, expedited and segmented, strict on what it accepts.
 //! - [`emcy`]: EMCY decoding into words.
 //! - [`gateway_ascii`]: CiA 309-3 ASCII requests and answers (cocomm-compatible syntax).
@@ -12,11 +12,15 @@
 //! - [`master`]: all of them behind one core (per-node SDO queues, EMCY log, events).
 
 pub mod access;
+pub mod ascii_server;
+pub mod config;
 pub mod eds;
 pub mod emcy;
 pub mod gateway_ascii;
+pub mod http;
 pub mod master;
 pub mod nmt_master;
 pub mod pdo;
 pub mod profile;
 pub mod sdo_client;
+pub mod shell;

@@ -97,6 +97,7 @@ impl NmtMaster {
             return;
         }
         let Some(state) = State::from_byte(*b) else { return };
+        let first_sighting = !self.nodes.contains_key(&node);
         match self.nodes.get_mut(&node) {
             None => {
                 self.nodes.insert(
@@ -122,7 +123,10 @@ impl NmtMaster {
                 }
             }
         }
-        if state == State::Booting && self.autostart {
+        // Start a node that boots, and one found waiting in pre-operational when the master
+        // comes up after it (its boot-up was missed); a node put in pre-operational while the
+        // master watches stays there.
+        if self.autostart && (state == State::Booting || (first_sighting && state == State::PreOperational)) {
             self.command(0x01, node);
         }
     }

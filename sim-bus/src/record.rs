@@ -97,6 +97,8 @@ impl Drop for RotatingLog {
 
 /// Where a recorder puts its frames.
 pub enum LogSink {
+    /// Not recorded (a shell whose recording is optional keeps one type).
+    Discard,
     /// Kept in memory (for a tool that writes the file atomically at the end, and tests).
     Memory(Vec<Entry>),
     File(RotatingLog),
@@ -107,6 +109,10 @@ pub enum LogSink {
 pub struct Recording(Arc<Mutex<LogSink>>);
 
 impl Recording {
+    pub fn none() -> Recording {
+        Recording(Arc::new(Mutex::new(LogSink::Discard)))
+    }
+
     pub fn memory() -> Recording {
         Recording(Arc::new(Mutex::new(LogSink::Memory(Vec::new()))))
     }
@@ -116,9 +122,13 @@ impl Recording {
     }
 
     fn push(&self, frame: &CanFrame) {
-        let e = Entry { t_us: epoch_us(), frame: *frame };
         let mut sink = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        if matches!(&*sink, LogSink::Discard) {
+            return;
+        }
+        let e = Entry { t_us: epoch_us(), frame: *frame };
         match &mut *sink {
+            LogSink::Discard => {}
             LogSink::Memory(v) => v.push(e),
             // A full disk must not stop the bus: the frame is lost from the log only.
             LogSink::File(f) => {
@@ -131,13 +141,13 @@ impl Recording {
     pub fn entries(&self) -> Vec<Entry> {
         match &*self.0.lock().unwrap_or_else(|p| p.into_inner()) {
             LogSink::Memory(v) => v.clone(),
-            LogSink::File(_) => Vec::new(),
+            LogSink::File(_) | LogSink::Discard => Vec::new(),
         }
     }
 
     pub fn flush(&self) -> std::io::Result<()> {
         match &mut *self.0.lock().unwrap_or_else(|p| p.into_inner()) {
-            LogSink::Memory(_) => Ok(()),
+            LogSink::Memory(_) | LogSink::Discard => Ok(()),
             LogSink::File(f) => f.flush(),
         }
     }

@@ -1,0 +1,160 @@
+//! The CiA 309-3 ASCII gateway over TCP and a Unix socket, as CANopenLinux's `canopend`
+//! offers it to `cocomm`: one request per line, answers `[seq] ...\r\n`. Lines longer than
+//! [`MAX_LINE`] are refused (and discarded up to their end), a client that does not read its
+//! answers is dropped after a timeout, and with a token (non-loopback listeners) a session
+//! must begin with `auth TOKEN`.
+
+use std::time::Duration;
+
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+
+use crate::gateway_ascii::{self as ascii, Command, RequestError, MAX_LINE};
+use crate::shell::{Gateway, GatewayError};
+
+const HELP: &str = "Commands (CiA 309-3, cocomm syntax): [seq] NODE read INDEX SUB TYPE | [seq] NODE write INDEX SUB TYPE VALUE | [seq] NODE start|stop|preop|reset node|reset comm | [seq] set sdo_timeout MS | help; TYPE: b i8 i16 i32 u8 u16 u32 vs";
+
+/// How long a client may take to accept an answer before it is dropped.
+pub const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Per-connection state.
+pub struct Session {
+    pub sdo_timeout_ms: Option<u64>,
+    authenticated: bool,
+    token: Option<String>,
+}
+
+impl Session {
+    pub fn new(token: Option<String>) -> Session {
+        Session { sdo_timeout_ms: None, authenticated: token.is_none(), token }
+    }
+}
+
+fn gateway_error(seq: Option<u32>, e: GatewayError) -> String {
+    use crate::sdo_client::SdoError;
+    match e {
+        GatewayError::Sdo(SdoError::Aborted(code)) => ascii::abort_error(seq, code),
+        GatewayError::Sdo(SdoError::Timeout(_)) => ascii::request_error(seq, RequestError::Timeout),
+        GatewayError::Sdo(SdoError::Protocol(_)) => {
+            ascii::abort_error(seq, myohand_device::AbortCode(0x0504_0001)) // invalid command specifier
+        }
+        GatewayError::Submit(_) | GatewayError::Stopped => ascii::request_error(seq, RequestError::State),
+    }
+}
+
+/// Answers one request line.
+pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> String {
+    let trimmed = line.trim();
+    if !session.authenticated {
+        let mut w = trimmed.split_whitespace();
+        let first = w.next();
+        let (seq, cmd) = match first.and_then(|f| f.strip_prefix('[')).and_then(|f| f.strip_suffix(']')) {
+            Some(s) => (s.parse().ok(), w.next()),
+            None => (None, first),
+        };
+        if cmd == Some("auth") && w.next() == session.token.as_deref() && w.next().is_none() {
+            session.authenticated = true;
+            return ascii::ok(seq);
+        }
+        return format!(
+            "{}ERROR: 102 #Authentication required: send `auth TOKEN` first.",
+            seq.map(|s| format!("[{s}] ")).unwrap_or_default()
+        );
+    }
+    let (seq, cmd) = ascii::parse(trimmed);
+    let cmd = match cmd {
+        Ok(c) => c,
+        Err(e) => return ascii::request_error(seq, e),
+    };
+    match cmd {
+        Command::Help => format!("{}{HELP}", seq.map(|s| format!("[{s}] ")).unwrap_or_default()),
+        Command::SetSdoTimeout { ms } => {
+            if !(1..=60_000).contains(&ms) {
+                return ascii::request_error(seq, RequestError::Range);
+            }
+            session.sdo_timeout_ms = Some(ms);
+            ascii::ok(seq)
+        }
+        Command::Nmt { node, cs } => match gw.nmt(cs, node).await {
+            Ok(()) => ascii::ok(seq),
+            Err(e) => gateway_error(seq, e),
+        },
+        Command::Read { node, index, sub, ty } => {
+            let req = crate::master::SdoRequest::Upload { index, sub };
+            match gw.sdo(node, req, session.sdo_timeout_ms).await {
+                Ok(bytes) => ascii::value_answer(seq, ty, &bytes),
+                Err(e) => gateway_error(seq, e),
+            }
+        }
+        Command::Write { node, index, sub, data, .. } => {
+            let req = crate::master::SdoRequest::Download { index, sub, data };
+            match gw.sdo(node, req, session.sdo_timeout_ms).await {
+                Ok(_) => ascii::ok(seq),
+                Err(e) => gateway_error(seq, e),
+            }
+        }
+    }
+}
+
+/// Serves one connection until it closes (or stops reading its answers).
+pub async fn serve_connection<S: AsyncRead + AsyncWrite + Unpin>(gw: Gateway, mut stream: S, token: Option<String>) {
+    let mut session = Session::new(token);
+    let mut buf: Vec<u8> = Vec::with_capacity(MAX_LINE + 2);
+    let mut discarding = false;
+    let mut chunk = [0u8; 1024];
+    loop {
+        let n = match stream.read(&mut chunk).await {
+            Ok(0) | Err(_) => return,
+            Ok(n) => n,
+        };
+        for &b in &chunk[..n] {
+            if b == b'\n' {
+                let reply = if discarding {
+                    discarding = false;
+                    Some(ascii::request_error(None, RequestError::Syntax))
+                } else {
+                    let line = String::from_utf8_lossy(&buf).to_string();
+                    if line.trim().is_empty() {
+                        None
+                    } else {
+                        Some(answer(&gw, &mut session, &line).await)
+                    }
+                };
+                buf.clear();
+                if let Some(mut r) = reply {
+                    r.push_str("\r\n");
+                    match tokio::time::timeout(WRITE_TIMEOUT, stream.write_all(r.as_bytes())).await {
+                        Ok(Ok(())) => {}
+                        _ => return, // a vanished or stuck client
+                    }
+                }
+            } else if !discarding {
+                if buf.len() >= MAX_LINE {
+                    discarding = true; // an oversized line: refused once its end comes
+                    buf.clear();
+                } else {
+                    buf.push(b);
+                }
+            }
+        }
+    }
+}
+
+/// Accepts TCP clients forever.
+pub async fn serve_tcp(gw: Gateway, listener: tokio::net::TcpListener, token: Option<String>) {
+    loop {
+        if let Ok((s, peer)) = listener.accept().await {
+            let _ = s.set_nodelay(true);
+            tracing::info!("309-3 client {peer}");
+            tokio::spawn(serve_connection(gw.clone(), s, token.clone()));
+        }
+    }
+}
+
+/// Accepts Unix-socket clients forever (file permissions are the access control).
+pub async fn serve_unix(gw: Gateway, listener: tokio::net::UnixListener) {
+    loop {
+        if let Ok((s, _)) = listener.accept().await {
+            tokio::spawn(serve_connection(gw.clone(), s, None));
+        }
+    }
+}

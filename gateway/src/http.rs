@@ -1,0 +1,227 @@
+//! The JSON API over HTTP and the live stream (Server-Sent Events), for apps and dashboards.
+//!
+//! - `GET  /api/nodes`: the node table;
+//! - `GET  /api/nodes/{node}/sdo/{index}/{sub}[?type=u16]`: a read (`index` hex `0x1017` or
+//!   decimal); the hand's entries decode by the dictionary, others by `type` or as hex;
+//! - `PUT  /api/nodes/{node}/sdo/{index}/{sub}` with `{"type": "u16", "value": 500}` or
+//!   `{"raw": "f401"}`: a write;
+//! - `POST /api/nodes/{node}/nmt/{start|stop|preop|reset|reset-comm}`;
+//! - `GET  /api/emcy`, `GET /api/stats`;
+//! - `GET  /api/events`: SSE, one JSON event per message (`node-up`, `emcy`, `pdo`, ...).
+//!
+//! With a token (required on a non-loopback address), every request needs
+//! `Authorization: Bearer TOKEN` (or `?token=TOKEN` for browsers' EventSource).
+
+use std::collections::HashMap;
+use std::convert::Infallible;
+
+use axum::extract::{Path, Query, Request, State};
+use axum::http::StatusCode;
+use axum::middleware::Next;
+use axum::response::sse::{Event as SseEvent, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use futures_util::StreamExt;
+use serde_json::{json, Value as Json_};
+
+use crate::sdo_client::SdoError;
+use crate::shell::{Gateway, GatewayError};
+
+#[derive(Clone)]
+struct AppState {
+    gw: Gateway,
+    token: Option<String>,
+    hands: Vec<u8>,
+}
+
+/// An error answer: status and `{"error": ..., ...}`.
+struct ApiError(StatusCode, Json_);
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        (self.0, Json(self.1)).into_response()
+    }
+}
+
+fn bad(why: impl Into<String>) -> ApiError {
+    ApiError(StatusCode::BAD_REQUEST, json!({ "error": why.into() }))
+}
+
+impl From<GatewayError> for ApiError {
+    fn from(e: GatewayError) -> ApiError {
+        match e {
+            GatewayError::Sdo(SdoError::Aborted(code)) => ApiError(
+                StatusCode::BAD_GATEWAY,
+                json!({ "error": "the node aborted the transfer", "abort_code": format!("0x{:08X}", code.0), "meaning": code.meaning() }),
+            ),
+            GatewayError::Sdo(SdoError::Timeout(ms)) => ApiError(
+                StatusCode::GATEWAY_TIMEOUT,
+                json!({ "error": format!("no answer from the node within {ms} ms") }),
+            ),
+            e @ GatewayError::Sdo(SdoError::Protocol(_)) => {
+                ApiError(StatusCode::BAD_GATEWAY, json!({ "error": e.to_string() }))
+            }
+            e @ GatewayError::Submit(_) => ApiError(StatusCode::SERVICE_UNAVAILABLE, json!({ "error": e.to_string() })),
+            GatewayError::Stopped => {
+                ApiError(StatusCode::SERVICE_UNAVAILABLE, json!({ "error": "the gateway is stopping" }))
+            }
+        }
+    }
+}
+
+fn number(s: &str) -> Option<u64> {
+    match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
+        Some(h) => u64::from_str_radix(h, 16).ok(),
+        None => s.parse().ok(),
+    }
+}
+
+fn address(node: &str, index: &str, sub: &str) -> Result<(u8, u16, u8), ApiError> {
+    let node =
+        number(node).filter(|n| (1..=127).contains(n)).ok_or_else(|| bad(format!("node `{node}` is not 1-127")))?;
+    let index =
+        number(index).filter(|i| *i <= 0xFFFF).ok_or_else(|| bad(format!("index `{index}` is not 0x0000-0xFFFF")))?;
+    let sub = number(sub).filter(|s| *s <= 0xFF).ok_or_else(|| bad(format!("sub-index `{sub}` is not 0-255")))?;
+    Ok((node as u8, index as u16, sub as u8))
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+async fn nodes(State(s): State<AppState>) -> Result<Json<Json_>, ApiError> {
+    Ok(Json(json!(s.gw.nodes().await?)))
+}
+
+async fn emcy(State(s): State<AppState>) -> Result<Json<Json_>, ApiError> {
+    Ok(Json(json!(s.gw.emcy_log().await?)))
+}
+
+async fn stats(State(s): State<AppState>) -> Result<Json<Json_>, ApiError> {
+    Ok(Json(json!(s.gw.stats().await?)))
+}
+
+async fn sdo_read(
+    State(s): State<AppState>,
+    Path((node, index, sub)): Path<(String, String, String)>,
+    Query(q): Query<HashMap<String, String>>,
+) -> Result<Json<Json_>, ApiError> {
+    let (node, index, sub) = address(&node, &index, &sub)?;
+    let ty = match q.get("type") {
+        Some(t) => Some(myohand_od::DataType::from_short_name(t).ok_or_else(|| bad(format!("unknown type `{t}`")))?),
+        None => None,
+    };
+    let bytes = s.gw.upload(node, index, sub).await?;
+    let mut out = json!({ "node": node, "index": format!("0x{index:04X}"), "subindex": sub, "raw": hex(&bytes) });
+    let entry = if s.hands.contains(&node) { myohand_od::entry(index, sub).ok() } else { None };
+    if let Some(e) = entry {
+        let v = crate::access::decode(e.sub.data_type, &bytes);
+        out["name"] = crate::access::cli(&e).into();
+        out["value"] = v.json();
+        out["unit"] = e.sub.unit.symbol().into();
+        if let crate::access::Value::Int(raw) = v {
+            out["text"] = e.display(raw).to_string().into();
+        }
+    } else if let Some(t) = ty {
+        out["value"] = crate::access::decode(t, &bytes).json();
+    }
+    Ok(Json(out))
+}
+
+async fn sdo_write(
+    State(s): State<AppState>,
+    Path((node, index, sub)): Path<(String, String, String)>,
+    Json(body): Json<Json_>,
+) -> Result<Json<Json_>, ApiError> {
+    let (node, index, sub) = address(&node, &index, &sub)?;
+    let data = if let Some(raw) = body.get("raw").and_then(|r| r.as_str()) {
+        if raw.len() % 2 != 0 || raw.is_empty() {
+            return Err(bad("`raw` is an even number of hex digits"));
+        }
+        (0..raw.len() / 2)
+            .map(|i| u8::from_str_radix(&raw[2 * i..2 * i + 2], 16))
+            .collect::<Result<Vec<u8>, _>>()
+            .map_err(|_| bad("`raw` is not hexadecimal"))?
+    } else {
+        let t = body.get("type").and_then(|t| t.as_str()).ok_or_else(|| bad("give `type` and `value`, or `raw`"))?;
+        let ty = myohand_od::DataType::from_short_name(t).ok_or_else(|| bad(format!("unknown type `{t}`")))?;
+        match (ty.size_bytes(), body.get("value")) {
+            (None, Some(Json_::String(text))) => text.as_bytes().to_vec(),
+            (Some(n), Some(v)) => {
+                let v = v.as_i64().ok_or_else(|| bad("`value` is not an integer"))?;
+                let (lo, hi) = ty.type_bounds();
+                if v < lo || v > hi {
+                    return Err(bad(format!("{v} is out of range for {t} ({lo}..{hi})")));
+                }
+                (v as u32).to_le_bytes()[..n].to_vec()
+            }
+            _ => return Err(bad("`value` is missing or of the wrong kind")),
+        }
+    };
+    s.gw.download(node, index, sub, data).await?;
+    Ok(Json(json!({ "ok": true })))
+}
+
+async fn nmt(State(s): State<AppState>, Path((node, cmd)): Path<(String, String)>) -> Result<Json<Json_>, ApiError> {
+    let node = number(&node).filter(|n| *n <= 127).ok_or_else(|| bad(format!("node `{node}` is not 0-127")))? as u8;
+    let cs = match cmd.as_str() {
+        "start" => 0x01,
+        "stop" => 0x02,
+        "preop" => 0x80,
+        "reset" => 0x81,
+        "reset-comm" => 0x82,
+        other => return Err(bad(format!("unknown NMT command `{other}` (start, stop, preop, reset, reset-comm)"))),
+    };
+    s.gw.nmt(cs, node).await?;
+    Ok(Json(json!({ "ok": true })))
+}
+
+async fn events(State(s): State<AppState>) -> Sse<impl futures_util::Stream<Item = Result<SseEvent, Infallible>>> {
+    let rx = tokio_stream::wrappers::BroadcastStream::new(s.gw.subscribe());
+    let stream = rx.map(|r| {
+        Ok(match r {
+            Ok(e) => SseEvent::default().json_data(&*e).unwrap_or_else(|_| SseEvent::default().data("{}")),
+            // A client too slow for the stream is told how much it missed, and goes on.
+            Err(tokio_stream::wrappers::errors::BroadcastStreamRecvError::Lagged(n)) => {
+                SseEvent::default().event("lagged").data(n.to_string())
+            }
+        })
+    });
+    Sse::new(stream).keep_alive(KeepAlive::default())
+}
+
+async fn auth(State(s): State<AppState>, req: Request, next: Next) -> Response {
+    if let Some(t) = &s.token {
+        let bearer =
+            req.headers().get("authorization").and_then(|h| h.to_str().ok()).and_then(|h| h.strip_prefix("Bearer "));
+        let query = req.uri().query().unwrap_or("").split('&').find_map(|kv| kv.strip_prefix("token="));
+        if bearer != Some(t.as_str()) && query != Some(t.as_str()) {
+            return ApiError(
+                StatusCode::UNAUTHORIZED,
+                json!({ "error": "a token is required (Authorization: Bearer TOKEN)" }),
+            )
+            .into_response();
+        }
+    }
+    next.run(req).await
+}
+
+/// The API's routes.
+pub fn router(gw: Gateway, token: Option<String>, hands: Vec<u8>) -> Router {
+    let state = AppState { gw, token, hands };
+    Router::new()
+        .route("/api/nodes", get(nodes))
+        .route("/api/emcy", get(emcy))
+        .route("/api/stats", get(stats))
+        .route("/api/events", get(events))
+        .route("/api/nodes/{node}/sdo/{index}/{sub}", get(sdo_read).put(sdo_write))
+        .route("/api/nodes/{node}/nmt/{cmd}", post(nmt))
+        .layer(axum::middleware::from_fn_with_state(state.clone(), auth))
+        .with_state(state)
+}
+
+/// Serves the API on a bound listener.
+pub async fn serve(listener: tokio::net::TcpListener, app: Router) -> std::io::Result<()> {
+    axum::serve(listener, app).await
+}

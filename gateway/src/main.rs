@@ -1,0 +1,232 @@
+//! `myohand-gateway`: the CANopen master of the modular prosthesis bus, on tokio.
+//!
+//! ```text
+//! myohand-gateway --bus vcan0 [--listen 127.0.0.1:60000] [--http 127.0.0.1:8080] [--profiles DIR]
+//! myohand-gateway --sim            # the built-in simulated bus and hand
+//! ```
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::{bail, Context};
+use clap::Parser;
+use myohand_gateway::{ascii_server, config, eds::Eds, http, shell};
+use myohand_sim::canbus::{AsyncSocketCan, Hub};
+use myohand_sim::record::{Recorded, Recording, RotatingLog};
+
+#[derive(Parser)]
+#[command(name = "myohand-gateway", version, about = "The CANopen master of the modular prosthesis bus")]
+struct Args {
+    /// The SocketCAN interface (can0, vcan0); reopened when it goes down and comes back.
+    #[arg(long, value_name = "IFACE", conflicts_with = "sim", required_unless_present = "sim")]
+    bus: Option<String>,
+    /// The built-in simulated bus with a simulated hand on it.
+    #[arg(long)]
+    sim: bool,
+    /// Node id of the simulated hand (--sim).
+    #[arg(long, default_value_t = 16)]
+    sim_node: u8,
+    /// Serial number of the simulated hand (--sim).
+    #[arg(long, default_value_t = 1)]
+    sim_serial: u32,
+    /// This master's node id (its heartbeat is 0x700 + id).
+    #[arg(long, default_value_t = 1)]
+    node_id: u8,
+    /// Master heartbeat period (ms; 0: none).
+    #[arg(long, default_value_t = 100)]
+    heartbeat_ms: u16,
+    /// Nodes that are myohands (PDOs decoded by the hand's dictionary).
+    #[arg(long = "hand", value_name = "NODE", default_values_t = [16u8])]
+    hands: Vec<u8>,
+    /// EDS of another node, for its PDOs: NODE=FILE (repeatable).
+    #[arg(long, value_name = "NODE=FILE")]
+    eds: Vec<String>,
+    /// CiA 309-3 ASCII gateway (cocomm) on TCP.
+    #[arg(long, default_value = "127.0.0.1:60000")]
+    listen: SocketAddr,
+    /// CiA 309-3 on a Unix socket too.
+    #[arg(long, value_name = "PATH")]
+    unix: Option<PathBuf>,
+    /// JSON API and event stream over HTTP.
+    #[arg(long, value_name = "ADDR")]
+    http: Option<SocketAddr>,
+    /// Token required of clients (required when listening beyond loopback); or
+    /// MYOHAND_GATEWAY_TOKEN.
+    #[arg(long, env = "MYOHAND_GATEWAY_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// Approved configurations: DIR/node-NN.toml, restored to a node that differs.
+    #[arg(long, value_name = "DIR")]
+    profiles: Option<PathBuf>,
+    /// The hands' access key for restores (a file with the key); or MYOHAND_KEY.
+    #[arg(long, value_name = "FILE")]
+    key_file: Option<PathBuf>,
+    /// Record the bus (candump -l format), rotated by size.
+    #[arg(long, value_name = "FILE")]
+    record: Option<PathBuf>,
+    #[arg(long, default_value_t = 16)]
+    record_max_mb: u64,
+    #[arg(long, default_value_t = 5)]
+    record_keep: usize,
+    /// Default SDO timeout (ms).
+    #[arg(long, default_value_t = 1000)]
+    sdo_timeout_ms: u64,
+    /// Stop after this many seconds (0: run until Ctrl-C).
+    #[arg(long, default_value_t = 0)]
+    seconds: u64,
+}
+
+fn parse_key(text: &str) -> anyhow::Result<u32> {
+    let t = text.trim();
+    let v = match t.strip_prefix("0x").or_else(|| t.strip_prefix("0X")) {
+        Some(h) => u32::from_str_radix(h, 16),
+        None => t.parse(),
+    };
+    v.map_err(|_| anyhow::anyhow!("the access key is not a number"))
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "myohand_gateway=info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let args = Args::parse();
+    let rt = match tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build() {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("myohand-gateway: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    };
+    match rt.block_on(run(args)) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("myohand-gateway: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+async fn run(args: Args) -> anyhow::Result<()> {
+    let needs_token = |a: &SocketAddr| !a.ip().is_loopback();
+    if (needs_token(&args.listen) || args.http.as_ref().is_some_and(needs_token)) && args.token.is_none() {
+        bail!("listening beyond loopback needs a token: --token or MYOHAND_GATEWAY_TOKEN");
+    }
+    let mut eds = Vec::new();
+    for spec in &args.eds {
+        let (node, file) = spec.split_once('=').context("--eds takes NODE=FILE")?;
+        let node: u8 = node.parse().ok().filter(|n| (1..=127).contains(n)).context("--eds: the node is 1-127")?;
+        let text = std::fs::read_to_string(file).with_context(|| format!("cannot read {file}"))?;
+        eds.push((node, Eds::parse(&text).with_context(|| file.to_string())?));
+    }
+    let key = match (&args.key_file, std::env::var("MYOHAND_KEY")) {
+        (Some(f), _) => {
+            Some(parse_key(&std::fs::read_to_string(f).with_context(|| format!("cannot read {}", f.display()))?)?)
+        }
+        (None, Ok(k)) => Some(parse_key(&k)?),
+        (None, Err(_)) => None,
+    };
+    let recording = match &args.record {
+        Some(p) => Recording::file(
+            RotatingLog::create(
+                p,
+                args.bus.as_deref().unwrap_or("vcan0"),
+                args.record_max_mb * 1_000_000,
+                args.record_keep,
+            )
+            .with_context(|| format!("cannot record to {}", p.display()))?,
+        ),
+        None => Recording::none(),
+    };
+    let opts = shell::Options {
+        node_id: args.node_id,
+        heartbeat_ms: args.heartbeat_ms,
+        hands: args.hands.clone(),
+        eds,
+        sdo_timeout_ms: args.sdo_timeout_ms,
+        ..shell::Options::default()
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut sim_thread = None;
+    let gw = if args.sim {
+        let hub = Hub::new(1_000_000);
+        let port = hub.port();
+        let sim_opts = myohand_sim::serve::Options {
+            node_id: args.sim_node,
+            serial: args.sim_serial,
+            bitrate: 1_000_000,
+            plant: myohand_sim::plant::PlantParams::default(),
+            reset_after_downloads: None,
+        };
+        let s = stop.clone();
+        sim_thread = Some(std::thread::spawn(move || {
+            myohand_sim::serve::run_on_bus::<_, _, myohand_sim::canbus::Port>(
+                &sim_opts,
+                myohand_device::RamNvm::default(),
+                port,
+                None,
+                s,
+            )
+        }));
+        tracing::info!("simulated hand node {} (serial {}) on the in-process bus", args.sim_node, args.sim_serial);
+        let rec = recording.clone();
+        shell::Gateway::spawn(opts, move || Ok(Recorded::new(hub.async_port(), rec.clone())))
+    } else {
+        let iface = args.bus.clone().expect("clap requires --bus or --sim");
+        // Fail early with a hint when the interface does not exist at start.
+        drop(AsyncSocketCan::open(&iface).with_context(|| {
+            format!("cannot open SocketCAN {iface} (is it up? on a machine without CAN: tools/vcan-vm -- myohand-gateway ...)")
+        })?);
+        let rec = recording.clone();
+        shell::Gateway::spawn(opts, move || AsyncSocketCan::open(&iface).map(|b| Recorded::new(b, rec.clone())))
+    };
+
+    let tcp = tokio::net::TcpListener::bind(args.listen)
+        .await
+        .with_context(|| format!("cannot listen on {}", args.listen))?;
+    tracing::info!("CiA 309-3 gateway on {}", tcp.local_addr()?);
+    tokio::spawn(ascii_server::serve_tcp(gw.clone(), tcp, args.token.clone()));
+    if let Some(path) = &args.unix {
+        let _ = std::fs::remove_file(path);
+        let l = tokio::net::UnixListener::bind(path).with_context(|| format!("cannot listen on {}", path.display()))?;
+        tracing::info!("CiA 309-3 gateway on {}", path.display());
+        tokio::spawn(ascii_server::serve_unix(gw.clone(), l));
+    }
+    if let Some(addr) = args.http {
+        let l = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("cannot listen on {addr}"))?;
+        tracing::info!("HTTP API on http://{}", l.local_addr()?);
+        let app = http::router(gw.clone(), args.token.clone(), args.hands.clone());
+        tokio::spawn(async move { http::serve(l, app).await });
+    }
+    if let Some(dir) = &args.profiles {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let key = key.unwrap_or_else(|| {
+            tracing::warn!("no access key given (--key-file, MYOHAND_KEY): restores use the factory key");
+            myohand_od::table::FACTORY_KEY
+        });
+        config::spawn(gw.clone(), dir.clone(), key);
+        tracing::info!("approved configurations in {}", dir.display());
+    }
+
+    if args.seconds > 0 {
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = tokio::time::sleep(std::time::Duration::from_secs(args.seconds)) => {}
+        }
+    } else {
+        tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?;
+    }
+    tracing::info!("stopping");
+    stop.store(true, Ordering::SeqCst);
+    if let Some(t) = sim_thread {
+        let _ = t.join();
+    }
+    recording.flush()?;
+    if let Some(path) = &args.unix {
+        let _ = std::fs::remove_file(path);
+    }
+    Ok(())
+}

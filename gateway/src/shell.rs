@@ -1,0 +1,388 @@
+//! The gateway's tokio shell around the sans-I/O [`Core`]: one task owns the core and reads
+//! the bus; a writer task sends (a full bus queue never blocks the reader); requests come in
+//! on a bounded channel and are answered through oneshots; events go out on a broadcast
+//! channel (a slow subscriber lags and is told so, it never slows the bus). The interface
+//! is reopened when it goes down.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use myohand_device::CanFrame;
+use myohand_sim::canbus::{AsyncCanBus, BusError, BusEvent};
+use serde::Serialize;
+use tokio::sync::{broadcast, mpsc, oneshot, watch};
+
+use crate::master::{Core, Event, RequestId, SdoRequest, SubmitError};
+use crate::nmt_master::{MasterEvent, State};
+use crate::pdo::Signal;
+use crate::sdo_client::SdoError;
+
+/// Why a request through the gateway failed.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum GatewayError {
+    #[error(transparent)]
+    Sdo(#[from] SdoError),
+    #[error(transparent)]
+    Submit(#[from] SubmitError),
+    #[error("the gateway is shutting down")]
+    Stopped,
+}
+
+/// One row of the node table.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct NodeRow {
+    pub node: u8,
+    pub state: &'static str,
+    pub alive: bool,
+    pub boots: u32,
+    pub last_seen_ms: u64,
+}
+
+/// An EMCY as the gateway keeps it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EmcyRow {
+    pub at_ms: u64,
+    pub node: u8,
+    pub code: String,
+    pub register: u8,
+    pub info: String,
+    pub meaning: &'static str,
+}
+
+/// What subscribers get (and the SSE stream and the event log carry, as JSON).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(tag = "event", rename_all = "kebab-case")]
+pub enum GwEvent {
+    NodeUp { node: u8 },
+    NodeDown { node: u8 },
+    StateChanged { node: u8, from: &'static str, to: &'static str },
+    Rebooted { node: u8 },
+    Emcy(EmcyRow),
+    Pdo { at_ms: f64, node: u8, pdo: u8, signals: Vec<Signal> },
+    Bus { condition: String },
+    Config { node: u8, outcome: String },
+}
+
+pub fn state_name(s: State) -> &'static str {
+    match s {
+        State::Booting => "booting",
+        State::Stopped => "stopped",
+        State::Operational => "operational",
+        State::PreOperational => "pre-operational",
+    }
+}
+
+/// Counters of the shell and the core.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct GwStats {
+    pub core: crate::master::Stats,
+    /// Frames the writer could not queue (the bus was full for too long).
+    pub tx_dropped: u64,
+    pub reconnects: u64,
+    pub bus_errors: u64,
+    pub up: bool,
+}
+
+enum Cmd {
+    Sdo { node: u8, req: SdoRequest, timeout_ms: Option<u64>, reply: oneshot::Sender<Result<Vec<u8>, GatewayError>> },
+    Nmt { cs: u8, node: u8 },
+    Raw(CanFrame),
+    Nodes(oneshot::Sender<Vec<NodeRow>>),
+    Emcy(oneshot::Sender<Vec<EmcyRow>>),
+    Stats(oneshot::Sender<GwStats>),
+    SdoTimeout(u64),
+    Publish(GwEvent),
+}
+
+/// A handle on a running gateway (cheap to clone).
+#[derive(Clone)]
+pub struct Gateway {
+    cmd: mpsc::Sender<Cmd>,
+    events: broadcast::Sender<Arc<GwEvent>>,
+}
+
+/// How the gateway is set up.
+pub struct Options {
+    pub node_id: u8,
+    pub heartbeat_ms: u16,
+    /// Nodes whose PDOs decode by the hand's dictionary.
+    pub hands: Vec<u8>,
+    pub eds: Vec<(u8, crate::eds::Eds)>,
+    pub sdo_timeout_ms: u64,
+    /// A node silent this long is down.
+    pub node_timeout_ms: u64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            node_id: 1,
+            heartbeat_ms: 100,
+            hands: vec![16],
+            eds: vec![],
+            sdo_timeout_ms: 1000,
+            node_timeout_ms: 3000,
+        }
+    }
+}
+
+fn emcy_row(at_us: u64, e: &crate::emcy::Emcy) -> EmcyRow {
+    EmcyRow {
+        at_ms: at_us / 1000,
+        node: e.node,
+        code: format!("0x{:04X}", e.code),
+        register: e.register,
+        info: e.info.iter().map(|b| format!("{b:02X}")).collect(),
+        meaning: e.meaning(),
+    }
+}
+
+impl Gateway {
+    /// Starts the gateway on the runtime: `open` gives the bus (called again to reconnect).
+    pub fn spawn<B, F>(opts: Options, open: F) -> Gateway
+    where
+        B: AsyncCanBus + 'static,
+        F: FnMut() -> Result<B, BusError> + Send + 'static,
+    {
+        let (cmd, cmd_rx) = mpsc::channel(1024);
+        let (events, _) = broadcast::channel(4096);
+        let gw = Gateway { cmd, events: events.clone() };
+        tokio::spawn(core_task(opts, open, cmd_rx, events));
+        gw
+    }
+
+    async fn ask<T>(&self, make: impl FnOnce(oneshot::Sender<T>) -> Cmd) -> Result<T, GatewayError> {
+        let (tx, rx) = oneshot::channel();
+        self.cmd.send(make(tx)).await.map_err(|_| GatewayError::Stopped)?;
+        rx.await.map_err(|_| GatewayError::Stopped)
+    }
+
+    pub async fn sdo(&self, node: u8, req: SdoRequest, timeout_ms: Option<u64>) -> Result<Vec<u8>, GatewayError> {
+        self.ask(|reply| Cmd::Sdo { node, req, timeout_ms, reply }).await?
+    }
+
+    pub async fn upload(&self, node: u8, index: u16, sub: u8) -> Result<Vec<u8>, GatewayError> {
+        self.sdo(node, SdoRequest::Upload { index, sub }, None).await
+    }
+
+    pub async fn download(&self, node: u8, index: u16, sub: u8, data: Vec<u8>) -> Result<(), GatewayError> {
+        self.sdo(node, SdoRequest::Download { index, sub, data }, None).await.map(|_| ())
+    }
+
+    /// The same from a thread outside the runtime (the configuration manager's jobs).
+    pub fn blocking_sdo(&self, node: u8, req: SdoRequest) -> Result<Vec<u8>, GatewayError> {
+        let (tx, rx) = oneshot::channel();
+        self.cmd
+            .blocking_send(Cmd::Sdo { node, req, timeout_ms: None, reply: tx })
+            .map_err(|_| GatewayError::Stopped)?;
+        rx.blocking_recv().map_err(|_| GatewayError::Stopped)?
+    }
+
+    pub async fn nmt(&self, cs: u8, node: u8) -> Result<(), GatewayError> {
+        self.cmd.send(Cmd::Nmt { cs, node }).await.map_err(|_| GatewayError::Stopped)
+    }
+
+    pub async fn send_raw(&self, frame: CanFrame) -> Result<(), GatewayError> {
+        self.cmd.send(Cmd::Raw(frame)).await.map_err(|_| GatewayError::Stopped)
+    }
+
+    pub async fn set_sdo_timeout(&self, ms: u64) -> Result<(), GatewayError> {
+        self.cmd.send(Cmd::SdoTimeout(ms)).await.map_err(|_| GatewayError::Stopped)
+    }
+
+    pub async fn nodes(&self) -> Result<Vec<NodeRow>, GatewayError> {
+        self.ask(Cmd::Nodes).await
+    }
+
+    pub async fn emcy_log(&self) -> Result<Vec<EmcyRow>, GatewayError> {
+        self.ask(Cmd::Emcy).await
+    }
+
+    pub async fn stats(&self) -> Result<GwStats, GatewayError> {
+        self.ask(Cmd::Stats).await
+    }
+
+    /// Events from now on.
+    pub fn subscribe(&self) -> broadcast::Receiver<Arc<GwEvent>> {
+        self.events.subscribe()
+    }
+
+    /// Puts an event of another part of the gateway (the configuration manager) on the stream.
+    pub fn publish(&self, e: GwEvent) {
+        let _ = self.cmd.try_send(Cmd::Publish(e));
+    }
+}
+
+/// A blocking [`crate::access::Sdo`] on one node through the gateway.
+pub struct BlockingSdo {
+    pub gw: Gateway,
+    pub node: u8,
+}
+
+impl crate::access::Sdo for BlockingSdo {
+    fn upload(&mut self, index: u16, sub: u8) -> Result<Vec<u8>, SdoError> {
+        flatten(self.gw.blocking_sdo(self.node, SdoRequest::Upload { index, sub }))
+    }
+    fn download(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), SdoError> {
+        flatten(self.gw.blocking_sdo(self.node, SdoRequest::Download { index, sub, data: data.to_vec() })).map(|_| ())
+    }
+}
+
+fn flatten(r: Result<Vec<u8>, GatewayError>) -> Result<Vec<u8>, SdoError> {
+    r.map_err(|e| match e {
+        GatewayError::Sdo(s) => s,
+        GatewayError::Submit(_) => SdoError::Protocol("the gateway's queue for this node is full"),
+        GatewayError::Stopped => SdoError::Protocol("the gateway stopped"),
+    })
+}
+
+async fn writer_task<B: AsyncCanBus + 'static>(mut rx: mpsc::Receiver<CanFrame>, bus: watch::Receiver<Option<Arc<B>>>) {
+    while let Some(f) = rx.recv().await {
+        let current = bus.borrow().clone();
+        if let Some(b) = current {
+            // A frame the bus refuses (down, bus-off, full for 10 ms) is lost; SDO timeouts
+            // and heartbeat monitoring report what it costs.
+            let _ = b.send(f).await;
+        }
+    }
+}
+
+async fn core_task<B, F>(
+    opts: Options,
+    mut open: F,
+    mut cmd_rx: mpsc::Receiver<Cmd>,
+    events: broadcast::Sender<Arc<GwEvent>>,
+) where
+    B: AsyncCanBus + 'static,
+    F: FnMut() -> Result<B, BusError> + Send + 'static,
+{
+    let start = Instant::now();
+    let now_us = || start.elapsed().as_micros() as u64;
+    let mut core = Core::new(opts.node_id);
+    core.nmt.heartbeat_ms = opts.heartbeat_ms;
+    core.nmt.timeout_ms = opts.node_timeout_ms;
+    core.sdo_timeout_ms = opts.sdo_timeout_ms;
+    for &h in &opts.hands {
+        core.pdo.add_hand(h);
+    }
+    for (node, eds) in &opts.eds {
+        core.pdo.add_eds(*node, eds);
+    }
+    let mut stats = GwStats::default();
+    let (bus_tx, bus_rx) = watch::channel::<Option<Arc<B>>>(None);
+    let (frames_tx, frames_rx) = mpsc::channel::<CanFrame>(1024);
+    tokio::spawn(writer_task(frames_rx, bus_rx));
+    let mut bus: Option<Arc<B>> = None;
+    let mut next_open = Instant::now();
+    let mut pending: HashMap<RequestId, oneshot::Sender<Result<Vec<u8>, GatewayError>>> = HashMap::new();
+    let publish = |e: GwEvent| {
+        tracing::debug!(target: "myohand_gateway::events", event = ?e);
+        let _ = events.send(Arc::new(e));
+    };
+    loop {
+        if bus.is_none() && Instant::now() >= next_open {
+            match open() {
+                Ok(b) => {
+                    let b = Arc::new(b);
+                    if stats.up || stats.reconnects > 0 || stats.bus_errors > 0 {
+                        stats.reconnects += 1;
+                    }
+                    stats.up = true;
+                    bus_tx.send_replace(Some(b.clone()));
+                    bus = Some(b);
+                    tracing::info!("bus up");
+                    publish(GwEvent::Bus { condition: "up".into() });
+                }
+                Err(e) => {
+                    next_open = Instant::now() + Duration::from_millis(200);
+                    tracing::debug!("bus not available: {e}");
+                }
+            }
+        }
+        let deadline = start + Duration::from_micros(core.poll_timeout());
+        let retry = if bus.is_none() { next_open } else { Instant::now() + Duration::from_secs(3600) };
+        let wake = tokio::time::Instant::from_std(deadline.min(retry));
+        tokio::select! {
+            r = async { bus.as_ref().expect("guarded").recv().await }, if bus.is_some() => match r {
+                Ok(rcv) => match rcv.event {
+                    BusEvent::Frame(f) => core.handle_frame(now_us(), &f),
+                    BusEvent::Error(kind) => {
+                        stats.bus_errors += 1;
+                        publish(GwEvent::Bus { condition: kind.to_string() });
+                    }
+                },
+                Err(BusError::BusOff) => {
+                    // Our controller is off the bus: wait for it to restart.
+                    stats.bus_errors += 1;
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                }
+                Err(e) => {
+                    tracing::warn!("bus lost: {e}");
+                    publish(GwEvent::Bus { condition: format!("down: {e}") });
+                    stats.up = false;
+                    bus = None;
+                    bus_tx.send_replace(None);
+                    next_open = Instant::now() + Duration::from_millis(200);
+                }
+            },
+            c = cmd_rx.recv() => match c {
+                None => break,
+                Some(Cmd::Sdo { node, req, timeout_ms, reply }) => {
+                    let t = timeout_ms.unwrap_or(core.sdo_timeout_ms);
+                    match core.submit_with_timeout(now_us(), node, req, t) {
+                        Ok(id) => { pending.insert(id, reply); }
+                        Err(e) => { let _ = reply.send(Err(e.into())); }
+                    }
+                }
+                Some(Cmd::Nmt { cs, node }) => core.nmt_command(cs, node),
+                Some(Cmd::Raw(f)) => core.send_raw(f),
+                Some(Cmd::SdoTimeout(ms)) => core.sdo_timeout_ms = ms,
+                Some(Cmd::Publish(e)) => publish(e),
+                Some(Cmd::Nodes(r)) => {
+                    let now = now_us();
+                    let rows = core.nmt.nodes().iter().map(|(&node, n)| NodeRow {
+                        node,
+                        state: state_name(n.state),
+                        alive: n.alive,
+                        boots: n.boots,
+                        last_seen_ms: now.saturating_sub(n.last_seen_us) / 1000,
+                    }).collect();
+                    let _ = r.send(rows);
+                }
+                Some(Cmd::Emcy(r)) => { let _ = r.send(core.emcy_log().map(|(t, e)| emcy_row(*t, e)).collect()); }
+                Some(Cmd::Stats(r)) => { let _ = r.send(GwStats { core: core.stats(), ..stats }); }
+            },
+            _ = tokio::time::sleep_until(wake) => core.handle_timeout(now_us()),
+        }
+        while let Some(f) = core.poll_transmit() {
+            if frames_tx.try_send(f).is_err() {
+                stats.tx_dropped += 1;
+            }
+        }
+        while let Some(e) = core.poll_event() {
+            match e {
+                Event::SdoDone { id, result, .. } => {
+                    if let Some(reply) = pending.remove(&id) {
+                        let _ = reply.send(result.map_err(GatewayError::from));
+                    }
+                }
+                Event::Nmt(m) => publish(match m {
+                    MasterEvent::Up { node } => GwEvent::NodeUp { node },
+                    MasterEvent::Down { node } => GwEvent::NodeDown { node },
+                    MasterEvent::StateChanged { node, from, to } => {
+                        GwEvent::StateChanged { node, from: state_name(from), to: state_name(to) }
+                    }
+                    MasterEvent::Rebooted { node } => GwEvent::Rebooted { node },
+                }),
+                Event::Emcy { at_us, emcy } => publish(GwEvent::Emcy(emcy_row(at_us, &emcy))),
+                Event::Pdo { at_us, node, pdo, signals } => {
+                    // Only built when someone listens: decoding is cheap, JSON is not.
+                    if events.receiver_count() > 0 {
+                        publish(GwEvent::Pdo { at_ms: at_us as f64 / 1000.0, node, pdo, signals })
+                    }
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,365 @@
+//! The gateway's tokio shell end to end on the in-process bus in real time, with simulated
+//! hands: boot and start, 309-3 sessions (and their bad requests), heartbeat loss and
+//! return, EMCY, the HTTP API and its event stream, the token, a hand swapped for another
+//! (its approved profile restored), a babbling node, malformed frames, 127 nodes.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use myohand_device::{CanFrame, RamNvm};
+use myohand_gateway::shell::{Gateway, GwEvent, Options};
+use myohand_gateway::{ascii_server, config, http};
+use myohand_sim::canbus::{CanBus, Hub, Port};
+use myohand_sim::fault::{FaultControl, Faults, Faulty};
+use myohand_sim::plant::PlantParams;
+use myohand_sim::serve::{run_on_bus, Options as SimOptions};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+struct SimHand {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    faults: FaultControl,
+}
+
+impl SimHand {
+    fn start(hub: &Hub, serial: u32) -> SimHand {
+        let port = Faulty::new(hub.port(), Faults::default());
+        let faults = port.control();
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = stop.clone();
+        let opts = SimOptions {
+            node_id: 16,
+            serial,
+            bitrate: 1_000_000,
+            plant: PlantParams::default(),
+            reset_after_downloads: None,
+        };
+        let thread = std::thread::spawn(move || {
+            run_on_bus::<_, _, Port>(&opts, RamNvm::default(), port, None, s).expect("the hand runs");
+        });
+        SimHand { stop, thread: Some(thread), faults }
+    }
+}
+
+impl Drop for SimHand {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+struct Rig {
+    hub: Hub,
+    gw: Gateway,
+    ascii: std::net::SocketAddr,
+    http: std::net::SocketAddr,
+}
+
+async fn rig(token: Option<&str>) -> Rig {
+    let hub = Hub::new(1_000_000);
+    let h = hub.clone();
+    let opts = Options { node_timeout_ms: 400, ..Options::default() };
+    let gw = Gateway::spawn(opts, move || Ok(h.async_port()));
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let ascii = l.local_addr().unwrap();
+    tokio::spawn(ascii_server::serve_tcp(gw.clone(), l, token.map(String::from)));
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let http_addr = l.local_addr().unwrap();
+    tokio::spawn(http::serve(l, http::router(gw.clone(), token.map(String::from), vec![16])));
+    Rig { hub, gw, ascii, http: http_addr }
+}
+
+/// Sends lines on one 309-3 session and returns the answers.
+async fn session(addr: std::net::SocketAddr, lines: &[&str]) -> Vec<String> {
+    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let mut answers = Vec::new();
+    let mut buf = Vec::new();
+    for l in lines {
+        s.write_all(format!("{l}\n").as_bytes()).await.unwrap();
+        loop {
+            if let Some(p) = buf.windows(2).position(|w| w == b"\r\n") {
+                answers.push(String::from_utf8_lossy(&buf[..p]).to_string());
+                buf.drain(..p + 2);
+                break;
+            }
+            let mut b = [0u8; 1024];
+            let n = tokio::time::timeout(Duration::from_secs(5), s.read(&mut b)).await.unwrap().unwrap();
+            assert!(n > 0, "the gateway closed the session");
+            buf.extend_from_slice(&b[..n]);
+        }
+    }
+    answers
+}
+
+/// One HTTP/1.1 request; returns (status, body).
+async fn request(addr: std::net::SocketAddr, method: &str, path: &str, headers: &str, body: &str) -> (u16, String) {
+    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let req = format!(
+        "{method} {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n{headers}\r\n{body}",
+        body.len()
+    );
+    s.write_all(req.as_bytes()).await.unwrap();
+    let mut out = Vec::new();
+    tokio::time::timeout(Duration::from_secs(5), s.read_to_end(&mut out)).await.unwrap().unwrap();
+    let text = String::from_utf8_lossy(&out).to_string();
+    let status = text.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
+    let body = text.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or_default();
+    (status, body)
+}
+
+async fn wait_for(
+    rx: &mut tokio::sync::broadcast::Receiver<Arc<GwEvent>>,
+    ms: u64,
+    f: impl Fn(&GwEvent) -> bool,
+) -> GwEvent {
+    let end = tokio::time::Instant::now() + Duration::from_millis(ms);
+    loop {
+        let left = end.saturating_duration_since(tokio::time::Instant::now());
+        match tokio::time::timeout(left, rx.recv()).await {
+            Ok(Ok(e)) if f(&e) => return (*e).clone(),
+            Ok(Ok(_)) | Ok(Err(tokio::sync::broadcast::error::RecvError::Lagged(_))) => {}
+            Ok(Err(e)) => panic!("event stream ended: {e}"),
+            Err(_) => panic!("no such event within {ms} ms"),
+        }
+    }
+}
+
+async fn node_state(gw: &Gateway, node: u8) -> Option<(&'static str, bool)> {
+    gw.nodes().await.unwrap().into_iter().find(|r| r.node == node).map(|r| (r.state, r.alive))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_hand_boots_is_started_and_answers_309_3_sessions() {
+    let r = rig(None).await;
+    let mut ev = r.gw.subscribe();
+    let _hand = SimHand::start(&r.hub, 77);
+    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    assert_eq!(node_state(&r.gw, 16).await, Some(("operational", true)));
+
+    let a = session(
+        r.ascii,
+        &[
+            "[1] 16 read 0x1018 4 u32",
+            "[2] 16 write 0x1017 0 u16 200",
+            "[3] 16 read 0x1017 0 u16",
+            "[4] 16 read 0x1018 9 u32",
+            "[5] 16 write 0x1017 0 u8 300",
+            "[6] 200 read 0x1000 0 u32",
+            "[7] 16 fly away",
+            "[8] 16 read 0x1017 0",
+            "[9] 42 read 0x1000 0 u32",
+            "[10] set sdo_timeout 100",
+            "[11] 42 read 0x1000 0 u32",
+            "[12] 16 write 0x2100 1 u16 450",
+            "help",
+        ],
+    )
+    .await;
+    assert_eq!(a[0], "[1] 77");
+    assert_eq!(a[1], "[2] OK");
+    assert_eq!(a[2], "[3] 200");
+    assert!(a[3].starts_with("[4] ERROR: 0x06090011"), "no such sub: {}", a[3]);
+    assert_eq!(a[4], "[5] ERROR: 106 #Value out of range.");
+    assert_eq!(a[5], "[6] ERROR: 106 #Value out of range.");
+    assert_eq!(a[6], "[7] ERROR: 100 #Request not supported.");
+    assert_eq!(a[7], "[8] ERROR: 101 #Syntax error.");
+    assert_eq!(a[8], "[9] ERROR: 103 #Time-out.", "nobody at node 42");
+    assert_eq!(a[9], "[10] OK");
+    assert_eq!(a[10], "[11] ERROR: 103 #Time-out.");
+    assert!(
+        a[11].starts_with("[12] ERROR: 0x08000020") || a[11].starts_with("[12] ERROR: 0x0800"),
+        "locked: {}",
+        a[11]
+    );
+    assert!(a[12].contains("read INDEX SUB TYPE"));
+
+    // An oversized line is refused and the session goes on.
+    let long = format!("[1] 16 read {}", "0".repeat(2000));
+    let a = session(r.ascii, &[&long, "[2] 16 read 0x1017 0 u16"]).await;
+    assert_eq!(a, vec!["ERROR: 101 #Syntax error.".to_string(), "[2] 200".to_string()]);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn heartbeat_loss_and_return_and_emcy_are_events() {
+    let r = rig(None).await;
+    let mut ev = r.gw.subscribe();
+    let hand = SimHand::start(&r.hub, 1);
+    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    r.gw.download(16, 0x1017, 0, 100u16.to_le_bytes().to_vec()).await.unwrap();
+
+    hand.faults.set_bus_off(true);
+    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::NodeDown { node: 16 })).await;
+    assert_eq!(node_state(&r.gw, 16).await.map(|s| s.1), Some(false));
+    hand.faults.set_bus_off(false);
+    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::NodeUp { node: 16 })).await;
+    // Having lost its master meanwhile, the hand went pre-operational (its error behaviour):
+    // restarting it is the application's decision, taken here.
+    assert_eq!(node_state(&r.gw, 16).await, Some(("pre-operational", true)));
+    r.gw.nmt(0x01, 16).await.unwrap();
+    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+
+    // A too-short RPDO: the hand answers with EMCY 0x8210, the gateway logs and streams it.
+    r.gw.send_raw(CanFrame::new(0x210, &[1]).unwrap()).await.unwrap();
+    let e = wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::Emcy(_))).await;
+    let GwEvent::Emcy(row) = e else { unreachable!() };
+    assert_eq!((row.node, row.code.as_str()), (16, "0x8210"));
+    assert!(row.meaning.contains("PDO"), "{}", row.meaning);
+    assert_eq!(r.gw.emcy_log().await.unwrap().last().unwrap().code, "0x8210");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_http_api_reads_writes_streams_and_refuses_bad_requests() {
+    let r = rig(None).await;
+    let mut ev = r.gw.subscribe();
+    let _hand = SimHand::start(&r.hub, 5);
+    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+
+    let (st, body) = request(r.http, "GET", "/api/nodes", "", "").await;
+    assert_eq!(st, 200);
+    let v: serde_json::Value = serde_json::from_str(&body).unwrap();
+    assert_eq!(v[0]["node"], 16);
+    assert_eq!(v[0]["state"], "operational");
+
+    let (st, body) = request(r.http, "GET", "/api/nodes/16/sdo/0x2100/1", "", "").await;
+    assert_eq!(st, 200, "{body}");
+    let v: serde_json::Value = serde_json::from_str(&body).unwrap();
+    assert_eq!((v["name"].as_str(), v["unit"].as_str()), (Some("grip.max-force.opposed"), Some("N")));
+
+    let (st, _) = request(r.http, "PUT", "/api/nodes/16/sdo/0x1017/0", "", r#"{"type":"u16","value":250}"#).await;
+    assert_eq!(st, 200);
+    let (_, body) = request(r.http, "GET", "/api/nodes/16/sdo/0x1017/0", "", "").await;
+    assert!(body.contains("\"value\":250"), "{body}");
+
+    for (method, path, body, status) in [
+        ("PUT", "/api/nodes/16/sdo/0x1017/0", r#"{"type":"u16","value":70000}"#, 400),
+        ("PUT", "/api/nodes/16/sdo/0x1017/0", r#"{"type":"u17","value":1}"#, 400),
+        ("PUT", "/api/nodes/16/sdo/0x1017/0", r#"{"raw":"zz"}"#, 400),
+        ("PUT", "/api/nodes/16/sdo/0x1017/0", "not json", 400),
+        ("GET", "/api/nodes/200/sdo/0x1017/0", "", 400),
+        ("GET", "/api/nodes/16/sdo/0x99999/0", "", 400),
+        ("GET", "/api/nodes/16/sdo/0x1018/9", "", 502),
+        ("GET", "/api/nodes/42/sdo/0x1000/0", "", 504),
+        ("POST", "/api/nodes/16/nmt/explode", "", 400),
+    ] {
+        let (st, b) = request(r.http, method, path, "", body).await;
+        assert!(
+            st == status || (status == 400 && st == 415) || (status == 400 && st == 422),
+            "{method} {path} {body}: {st} {b}"
+        );
+    }
+    let (_, b) = request(r.http, "GET", "/api/nodes/16/sdo/0x1018/9", "", "").await;
+    assert!(b.contains("0x06090011"), "{b}");
+
+    // The event stream: PDOs of the operational hand as named signals with units.
+    let mut s = tokio::net::TcpStream::connect(r.http).await.unwrap();
+    s.write_all(b"GET /api/events HTTP/1.1\r\nHost: t\r\n\r\n").await.unwrap();
+    let mut seen = String::new();
+    let end = tokio::time::Instant::now() + Duration::from_secs(3);
+    while !seen.contains("\"event\":\"pdo\"") && tokio::time::Instant::now() < end {
+        let mut b = [0u8; 4096];
+        if let Ok(Ok(n)) = tokio::time::timeout(Duration::from_millis(500), s.read(&mut b)).await {
+            seen.push_str(&String::from_utf8_lossy(&b[..n]));
+        }
+    }
+    assert!(seen.contains("text/event-stream"), "{seen}");
+    assert!(seen.contains("\"event\":\"pdo\"") && seen.contains("status."), "{}", &seen[..seen.len().min(500)]);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_a_token_requests_without_it_are_refused() {
+    let r = rig(Some("s3cret")).await;
+    let (st, _) = request(r.http, "GET", "/api/nodes", "", "").await;
+    assert_eq!(st, 401);
+    let (st, _) = request(r.http, "GET", "/api/nodes", "Authorization: Bearer nope\r\n", "").await;
+    assert_eq!(st, 401);
+    let (st, _) = request(r.http, "GET", "/api/nodes", "Authorization: Bearer s3cret\r\n", "").await;
+    assert_eq!(st, 200);
+    let a =
+        session(r.ascii, &["[1] 16 read 0x1017 0 u16", "[2] auth wrong", "[3] auth s3cret", "[4] set sdo_timeout 50"])
+            .await;
+    assert!(a[0].starts_with("[1] ERROR: 102"), "{}", a[0]);
+    assert!(a[1].starts_with("[2] ERROR: 102"), "{}", a[1]);
+    assert_eq!(a[2], "[3] OK");
+    assert_eq!(a[3], "[4] OK");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_replacement_hand_gets_the_approved_profile_restored_stored_and_verified() {
+    let dir = std::env::temp_dir().join(format!("myohand-gw-profiles-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let r = rig(None).await;
+    let mut ev = r.gw.subscribe();
+    // The fitted hand (serial 1): its profile is exported with a changed force.
+    let first = SimHand::start(&r.hub, 1);
+    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    let gw = r.gw.clone();
+    let path = config::profile_path(&dir, 16);
+    let p2 = path.clone();
+    tokio::task::spawn_blocking(move || {
+        use myohand_gateway::access::Sdo;
+        let mut sdo = myohand_gateway::shell::BlockingSdo { gw, node: 16 };
+        sdo.unlock(myohand_od::table::FACTORY_KEY).unwrap();
+        sdo.write(&myohand_od::by_name("grip.max-force.opposed").unwrap(), 450).unwrap();
+        let p = myohand_gateway::profile::read(&mut sdo, "patient A").unwrap();
+        myohand_gateway::profile::write_atomic(&p2, &toml::to_string_pretty(&p).unwrap()).unwrap();
+    })
+    .await
+    .unwrap();
+    config::spawn(r.gw.clone(), dir.clone(), myohand_od::table::FACTORY_KEY);
+
+    // The hand goes for repair; a replacement (serial 2, factory settings) is fitted.
+    drop(first);
+    let _second = SimHand::start(&r.hub, 2);
+    let e = wait_for(&mut ev, 10_000, |e| matches!(e, GwEvent::Config { node: 16, .. })).await;
+    let GwEvent::Config { outcome, .. } = e else { unreachable!() };
+    assert!(outcome.starts_with("restored: replacement node (serial 2"), "{outcome}");
+    let force = r.gw.upload(16, 0x2100, 1).await.unwrap();
+    assert_eq!(u16::from_le_bytes([force[0], force[1]]), 450, "the approved force is back");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let p: myohand_gateway::profile::Profile = toml::from_str(&text).unwrap();
+    assert_eq!(p.profile.serial, 2, "the file follows the new hand");
+    assert_eq!(p.profile.comment, "patient A");
+    assert!(std::fs::read_dir(&dir).unwrap().all(|f| !f.unwrap().file_name().to_string_lossy().contains(".tmp")));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn babbling_malformed_and_127_nodes_do_not_stop_the_gateway() {
+    let r = rig(None).await;
+    let mut ev = r.gw.subscribe();
+    let _hand = SimHand::start(&r.hub, 1);
+    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    // 110 more nodes' heartbeats (so 111 + 16 others below), malformed frames on service ids.
+    let hub = r.hub.clone();
+    tokio::task::spawn_blocking(move || {
+        let mut p = hub.port();
+        for round in 0..3 {
+            for n in 1..=127u16 {
+                if n != 16 && n != 1 {
+                    p.send(&CanFrame::new(0x700 + n, &[if round == 0 { 0 } else { 0x7F }]).unwrap()).unwrap();
+                }
+            }
+            for id in [0x081u16, 0x590, 0x701, 0x7FF, 0x000] {
+                p.send(&CanFrame::new(id, &[0xFF; 3]).unwrap()).unwrap();
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        // A babbling node: 1 s of back-to-back frames.
+        let end = std::time::Instant::now() + Duration::from_secs(1);
+        while std::time::Instant::now() < end {
+            let _ = p.send(&CanFrame::new(0x0F0, &[0xAA; 8]).unwrap());
+        }
+    })
+    .await
+    .unwrap();
+    let nodes = r.gw.nodes().await.unwrap();
+    assert_eq!(nodes.len(), 126, "every node but the master itself");
+    let st = r.gw.stats().await.unwrap();
+    assert!(st.core.malformed >= 6, "{st:?}");
+    // Still serving.
+    let a = session(r.ascii, &["[1] 16 read 0x1018 4 u32"]).await;
+    assert_eq!(a[0], "[1] 1");
+}
