@@ -275,6 +275,7 @@ async fn core_task<B, F>(
     tokio::spawn(writer_task(frames_rx, bus_rx));
     let mut bus: Option<Arc<B>> = None;
     let mut next_open = Instant::now();
+    let mut opened_before = false;
     let mut pending: HashMap<RequestId, oneshot::Sender<Result<Vec<u8>, GatewayError>>> = HashMap::new();
     let publish = |e: GwEvent| {
         tracing::debug!(target: "myohand_gateway::events", event = ?e);
@@ -285,9 +286,10 @@ async fn core_task<B, F>(
             match open() {
                 Ok(b) => {
                     let b = Arc::new(b);
-                    if stats.up || stats.reconnects > 0 || stats.bus_errors > 0 {
+                    if opened_before {
                         stats.reconnects += 1;
                     }
+                    opened_before = true;
                     stats.up = true;
                     bus_tx.send_replace(Some(b.clone()));
                     bus = Some(b);

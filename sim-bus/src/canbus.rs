@@ -317,36 +317,51 @@ impl CanBus for Reconnecting {
     }
 }
 
-/// A SocketCAN interface on tokio.
+/// A SocketCAN interface on tokio. The socket waits for readability *and* errors, so an
+/// interface that is deleted (an adapter unplugged) or goes down is reported as `Down` at
+/// once rather than leaving a reader waiting on a dead socket.
 pub struct AsyncSocketCan {
     iface: String,
-    sock: socketcan::tokio::CanSocket,
+    sock: tokio::io::unix::AsyncFd<socketcan::CanSocket>,
     start: Instant,
 }
 
 impl AsyncSocketCan {
     /// Opens the interface (inside a tokio runtime).
     pub fn open(iface: &str) -> Result<AsyncSocketCan, BusError> {
-        use socketcan::SocketOptions;
-        let sock = socketcan::tokio::CanSocket::open(iface).map_err(|e| map_io(iface, e))?;
+        use socketcan::{Socket, SocketOptions};
+        let sock = socketcan::CanSocket::open(iface).map_err(|e| map_io(iface, e))?;
         sock.set_error_filter_accept_all()?;
+        sock.set_nonblocking(true)?;
+        let interest = tokio::io::Interest::READABLE | tokio::io::Interest::WRITABLE | tokio::io::Interest::ERROR;
+        // SAFETY: the socket owns its descriptor, which stays open and the same until the
+        // AsyncFd (which owns the socket) is dropped.
+        let sock = unsafe { tokio::io::unix::AsyncFd::register_with_interest(sock, interest) }
+            .map_err(|e| BusError::Io(std::io::Error::other(e.to_string())))?;
         Ok(AsyncSocketCan { iface: iface.to_string(), sock, start: Instant::now() })
     }
 }
 
 impl AsyncCanBus for AsyncSocketCan {
     async fn send(&self, frame: CanFrame) -> Result<(), BusError> {
+        use socketcan::Socket;
         let f: socketcan::CanFrame = frame.to_frame().ok_or(BusError::Closed)?;
         // A full queue waits for room a little, then gives up (the caller's timeouts speak).
-        match tokio::time::timeout(Duration::from_millis(10), self.sock.write_frame(f)).await {
+        let write = self.sock.async_io(tokio::io::Interest::WRITABLE, |s| s.write_frame(&f));
+        match tokio::time::timeout(Duration::from_millis(10), write).await {
             Ok(r) => r.map_err(|e| map_io(&self.iface, e)),
             Err(_) => Err(BusError::QueueFull),
         }
     }
 
     async fn recv(&self) -> Result<Received, BusError> {
+        use socketcan::Socket;
         loop {
-            let f = self.sock.read_frame().await.map_err(|e| map_io(&self.iface, e))?;
+            let f = self
+                .sock
+                .async_io(tokio::io::Interest::READABLE | tokio::io::Interest::ERROR, |s| s.read_frame())
+                .await
+                .map_err(|e| map_io(&self.iface, e))?;
             if let Some(event) = from_socketcan(f) {
                 return Ok(Received { at_us: self.now_us(), event });
             }

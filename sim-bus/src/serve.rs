@@ -196,6 +196,7 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
     let mut pending: std::collections::VecDeque<myohand_device::CanFrame> = Default::default();
     let mut served = Served::default();
     let mut errors = 0u64;
+    let mut down = false;
     let t0 = bus.now_us();
     while !stop.load(Ordering::SeqCst) {
         let now = bus.now_us() - t0;
@@ -222,6 +223,9 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
         loop {
             match bus.recv(wait) {
                 Ok(Some(Received { event: BusEvent::Frame(f), at_us })) => {
+                    if std::mem::take(&mut down) {
+                        eprintln!("myohand-sim: the bus is back");
+                    }
                     served.frames += 1;
                     hand.handle_frame(at_us.saturating_sub(t0), &f);
                 }
@@ -233,7 +237,9 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
                 }
                 Ok(None) => break,
                 Err(BusError::Down(i)) => {
-                    eprintln!("myohand-sim: {i} is down; waiting for it to come back");
+                    if !std::mem::replace(&mut down, true) {
+                        eprintln!("myohand-sim: {i} is down; waiting for it to come back");
+                    }
                     break;
                 }
                 Err(BusError::BusOff) => break,

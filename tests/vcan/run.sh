@@ -64,5 +64,13 @@ canplayer -I /tmp/vcan-ours.log
 sleep 0.3
 kill "$catcher" 2>/dev/null
 run "canplayer replays a log myohand recorded" sh -c "grep -q '190' /tmp/vcan-replayed.log"
+# The gateway's scenarios (boot, 309-3, a second node type from its EDS, EMCY, heartbeat
+# loss, hand swap with profile restore, the interface going down and up, recording).
+MYOHAND_GATEWAY=${MYOHAND_GATEWAY:-target/debug/myohand-gateway} MYOHAND_PYTHON=$py MYOHAND_TOOL=$tool MYOHAND_SIM=$sim \
+  ${MYOHAND_VCAN_GATEWAY:-target/debug/vcan-gateway} | tee /tmp/vcan-gw-checks.log
+gw_pass=$(sed -n 's/^gateway: \([0-9]*\) passed.*/\1/p' /tmp/vcan-gw-checks.log)
+gw_fail=$(sed -n 's/^gateway: [0-9]* passed, \([0-9]*\) failed/\1/p' /tmp/vcan-gw-checks.log)
+pass=$((pass + ${gw_pass:-0}))
+fail=$((fail + ${gw_fail:-1}))
 echo "vcan: $pass passed, $fail failed"
 [ "$fail" -eq 0 ]

@@ -1,0 +1,309 @@
+//! Figures over real SocketCAN, each beside a peer in the same run (run with vcan0 up, inside
+//! `tools/vcan-vm` where the kernel has no CAN: `tools/bench-vcan`):
+//!
+//! 1. throughput: our SocketCAN backend sending and receiving, beside can-utils' `cangen`
+//!    sending and `candump` receiving;
+//! 2. frame round trip between two of our sockets;
+//! 3. SDO read round trip through the gateway (309-3 over TCP) to the simulated hand, beside
+//!    python-canopen doing the same read on the same bus;
+//! 4. the gateway under a fully loaded bus (8,000 PDOs/s decoded and streamed over SSE): its
+//!    share of one core, and frames lost.
+//!
+//! Prints a table; absolute figures under TCG emulation are slow, the ratios are the point.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use myohand_sim::canbus::CanFrame;
+use myohand_sim::canbus::{BusError, CanBus, SocketCan};
+
+struct Proc(Child);
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn env(name: &str, default: &str) -> String {
+    std::env::var(name).unwrap_or_else(|_| default.to_string())
+}
+
+const N: u64 = 50_000;
+
+/// Sends `n` frames as fast as the interface takes them.
+fn blast(n: u64, id: u16) -> Duration {
+    let mut tx = SocketCan::open("vcan0").expect("vcan0");
+    let t = Instant::now();
+    let mut i = 0u64;
+    while i < n {
+        match tx.send(&CanFrame::new(id, &i.to_le_bytes()).unwrap()) {
+            Ok(()) => i += 1,
+            Err(BusError::QueueFull) => std::thread::yield_now(),
+            Err(e) => panic!("{e}"),
+        }
+    }
+    t.elapsed()
+}
+
+/// Receives frames of `id` until `n` or 1 s of silence; (count, time from first to last).
+fn drain(rx: &mut SocketCan, n: u64, id: u16) -> (u64, Duration) {
+    let mut got = 0;
+    let mut first = None;
+    let mut last = Instant::now();
+    while got < n {
+        match rx.recv(Duration::from_secs(1)) {
+            Ok(Some(r)) if r.frame().is_some_and(|f| f.id() == id) => {
+                got += 1;
+                last = Instant::now();
+                first.get_or_insert(last);
+            }
+            Ok(Some(_)) => {}
+            _ => break,
+        }
+    }
+    (got, first.map_or(Duration::ZERO, |f| last - f))
+}
+
+fn rate(n: u64, d: Duration) -> f64 {
+    n as f64 / d.as_secs_f64().max(1e-9)
+}
+
+fn cpu_ticks(pid: u32) -> u64 {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let after = s.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    // Fields after the command: state is [0]; utime [11], stime [12].
+    f.get(11).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0)
+        + f.get(12).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0)
+}
+
+fn ascii_reads(n: usize) -> Duration {
+    let mut s = TcpStream::connect("127.0.0.1:60200").expect("the gateway");
+    s.set_nodelay(true).unwrap();
+    let mut r = BufReader::new(s.try_clone().unwrap());
+    let mut line = String::new();
+    let t = Instant::now();
+    for i in 0..n {
+        writeln!(s, "[{i}] 16 read 0x1018 4 u32").unwrap();
+        line.clear();
+        r.read_line(&mut line).unwrap();
+        assert!(line.contains("] 1"), "{line}");
+    }
+    t.elapsed()
+}
+
+fn http_get(path: &str) -> String {
+    let mut s = TcpStream::connect("127.0.0.1:18200").expect("the gateway's HTTP");
+    write!(s, "GET {path} HTTP/1.1\r\nHost: b\r\nConnection: close\r\n\r\n").unwrap();
+    let mut out = String::new();
+    s.read_to_string(&mut out).unwrap();
+    out.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or_default()
+}
+
+fn main() {
+    println!("| figure (vcan0, in the VM) | ours | peer | ratio |");
+    println!("|---|---|---|---|");
+
+    // 1. Throughput.
+    let mut rx = SocketCan::open("vcan0").expect("vcan0");
+    let sender = std::thread::spawn(|| blast(N, 0x181));
+    let (got, span) = drain(&mut rx, N, 0x181);
+    let sent = sender.join().unwrap();
+    let ours_tx = rate(N, sent);
+    let ours_rx = rate(got, span);
+    let loss_ours = N - got;
+
+    let mut dump = Proc(
+        Command::new("candump")
+            .args(["-r", "16777216", "vcan0,182:7FF"])
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("candump"),
+    );
+    let out = dump.0.stdout.take().unwrap();
+    let counter = std::thread::spawn(move || {
+        let mut r = BufReader::new(out);
+        let (mut n, mut line) = (0u64, String::new());
+        let mut first = None;
+        let mut last = Instant::now();
+        while n < N && r.read_line(&mut line).map(|k| k > 0).unwrap_or(false) {
+            n += 1;
+            last = Instant::now();
+            first.get_or_insert(last);
+            line.clear();
+        }
+        (n, first.map_or(Duration::ZERO, |f| last - f))
+    });
+    std::thread::sleep(Duration::from_millis(300));
+    blast(N, 0x182);
+    std::thread::sleep(Duration::from_millis(1500));
+    drop(dump);
+    let (dumped, dump_span) = counter.join().unwrap();
+    let candump_rx = rate(dumped, dump_span);
+
+    let mut rx2 = SocketCan::open("vcan0").expect("vcan0");
+    let t = Instant::now();
+    let st = Command::new("cangen")
+        .args(["vcan0", "-g", "0", "-p", "10", "-n", &N.to_string(), "-I", "183", "-L", "8"])
+        .status()
+        .expect("cangen");
+    let cangen_time = t.elapsed();
+    assert!(st.success());
+    let (got2, span2) = drain(&mut rx2, N, 0x183);
+    let cangen_tx = rate(N, cangen_time);
+    println!(
+        "| frames sent per s (ours vs cangen -g 0) | {ours_tx:.0} | {cangen_tx:.0} | {:.2} |",
+        ours_tx / cangen_tx
+    );
+    println!(
+        "| frames received per s (ours vs candump) | {ours_rx:.0} | {candump_rx:.0} | {:.2} |",
+        ours_rx / candump_rx.max(1.0)
+    );
+    println!(
+        "| frames lost of {N} (ours rx of ours tx / ours rx of cangen / candump of ours) | {loss_ours} / {} | {} | |",
+        N - got2,
+        N - dumped
+    );
+    let _ = span2;
+
+    // 2. Frame round trip between two sockets.
+    let echo = std::thread::spawn(|| {
+        let mut s = SocketCan::open("vcan0").unwrap();
+        let mut n = 0;
+        while n < 2000 {
+            if let Ok(Some(r)) = s.recv(Duration::from_secs(2)) {
+                if r.frame().is_some_and(|f| f.id() == 0x100) {
+                    s.send(&CanFrame::new(0x101, &[1; 8]).unwrap()).unwrap();
+                    n += 1;
+                }
+            } else {
+                break;
+            }
+        }
+    });
+    std::thread::sleep(Duration::from_millis(100));
+    let mut me = SocketCan::open("vcan0").unwrap();
+    let t = Instant::now();
+    for _ in 0..2000 {
+        me.send(&CanFrame::new(0x100, &[0; 8]).unwrap()).unwrap();
+        loop {
+            match me.recv(Duration::from_secs(2)).unwrap() {
+                Some(r) if r.frame().is_some_and(|f| f.id() == 0x101) => break,
+                Some(_) => {}
+                None => panic!("echo lost"),
+            }
+        }
+    }
+    let rt = t.elapsed().as_secs_f64() / 2000.0 * 1e6;
+    echo.join().unwrap();
+    let wire = 2.0 * myohand_sim::timing::frame_time_ns(0x100, &[0; 8], 1_000_000) as f64 / 1000.0;
+    println!(
+        "| frame round trip (us; peer: two 8-byte frames' wire time at 1 Mbit/s) | {rt:.1} | {wire:.1} | {:.2} |",
+        wire / rt
+    );
+
+    // 3. SDO round trip: the gateway vs python-canopen, same hand, same bus.
+    let _hand = Proc(
+        Command::new(env("MYOHAND_SIM", "target/debug/myohand-sim"))
+            .args(["--bus", "vcan0", "--serial", "1", "--seconds", "300"])
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("myohand-sim"),
+    );
+    let gw = Proc(
+        Command::new(env("MYOHAND_GATEWAY", "target/debug/myohand-gateway"))
+            .args([
+                "--bus",
+                "vcan0",
+                "--listen",
+                "127.0.0.1:60200",
+                "--http",
+                "127.0.0.1:18200",
+                "--hand",
+                "16",
+                "--hand",
+                "17",
+                "--seconds",
+                "300",
+            ])
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("myohand-gateway"),
+    );
+    std::thread::sleep(Duration::from_millis(1500));
+    let reads = 300;
+    ascii_reads(20); // warm up
+    let ours = ascii_reads(reads).as_secs_f64() / reads as f64 * 1e6;
+    let py = env("MYOHAND_PYTHON", "python3");
+    let out = Command::new(&py)
+        .args([
+            "-c",
+            "import canopen,time,sys\nn=canopen.Network();n.connect(interface='socketcan',channel='vcan0')\nnode=canopen.RemoteNode(16,None);n.add_node(node)\nfor _ in range(20): node.sdo.upload(0x1018,4)\nN=int(sys.argv[1]);t=time.perf_counter()\nfor _ in range(N): node.sdo.upload(0x1018,4)\nprint((time.perf_counter()-t)/N*1e6)\nn.disconnect()",
+            &reads.to_string(),
+        ])
+        .output()
+        .expect("python-canopen");
+    let theirs: f64 = String::from_utf8_lossy(&out.stdout).trim().parse().unwrap_or(f64::NAN);
+    println!(
+        "| SDO read round trip, us (gateway 309-3 over TCP vs python-canopen direct) | {ours:.0} | {theirs:.0} | {:.1}x faster |",
+        theirs / ours
+    );
+
+    // 4. A fully loaded bus: 8,000 PDO frames/s for 5 s, decoded and streamed to an SSE client.
+    let mut sse = Proc(
+        Command::new("curl")
+            .args(["-sN", "http://127.0.0.1:18200/api/events"])
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("curl"),
+    );
+    let sse_out = sse.0.stdout.take().unwrap();
+    let sse_count = std::thread::spawn(move || {
+        let mut r = BufReader::new(sse_out);
+        let (mut n, mut line) = (0u64, String::new());
+        while r.read_line(&mut line).map(|k| k > 0).unwrap_or(false) {
+            if line.contains("\"event\":\"pdo\"") && line.contains("\"node\":17") {
+                n += 1;
+            }
+            line.clear();
+        }
+        n
+    });
+    std::thread::sleep(Duration::from_millis(300));
+    let stats_before = http_get("/api/stats");
+    let pid = gw.0.id();
+    let c0 = cpu_ticks(pid);
+    let t = Instant::now();
+    // 40,000 TPDO1 frames of a second hand, node 17 (declared with --hand 17), at 125 us.
+    let pdo_frames = 40_000u64;
+    let mut tx = SocketCan::open("vcan0").unwrap();
+    let period = Duration::from_micros(125);
+    for i in 0..pdo_frames {
+        let due = t + period * i as u32;
+        while Instant::now() < due {
+            std::hint::spin_loop();
+        }
+        let b = (i as u16).to_le_bytes();
+        while let Err(BusError::QueueFull) =
+            tx.send(&CanFrame::new(0x191, &[2, 1, b[0], b[1], 0xC2, 0x01, 0, 0]).unwrap())
+        {}
+    }
+    let wall = t.elapsed();
+    std::thread::sleep(Duration::from_millis(500));
+    let cpu = (cpu_ticks(pid) - c0) as f64 / 100.0; // USER_HZ = 100
+    let stats_after = http_get("/api/stats");
+    drop(sse);
+    let streamed = sse_count.join().unwrap();
+    let pdos = |s: &str| {
+        serde_json::from_str::<serde_json::Value>(s).ok().and_then(|v| v["core"]["pdos"].as_u64()).unwrap_or(0)
+    };
+    let decoded = pdos(&stats_after) - pdos(&stats_before);
+    let share = cpu / (wall.as_secs_f64() + 0.5) * 100.0;
+    println!(
+        "| gateway at {:.0} PDO frames/s: share of one core (goal 5 %) / decoded / streamed over SSE, of {pdo_frames} | {share:.1} % | {decoded} / {streamed} | |",
+        pdo_frames as f64 / wall.as_secs_f64()
+    );
+}
