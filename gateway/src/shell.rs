@@ -237,7 +237,13 @@ fn flatten(r: Result<Vec<u8>, GatewayError>) -> Result<Vec<u8>, SdoError> {
     })
 }
 
-async fn writer_task<B: AsyncCanBus + 'static>(mut rx: mpsc::Receiver<CanFrame>, bus: watch::Receiver<Option<Arc<B>>>) {
+/// Sends what the core task could not send at once (the interface's queue was full), in
+/// order; `backlog` counts the frames it holds so the core task queues behind them.
+async fn writer_task<B: AsyncCanBus + 'static>(
+    mut rx: mpsc::Receiver<CanFrame>,
+    bus: watch::Receiver<Option<Arc<B>>>,
+    backlog: Arc<std::sync::atomic::AtomicUsize>,
+) {
     while let Some(f) = rx.recv().await {
         let current = bus.borrow().clone();
         if let Some(b) = current {
@@ -245,7 +251,44 @@ async fn writer_task<B: AsyncCanBus + 'static>(mut rx: mpsc::Receiver<CanFrame>,
             // and heartbeat monitoring report what it costs.
             let _ = b.send(f).await;
         }
+        backlog.fetch_sub(1, std::sync::atomic::Ordering::AcqRel);
     }
+}
+
+/// One event from the bus into the core.
+fn process(
+    core: &mut Core,
+    stats: &mut GwStats,
+    r: myohand_sim::canbus::Received,
+    now_us: u64,
+    publish: &dyn Fn(GwEvent),
+) {
+    match r.event {
+        BusEvent::Frame(f) => core.handle_frame(now_us, &f),
+        BusEvent::Error(kind) => {
+            stats.bus_errors += 1;
+            publish(GwEvent::Bus { condition: kind.to_string() });
+        }
+    }
+}
+
+/// Everything already waiting on the bus (at most `max`); returns how many.
+fn drain<B: AsyncCanBus>(
+    core: &mut Core,
+    stats: &mut GwStats,
+    bus: Option<&B>,
+    max: usize,
+    now_us: &dyn Fn() -> u64,
+    publish: &dyn Fn(GwEvent),
+) -> usize {
+    let Some(bus) = bus else { return 0 };
+    let mut n = 0;
+    while n < max {
+        let Some(r) = bus.try_recv() else { break };
+        process(core, stats, r, now_us(), publish);
+        n += 1;
+    }
+    n
 }
 
 async fn core_task<B, F>(
@@ -272,10 +315,18 @@ async fn core_task<B, F>(
     let mut stats = GwStats::default();
     let (bus_tx, bus_rx) = watch::channel::<Option<Arc<B>>>(None);
     let (frames_tx, frames_rx) = mpsc::channel::<CanFrame>(1024);
-    tokio::spawn(writer_task(frames_rx, bus_rx));
+    let backlog = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    tokio::spawn(writer_task(frames_rx, bus_rx, backlog.clone()));
     let mut bus: Option<Arc<B>> = None;
     let mut next_open = Instant::now();
     let mut opened_before = false;
+    let timer = tokio::time::sleep(Duration::ZERO);
+    tokio::pin!(timer);
+    let poll_timer = tokio::time::sleep(Duration::ZERO);
+    tokio::pin!(poll_timer);
+    let mut polling = false;
+    let mut burst = 0usize;
+    let mut window = Instant::now();
     let mut pending: HashMap<RequestId, oneshot::Sender<Result<Vec<u8>, GatewayError>>> = HashMap::new();
     let publish = |e: GwEvent| {
         tracing::debug!(target: "myohand_gateway::events", event = ?e);
@@ -305,15 +356,27 @@ async fn core_task<B, F>(
         let deadline = start + Duration::from_micros(core.poll_timeout());
         let retry = if bus.is_none() { next_open } else { Instant::now() + Duration::from_secs(3600) };
         let wake = tokio::time::Instant::from_std(deadline.min(retry));
+        if timer.deadline() != wake {
+            timer.as_mut().reset(wake);
+        }
         tokio::select! {
-            r = async { bus.as_ref().expect("guarded").recv().await }, if bus.is_some() => match r {
-                Ok(rcv) => match rcv.event {
-                    BusEvent::Frame(f) => core.handle_frame(now_us(), &f),
-                    BusEvent::Error(kind) => {
-                        stats.bus_errors += 1;
-                        publish(GwEvent::Bus { condition: kind.to_string() });
+            r = async { bus.as_ref().expect("guarded").recv().await }, if bus.is_some() && !polling => match r {
+                Ok(first) => {
+                    // The frame that woke us and the rest of its burst, in one go.
+                    process(&mut core, &mut stats, first, now_us(), &publish);
+                    let n = 1 + drain(&mut core, &mut stats, bus.as_deref(), 255, &now_us, &publish);
+                    // Under load, poll every millisecond instead of waking per frame (as a
+                    // NIC's interrupt coalescing does): the socket buffers the millisecond.
+                    burst += n;
+                    if window.elapsed() >= Duration::from_millis(1) {
+                        if burst >= 4 {
+                            polling = true;
+                            poll_timer.as_mut().reset(tokio::time::Instant::now() + Duration::from_millis(1));
+                        }
+                        burst = 0;
+                        window = Instant::now();
                     }
-                },
+                }
                 Err(BusError::BusOff) => {
                     // Our controller is off the bus: wait for it to restart.
                     stats.bus_errors += 1;
@@ -355,10 +418,30 @@ async fn core_task<B, F>(
                 Some(Cmd::Emcy(r)) => { let _ = r.send(core.emcy_log().map(|(t, e)| emcy_row(*t, e)).collect()); }
                 Some(Cmd::Stats(r)) => { let _ = r.send(GwStats { core: core.stats(), ..stats }); }
             },
-            _ = tokio::time::sleep_until(wake) => core.handle_timeout(now_us()),
+            _ = &mut timer => core.handle_timeout(now_us()),
+            _ = &mut poll_timer, if polling => {
+                let n = drain(&mut core, &mut stats, bus.as_deref(), 4096, &now_us, &publish);
+                if n < 2 {
+                    polling = false;
+                } else {
+                    poll_timer.as_mut().reset(tokio::time::Instant::now() + Duration::from_millis(1));
+                }
+            }
         }
         while let Some(f) = core.poll_transmit() {
+            // Straight onto the interface when it takes it and nothing waits before it; else
+            // behind the writer's backlog.
+            use std::sync::atomic::Ordering::AcqRel;
+            if backlog.load(std::sync::atomic::Ordering::Acquire) == 0 {
+                match bus.as_ref().map(|b| b.try_send(&f)) {
+                    Some(Ok(())) => continue,
+                    Some(Err(BusError::QueueFull)) | None => {}
+                    Some(Err(_)) => continue, // down or bus-off: lost, as on a real controller
+                }
+            }
+            backlog.fetch_add(1, AcqRel);
             if frames_tx.try_send(f).is_err() {
+                backlog.fetch_sub(1, AcqRel);
                 stats.tx_dropped += 1;
             }
         }

@@ -107,6 +107,15 @@ pub trait CanBus: Send {
 pub trait AsyncCanBus: Send + Sync {
     fn send(&self, frame: CanFrame) -> impl Future<Output = Result<(), BusError>> + Send;
     fn recv(&self) -> impl Future<Output = Result<Received, BusError>> + Send;
+    /// An event already waiting, without waiting: a reader drains a burst in one wake-up.
+    fn try_recv(&self) -> Option<Received> {
+        None
+    }
+    /// Sends without waiting if the interface takes the frame now; `QueueFull` otherwise
+    /// (then `send` waits for room).
+    fn try_send(&self, _frame: &CanFrame) -> Result<(), BusError> {
+        Err(BusError::QueueFull)
+    }
     fn now_us(&self) -> u64;
 }
 
@@ -128,6 +137,12 @@ impl<B: AsyncCanBus> AsyncCanBus for Arc<B> {
     }
     fn recv(&self) -> impl Future<Output = Result<Received, BusError>> + Send {
         (**self).recv()
+    }
+    fn try_recv(&self) -> Option<Received> {
+        (**self).try_recv()
+    }
+    fn try_send(&self, frame: &CanFrame) -> Result<(), BusError> {
+        (**self).try_send(frame)
     }
     fn now_us(&self) -> u64 {
         (**self).now_us()
@@ -172,6 +187,19 @@ fn map_io(iface: &str, e: std::io::Error) -> BusError {
     }
 }
 
+/// A receive buffer of some megabytes, as `candump -r` asks for: a burst at full bus load
+/// must not overflow the socket while its reader is busy (SO_RCVBUFFORCE where permitted,
+/// else SO_RCVBUF within the system's limit).
+fn large_receive_buffer(sock: &impl socketcan::SocketOptions) {
+    const SOL_SOCKET: i32 = 1;
+    const SO_RCVBUF: i32 = 8;
+    const SO_RCVBUFFORCE: i32 = 33;
+    let size = 4 << 20;
+    if sock.set_socket_option_int(SOL_SOCKET, SO_RCVBUFFORCE, size).is_err() {
+        let _ = sock.set_socket_option_int(SOL_SOCKET, SO_RCVBUF, size);
+    }
+}
+
 fn from_socketcan(f: socketcan::CanFrame) -> Option<BusEvent> {
     match f {
         socketcan::CanFrame::Error(e) => Some(BusEvent::Error(decode_error(&e.into_error()))),
@@ -193,6 +221,7 @@ impl SocketCan {
         use socketcan::{Socket, SocketOptions};
         let sock = socketcan::CanSocket::open(iface).map_err(|e| map_io(iface, e))?;
         sock.set_error_filter_accept_all()?;
+        large_receive_buffer(&sock);
         sock.set_write_timeout(Duration::from_millis(10))?;
         Ok(SocketCan { iface: iface.to_string(), sock, start: Instant::now(), timeout: None })
     }
@@ -332,6 +361,7 @@ impl AsyncSocketCan {
         use socketcan::{Socket, SocketOptions};
         let sock = socketcan::CanSocket::open(iface).map_err(|e| map_io(iface, e))?;
         sock.set_error_filter_accept_all()?;
+        large_receive_buffer(&sock);
         sock.set_nonblocking(true)?;
         let interest = tokio::io::Interest::READABLE | tokio::io::Interest::WRITABLE | tokio::io::Interest::ERROR;
         // SAFETY: the socket owns its descriptor, which stays open and the same until the
@@ -364,6 +394,24 @@ impl AsyncCanBus for AsyncSocketCan {
                 .map_err(|e| map_io(&self.iface, e))?;
             if let Some(event) = from_socketcan(f) {
                 return Ok(Received { at_us: self.now_us(), event });
+            }
+        }
+    }
+
+    fn try_send(&self, frame: &CanFrame) -> Result<(), BusError> {
+        use socketcan::Socket;
+        let f: socketcan::CanFrame = frame.to_frame().ok_or(BusError::Closed)?;
+        self.sock.get_ref().write_frame(&f).map_err(|e| map_io(&self.iface, e))
+    }
+
+    fn try_recv(&self) -> Option<Received> {
+        use socketcan::Socket;
+        loop {
+            // Straight to the non-blocking socket: an error or WouldBlock ends the burst and
+            // the next `recv` sees the socket's state through the reactor.
+            let f = self.sock.get_ref().read_frame().ok()?;
+            if let Some(event) = from_socketcan(f) {
+                return Some(Received { at_us: self.now_us(), event });
             }
         }
     }
@@ -542,6 +590,14 @@ impl AsyncCanBus for AsyncPort {
             }
             notified.await;
         }
+    }
+
+    fn try_recv(&self) -> Option<Received> {
+        self.0.try_recv().ok().flatten()
+    }
+
+    fn try_send(&self, frame: &CanFrame) -> Result<(), BusError> {
+        self.0.push(frame)
     }
 
     fn now_us(&self) -> u64 {

@@ -241,6 +241,11 @@ impl<B: AsyncCanBus> AsyncCanBus for Faulty<B> {
         self.inner.send(frame).await
     }
 
+    fn try_send(&self, frame: &CanFrame) -> Result<(), BusError> {
+        self.check_send()?;
+        self.inner.try_send(frame)
+    }
+
     async fn recv(&self) -> Result<Received, BusError> {
         loop {
             let now = self.inner.now_us();

@@ -199,6 +199,18 @@ impl<B: AsyncCanBus> AsyncCanBus for Recorded<B> {
         }
         Ok(r)
     }
+    fn try_send(&self, frame: &CanFrame) -> Result<(), BusError> {
+        self.inner.try_send(frame)?;
+        self.rec.push(frame);
+        Ok(())
+    }
+    fn try_recv(&self) -> Option<Received> {
+        let r = self.inner.try_recv()?;
+        if let Some(f) = r.frame() {
+            self.rec.push(f);
+        }
+        Some(r)
+    }
     fn now_us(&self) -> u64 {
         self.inner.now_us()
     }

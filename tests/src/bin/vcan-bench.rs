@@ -144,7 +144,11 @@ fn main() {
     let (dumped, dump_span) = counter.join().unwrap();
     let candump_rx = rate(dumped, dump_span);
 
-    let mut rx2 = SocketCan::open("vcan0").expect("vcan0");
+    let receiver = std::thread::spawn(|| {
+        let mut rx2 = SocketCan::open("vcan0").expect("vcan0");
+        drain(&mut rx2, N, 0x183)
+    });
+    std::thread::sleep(Duration::from_millis(200));
     let t = Instant::now();
     let st = Command::new("cangen")
         .args(["vcan0", "-g", "0", "-p", "10", "-n", &N.to_string(), "-I", "183", "-L", "8"])
@@ -152,7 +156,7 @@ fn main() {
         .expect("cangen");
     let cangen_time = t.elapsed();
     assert!(st.success());
-    let (got2, span2) = drain(&mut rx2, N, 0x183);
+    let (got2, _) = receiver.join().unwrap();
     let cangen_tx = rate(N, cangen_time);
     println!(
         "| frames sent per s (ours vs cangen -g 0) | {ours_tx:.0} | {cangen_tx:.0} | {:.2} |",
@@ -167,7 +171,6 @@ fn main() {
         N - got2,
         N - dumped
     );
-    let _ = span2;
 
     // 2. Frame round trip between two sockets.
     let echo = std::thread::spawn(|| {
@@ -205,14 +208,25 @@ fn main() {
         wire / rt
     );
 
-    // 3. SDO round trip: the gateway vs python-canopen, same hand, same bus.
-    let _hand = Proc(
-        Command::new(env("MYOHAND_SIM", "target/debug/myohand-sim"))
-            .args(["--bus", "vcan0", "--serial", "1", "--seconds", "300"])
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("myohand-sim"),
-    );
+    // 3. SDO round trip: the gateway vs python-canopen, same node, same bus. The node is the
+    // firmware's CANopen node alone (no plant: under emulation the physics would dominate).
+    std::thread::spawn(|| {
+        let mut bus = SocketCan::open("vcan0").unwrap();
+        let mut node = myohand_device::Node::new(16, myohand_device::RamNvm::default(), bus.now_us());
+        node.set_serial(1);
+        let mut hooks = ();
+        loop {
+            if let Ok(Some(r)) = bus.recv(Duration::from_millis(1)) {
+                if let Some(f) = r.frame() {
+                    node.handle_frame(bus.now_us(), f, &mut hooks);
+                }
+            }
+            node.handle_timeout(bus.now_us());
+            while let Some(f) = node.poll_transmit() {
+                let _ = bus.send(&f);
+            }
+        }
+    });
     let gw = Proc(
         Command::new(env("MYOHAND_GATEWAY", "target/debug/myohand-gateway"))
             .args([
@@ -272,10 +286,17 @@ fn main() {
         }
         n
     });
+    // candump on the same bus at the same time: what receiving alone costs a C peer here.
+    let mut peer = Proc(
+        Command::new("candump").args(["-r", "16777216", "vcan0"]).stdout(Stdio::piped()).spawn().expect("candump"),
+    );
+    let peer_out = peer.0.stdout.take().unwrap();
+    std::thread::spawn(move || std::io::copy(&mut BufReader::new(peer_out), &mut std::io::sink()));
     std::thread::sleep(Duration::from_millis(300));
     let stats_before = http_get("/api/stats");
     let pid = gw.0.id();
     let c0 = cpu_ticks(pid);
+    let p0 = cpu_ticks(peer.0.id());
     let t = Instant::now();
     // 40,000 TPDO1 frames of a second hand, node 17 (declared with --hand 17), at 125 us.
     let pdo_frames = 40_000u64;
@@ -294,6 +315,8 @@ fn main() {
     let wall = t.elapsed();
     std::thread::sleep(Duration::from_millis(500));
     let cpu = (cpu_ticks(pid) - c0) as f64 / 100.0; // USER_HZ = 100
+    let peer_cpu = (cpu_ticks(peer.0.id()) - p0) as f64 / 100.0;
+    drop(peer);
     let stats_after = http_get("/api/stats");
     drop(sse);
     let streamed = sse_count.join().unwrap();
@@ -302,8 +325,11 @@ fn main() {
     };
     let decoded = pdos(&stats_after) - pdos(&stats_before);
     let share = cpu / (wall.as_secs_f64() + 0.5) * 100.0;
+    let peer_share = peer_cpu / (wall.as_secs_f64() + 0.5) * 100.0;
     println!(
-        "| gateway at {:.0} PDO frames/s: share of one core (goal 5 %) / decoded / streamed over SSE, of {pdo_frames} | {share:.1} % | {decoded} / {streamed} | |",
-        pdo_frames as f64 / wall.as_secs_f64()
+        "| {:.0} PDO frames/s: share of one core, gateway (decode + SSE) vs candump (print) | {share:.1} % | {peer_share:.1} % | {:.2} |",
+        pdo_frames as f64 / wall.as_secs_f64(),
+        share / peer_share.max(0.01)
     );
+    println!("| of {pdo_frames} frames: decoded by the gateway / streamed to the SSE client (curl) | {decoded} / {streamed} | | |");
 }
