@@ -83,7 +83,11 @@ fn number(s: &str) -> Option<u64> {
 
 fn value(ty: Type, s: &str) -> Result<Vec<u8>, RequestError> {
     let Some(size) = ty.size_bytes() else {
-        return Ok(s.as_bytes().to_vec()); // text
+        // Text as is, or quoted (`"..."`, a quote inside doubled): the way to write "" too.
+        return Ok(match s.strip_prefix('"').and_then(|t| t.strip_suffix('"')) {
+            Some(inner) if s.len() >= 2 => inner.replace("\"\"", "\"").into_bytes(),
+            _ => s.as_bytes().to_vec(),
+        });
     };
     let v: i64 = if let Some(h) = s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
         i64::from_str_radix(h, 16).map_err(|_| RequestError::Syntax)?
@@ -224,6 +228,20 @@ mod tests {
         assert_eq!(parse("[5] 16 reset comm").1, Ok(Command::Nmt { node: 16, cs: 0x82 }));
         assert_eq!(parse("[6] set sdo_timeout 500").1, Ok(Command::SetSdoTimeout { ms: 500 }));
         assert_eq!(parse("help").1, Ok(Command::Help));
+        assert_eq!(
+            parse(r#"16 w 0x2F01 0 vs "say ""hi"" twice""#).1.unwrap(),
+            Command::Write {
+                node: 16,
+                index: 0x2F01,
+                sub: 0,
+                ty: Type::VisibleString,
+                data: br#"say "hi" twice"#.to_vec()
+            }
+        );
+        assert_eq!(
+            parse(r#"16 w 0x2F01 0 vs """#).1.unwrap(),
+            Command::Write { node: 16, index: 0x2F01, sub: 0, ty: Type::VisibleString, data: vec![] }
+        );
         assert_eq!(
             parse("16 w 0x2F01 0 vs fitting 2026").1.unwrap(),
             Command::Write { node: 16, index: 0x2F01, sub: 0, ty: Type::VisibleString, data: b"fitting 2026".to_vec() }

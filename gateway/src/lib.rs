@@ -12,6 +12,7 @@
 //! - [`master`]: all of them behind one core (per-node SDO queues, EMCY log, events).
 
 pub mod access;
+pub mod ascii_client;
 pub mod ascii_server;
 pub mod config;
 pub mod eds;

@@ -197,6 +197,7 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
     let mut served = Served::default();
     let mut errors = 0u64;
     let mut down = false;
+    let mut downloads = 0u32;
     let t0 = bus.now_us();
     while !stop.load(Ordering::SeqCst) {
         let now = bus.now_us() - t0;
@@ -227,7 +228,17 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
                         eprintln!("myohand-sim: the bus is back");
                     }
                     served.frames += 1;
-                    hand.handle_frame(at_us.saturating_sub(t0), &f);
+                    let t = at_us.saturating_sub(t0);
+                    hand.handle_frame(t, &f);
+                    let d = f.data();
+                    if f.id() == 0x600 + opts.node_id as u16 && d.len() == 8 && d[0] >> 5 == 1 {
+                        downloads += 1;
+                        if opts.reset_after_downloads == Some(downloads) {
+                            // The injected power glitch: the hand resets right after this write.
+                            let reset = myohand_device::CanFrame::new(0, &[0x81, opts.node_id]).expect("NMT");
+                            hand.handle_frame(t, &reset);
+                        }
+                    }
                 }
                 Ok(Some(Received { event: BusEvent::Error(kind), .. })) => {
                     errors += 1;

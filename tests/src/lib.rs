@@ -49,6 +49,69 @@ impl Drop for ServedHand {
     }
 }
 
+/// A simulated hand behind an in-process `myohand-gateway` (its tokio shell on the
+/// real-time hub), with the CiA 309-3 interface on a free port.
+pub struct ServedGateway {
+    pub port: u16,
+    stop: Arc<AtomicBool>,
+    hand: Option<JoinHandle<()>>,
+    shell: Option<(JoinHandle<()>, tokio::sync::oneshot::Sender<()>)>,
+}
+
+impl ServedGateway {
+    pub fn start(token: Option<&str>, reset_after_downloads: Option<u32>) -> ServedGateway {
+        let hub = myohand_sim::canbus::Hub::new(1_000_000);
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = stop.clone();
+        let port = hub.port();
+        let opts = serve::Options {
+            node_id: 16,
+            serial: 7,
+            bitrate: 1_000_000,
+            plant: PlantParams::default(),
+            reset_after_downloads,
+        };
+        let hand = std::thread::spawn(move || {
+            serve::run_on_bus::<_, _, myohand_sim::canbus::Port>(&opts, RamNvm::default(), port, None, s)
+                .expect("the hand runs");
+        });
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("a free loopback port");
+        let port = listener.local_addr().expect("bound").port();
+        listener.set_nonblocking(true).expect("nonblocking");
+        let token = token.map(String::from);
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let shell = std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("a runtime");
+            rt.block_on(async move {
+                let h = hub.clone();
+                let gw =
+                    myohand_gateway::shell::Gateway::spawn(myohand_gateway::shell::Options::default(), move || {
+                        Ok(h.async_port())
+                    });
+                let l = tokio::net::TcpListener::from_std(listener).expect("tokio listener");
+                tokio::spawn(myohand_gateway::ascii_server::serve_tcp(gw, l, token));
+                let _ = rx.await;
+            });
+        });
+        // Let the hand boot and the gateway start it.
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        ServedGateway { port, stop, hand: Some(hand), shell: Some((shell, tx)) }
+    }
+}
+
+impl Drop for ServedGateway {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.hand.take() {
+            let _ = t.join();
+        }
+        if let Some((t, tx)) = self.shell.take() {
+            let _ = tx.send(());
+            let _ = t.join();
+        }
+    }
+}
+
 /// The workspace root.
 pub fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace").to_path_buf()

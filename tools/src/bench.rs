@@ -33,7 +33,7 @@ fn tpdo1(node: u8, t_us: u64, f: &CanFrame) -> Option<Sample> {
 
 /// Streams a command every 100 ms for `ms`, collecting TPDO1 samples; a progress bar when
 /// the terminal shows one.
-fn stream(c: &mut Client, code: u8, force_dn: u16, ms: u64, label: &str) -> Vec<Sample> {
+fn stream(c: &mut Client, code: u8, force_dn: u16, ms: u64, label: &str) -> anyhow::Result<Vec<Sample>> {
     let node = c.node;
     let f = force_dn.to_le_bytes();
     let frame = CanFrame::new(0x200 + node as u16, &[code, 0xE8, 0x03, 0, 0, f[0], f[1]]).expect("RPDO1");
@@ -50,7 +50,7 @@ fn stream(c: &mut Client, code: u8, force_dn: u16, ms: u64, label: &str) -> Vec<
     let mut out = Vec::new();
     let mut left = ms;
     while left > 0 {
-        c.link.send(frame);
+        c.link()?.send(frame);
         let step = left.min(100);
         for (t, f) in c.wait(step) {
             out.extend(tpdo1(node, t, &f));
@@ -59,24 +59,25 @@ fn stream(c: &mut Client, code: u8, force_dn: u16, ms: u64, label: &str) -> Vec<
         bar.inc(step);
     }
     bar.finish_and_clear();
-    out
+    Ok(out)
 }
 
-fn start(c: &mut Client) {
-    c.link.send(CanFrame::new(0, &[0x01, c.node]).expect("NMT"));
+fn start(c: &mut Client) -> anyhow::Result<()> {
+    c.start_node()?;
     c.wait(10);
+    Ok(())
 }
 
 /// Opens fully, then closes at full speed: the time from the command to contact.
 pub fn closing_time(c: &mut Client) -> anyhow::Result<serde_json::Value> {
-    start(c);
-    let opened = stream(c, command::RELEASE, 0, 1200, "opening");
+    start(c)?;
+    let opened = stream(c, command::RELEASE, 0, 1200, "opening")?;
     let open_mm = opened.last().map(|s| s.aperture_mm).unwrap_or(0.0);
     if open_mm < 90.0 {
         bail!("the hand did not open (aperture {open_mm:.1} mm): is something in the way, or a fault active? (myohand info)");
     }
-    let t0 = c.link.now_us();
-    let closing = stream(c, command::CLOSE, 0, 1200, "closing");
+    let t0 = c.link()?.now_us();
+    let closing = stream(c, command::CLOSE, 0, 1200, "closing")?;
     let Some(contact) = closing.iter().find(|s| s.aperture_mm < 1.0) else {
         bail!("the hand did not close to contact within 1.2 s (remove any object between the fingers)");
     };
@@ -92,13 +93,13 @@ pub fn closing_time(c: &mut Client) -> anyhow::Result<serde_json::Value> {
 
 /// Closes on an object (a force gauge) at full force; force and current along the stroke.
 pub fn grip_force(c: &mut Client, out: Option<&Path>) -> anyhow::Result<serde_json::Value> {
-    start(c);
-    if let Some(h) = c.link.sim_hand() {
+    start(c)?;
+    if let Some(h) = c.link()?.sim_hand() {
         // The simulated prosthetist holds a force gauge: 40 mm, 10 N/mm.
         h.plant.set_object(Some(myohand_sim::plant::Object { size_mm: 40.0, stiffness_n_per_mm: 10.0 }));
     }
-    stream(c, command::RELEASE, 0, 1200, "opening");
-    let samples = stream(c, command::FORCE, 1500, 2000, "gripping");
+    stream(c, command::RELEASE, 0, 1200, "opening")?;
+    let samples = stream(c, command::FORCE, 1500, 2000, "gripping")?;
     let peak = samples.iter().map(|s| s.force_n).fold(0.0, f64::max);
     let held = samples.last().map(|s| s.force_n).unwrap_or(0.0);
     let peak_current = samples.iter().map(|s| s.current_a.abs()).fold(0.0, f64::max);
@@ -130,23 +131,19 @@ pub fn grip_force(c: &mut Client, out: Option<&Path>) -> anyhow::Result<serde_js
 /// `csv` when given; a refreshing line on a terminal, a line per `every_ms` otherwise.
 pub fn monitor(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) -> anyhow::Result<usize> {
     use std::io::Write;
-    start(c);
+    if c.via_gateway() {
+        return monitor_by_sdo(c, ms, every_ms, csv);
+    }
+    start(c)?;
     let node = c.node;
-    let mut file = match csv {
-        Some(p) => {
-            let mut f = std::fs::File::create(p).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", p.display()))?;
-            writeln!(f, "t_s,state,grip_mode,aperture_mm,force_n,current_a,faults,battery_v")?;
-            Some(f)
-        }
-        None => None,
-    };
+    let mut file = csv_file(csv)?;
     let tty = std::io::IsTerminal::is_terminal(&std::io::stdout());
     let (mut faults, mut battery_v, mut mode) = (0u32, 0.0f64, 0u8);
-    let t0 = c.link.now_us();
+    let t0 = c.link()?.now_us();
     let mut rows = 0;
     let mut last: Option<Sample> = None;
     let mut next_print = 0u64;
-    while c.link.now_us() - t0 < ms * 1000 {
+    while c.link()?.now_us() - t0 < ms * 1000 {
         for (t, f) in c.wait(every_ms.min(100)) {
             let d = f.data();
             if f.id() == 0x280 + node as u16 && d.len() == 8 {
@@ -175,7 +172,7 @@ pub fn monitor(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) -> an
                 last = Some(s);
             }
         }
-        let now = c.link.now_us() - t0;
+        let now = c.link()?.now_us() - t0;
         if let Some(s) = last.filter(|_| now >= next_print) {
             next_print = now + every_ms * 1000;
             let line = format!(
@@ -199,6 +196,67 @@ pub fn monitor(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) -> an
                 println!("{line}");
             }
         }
+    }
+    if tty {
+        println!();
+    }
+    Ok(rows)
+}
+
+/// The monitor's CSV file, with its header.
+fn csv_file(csv: Option<&Path>) -> anyhow::Result<Option<std::fs::File>> {
+    use std::io::Write;
+    let Some(p) = csv else { return Ok(None) };
+    let mut f = std::fs::File::create(p).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", p.display()))?;
+    writeln!(f, "t_s,state,grip_mode,aperture_mm,force_n,current_a,faults,battery_v")?;
+    Ok(Some(f))
+}
+
+/// `monitor` through the gateway: the status object read by SDO every `every_ms` (the
+/// gateway owns the bus; its own stream is `GET /api/events`).
+fn monitor_by_sdo(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) -> anyhow::Result<usize> {
+    use std::io::Write;
+    let mut file = csv_file(csv)?;
+    let tty = std::io::IsTerminal::is_terminal(&std::io::stdout());
+    let t0 = c.now_us();
+    let mut rows = 0;
+    while c.now_us() - t0 < ms * 1000 {
+        let s = crate::commands::status(c)?;
+        let t = (c.now_us() - t0) as f64 / 1e6;
+        let f = |k: &str| s[k].as_f64().unwrap_or(0.0);
+        let faults: Vec<&str> =
+            s["faults"].as_array().map(|a| a.iter().filter_map(|v| v.as_str()).collect()).unwrap_or_default();
+        if let Some(w) = file.as_mut() {
+            writeln!(
+                w,
+                "{t:.3},{},{},{:.1},{:.1},{:.3},{},{:.3}",
+                s["state"].as_str().unwrap_or(""),
+                s["grip_mode"].as_str().unwrap_or(""),
+                f("aperture_mm"),
+                f("force_n"),
+                f("current_ma") / 1000.0,
+                faults.join("|"),
+                f("battery_v")
+            )?;
+        }
+        rows += 1;
+        let line = format!(
+            "{t:7.2} s  {:<18} {:<24} aperture {:5.1} mm  force {:5.1} N  current {:5.2} A  battery {:4.2} V  faults: {}",
+            s["state"].as_str().unwrap_or(""),
+            s["grip_mode"].as_str().unwrap_or(""),
+            f("aperture_mm"),
+            f("force_n"),
+            f("current_ma") / 1000.0,
+            f("battery_v"),
+            if faults.is_empty() { "none".to_string() } else { faults.join(", ") }
+        );
+        if tty {
+            print!("\r{line}\x1b[K");
+            std::io::stdout().flush()?;
+        } else {
+            println!("{line}");
+        }
+        c.wait(every_ms);
     }
     if tty {
         println!();

@@ -174,15 +174,34 @@ pub fn grip(
     force_dn: u16,
     ms: u64,
 ) -> anyhow::Result<()> {
-    c.link.send(CanFrame::new(0, &[0x01, c.node]).expect("NMT frame"));
+    c.start_node()?;
     c.wait(5);
+    if c.via_gateway() {
+        // Through the gateway: the command object by SDO, refreshed every 100 ms (the hand's
+        // command timeout watches writes of it, by RPDO or SDO alike).
+        let w = |c: &mut Client, sub: u8, v: u16| -> anyhow::Result<()> {
+            let e = myohand_od::entry(0x2000, sub).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            c.write(&e, v as i64)
+        };
+        w(c, 2, speed_permille)?;
+        w(c, 3, aperture_dmm)?;
+        w(c, 4, force_dn)?;
+        let mut left = ms;
+        while left > 0 {
+            w(c, 1, code as u16)?;
+            let step = left.min(100);
+            c.wait(step);
+            left -= step;
+        }
+        return Ok(());
+    }
     let s = speed_permille.to_le_bytes();
     let a = aperture_dmm.to_le_bytes();
     let f = force_dn.to_le_bytes();
     let frame = CanFrame::new(0x200 + c.node as u16, &[code, s[0], s[1], a[0], a[1], f[0], f[1]]).expect("RPDO1");
     let mut left = ms;
     while left > 0 {
-        c.link.send(frame);
+        c.link()?.send(frame);
         let step = left.min(100);
         c.wait(step);
         left -= step;

@@ -71,7 +71,11 @@ struct Tour {
 
 impl Tour {
     fn hand(&mut self) -> &mut myohand_sim::hand::SimHand<myohand_device::RamNvm> {
-        self.c.link.sim_hand().expect("the demo runs on the built-in simulated hand")
+        self.c
+            .link()
+            .expect("the demo makes its own simulated link")
+            .sim_hand()
+            .expect("the demo runs on the built-in simulated hand")
     }
 
     fn collect(&mut self, frames: Vec<(u64, CanFrame)>) {
@@ -89,7 +93,7 @@ impl Tour {
         let frame = CanFrame::new(0x200 + self.c.node as u16, &[code, s[0], s[1], 0, 0, f[0], f[1]]).expect("RPDO1");
         let mut left = ms;
         while left > 0 {
-            self.c.link.send(frame);
+            self.c.link().expect("the demo makes its own simulated link").send(frame);
             let step = left.min(100);
             let got = self.c.wait(step);
             self.collect(got);
@@ -114,12 +118,12 @@ pub fn run(node: u8, out: &Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let link = SimLink::new(node);
     let mut t = Tour { c: Client::new(Box::new(link), node), emcys: Vec::new(), t0: 0 };
-    t.t0 = t.c.link.now_us();
+    t.t0 = t.c.link()?.now_us();
     t.hand().trace = Some(Vec::new());
     println!("== The simulated hand boots (node {node}); this tool is the master (node 1).");
     let info = commands::info(&mut t.c)?;
     print_info(&info);
-    t.c.link.send(CanFrame::new(0, &[0x01, node]).expect("NMT"));
+    t.c.link()?.send(CanFrame::new(0, &[0x01, node]).expect("NMT"));
     t.idle(10);
 
     println!("\n== Opposed (tripod) grip on a soft ball (70 mm, 3 N/mm) at a target force of 25 N");
@@ -159,14 +163,14 @@ pub fn run(node: u8, out: &Path) -> anyhow::Result<()> {
     println!("  (stopped and held 300 ms after the last command: grip.timeout)");
 
     println!("\n== Then the master's heartbeat stops too: the hand reports it lost");
-    t.c.link.set_heartbeat(None);
+    t.c.link()?.set_heartbeat(None);
     t.idle(800);
     t.show()?;
 
     println!("\n== The master comes back and sends a fresh command: the hand opens again");
-    t.c.link.set_heartbeat(Some(100));
+    t.c.link()?.set_heartbeat(Some(100));
     t.idle(300);
-    t.c.link.send(CanFrame::new(0, &[0x01, node]).expect("NMT"));
+    t.c.link()?.send(CanFrame::new(0, &[0x01, node]).expect("NMT"));
     t.stream(command::OPEN, 1000, 0, 1200);
     t.show()?;
 

@@ -35,6 +35,13 @@ struct Cli {
     /// Talk on a SocketCAN interface (vcan0, can0) directly.
     #[arg(long, global = true, value_name = "IFACE", conflicts_with_all = ["sim", "socketcand"])]
     bus: Option<String>,
+    /// Talk through `myohand-gateway` (its CiA 309-3 port, HOST:PORT): SDO and NMT, the
+    /// gateway keeps the bus.
+    #[arg(long, global = true, value_name = "HOST:PORT", conflicts_with_all = ["sim", "socketcand", "bus"])]
+    gateway: Option<String>,
+    /// The gateway's token (when it listens beyond loopback); or MYOHAND_GATEWAY_TOKEN.
+    #[arg(long, global = true, env = "MYOHAND_GATEWAY_TOKEN", hide_env_values = true)]
+    token: Option<String>,
     /// The access key, from a file (else MYOHAND_KEY, else a prompt on a terminal).
     #[arg(long, global = true, value_name = "FILE")]
     key_file: Option<PathBuf>,
@@ -251,6 +258,10 @@ fn write_out(output: Option<PathBuf>, text: &str) -> anyhow::Result<()> {
 }
 
 fn connect(cli: &Cli) -> anyhow::Result<client::Client> {
+    if let Some(addr) = &cli.gateway {
+        let ascii = myohand_gateway::ascii_client::AsciiClient::connect(addr, cli.node, cli.token.as_deref())?;
+        return Ok(client::Client::gateway(ascii));
+    }
     let link: Box<dyn link::Link> = match (&cli.socketcand, &cli.bus) {
         (Some(addr), _) => Box::new(link::BusLink::socketcand(addr, "vcan0")?),
         (_, Some(iface)) => Box::new(link::BusLink::socketcan(iface)?),
@@ -453,7 +464,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             LogCommand::Record { file, duration, start } => {
                 let ms = duration_ms(duration)?;
                 let c = connect(&cli)?;
-                let mut rec = log::Recorder::new(c.link);
+                let mut rec = log::Recorder::new(c.into_link()?);
                 if *start {
                     link::Link::send(&mut rec, myohand_device::CanFrame::new(0, &[0x01, cli.node]).expect("NMT"));
                 }
@@ -467,7 +478,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 }
                 let entries = log::load(file)?;
                 let mut c = connect(&cli)?;
-                let n = log::replay(c.link.as_mut(), &entries, *speed);
+                let n = log::replay(c.link()?, &entries, *speed);
                 println!("replayed {n} frames from {}", file.display());
             }
             LogCommand::Check { file, json } => {
