@@ -363,3 +363,31 @@ async fn babbling_malformed_and_127_nodes_do_not_stop_the_gateway() {
     let a = session(r.ascii, &["[1] 16 read 0x1018 4 u32"]).await;
     assert_eq!(a[0], "[1] 1");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_unix_socket_session_and_a_client_that_never_reads_do_not_hold_up_others() {
+    let r = rig(None).await;
+    let mut ev = r.gw.subscribe();
+    let _hand = SimHand::start(&r.hub, 3);
+    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    let path = std::env::temp_dir().join(format!("myohand-gw-{}.sock", std::process::id()));
+    let _ = std::fs::remove_file(&path);
+    let l = tokio::net::UnixListener::bind(&path).unwrap();
+    tokio::spawn(ascii_server::serve_unix(r.gw.clone(), l));
+    let mut s = tokio::net::UnixStream::connect(&path).await.unwrap();
+    s.write_all(b"[1] 16 read 0x1018 4 u32\n").await.unwrap();
+    let mut b = [0u8; 64];
+    let n = tokio::time::timeout(Duration::from_secs(5), s.read(&mut b)).await.unwrap().unwrap();
+    assert_eq!(&b[..n], b"[1] 3\r\n");
+
+    // A client floods requests and never reads an answer: it is dropped after the write
+    // timeout at worst, and meanwhile everyone else is served.
+    let mut greedy = tokio::net::TcpStream::connect(r.ascii).await.unwrap();
+    let flood = "[1] 16 read 0x1017 0 u16\n".repeat(20_000);
+    let _ = tokio::time::timeout(Duration::from_secs(2), greedy.write_all(flood.as_bytes())).await;
+    let t = std::time::Instant::now();
+    let a = session(r.ascii, &["[7] 16 read 0x1018 4 u32"]).await;
+    assert_eq!(a[0], "[7] 3");
+    assert!(t.elapsed() < Duration::from_secs(3), "served while the greedy client blocks: {:?}", t.elapsed());
+    let _ = std::fs::remove_file(&path);
+}

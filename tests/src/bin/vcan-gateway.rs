@@ -265,6 +265,16 @@ fn main() {
     );
 
     check(
+        "myohand --gateway over SocketCAN: info, set with a unit, read back, grip by SDO",
+        (|| {
+            sh(&format!("{tool} --gateway {ASCII} info --json | grep -q '\"serial\": 2'"))?;
+            sh(&format!("{tool} --gateway {ASCII} set grip.timeout 400ms > /dev/null"))?;
+            sh(&format!("{tool} --gateway {ASCII} get grip.timeout --json | grep -q '\"value\": 400'"))?;
+            sh(&format!("{tool} --gateway {ASCII} grip close --duration 900ms --json | grep -q '\"aperture_mm\"'"))
+        })(),
+    );
+
+    check(
         "vcan0 goes down and up: the gateway and the hand talk again",
         (|| {
             sh("ip link set vcan0 down && sleep 1 && ip link set vcan0 up")?;
