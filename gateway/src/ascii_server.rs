@@ -11,7 +11,7 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use crate::gateway_ascii::{self as ascii, Command, RequestError, MAX_LINE};
 use crate::shell::{Gateway, GatewayError};
 
-const HELP: &str = "Commands (CiA 309-3, cocomm syntax): [seq] NODE read INDEX SUB TYPE | [seq] NODE write INDEX SUB TYPE VALUE | [seq] NODE start|stop|preop|reset node|reset comm | [seq] set sdo_timeout MS | help; TYPE: b i8 i16 i32 u8 u16 u32 vs";
+const HELP: &str = "Commands (CiA 309-3, cocomm syntax): [seq] NODE read INDEX SUB TYPE | [seq] NODE write INDEX SUB TYPE VALUE | [seq] NODE start|stop|preop|reset node|reset comm | [seq] set sdo_timeout MS | lss_switch_glob 0|1 | lss_set_node NODE | lss_store | lss_get_node | _lss_fastscan [MS] | help; TYPE: b i8 i16 i32 u8 u16 u32 vs";
 
 /// How long a client may take to accept an answer before it is dropped.
 pub const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
@@ -38,6 +38,23 @@ fn gateway_error(seq: Option<u32>, e: GatewayError) -> String {
             ascii::abort_error(seq, myohand_device::AbortCode(0x0504_0001)) // invalid command specifier
         }
         GatewayError::Submit(_) | GatewayError::Stopped => ascii::request_error(seq, RequestError::State),
+    }
+}
+
+/// An LSS step's answer: `OK` (or the value), a time-out, or the node's refusal.
+fn lss_answer(
+    seq: Option<u32>,
+    r: Result<Result<Option<[u8; 8]>, String>, GatewayError>,
+    value: impl Fn(Option<[u8; 8]>) -> Option<String>,
+) -> String {
+    match r {
+        Ok(Ok(f)) => match value(f) {
+            Some(v) => format!("{}{v}", seq.map(|s| format!("[{s}] ")).unwrap_or_default()),
+            None => ascii::ok(seq),
+        },
+        Ok(Err(why)) if why.starts_with("no LSS answer") => ascii::request_error(seq, RequestError::Timeout),
+        Ok(Err(why)) => format!("{}ERROR: 102 #{why}", seq.map(|s| format!("[{s}] ")).unwrap_or_default()),
+        Err(e) => gateway_error(seq, e),
     }
 }
 
@@ -74,6 +91,30 @@ pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> String {
             session.sdo_timeout_ms = Some(ms);
             ascii::ok(seq)
         }
+        Command::LssSwitchGlobal { configuration } => {
+            lss_answer(seq, gw.lss_command(canopen_rs::lss::encode_switch_global(configuration), false).await, |_| None)
+        }
+        Command::LssSetNode { node } => {
+            lss_answer(seq, gw.lss_command(canopen_rs::lss::encode_configure_node_id(node), true).await, |_| None)
+        }
+        Command::LssStore => lss_answer(seq, gw.lss_command(canopen_rs::lss::encode_store(), true).await, |_| None),
+        Command::LssGetNode => {
+            lss_answer(seq, gw.lss_command(canopen_rs::lss::encode_inquire_node_id(), true).await, |f| {
+                f.map(|f| f[1].to_string())
+            })
+        }
+        Command::LssFastscan { timeout_ms } => match gw.lss_fastscan(timeout_ms).await {
+            Ok(Ok(a)) => format!(
+                "{}0x{:08X} 0x{:08X} 0x{:08X} 0x{:08X}",
+                seq.map(|s| format!("[{s}] ")).unwrap_or_default(),
+                a.vendor_id,
+                a.product_code,
+                a.revision_number,
+                a.serial_number
+            ),
+            Ok(Err(_)) => ascii::request_error(seq, RequestError::Timeout),
+            Err(e) => gateway_error(seq, e),
+        },
         Command::Nmt { node, cs } => match gw.nmt(cs, node).await {
             Ok(()) => ascii::ok(seq),
             Err(e) => gateway_error(seq, e),

@@ -35,6 +35,19 @@ pub enum Command {
     SetSdoTimeout {
         ms: u64,
     },
+    /// LSS (CiA 305) as cocomm spells it: `lss_switch_glob 0|1`, `lss_set_node N`,
+    /// `lss_store`, `lss_get_node`, `_lss_fastscan [TIMEOUT_MS]`.
+    LssSwitchGlobal {
+        configuration: bool,
+    },
+    LssSetNode {
+        node: u8,
+    },
+    LssStore,
+    LssGetNode,
+    LssFastscan {
+        timeout_ms: u64,
+    },
     Help,
 }
 
@@ -123,6 +136,33 @@ pub fn parse(line: &str) -> (Option<u32>, Result<Command, RequestError>) {
     let r = (|| {
         match w.as_slice() {
             ["help"] => return Ok(Command::Help),
+            ["lss_switch_glob", m] => {
+                return match *m {
+                    "0" => Ok(Command::LssSwitchGlobal { configuration: false }),
+                    "1" => Ok(Command::LssSwitchGlobal { configuration: true }),
+                    _ => Err(RequestError::Syntax),
+                }
+            }
+            ["lss_set_node", n] => {
+                let n = number(n).ok_or(RequestError::Syntax)?;
+                // 1-127, or 255 (back to unconfigured).
+                return if (1..=127).contains(&n) || n == 255 {
+                    Ok(Command::LssSetNode { node: n as u8 })
+                } else {
+                    Err(RequestError::Range)
+                };
+            }
+            ["lss_store"] => return Ok(Command::LssStore),
+            ["lss_get_node"] => return Ok(Command::LssGetNode),
+            ["_lss_fastscan"] => return Ok(Command::LssFastscan { timeout_ms: 100 }),
+            ["_lss_fastscan", t] => {
+                let t = number(t).ok_or(RequestError::Syntax)?;
+                return if (1..=10_000).contains(&t) {
+                    Ok(Command::LssFastscan { timeout_ms: t })
+                } else {
+                    Err(RequestError::Range)
+                };
+            }
             ["set", "sdo_timeout", ms] => {
                 return number(ms).map(|ms| Command::SetSdoTimeout { ms }).ok_or(RequestError::Syntax)
             }
@@ -228,6 +268,12 @@ mod tests {
         assert_eq!(parse("[5] 16 reset comm").1, Ok(Command::Nmt { node: 16, cs: 0x82 }));
         assert_eq!(parse("[6] set sdo_timeout 500").1, Ok(Command::SetSdoTimeout { ms: 500 }));
         assert_eq!(parse("help").1, Ok(Command::Help));
+        assert_eq!(parse("[7] lss_switch_glob 1").1, Ok(Command::LssSwitchGlobal { configuration: true }));
+        assert_eq!(parse("[8] lss_set_node 20").1, Ok(Command::LssSetNode { node: 20 }));
+        assert_eq!(parse("[9] _lss_fastscan 50").1, Ok(Command::LssFastscan { timeout_ms: 50 }));
+        assert_eq!(parse("lss_store").1, Ok(Command::LssStore));
+        assert_eq!(parse("lss_set_node 200").1, Err(RequestError::Range));
+        assert_eq!(parse("lss_switch_glob 2").1, Err(RequestError::Syntax));
         assert_eq!(
             parse(r#"16 w 0x2F01 0 vs "say ""hi"" twice""#).1.unwrap(),
             Command::Write {

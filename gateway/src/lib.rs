@@ -9,6 +9,7 @@
 //! - [`pdo`]: PDOs decoded into named signals (the hand's by `od/`, others' by [`eds`]).
 //! - [`access`], [`profile`]: dictionary entries by SDO, patient profiles (export, diff,
 //!   all-or-nothing import), shared by the CLI and the gateway's configuration manager.
+//! - [`lss`]: LSS master (one channel, Fastscan that fails cleanly).
 //! - [`master`]: all of them behind one core (per-node SDO queues, EMCY log, events).
 
 pub mod access;
@@ -19,6 +20,7 @@ pub mod eds;
 pub mod emcy;
 pub mod gateway_ascii;
 pub mod http;
+pub mod lss;
 pub mod master;
 pub mod nmt_master;
 pub mod pdo;

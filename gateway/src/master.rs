@@ -9,6 +9,7 @@ use std::collections::{BTreeMap, VecDeque};
 use myohand_device::CanFrame;
 
 use crate::emcy::Emcy;
+use crate::lss::{Exchange, LssChannel};
 use crate::nmt_master::{MasterEvent, NmtMaster};
 use crate::pdo::{PdoDecoder, Signal};
 use crate::sdo_client::{SdoClient, SdoError, Step};
@@ -27,9 +28,26 @@ pub enum SdoRequest {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Event {
     Nmt(MasterEvent),
-    Emcy { at_us: u64, emcy: Emcy },
-    Pdo { at_us: u64, node: u8, pdo: u8, signals: Vec<Signal> },
-    SdoDone { id: RequestId, node: u8, result: Result<Vec<u8>, SdoError> },
+    Emcy {
+        at_us: u64,
+        emcy: Emcy,
+    },
+    Pdo {
+        at_us: u64,
+        node: u8,
+        pdo: u8,
+        signals: Vec<Signal>,
+    },
+    SdoDone {
+        id: RequestId,
+        node: u8,
+        result: Result<Vec<u8>, SdoError>,
+    },
+    /// An LSS exchange ended: the answer, or `None` (none expected, or none in time).
+    LssDone {
+        id: RequestId,
+        answer: Option<[u8; 8]>,
+    },
 }
 
 /// Why a request was not queued.
@@ -72,6 +90,7 @@ pub struct Core {
     pub max_events: usize,
     pub emcy_capacity: usize,
     sdo: BTreeMap<u8, NodeSdo>,
+    lss: LssChannel,
     emcy_log: VecDeque<(u64, Emcy)>,
     tx: VecDeque<CanFrame>,
     events: VecDeque<Event>,
@@ -90,6 +109,7 @@ impl Core {
             max_events: 16_384,
             emcy_capacity: 1000,
             sdo: BTreeMap::new(),
+            lss: LssChannel::default(),
             emcy_log: VecDeque::new(),
             tx: VecDeque::new(),
             events: VecDeque::new(),
@@ -186,6 +206,24 @@ impl Core {
         self.nmt.command(cs, node);
     }
 
+    /// Queues an LSS exchange (the bus has one LSS channel: they run one at a time).
+    pub fn submit_lss(&mut self, now_us: u64, ex: Exchange) -> RequestId {
+        let id = self.next_id;
+        self.next_id += 1;
+        self.lss.submit(now_us, id, ex);
+        self.collect_lss();
+        id
+    }
+
+    fn collect_lss(&mut self) {
+        while let Some((id, answer)) = self.lss.poll_done() {
+            self.event(Event::LssDone { id, answer });
+        }
+        while let Some(f) = self.lss.poll_transmit() {
+            self.tx.push_back(f);
+        }
+    }
+
     /// Any frame to send on the bus (not through the core's services): LSS, SYNC, a tool's.
     pub fn send_raw(&mut self, frame: CanFrame) {
         self.tx.push_back(frame);
@@ -195,6 +233,10 @@ impl Core {
         self.stats.frames_in += 1;
         let id = frame.id();
         match id {
+            crate::lss::SLAVE_ID => {
+                self.lss.handle_frame(now_us, frame.data());
+                self.collect_lss();
+            }
             0x701..=0x77F => {
                 if frame.len() != 1 {
                     self.stats.malformed += 1;
@@ -241,6 +283,8 @@ impl Core {
     pub fn handle_timeout(&mut self, now_us: u64) {
         self.nmt.handle_timeout(now_us);
         self.collect_nmt();
+        self.lss.handle_timeout(now_us);
+        self.collect_lss();
         let due: Vec<u8> = self
             .sdo
             .iter()
@@ -269,7 +313,7 @@ impl Core {
 
     /// When `handle_timeout` must next be called.
     pub fn poll_timeout(&self) -> u64 {
-        let sdo = self.sdo.values().filter_map(|n| n.client.deadline_us()).min();
+        let sdo = self.sdo.values().filter_map(|n| n.client.deadline_us()).chain(self.lss.deadline_us()).min();
         let nmt = self.nmt.poll_timeout();
         sdo.map_or(nmt, |s| s.min(nmt))
     }

@@ -93,6 +93,7 @@ enum Cmd {
     Stats(oneshot::Sender<GwStats>),
     SdoTimeout(u64),
     Publish(GwEvent),
+    Lss { ex: crate::lss::Exchange, reply: oneshot::Sender<Option<[u8; 8]>> },
 }
 
 /// A handle on a running gateway (cheap to clone).
@@ -201,6 +202,48 @@ impl Gateway {
 
     pub async fn stats(&self) -> Result<GwStats, GatewayError> {
         self.ask(Cmd::Stats).await
+    }
+
+    /// One LSS exchange: the answer, or `None`.
+    pub async fn lss(&self, ex: crate::lss::Exchange) -> Result<Option<[u8; 8]>, GatewayError> {
+        self.ask(|reply| Cmd::Lss { ex, reply }).await
+    }
+
+    /// Fastscan: finds an unconfigured node's LSS address and leaves it in configuration.
+    pub async fn lss_fastscan(
+        &self,
+        timeout_ms: u64,
+    ) -> Result<Result<canopen_rs::lss::LssAddress, crate::lss::ScanError>, GatewayError> {
+        let mut scan = crate::lss::Fastscan::new(timeout_ms * 1000);
+        loop {
+            match scan.next_exchange() {
+                Ok(Some(ex)) => {
+                    let a = self.lss(ex).await?;
+                    scan.answer(a.is_some());
+                }
+                Ok(None) => return Ok(Ok(scan.address())),
+                Err(e) => return Ok(Err(e)),
+            }
+        }
+    }
+
+    /// LSS configure node-id / store / switch global, each checked; `Err(text)` says which
+    /// step the node refused or did not answer.
+    pub async fn lss_command(
+        &self,
+        request: [u8; 8],
+        answered: bool,
+    ) -> Result<Result<Option<[u8; 8]>, String>, GatewayError> {
+        let ex = crate::lss::Exchange { request, answered, timeout_us: 100_000 };
+        let a = self.lss(ex).await?;
+        Ok(match (answered, a) {
+            (false, _) => Ok(None),
+            (true, None) => Err("no LSS answer (is a node in LSS configuration state?)".into()),
+            (true, Some(f)) if matches!(f[0], 0x11 | 0x13 | 0x17) && f[1] != 0 => {
+                Err(format!("the node refused (LSS error {} {})", f[1], f[2]))
+            }
+            (true, Some(f)) => Ok(Some(f)),
+        })
     }
 
     /// Events from now on.
@@ -328,6 +371,7 @@ async fn core_task<B, F>(
     let mut burst = 0usize;
     let mut window = Instant::now();
     let mut pending: HashMap<RequestId, oneshot::Sender<Result<Vec<u8>, GatewayError>>> = HashMap::new();
+    let mut lss_pending: HashMap<RequestId, oneshot::Sender<Option<[u8; 8]>>> = HashMap::new();
     let publish = |e: GwEvent| {
         tracing::debug!(target: "myohand_gateway::events", event = ?e);
         let _ = events.send(Arc::new(e));
@@ -404,6 +448,10 @@ async fn core_task<B, F>(
                 Some(Cmd::Raw(f)) => core.send_raw(f),
                 Some(Cmd::SdoTimeout(ms)) => core.sdo_timeout_ms = ms,
                 Some(Cmd::Publish(e)) => publish(e),
+                Some(Cmd::Lss { ex, reply }) => {
+                    let id = core.submit_lss(now_us(), ex);
+                    lss_pending.insert(id, reply);
+                }
                 Some(Cmd::Nodes(r)) => {
                     let now = now_us();
                     let rows = core.nmt.nodes().iter().map(|(&node, n)| NodeRow {
@@ -461,6 +509,11 @@ async fn core_task<B, F>(
                     MasterEvent::Rebooted { node } => GwEvent::Rebooted { node },
                 }),
                 Event::Emcy { at_us, emcy } => publish(GwEvent::Emcy(emcy_row(at_us, &emcy))),
+                Event::LssDone { id, answer } => {
+                    if let Some(reply) = lss_pending.remove(&id) {
+                        let _ = reply.send(answer);
+                    }
+                }
                 Event::Pdo { at_us, node, pdo, signals } => {
                     // Only built when someone listens: decoding is cheap, JSON is not.
                     if events.receiver_count() > 0 {

@@ -24,12 +24,16 @@ struct SimHand {
 
 impl SimHand {
     fn start(hub: &Hub, serial: u32) -> SimHand {
+        SimHand::with_id(hub, serial, 16)
+    }
+
+    fn with_id(hub: &Hub, serial: u32, node_id: u8) -> SimHand {
         let port = Faulty::new(hub.port(), Faults::default());
         let faults = port.control();
         let stop = Arc::new(AtomicBool::new(false));
         let s = stop.clone();
         let opts = SimOptions {
-            node_id: 16,
+            node_id,
             serial,
             bitrate: 1_000_000,
             plant: PlantParams::default(),
@@ -193,6 +197,8 @@ async fn heartbeat_loss_and_return_and_emcy_are_events() {
     hand.faults.set_bus_off(true);
     wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::NodeDown { node: 16 })).await;
     assert_eq!(node_state(&r.gw, 16).await.map(|s| s.1), Some(false));
+    // Long enough off the bus for the hand to miss its master too (it watches 500 ms).
+    tokio::time::sleep(Duration::from_millis(600)).await;
     hand.faults.set_bus_off(false);
     wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::NodeUp { node: 16 })).await;
     // Having lost its master meanwhile, the hand went pre-operational (its error behaviour):
@@ -390,4 +396,35 @@ async fn a_unix_socket_session_and_a_client_that_never_reads_do_not_hold_up_othe
     assert_eq!(a[0], "[7] 3");
     assert!(t.elapsed() < Duration::from_secs(3), "served while the greedy client blocks: {:?}", t.elapsed());
     let _ = std::fs::remove_file(&path);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_unconfigured_hand_is_found_by_lss_fastscan_and_given_a_node_id() {
+    let r = rig(None).await;
+    let mut ev = r.gw.subscribe();
+    let _hand = SimHand::with_id(&r.hub, 0xC0FFEE, 0xFF);
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    assert!(r.gw.nodes().await.unwrap().is_empty(), "an unconfigured node is silent");
+    let a = session(
+        r.ascii,
+        &[
+            "[1] _lss_fastscan 20",
+            "[2] lss_set_node 20",
+            "[3] lss_store",
+            "[4] lss_get_node",
+            "[5] lss_switch_glob 0",
+            "[6] lss_set_node 21",
+        ],
+    )
+    .await;
+    assert_eq!(a[0], "[1] 0x4D594F00 0x00000001 0x00010000 0x00C0FFEE", "the hand's identity");
+    assert_eq!(a[1], "[2] OK");
+    assert_eq!(a[2], "[3] OK");
+    assert_eq!(a[3], "[4] 255", "the active id until the switch to waiting");
+    assert_eq!(a[4], "[5] OK");
+    assert_eq!(a[5], "[6] ERROR: 103 #Time-out.", "nobody is in configuration any more");
+    wait_for(&mut ev, 3000, |e| matches!(e, GwEvent::StateChanged { node: 20, to: "operational", .. })).await;
+    let a = session(r.ascii, &["[1] 20 read 0x1018 4 u32", "[2] _lss_fastscan 20"]).await;
+    assert_eq!(a[0], "[1] 12648430");
+    assert_eq!(a[1], "[2] ERROR: 103 #Time-out.", "no unconfigured node left");
 }
