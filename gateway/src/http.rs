@@ -1,10 +1,11 @@
 //! The JSON API over HTTP and the live stream (Server-Sent Events), for apps and dashboards.
 //!
 //! - `GET  /api/nodes`: the node table;
-//! - `GET  /api/nodes/{node}/sdo/{index}/{sub}[?type=u16]`: a read (`index` hex `0x1017` or
-//!   decimal); the hand's entries decode by the dictionary, others by `type` or as hex;
+//! - `GET  /api/nodes/{node}/sdo/{index}/{sub}[?type=u16][&block=1]`: a read (`index` hex
+//!   `0x1017` or decimal); the hand's entries decode by the dictionary, others by `type` or
+//!   as hex; `block=1` reads by SDO block transfer;
 //! - `PUT  /api/nodes/{node}/sdo/{index}/{sub}` with `{"type": "u16", "value": 500}` or
-//!   `{"raw": "f401"}`: a write;
+//!   `{"raw": "f401"}` (and `"block": true` for a block transfer): a write;
 //! - `POST /api/nodes/{node}/nmt/{start|stop|preop|reset|reset-comm}`;
 //! - `GET  /api/emcy`, `GET /api/stats`;
 //! - `GET  /api/events`: SSE, one JSON event per message (`node-up`, `emcy`, `pdo`, ...).
@@ -112,7 +113,13 @@ async fn sdo_read(
         Some(t) => Some(myohand_od::DataType::from_short_name(t).ok_or_else(|| bad(format!("unknown type `{t}`")))?),
         None => None,
     };
-    let bytes = s.gw.upload(node, index, sub).await?;
+    let block = q.get("block").is_some_and(|b| b == "1" || b == "true");
+    let req = if block {
+        crate::master::SdoRequest::BlockUpload { index, sub }
+    } else {
+        crate::master::SdoRequest::Upload { index, sub }
+    };
+    let bytes = s.gw.sdo(node, req, None).await?;
     let mut out = json!({ "node": node, "index": format!("0x{index:04X}"), "subindex": sub, "raw": hex(&bytes) });
     let entry = if s.hands.contains(&node) { myohand_od::entry(index, sub).ok() } else { None };
     if let Some(e) = entry {
@@ -159,7 +166,12 @@ async fn sdo_write(
             _ => return Err(bad("`value` is missing or of the wrong kind")),
         }
     };
-    s.gw.download(node, index, sub, data).await?;
+    let req = if body.get("block").and_then(|b| b.as_bool()) == Some(true) {
+        crate::master::SdoRequest::BlockDownload { index, sub, data }
+    } else {
+        crate::master::SdoRequest::Download { index, sub, data }
+    };
+    s.gw.sdo(node, req, None).await?;
     Ok(Json(json!({ "ok": true })))
 }
 

@@ -20,8 +20,25 @@ pub type RequestId = u64;
 /// An SDO transfer to queue.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum SdoRequest {
-    Upload { index: u16, sub: u8 },
-    Download { index: u16, sub: u8, data: Vec<u8> },
+    Upload {
+        index: u16,
+        sub: u8,
+    },
+    Download {
+        index: u16,
+        sub: u8,
+        data: Vec<u8>,
+    },
+    /// The same by block transfer (large objects; CRC-checked).
+    BlockUpload {
+        index: u16,
+        sub: u8,
+    },
+    BlockDownload {
+        index: u16,
+        sub: u8,
+        data: Vec<u8>,
+    },
 }
 
 /// What the core reports.
@@ -176,6 +193,8 @@ impl Core {
         let first = match &req {
             SdoRequest::Upload { index, sub } => n.client.upload(now_us, *index, *sub),
             SdoRequest::Download { index, sub, data } => n.client.download(now_us, *index, *sub, data),
+            SdoRequest::BlockUpload { index, sub } => n.client.upload_block(now_us, *index, *sub),
+            SdoRequest::BlockDownload { index, sub, data } => n.client.download_block(now_us, *index, *sub, data),
         };
         n.current = Some(id);
         let rid = n.client.request_id();
@@ -187,6 +206,7 @@ impl Core {
         let rid = n.client.request_id();
         match step {
             Step::Send(f) => self.tx.push_back(CanFrame::full(rid, f)),
+            Step::SendBlock(fs) => self.tx.extend(fs.into_iter().map(|f| CanFrame::full(rid, f))),
             Step::Ignore => {}
             Step::Done(result, abort) => {
                 if let Some(a) = abort {

@@ -22,8 +22,10 @@ pub enum SdoError {
 pub enum Step {
     /// Send this request frame (on 0x600 + node) and wait.
     Send([u8; 8]),
+    /// Send these frames back to back (a block of a block download), then wait.
+    SendBlock(Vec<[u8; 8]>),
     /// The transfer ended: the uploaded bytes (empty for a download), or why it failed; the
-    /// frame, if any, is an abort to send.
+    /// frame, if any, is to send (an abort, or the client's end of a block upload).
     Done(Result<Vec<u8>, SdoError>, Option<[u8; 8]>),
     /// Not for us (another node's traffic, a stray frame): keep waiting.
     Ignore,
@@ -33,9 +35,37 @@ pub enum Step {
 enum State {
     Idle,
     UploadInit,
-    Uploading { toggle: u8, size: Option<usize> },
-    DownloadInit { data: Vec<u8>, expedited: bool },
-    Downloading { data: Vec<u8>, pos: usize, toggle: u8 },
+    Uploading {
+        toggle: u8,
+        size: Option<usize>,
+    },
+    DownloadInit {
+        data: Vec<u8>,
+        expedited: bool,
+    },
+    Downloading {
+        data: Vec<u8>,
+        pos: usize,
+        toggle: u8,
+    },
+    BlockDownInit {
+        data: Vec<u8>,
+    },
+    /// Segments before `base` are acknowledged; `sent` went out in the current block.
+    BlockDownloading {
+        data: Vec<u8>,
+        base: usize,
+        sent: usize,
+        crc: bool,
+    },
+    BlockDownEnd,
+    BlockUpInit,
+    BlockUploading {
+        size: Option<usize>,
+        crc: bool,
+        expect: u8,
+        last: bool,
+    },
 }
 
 /// The client for one node.
@@ -43,6 +73,8 @@ enum State {
 pub struct SdoClient {
     pub node_id: u8,
     pub timeout_ms: u64,
+    /// Segments per block the client asks for in block uploads (1-127).
+    pub blksize: u8,
     state: State,
     index: u16,
     sub: u8,
@@ -62,7 +94,16 @@ pub fn abort(index: u16, sub: u8, code: AbortCode) -> [u8; 8] {
 
 impl SdoClient {
     pub fn new(node_id: u8) -> SdoClient {
-        SdoClient { node_id, timeout_ms: 1000, state: State::Idle, index: 0, sub: 0, buf: Vec::new(), deadline_us: 0 }
+        SdoClient {
+            node_id,
+            timeout_ms: 1000,
+            blksize: 127,
+            state: State::Idle,
+            index: 0,
+            sub: 0,
+            buf: Vec::new(),
+            deadline_us: 0,
+        }
     }
 
     pub fn request_id(&self) -> u16 {
@@ -95,6 +136,40 @@ impl SdoClient {
         } else {
             frame(0x21, index, sub, (data.len() as u32).to_le_bytes())
         }
+    }
+
+    /// Starts a block upload (CiA 301 7.2.4.3.12): the server streams up to `blksize`
+    /// segments per acknowledgement, with a CRC.
+    pub fn upload_block(&mut self, now_us: u64, index: u16, sub: u8) -> [u8; 8] {
+        self.begin(now_us, index, sub, State::BlockUpInit);
+        let mut f = frame(0xA4, index, sub, [0; 4]);
+        f[4] = self.blksize.clamp(1, 127);
+        f
+    }
+
+    /// Starts a block download of `data` (size indicated, CRC offered).
+    pub fn download_block(&mut self, now_us: u64, index: u16, sub: u8, data: &[u8]) -> [u8; 8] {
+        self.begin(now_us, index, sub, State::BlockDownInit { data: data.to_vec() });
+        frame(0xC6, index, sub, (data.len() as u32).to_le_bytes())
+    }
+
+    /// The next block of a block download, from segment `base`.
+    fn send_block(&mut self, data: Vec<u8>, base: usize, blksize: u8, crc: bool) -> Step {
+        let segments = data.len().div_ceil(7).max(1);
+        let n = (segments - base).min(blksize.clamp(1, 127) as usize);
+        let frames = (0..n)
+            .map(|i| {
+                let seg = base + i;
+                let mut f = [0u8; 8];
+                f[0] = (i as u8 + 1) | if seg + 1 == segments { 0x80 } else { 0 };
+                let from = (seg * 7).min(data.len());
+                let to = (from + 7).min(data.len());
+                f[1..1 + to - from].copy_from_slice(&data[from..to]);
+                f
+            })
+            .collect();
+        self.state = State::BlockDownloading { data, base, sent: n, crc };
+        Step::SendBlock(frames)
     }
 
     fn begin(&mut self, now_us: u64, index: u16, sub: u8, state: State) {
@@ -146,6 +221,96 @@ impl SdoClient {
         }
         match std::mem::replace(&mut self.state, State::Idle) {
             State::Idle => Step::Ignore,
+            State::BlockDownInit { data } => {
+                if r[0] & 0xFB != 0xA0 {
+                    return self.protocol("not a block download response", AbortCode::BAD_COMMAND);
+                }
+                if !self.addressed(&r) {
+                    return self.protocol("the response is for another object", AbortCode::GENERAL);
+                }
+                if !(1..=127).contains(&r[4]) {
+                    return self.protocol("an invalid block size", AbortCode(0x0504_0002));
+                }
+                self.send_block(data, 0, r[4], r[0] & 0x04 != 0)
+            }
+            State::BlockDownloading { data, base, sent, crc } => {
+                if r[0] != 0xA2 {
+                    return self.protocol("not a block acknowledgement", AbortCode::BAD_COMMAND);
+                }
+                let (ackseq, blksize) = (r[1] as usize, r[2]);
+                if ackseq > sent || !(1..=127).contains(&blksize) {
+                    return self.protocol("an acknowledgement of segments never sent", AbortCode(0x0504_0003));
+                }
+                // Segments after `ackseq` were lost: the next block starts again from there.
+                let base = base + ackseq;
+                let segments = data.len().div_ceil(7).max(1);
+                if base < segments {
+                    return self.send_block(data, base, blksize, crc);
+                }
+                let unused = segments * 7 - data.len();
+                let mut f = [0u8; 8];
+                f[0] = 0xC1 | ((unused as u8) << 2);
+                if crc {
+                    f[1..3].copy_from_slice(&canopen_rs::sdo::block::crc16(&data).to_le_bytes());
+                }
+                self.state = State::BlockDownEnd;
+                Step::Send(f)
+            }
+            State::BlockDownEnd => {
+                if r[0] != 0xA1 {
+                    return self.protocol("not a block download end response", AbortCode::BAD_COMMAND);
+                }
+                self.finish(Ok(Vec::new()), None)
+            }
+            State::BlockUpInit => {
+                if r[0] & 0xE1 != 0xC0 {
+                    return self.protocol("not a block upload response", AbortCode::BAD_COMMAND);
+                }
+                if !self.addressed(&r) {
+                    return self.protocol("the response is for another object", AbortCode::GENERAL);
+                }
+                let size = (r[0] & 0x02 != 0).then(|| u32::from_le_bytes([r[4], r[5], r[6], r[7]]) as usize);
+                self.state = State::BlockUploading { size, crc: r[0] & 0x04 != 0, expect: 1, last: false };
+                Step::Send([0xA3, 0, 0, 0, 0, 0, 0, 0])
+            }
+            State::BlockUploading { size, crc, expect, last } if !last => {
+                let seq = r[0] & 0x7F;
+                let mut expect = expect;
+                let mut last = false;
+                if seq == expect {
+                    self.buf.extend_from_slice(&r[1..8]);
+                    expect += 1;
+                    last = r[0] & 0x80 != 0;
+                    if size.is_some_and(|s| self.buf.len() > s + 6) {
+                        return self.protocol("more data than the server announced", AbortCode::TOO_LONG);
+                    }
+                }
+                // Acknowledge at the end of a block or of the data (an out-of-order segment
+                // is ignored: the acknowledgement makes the server resend from there).
+                if last || seq == self.blksize.clamp(1, 127) || r[0] & 0x80 != 0 {
+                    let ack = [0xA2, expect - 1, self.blksize.clamp(1, 127), 0, 0, 0, 0, 0];
+                    self.state = State::BlockUploading { size, crc, expect: if last { expect } else { 1 }, last };
+                    return Step::Send(ack);
+                }
+                self.state = State::BlockUploading { size, crc, expect, last };
+                Step::Ignore
+            }
+            State::BlockUploading { size, crc, .. } => {
+                if r[0] & 0xE3 != 0xC1 {
+                    return self.protocol("not a block upload end", AbortCode::BAD_COMMAND);
+                }
+                let unused = ((r[0] >> 2) & 7) as usize;
+                let len = self.buf.len().saturating_sub(unused);
+                self.buf.truncate(len);
+                if size.is_some_and(|s| s != len) {
+                    return self.protocol("less data than the server announced", AbortCode::LENGTH_MISMATCH);
+                }
+                if crc && canopen_rs::sdo::block::crc16(&self.buf) != u16::from_le_bytes([r[1], r[2]]) {
+                    return self.protocol("the block's CRC does not match", AbortCode(0x0504_0004));
+                }
+                let data = std::mem::take(&mut self.buf);
+                self.finish(Ok(data), Some([0xA1, 0, 0, 0, 0, 0, 0, 0]))
+            }
             State::UploadInit => {
                 if r[0] >> 5 != 2 {
                     return self.protocol("not an upload response", AbortCode::BAD_COMMAND);

@@ -239,6 +239,11 @@ async fn the_http_api_reads_writes_streams_and_refuses_bad_requests() {
     let (_, body) = request(r.http, "GET", "/api/nodes/16/sdo/0x1017/0", "", "").await;
     assert!(body.contains("\"value\":250"), "{body}");
 
+    // By block transfer: the device name.
+    let (st, body) = request(r.http, "GET", "/api/nodes/16/sdo/0x1008/0?block=1", "", "").await;
+    assert_eq!(st, 200, "{body}");
+    assert!(body.contains("\"value\":\"myohand\""), "{body}");
+
     for (method, path, body, status) in [
         ("PUT", "/api/nodes/16/sdo/0x1017/0", r#"{"type":"u16","value":70000}"#, 400),
         ("PUT", "/api/nodes/16/sdo/0x1017/0", r#"{"type":"u17","value":1}"#, 400),

@@ -5,19 +5,48 @@ use myohand_device::{AbortCode, CanFrame, Node, RamNvm};
 use myohand_gateway::sdo_client::{SdoClient, SdoError, Step};
 
 fn transfer(node: &mut Node<RamNvm>, client: &mut SdoClient, first: [u8; 8]) -> Result<Vec<u8>, SdoError> {
-    let mut req = first;
-    for _ in 0..100 {
-        node.handle_frame(0, &CanFrame::new(client.request_id(), &req).unwrap(), &mut ());
-        let mut step = Step::Ignore;
-        while let Some(f) = node.poll_transmit() {
-            if f.id() == client.response_id() {
-                step = client.handle_response(0, f.data());
+    transfer_dropping(node, client, first, &mut |_| false)
+}
+
+/// A transfer where `drop(request)` loses a request frame on its way to the node.
+fn transfer_dropping(
+    node: &mut Node<RamNvm>,
+    client: &mut SdoClient,
+    first: [u8; 8],
+    drop: &mut dyn FnMut(&[u8; 8]) -> bool,
+) -> Result<Vec<u8>, SdoError> {
+    let mut reqs = vec![first];
+    for _ in 0..1000 {
+        for req in reqs.drain(..) {
+            if !drop(&req) {
+                node.handle_frame(0, &CanFrame::new(client.request_id(), &req).unwrap(), &mut ());
             }
         }
-        match step {
-            Step::Send(next) => req = next,
-            Step::Done(r, _) => return r,
-            Step::Ignore => panic!("no answer"),
+        let mut steps = Vec::new();
+        while let Some(f) = node.poll_transmit() {
+            if f.id() == client.response_id() {
+                steps.push(client.handle_response(0, f.data()));
+            }
+        }
+        for step in steps {
+            match step {
+                Step::Send(next) => reqs.push(next),
+                Step::SendBlock(next) => reqs.extend(next),
+                Step::Done(r, end) => {
+                    if let Some(e) = end {
+                        node.handle_frame(0, &CanFrame::new(client.request_id(), &e).unwrap(), &mut ());
+                    }
+                    return r;
+                }
+                Step::Ignore => {}
+            }
+        }
+        if reqs.is_empty() {
+            // Nothing to send and not done: what the node sent was not enough; a timeout.
+            return client.handle_timeout(u64::MAX).map_or(Err(SdoError::Timeout(0)), |s| match s {
+                Step::Done(r, _) => r,
+                _ => Err(SdoError::Timeout(0)),
+            });
         }
     }
     panic!("transfer did not end")
@@ -116,4 +145,80 @@ fn a_toggle_error_in_a_segmented_upload_aborts() {
         }
         s => panic!("{s:?}"),
     }
+}
+
+#[test]
+fn block_download_and_upload_round_trip_with_the_crc() {
+    let mut n = node();
+    let mut c = SdoClient::new(16);
+    // The label, unlocked first: 0x2F00:1 takes the access key.
+    let f = c.download(0, 0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
+    transfer(&mut n, &mut c, f).unwrap();
+    let text = b"left hand, fitted 2026-12-13";
+    let f = c.download_block(0, 0x2F01, 0, text);
+    transfer(&mut n, &mut c, f).unwrap();
+    let f = c.upload_block(0, 0x2F01, 0);
+    assert_eq!(transfer(&mut n, &mut c, f).unwrap(), text);
+    // Small blocks: several acknowledgements.
+    c.blksize = 2;
+    let f = c.upload_block(0, 0x1008, 0);
+    let name = transfer(&mut n, &mut c, f).unwrap();
+    let f = c.upload(0, 0x1008, 0);
+    assert_eq!(transfer(&mut n, &mut c, f).unwrap(), name);
+}
+
+#[test]
+fn a_lost_block_segment_is_sent_again_after_the_acknowledgement() {
+    let mut n = node();
+    let mut c = SdoClient::new(16);
+    let f = c.download(0, 0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
+    transfer(&mut n, &mut c, f).unwrap();
+    let text = b"0123456789abcdefghijklmnop";
+    let f = c.download_block(0, 0x2F01, 0, text);
+    // The second segment (sequence 2, not last) is lost once.
+    let mut lost = false;
+    let r = transfer_dropping(&mut n, &mut c, f, &mut |req| {
+        if !lost && req[0] == 0x02 {
+            lost = true;
+            return true;
+        }
+        false
+    });
+    assert!(lost);
+    r.unwrap();
+    let f = c.upload(0, 0x2F01, 0);
+    assert_eq!(transfer(&mut n, &mut c, f).unwrap(), text, "the whole text arrived in order");
+}
+
+#[test]
+fn a_lost_segment_of_a_block_upload_is_acknowledged_short_and_received_again() {
+    let mut c = SdoClient::new(16);
+    c.blksize = 3;
+    let _ = c.upload_block(0, 0x2F01, 0);
+    // 17 bytes in three segments: 7 + 7 + 3 (4 unused in the last).
+    let data: Vec<u8> = (0u8..17).collect();
+    let seg = |seq: u8, k: usize, last: bool| {
+        let mut f = [0u8; 8];
+        f[0] = seq | if last { 0x80 } else { 0 };
+        let to = (k * 7 + 7).min(17);
+        f[1..1 + to - k * 7].copy_from_slice(&data[k * 7..to]);
+        f
+    };
+    assert_eq!(c.handle_response(0, &[0xC6, 0x01, 0x2F, 0, 17, 0, 0, 0]), Step::Send([0xA3, 0, 0, 0, 0, 0, 0, 0]));
+    assert_eq!(c.handle_response(0, &seg(1, 0, false)), Step::Ignore);
+    // Segment 2 is lost; 3 (the last) arrives: acknowledged up to 1.
+    assert_eq!(c.handle_response(0, &seg(3, 2, true)), Step::Send([0xA2, 1, 3, 0, 0, 0, 0, 0]));
+    // The server sends again from segment 2, numbering from 1.
+    assert_eq!(c.handle_response(0, &seg(1, 1, false)), Step::Ignore);
+    assert_eq!(c.handle_response(0, &seg(2, 2, true)), Step::Send([0xA2, 2, 3, 0, 0, 0, 0, 0]));
+    let crc = canopen_rs::sdo::block::crc16(&data).to_le_bytes();
+    let end = [0xC1 | (4 << 2), crc[0], crc[1], 0, 0, 0, 0, 0];
+    assert_eq!(c.handle_response(0, &end), Step::Done(Ok(data.clone()), Some([0xA1, 0, 0, 0, 0, 0, 0, 0])));
+    // A wrong CRC is refused and aborted.
+    let _ = c.upload_block(0, 0x2F01, 0);
+    c.handle_response(0, &[0xC6, 0x01, 0x2F, 0, 3, 0, 0, 0]);
+    c.handle_response(0, &[0x81, 1, 2, 3, 0, 0, 0, 0]);
+    assert!(
+        matches!(c.handle_response(0, &[0xC1 | (4 << 2), 0, 0, 0, 0, 0, 0, 0]), Step::Done(Err(SdoError::Protocol(_)), Some(a)) if a[0] == 0x80)
+    );
 }

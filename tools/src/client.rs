@@ -113,6 +113,11 @@ impl Client {
                 }
                 match sdo.handle_response(link.now_us(), f.data()) {
                     Step::Send(next) => link.send(CanFrame::full(sdo.request_id(), next)),
+                    Step::SendBlock(frames) => {
+                        for f in frames {
+                            link.send(CanFrame::full(sdo.request_id(), f));
+                        }
+                    }
                     Step::Done(r, abort) => {
                         if let Some(a) = abort {
                             link.send(CanFrame::full(sdo.request_id(), a));
