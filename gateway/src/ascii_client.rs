@@ -66,7 +66,8 @@ impl AsciiClient {
     /// One request; the answer without its sequence number.
     pub fn request(&mut self, body: &str) -> Result<String, AsciiError> {
         self.seq = self.seq.wrapping_add(1);
-        writeln!(self.stream, "[{}] {body}", self.seq)?;
+        // One write per request: a formatted write would send each piece on its own.
+        self.stream.write_all(format!("[{}] {body}\n", self.seq).as_bytes())?;
         let mut line = String::new();
         loop {
             line.clear();

@@ -80,6 +80,21 @@ fn cpu_ticks(pid: u32) -> u64 {
         + f.get(12).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0)
 }
 
+/// Requests that stay in the gateway (no bus): the TCP and runtime share of a round trip.
+fn ascii_local(n: usize) -> Duration {
+    let mut s = TcpStream::connect("127.0.0.1:60200").expect("the gateway");
+    s.set_nodelay(true).unwrap();
+    let mut r = BufReader::new(s.try_clone().unwrap());
+    let mut line = String::new();
+    let t = Instant::now();
+    for i in 0..n {
+        s.write_all(format!("[{i}] set sdo_timeout 1000\n").as_bytes()).unwrap();
+        line.clear();
+        r.read_line(&mut line).unwrap();
+    }
+    t.elapsed()
+}
+
 fn ascii_reads(n: usize) -> Duration {
     let mut s = TcpStream::connect("127.0.0.1:60200").expect("the gateway");
     s.set_nodelay(true).unwrap();
@@ -87,7 +102,8 @@ fn ascii_reads(n: usize) -> Duration {
     let mut line = String::new();
     let t = Instant::now();
     for i in 0..n {
-        writeln!(s, "[{i}] 16 read 0x1018 4 u32").unwrap();
+        // One write per request (write! would send each formatted piece on its own).
+        s.write_all(format!("[{i}] 16 read 0x1018 4 u32\n").as_bytes()).unwrap();
         line.clear();
         r.read_line(&mut line).unwrap();
         assert!(line.contains("] 1"), "{line}");
@@ -251,6 +267,7 @@ fn main() {
     let reads = 300;
     ascii_reads(20); // warm up
     let ours = ascii_reads(reads).as_secs_f64() / reads as f64 * 1e6;
+    let local = ascii_local(reads).as_secs_f64() / reads as f64 * 1e6;
     let py = env("MYOHAND_PYTHON", "python3");
     let out = Command::new(&py)
         .args([
@@ -265,6 +282,7 @@ fn main() {
         "| SDO read round trip, us (gateway 309-3 over TCP vs python-canopen direct) | {ours:.0} | {theirs:.0} | {:.1}x faster |",
         theirs / ours
     );
+    println!("| of which a 309-3 request answered by the gateway itself (TCP + runtime), us | {local:.0} | | |");
 
     // 4. A fully loaded bus: 8,000 PDO frames/s for 5 s, decoded and streamed to an SSE client.
     let mut sse = Proc(
