@@ -69,6 +69,10 @@ struct Args {
     record_max_mb: u64,
     #[arg(long, default_value_t = 5)]
     record_keep: usize,
+    /// The structured event log: one JSON object per line (node up/down, state changes,
+    /// EMCY, bus conditions, configuration outcomes; PDOs are in the recording).
+    #[arg(long, value_name = "FILE")]
+    event_log: Option<PathBuf>,
     /// Default SDO timeout (ms).
     #[arg(long, default_value_t = 1000)]
     sdo_timeout_ms: u64,
@@ -108,6 +112,34 @@ fn main() -> std::process::ExitCode {
         Err(e) => {
             eprintln!("myohand-gateway: {e:#}");
             std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// Appends every event but PDOs to `file` as JSON lines with the wall-clock time.
+async fn event_log(mut rx: tokio::sync::broadcast::Receiver<Arc<shell::GwEvent>>, file: std::fs::File) {
+    use std::io::Write;
+    let mut out = std::io::LineWriter::new(file);
+    loop {
+        let line = match rx.recv().await {
+            Ok(e) if matches!(*e, shell::GwEvent::Pdo { .. }) => continue,
+            Ok(e) => {
+                let t = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map(|d| d.as_secs_f64())
+                    .unwrap_or(0.0);
+                let mut v = serde_json::to_value(&*e).unwrap_or_default();
+                v["time"] = serde_json::json!(t);
+                v.to_string()
+            }
+            Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
+                format!("{{\"event\":\"lagged\",\"missed\":{n}}}")
+            }
+            Err(_) => return,
+        };
+        if writeln!(out, "{line}").is_err() {
+            tracing::error!("the event log cannot be written; it stops");
+            return;
         }
     }
 }
@@ -202,6 +234,14 @@ async fn run(args: Args) -> anyhow::Result<()> {
         tracing::info!("HTTP API on http://{}", l.local_addr()?);
         let app = http::router(gw.clone(), args.token.clone(), args.hands.clone());
         tokio::spawn(async move { http::serve(l, app).await });
+    }
+    if let Some(path) = &args.event_log {
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        tokio::spawn(event_log(gw.subscribe(), file));
     }
     if let Some(dir) = &args.profiles {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;

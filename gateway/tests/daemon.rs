@@ -433,3 +433,21 @@ async fn an_unconfigured_hand_is_found_by_lss_fastscan_and_given_a_node_id() {
     assert_eq!(a[0], "[1] 12648430");
     assert_eq!(a[1], "[2] ERROR: 103 #Time-out.", "no unconfigured node left");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flapping_node_gives_one_down_and_one_up_per_flap() {
+    let r = rig(None).await;
+    let mut ev = r.gw.subscribe();
+    let hand = SimHand::start(&r.hub, 9);
+    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    r.gw.download(16, 0x1017, 0, 50u16.to_le_bytes().to_vec()).await.unwrap();
+    for _ in 0..4 {
+        hand.faults.set_bus_off(true);
+        wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::NodeDown { node: 16 })).await;
+        hand.faults.set_bus_off(false);
+        wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::NodeUp { node: 16 })).await;
+    }
+    let row = r.gw.nodes().await.unwrap().into_iter().find(|n| n.node == 16).unwrap();
+    assert!(row.alive);
+    assert_eq!(session(r.ascii, &["[1] 16 read 0x1018 4 u32"]).await[0], "[1] 9");
+}

@@ -128,7 +128,7 @@ pub fn grip_force(c: &mut Client, out: Option<&Path>) -> anyhow::Result<serde_js
 }
 
 /// `monitor`: the hand's live status from its TPDOs (and EMCYs), for `ms`; every sample into
-/// `csv` when given; a refreshing line on a terminal, a line per `every_ms` otherwise.
+/// `csv` when given; a table redrawn in place on a terminal, a line per `every_ms` otherwise.
 pub fn monitor(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) -> anyhow::Result<usize> {
     use std::io::Write;
     if c.via_gateway() {
@@ -137,7 +137,7 @@ pub fn monitor(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) -> an
     start(c)?;
     let node = c.node;
     let mut file = csv_file(csv)?;
-    let tty = std::io::IsTerminal::is_terminal(&std::io::stdout());
+    let mut screen = crate::dashboard::Dashboard::new(node);
     let (mut faults, mut battery_v, mut mode) = (0u32, 0.0f64, 0u8);
     let t0 = c.link()?.now_us();
     let mut rows = 0;
@@ -151,7 +151,7 @@ pub fn monitor(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) -> an
                 battery_v = u16::from_le_bytes([d[4], d[5]]) as f64 / 1000.0;
             } else if f.id() == 0x80 + node as u16 && d.len() == 8 {
                 let e = myohand_gateway::emcy::Emcy::decode(f.id(), d).expect("an EMCY frame");
-                println!("{}EMCY 0x{:04X} {}", if tty { "\n" } else { "" }, e.code, e.meaning());
+                screen.emcy((t - t0) as f64 / 1e6, format!("0x{:04X} {}", e.code, e.meaning()))?;
             } else if let Some(s) = tpdo1(node, t, &f) {
                 mode = f.data()[1];
                 if let Some(w) = file.as_mut() {
@@ -175,30 +175,17 @@ pub fn monitor(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) -> an
         let now = c.link()?.now_us() - t0;
         if let Some(s) = last.filter(|_| now >= next_print) {
             next_print = now + every_ms * 1000;
-            let line = format!(
-                "{:7.2} s  {:<18} {:<24} aperture {:5.1} mm  force {:5.1} N  current {:5.2} A  battery {:4.2} V  faults: {}",
-                now as f64 / 1e6,
-                crate::commands::state_name(s.state as i64),
-                crate::commands::mode_name(mode as i64),
-                s.aperture_mm,
-                s.force_n,
-                s.current_a,
+            screen.show(crate::dashboard::Snapshot {
+                t_s: now as f64 / 1e6,
+                state: crate::commands::state_name(s.state as i64).to_string(),
+                mode: crate::commands::mode_name(mode as i64).to_string(),
+                aperture_mm: s.aperture_mm,
+                force_n: s.force_n,
+                current_a: s.current_a,
                 battery_v,
-                match crate::commands::fault_names(faults as i64) {
-                    v if v.is_empty() => "none".to_string(),
-                    v => v.join(", "),
-                }
-            );
-            if tty {
-                print!("\r{line}\x1b[K");
-                std::io::stdout().flush()?;
-            } else {
-                println!("{line}");
-            }
+                faults: crate::commands::fault_names(faults as i64).into_iter().map(String::from).collect(),
+            })?;
         }
-    }
-    if tty {
-        println!();
     }
     Ok(rows)
 }
@@ -217,7 +204,7 @@ fn csv_file(csv: Option<&Path>) -> anyhow::Result<Option<std::fs::File>> {
 fn monitor_by_sdo(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) -> anyhow::Result<usize> {
     use std::io::Write;
     let mut file = csv_file(csv)?;
-    let tty = std::io::IsTerminal::is_terminal(&std::io::stdout());
+    let mut screen = crate::dashboard::Dashboard::new(c.node);
     let t0 = c.now_us();
     let mut rows = 0;
     while c.now_us() - t0 < ms * 1000 {
@@ -240,26 +227,17 @@ fn monitor_by_sdo(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) ->
             )?;
         }
         rows += 1;
-        let line = format!(
-            "{t:7.2} s  {:<18} {:<24} aperture {:5.1} mm  force {:5.1} N  current {:5.2} A  battery {:4.2} V  faults: {}",
-            s["state"].as_str().unwrap_or(""),
-            s["grip_mode"].as_str().unwrap_or(""),
-            f("aperture_mm"),
-            f("force_n"),
-            f("current_ma") / 1000.0,
-            f("battery_v"),
-            if faults.is_empty() { "none".to_string() } else { faults.join(", ") }
-        );
-        if tty {
-            print!("\r{line}\x1b[K");
-            std::io::stdout().flush()?;
-        } else {
-            println!("{line}");
-        }
+        screen.show(crate::dashboard::Snapshot {
+            t_s: t,
+            state: s["state"].as_str().unwrap_or("").to_string(),
+            mode: s["grip_mode"].as_str().unwrap_or("").to_string(),
+            aperture_mm: f("aperture_mm"),
+            force_n: f("force_n"),
+            current_a: f("current_ma") / 1000.0,
+            battery_v: f("battery_v"),
+            faults: faults.iter().map(|s| s.to_string()).collect(),
+        })?;
         c.wait(every_ms);
-    }
-    if tty {
-        println!();
     }
     Ok(rows)
 }

@@ -12,6 +12,7 @@ use client::Sdo;
 mod bench;
 mod client;
 mod commands;
+mod dashboard;
 mod demo;
 mod dictionary;
 mod kinematics;

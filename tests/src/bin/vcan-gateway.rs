@@ -25,6 +25,7 @@ const ASCII: &str = "127.0.0.1:60100";
 const HTTP: &str = "127.0.0.1:18100";
 const PROFILES: &str = "/tmp/vcan-gw-profiles";
 const RECORD: &str = "/tmp/vcan-gw-bus.log";
+const EVENTS: &str = "/tmp/vcan-gw-events.jsonl";
 
 fn spawn(cmd: &str, args: &[&str], log: &str) -> Proc {
     let log = std::fs::File::create(log).expect("log file");
@@ -130,6 +131,7 @@ fn main() {
     let tool = env("MYOHAND_TOOL", "target/debug/myohand");
     let _ = std::fs::remove_dir_all(PROFILES);
     let _ = std::fs::remove_file(RECORD);
+    let _ = std::fs::remove_file(EVENTS);
     let _gw = spawn(
         &env("MYOHAND_GATEWAY", "target/debug/myohand-gateway"),
         &[
@@ -300,6 +302,28 @@ fn main() {
             } else {
                 Err(format!("no reconnect counted: {body}"))
             }
+        })(),
+    );
+
+    check(
+        "the gateway's event log: JSON lines of what happened",
+        (|| {
+            let text = std::fs::read_to_string(EVENTS).map_err(|e| e.to_string())?;
+            let events: Vec<serde_json::Value> =
+                text.lines().map(serde_json::from_str).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
+            let has = |kind: &str, node: u64| events.iter().any(|e| e["event"] == kind && e["node"] == node);
+            for (kind, node) in [("node-up", 16), ("node-down", 16), ("rebooted", 16), ("emcy", 16), ("node-up", 32)] {
+                if !has(kind, node) {
+                    return Err(format!("no {kind} of node {node} in {} events", events.len()));
+                }
+            }
+            if !events
+                .iter()
+                .any(|e| e["event"] == "config" && e["outcome"].as_str().is_some_and(|o| o.starts_with("restored")))
+            {
+                return Err("no configuration restore logged".into());
+            }
+            Ok(())
         })(),
     );
 
