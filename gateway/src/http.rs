@@ -7,6 +7,8 @@
 //! - `PUT  /api/nodes/{node}/sdo/{index}/{sub}` with `{"type": "u16", "value": 500}` or
 //!   `{"raw": "f401"}` (and `"block": true` for a block transfer): a write;
 //! - `POST /api/nodes/{node}/nmt/{start|stop|preop|reset|reset-comm}`;
+//! - `POST /api/scan[?timeout_ms=50]`: discovery of node ids 1-127 (0x1000, 0x1018), all in
+//!   parallel;
 //! - `GET  /api/emcy`, `GET /api/stats`;
 //! - `GET  /api/events`: SSE, one JSON event per message (`node-up`, `emcy`, `pdo`, ...).
 //!
@@ -101,6 +103,25 @@ async fn emcy(State(s): State<AppState>) -> Result<Json<Json_>, ApiError> {
 
 async fn stats(State(s): State<AppState>) -> Result<Json<Json_>, ApiError> {
     Ok(Json(json!(s.gw.stats().await?)))
+}
+
+async fn scan(State(s): State<AppState>, Query(q): Query<HashMap<String, String>>) -> Result<Json<Json_>, ApiError> {
+    let timeout = match q.get("timeout_ms") {
+        Some(t) => t.parse().ok().filter(|t| (1..=5000).contains(t)).ok_or_else(|| bad("timeout_ms is 1-5000"))?,
+        None => 50,
+    };
+    let rows = s.gw.scan(timeout).await?;
+    let rows: Vec<Json_> = rows
+        .into_iter()
+        .map(|r| {
+            let mut v = json!(r);
+            v["myohand"] = (r.vendor_id == Some(myohand_od::table::VENDOR_ID)
+                && r.product_code == Some(myohand_od::table::PRODUCT_CODE))
+            .into();
+            v
+        })
+        .collect();
+    Ok(Json(json!(rows)))
 }
 
 async fn sdo_read(
@@ -226,6 +247,7 @@ pub fn router(gw: Gateway, token: Option<String>, hands: Vec<u8>) -> Router {
         .route("/api/nodes", get(nodes))
         .route("/api/emcy", get(emcy))
         .route("/api/stats", get(stats))
+        .route("/api/scan", post(scan))
         .route("/api/events", get(events))
         .route("/api/nodes/{node}/sdo/{index}/{sub}", get(sdo_read).put(sdo_write))
         .route("/api/nodes/{node}/nmt/{cmd}", post(nmt))

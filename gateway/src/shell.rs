@@ -39,6 +39,17 @@ pub struct NodeRow {
     pub last_seen_ms: u64,
 }
 
+/// A node found by [`Gateway::scan`].
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ScanRow {
+    pub node: u8,
+    pub device_type: u32,
+    pub vendor_id: Option<u32>,
+    pub product_code: Option<u32>,
+    pub revision: Option<u32>,
+    pub serial: Option<u32>,
+}
+
 /// An EMCY as the gateway keeps it.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct EmcyRow {
@@ -244,6 +255,38 @@ impl Gateway {
             }
             (true, Some(f)) => Ok(Some(f)),
         })
+    }
+
+    /// Discovery: reads 0x1000 and the identity (0x1018:1-4) of every node id 1-127 (the
+    /// master's own excepted), all nodes in parallel (each has its own SDO channel), with a
+    /// short timeout; the nodes that answer.
+    pub async fn scan(&self, timeout_ms: u64) -> Result<Vec<ScanRow>, GatewayError> {
+        let probes = (1..=127u8).map(|node| {
+            let gw = self.clone();
+            async move {
+                let read = |sub: u8, index: u16| {
+                    let gw = gw.clone();
+                    async move {
+                        gw.sdo(node, SdoRequest::Upload { index, sub }, Some(timeout_ms)).await.ok().map(|b| {
+                            let mut a = [0u8; 4];
+                            a[..b.len().min(4)].copy_from_slice(&b[..b.len().min(4)]);
+                            u32::from_le_bytes(a)
+                        })
+                    }
+                };
+                let device_type = read(0, 0x1000).await?;
+                Some(ScanRow {
+                    node,
+                    device_type,
+                    vendor_id: read(1, 0x1018).await,
+                    product_code: read(2, 0x1018).await,
+                    revision: read(3, 0x1018).await,
+                    serial: read(4, 0x1018).await,
+                })
+            }
+        });
+        let rows = futures_util::future::join_all(probes).await;
+        Ok(rows.into_iter().flatten().collect())
     }
 
     /// Events from now on.

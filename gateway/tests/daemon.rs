@@ -451,3 +451,48 @@ async fn a_flapping_node_gives_one_down_and_one_up_per_flap() {
     assert!(row.alive);
     assert_eq!(session(r.ascii, &["[1] 16 read 0x1018 4 u32"]).await[0], "[1] 9");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn discovery_scans_127_ids_in_parallel_over_http() {
+    let r = rig(None).await;
+    let mut ev = r.gw.subscribe();
+    let _a = SimHand::start(&r.hub, 11);
+    let _b = SimHand::with_id(&r.hub, 12, 20);
+    wait_for(&mut ev, 3000, |e| matches!(e, GwEvent::StateChanged { node: 20, to: "operational", .. })).await;
+    let t = std::time::Instant::now();
+    let (st, body) = request(r.http, "POST", "/api/scan?timeout_ms=100", "", "").await;
+    let took = t.elapsed();
+    assert_eq!(st, 200, "{body}");
+    let rows: Vec<serde_json::Value> = serde_json::from_str(&body).unwrap();
+    let found: Vec<(u64, u64, bool)> = rows
+        .iter()
+        .map(|r| (r["node"].as_u64().unwrap(), r["serial"].as_u64().unwrap(), r["myohand"] == true))
+        .collect();
+    assert_eq!(found, vec![(16, 11, true), (20, 12, true)]);
+    // 125 silent ids at 100 ms each would take 12.5 s one after the other.
+    assert!(took < Duration::from_secs(3), "parallel: {took:?}");
+    let (st, _) = request(r.http, "POST", "/api/scan?timeout_ms=0", "", "").await;
+    assert_eq!(st, 400);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_gateways_own_controller_going_bus_off_is_an_event_and_it_recovers() {
+    let hub = Hub::new(1_000_000);
+    let h = hub.clone();
+    let ctl = FaultControl::new(Faults::default());
+    let c2 = ctl.clone();
+    let gw = Gateway::spawn(Options::default(), move || Ok(Faulty::with_control(h.async_port(), c2.clone())));
+    let mut ev = gw.subscribe();
+    let _hand = SimHand::start(&hub, 4);
+    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    ctl.set_bus_off(true);
+    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::Bus { condition } if condition == "bus-off")).await;
+    assert!(
+        matches!(gw.upload(16, 0x1018, 4).await, Err(myohand_gateway::shell::GatewayError::Sdo(_))),
+        "nothing gets through"
+    );
+    ctl.set_bus_off(false);
+    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::Bus { condition } if condition == "controller restarted")).await;
+    assert_eq!(gw.upload(16, 0x1018, 4).await.unwrap(), 4u32.to_le_bytes());
+    assert!(gw.stats().await.unwrap().bus_errors >= 2);
+}

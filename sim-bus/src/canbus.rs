@@ -614,6 +614,26 @@ mod tests {
     }
 
     #[test]
+    fn kernel_error_frames_decode_into_the_condition_that_matters() {
+        // Linux can/error.h: class bits in the id, details in the data.
+        let frame = |class: u32, data: &[u8]| socketcan::CanErrorFrame::new_error(class, data).unwrap();
+        let kind = |f: socketcan::CanErrorFrame| from_socketcan(socketcan::CanFrame::Error(f));
+        assert_eq!(kind(frame(0x40, &[])), Some(BusEvent::Error(BusErrorKind::BusOff)));
+        assert_eq!(kind(frame(0x100, &[])), Some(BusEvent::Error(BusErrorKind::Restarted)));
+        assert_eq!(kind(frame(0x20, &[])), Some(BusEvent::Error(BusErrorKind::NoAck)));
+        assert_eq!(kind(frame(0x04, &[0, 0x01])), Some(BusEvent::Error(BusErrorKind::Overflow)));
+        assert_eq!(kind(frame(0x04, &[0, 0x10])), Some(BusEvent::Error(BusErrorKind::ErrorPassive)));
+        assert_eq!(kind(frame(0x08, &[0, 0, 0x04, 0x08])), Some(BusEvent::Error(BusErrorKind::Protocol)));
+        // A data frame stays a frame; an extended one is not this bus's traffic.
+        let f = CanFrame::new(0x190, &[1, 2]).unwrap();
+        assert_eq!(from_socketcan(f.to_frame().unwrap()), Some(BusEvent::Frame(f)));
+        let ext =
+            <socketcan::CanFrame as embedded_can::Frame>::new(socketcan::ExtendedId::new(0x1234_5678).unwrap(), &[1])
+                .unwrap();
+        assert_eq!(from_socketcan(ext), None);
+    }
+
+    #[test]
     fn a_hub_broadcasts_to_every_other_port_in_order() {
         let hub = Hub::new(1_000_000);
         let (mut a, mut b, mut c) = (hub.port(), hub.port(), hub.port());

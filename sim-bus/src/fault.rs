@@ -141,6 +141,11 @@ impl<B> Faulty<B> {
         Faulty { inner, ctl: FaultControl::new(faults), held: Mutex::new(VecDeque::new()) }
     }
 
+    /// Under switches shared with another endpoint (or a reopened one).
+    pub fn with_control(inner: B, ctl: FaultControl) -> Faulty<B> {
+        Faulty { inner, ctl, held: Mutex::new(VecDeque::new()) }
+    }
+
     pub fn control(&self) -> FaultControl {
         self.ctl.clone()
     }
