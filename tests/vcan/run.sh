@@ -42,6 +42,17 @@ run "myohand over SocketCAN: set with a unit, read back, grip" sh -c \
   "MYOHAND_KEY=0x4D594F48 $tool --bus vcan0 set grip.max-force.opposed 42N >/dev/null && \
    $tool --bus vcan0 get grip.max-force.opposed --json | grep -q '\"value\": 42.0' && \
    $tool --bus vcan0 grip close --duration 900ms --json | grep -q '\"aperture_mm\"'"
+fresh_hand
+run "myohand over SocketCAN: info, params, scan, monitor, test closing-time, profile export and diff, store" sh -c \
+  "export MYOHAND_KEY=0x4D594F48; \
+   $tool --bus vcan0 info --json | grep -q '\"serial\"' && \
+   $tool --bus vcan0 params grip --json | grep -q 'grip.max-force.opposed' && \
+   $tool --bus vcan0 scan --json | grep -q '\"myohand\": true' && \
+   $tool --bus vcan0 monitor --duration 600ms --every 200ms | grep -q 'aperture' && \
+   $tool --bus vcan0 test closing-time --json | grep -q '\"closing_time_s\"' && \
+   $tool --bus vcan0 profile export /tmp/vcan-profile.toml > /dev/null && \
+   $tool --bus vcan0 profile diff /tmp/vcan-profile.toml | grep -q 'already has every setting' && \
+   $tool --bus vcan0 store > /dev/null"
 kill "$simpid" 2>/dev/null
 wait "$simpid" 2>/dev/null
 simpid=
