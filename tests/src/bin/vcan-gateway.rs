@@ -147,6 +147,8 @@ fn main() {
             "32=tests/data/wrist.eds",
             "--record",
             RECORD,
+            "--event-log",
+            EVENTS,
             "--seconds",
             "600",
         ],
