@@ -95,6 +95,21 @@ fn ascii_local(n: usize) -> Duration {
     t.elapsed()
 }
 
+/// The same reads over the gateway's Unix socket (an app on the same board).
+fn unix_reads(n: usize) -> Duration {
+    let mut s = std::os::unix::net::UnixStream::connect("/tmp/vcan-bench-gw.sock").expect("the gateway's socket");
+    let mut r = BufReader::new(s.try_clone().unwrap());
+    let mut line = String::new();
+    let t = Instant::now();
+    for i in 0..n {
+        s.write_all(format!("[{i}] 16 read 0x1018 4 u32\n").as_bytes()).unwrap();
+        line.clear();
+        r.read_line(&mut line).unwrap();
+        assert!(line.contains("] 1"), "{line}");
+    }
+    t.elapsed()
+}
+
 fn ascii_reads(n: usize) -> Duration {
     let mut s = TcpStream::connect("127.0.0.1:60200").expect("the gateway");
     s.set_nodelay(true).unwrap();
@@ -246,6 +261,8 @@ fn main() {
     let gw = Proc(
         Command::new(env("MYOHAND_GATEWAY", "target/debug/myohand-gateway"))
             .args([
+                "--unix",
+                "/tmp/vcan-bench-gw.sock",
                 "--bus",
                 "vcan0",
                 "--listen",
@@ -268,6 +285,7 @@ fn main() {
     ascii_reads(20); // warm up
     let ours = ascii_reads(reads).as_secs_f64() / reads as f64 * 1e6;
     let local = ascii_local(reads).as_secs_f64() / reads as f64 * 1e6;
+    let unix = unix_reads(reads).as_secs_f64() / reads as f64 * 1e6;
     let py = env("MYOHAND_PYTHON", "python3");
     let out = Command::new(&py)
         .args([
@@ -283,6 +301,7 @@ fn main() {
         theirs / ours
     );
     println!("| of which a 309-3 request answered by the gateway itself (TCP + runtime), us | {local:.0} | | |");
+    println!("| SDO read round trip, us (gateway 309-3 over its Unix socket vs python-canopen direct) | {unix:.0} | {theirs:.0} | {:.1}x faster |", theirs / unix);
 
     // 4. A fully loaded bus: 8,000 PDO frames/s for 5 s, decoded and streamed to an SSE client.
     let mut sse = Proc(
