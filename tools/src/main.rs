@@ -275,7 +275,7 @@ fn print_rows(rows: &[dictionary::Row], json: bool) -> anyhow::Result<()> {
     if json {
         println!("{}", serde_json::to_string_pretty(rows)?);
     } else {
-        print!("{}", dictionary::table(rows));
+        print!("{}", dictionary::table_with(rows, dictionary::colour_wanted()));
     }
     Ok(())
 }
