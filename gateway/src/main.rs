@@ -187,6 +187,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
     let mut sim_thread = None;
     let gw = if args.sim {
         let hub = Hub::new(1_000_000);
+        let gw_port = hub.async_port();
         let port = hub.port();
         let sim_opts = myohand_sim::serve::Options {
             node_id: args.sim_node,
@@ -207,7 +208,11 @@ async fn run(args: Args) -> anyhow::Result<()> {
         }));
         tracing::info!("simulated hand node {} (serial {}) on the in-process bus", args.sim_node, args.sim_serial);
         let rec = recording.clone();
-        shell::Gateway::spawn(opts, move || Ok(Recorded::new(hub.async_port(), rec.clone())))
+        // The gateway's endpoint exists before the hand starts, so its boot-up is seen.
+        let mut first = Some(gw_port);
+        shell::Gateway::spawn(opts, move || {
+            Ok(Recorded::new(first.take().unwrap_or_else(|| hub.async_port()), rec.clone()))
+        })
     } else {
         let iface = args.bus.clone().expect("clap requires --bus or --sim");
         // Fail early with a hint when the interface does not exist at start.

@@ -1,0 +1,92 @@
+//! The `myohand-gateway` binary itself: `--sim` serves 309-3 and HTTP; listening beyond
+//! loopback without a token is refused before anything is opened; bad arguments are clear.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn gateway() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_myohand-gateway"));
+    c.env_remove("MYOHAND_GATEWAY_TOKEN").env_remove("MYOHAND_KEY").env("RUST_LOG", "myohand_gateway=info");
+    c
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+#[test]
+fn beyond_loopback_without_a_token_is_refused() {
+    for args in [&["--sim", "--listen", "0.0.0.0:0"][..], &["--sim", "--http", "0.0.0.0:0"][..]] {
+        let o = gateway().args(args).output().unwrap();
+        assert!(!o.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("needs a token"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn bad_arguments_are_clear_errors() {
+    let cases: [(&[&str], &str); 4] = [
+        (&["--sim", "--eds", "banana"], "NODE=FILE"),
+        (&["--sim", "--eds", "300=x.eds"], "1-127"),
+        (&["--sim", "--eds", "32=/nonexistent.eds"], "cannot read"),
+        (&["--bus", "nosuchcan0"], "cannot open SocketCAN nosuchcan0"),
+    ];
+    for (args, want) in cases {
+        let o = gateway().args(args).output().unwrap();
+        assert!(!o.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+    let o = gateway().output().unwrap();
+    assert_eq!(o.status.code(), Some(2), "neither --bus nor --sim: a usage error");
+}
+
+#[test]
+fn the_simulated_bus_and_hand_answer_on_309_3_and_http() {
+    let (a, h) = (free_port(), free_port());
+    let mut child = gateway()
+        .args([
+            "--sim",
+            "--sim-serial",
+            "77",
+            "--listen",
+            &format!("127.0.0.1:{a}"),
+            "--http",
+            &format!("127.0.0.1:{h}"),
+        ])
+        .args(["--seconds", "20"])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    let end = Instant::now() + Duration::from_secs(10);
+    while !line.contains("HTTP API") && Instant::now() < end {
+        line.clear();
+        err.read_line(&mut line).unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", a)).unwrap();
+    s.write_all(b"[1] 16 read 0x1018 4 u32\n").unwrap();
+    let mut r = BufReader::new(s.try_clone().unwrap());
+    let mut answer = String::new();
+    r.read_line(&mut answer).unwrap();
+    assert_eq!(answer, "[1] 77\r\n");
+    // Booting until its first heartbeat after the start (1 s by default), then operational.
+    let end = Instant::now() + Duration::from_secs(5);
+    let body = loop {
+        let mut s = std::net::TcpStream::connect(("127.0.0.1", h)).unwrap();
+        s.write_all(b"GET /api/nodes HTTP/1.1\r\nHost: t\r\nConnection: close\r\n\r\n").unwrap();
+        let mut body = String::new();
+        s.read_to_string(&mut body).unwrap();
+        if body.contains("\"state\":\"operational\"") || Instant::now() > end {
+            break body;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(body.contains("\"node\":16") && body.contains("\"state\":\"operational\""), "{body}");
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
