@@ -126,6 +126,31 @@ fn ascii_reads(n: usize) -> Duration {
     t.elapsed()
 }
 
+/// The stack's own SDO client (the CLI's, the gateway core's) directly on SocketCAN.
+fn direct_reads(n: usize) -> Duration {
+    use myohand_gateway::sdo_client::{SdoClient, Step};
+    let mut bus = SocketCan::open("vcan0").expect("vcan0");
+    let mut c = SdoClient::new(16);
+    let t = Instant::now();
+    for _ in 0..n {
+        let first = c.upload(bus.now_us(), 0x1018, 4);
+        bus.send(&CanFrame::full(0x610, first)).unwrap();
+        loop {
+            let r = bus.recv(Duration::from_secs(1)).unwrap().expect("an answer");
+            let Some(f) = r.frame().filter(|f| f.id() == 0x590) else { continue };
+            match c.handle_response(bus.now_us(), f.data()) {
+                Step::Done(Ok(v), _) => {
+                    assert_eq!(v, 1u32.to_le_bytes());
+                    break;
+                }
+                Step::Send(next) => bus.send(&CanFrame::full(0x610, next)).unwrap(),
+                other => panic!("{other:?}"),
+            }
+        }
+    }
+    t.elapsed()
+}
+
 fn http_get(path: &str) -> String {
     let mut s = TcpStream::connect("127.0.0.1:18200").expect("the gateway's HTTP");
     write!(s, "GET {path} HTTP/1.1\r\nHost: b\r\nConnection: close\r\n\r\n").unwrap();
@@ -286,6 +311,7 @@ fn main() {
     let ours = ascii_reads(reads).as_secs_f64() / reads as f64 * 1e6;
     let local = ascii_local(reads).as_secs_f64() / reads as f64 * 1e6;
     let unix = unix_reads(reads).as_secs_f64() / reads as f64 * 1e6;
+    let direct = direct_reads(reads).as_secs_f64() / reads as f64 * 1e6;
     let py = env("MYOHAND_PYTHON", "python3");
     let out = Command::new(&py)
         .args([
@@ -302,6 +328,7 @@ fn main() {
     );
     println!("| of which a 309-3 request answered by the gateway itself (TCP + runtime), us | {local:.0} | | |");
     println!("| SDO read round trip, us (gateway 309-3 over its Unix socket vs python-canopen direct) | {unix:.0} | {theirs:.0} | {:.1}x faster |", theirs / unix);
+    println!("| SDO read round trip, us (our SDO client direct on SocketCAN vs python-canopen direct) | {direct:.0} | {theirs:.0} | {:.1}x faster |", theirs / direct);
 
     // 4. A fully loaded bus: 8,000 PDO frames/s for 5 s, decoded and streamed to an SSE client.
     let mut sse = Proc(
