@@ -401,15 +401,16 @@ impl AsyncCanBus for AsyncSocketCan {
     fn try_send(&self, frame: &CanFrame) -> Result<(), BusError> {
         use socketcan::Socket;
         let f: socketcan::CanFrame = frame.to_frame().ok_or(BusError::Closed)?;
-        self.sock.get_ref().write_frame(&f).map_err(|e| map_io(&self.iface, e))
+        self.sock.try_io(tokio::io::Interest::WRITABLE, |s| s.write_frame(&f)).map_err(|e| map_io(&self.iface, e))
     }
 
     fn try_recv(&self) -> Option<Received> {
         use socketcan::Socket;
         loop {
-            // Straight to the non-blocking socket: an error or WouldBlock ends the burst and
-            // the next `recv` sees the socket's state through the reactor.
-            let f = self.sock.get_ref().read_frame().ok()?;
+            // Through the reactor's readiness: no system call when the socket is known to be
+            // empty, and an empty read clears the readiness so `recv` waits without one.
+            // An error ends the burst; the next `recv` reports it.
+            let f = self.sock.try_io(tokio::io::Interest::READABLE, |s| s.read_frame()).ok()?;
             if let Some(event) = from_socketcan(f) {
                 return Some(Received { at_us: self.now_us(), event });
             }
