@@ -163,9 +163,19 @@ pub async fn serve_connection<S: AsyncRead + AsyncWrite + Unpin>(gw: Gateway, mu
                 buf.clear();
                 if let Some(mut r) = reply {
                     r.push_str("\r\n");
-                    match tokio::time::timeout(WRITE_TIMEOUT, stream.write_all(r.as_bytes())).await {
-                        Ok(Ok(())) => {}
-                        _ => return, // a vanished or stuck client
+                    // Most answers go out at once; only what the socket does not take now
+                    // waits, under the timeout (no timer armed for the common case).
+                    let bytes = r.as_bytes();
+                    let sent = match futures_util::FutureExt::now_or_never(stream.write(bytes)) {
+                        Some(Ok(n)) => n,
+                        Some(Err(_)) => return,
+                        None => 0,
+                    };
+                    if sent < bytes.len() {
+                        match tokio::time::timeout(WRITE_TIMEOUT, stream.write_all(&bytes[sent..])).await {
+                            Ok(Ok(())) => {}
+                            _ => return, // a vanished or stuck client
+                        }
                     }
                 }
             } else if !discarding {
