@@ -57,6 +57,8 @@ fn the_hand_serves_sdo_on_a_hub_and_falls_silent_while_bus_off() {
     assert!((8..=12).contains(&beats), "{beats} heartbeats in 1 s");
 
     ctl.set_bus_off(true);
+    // A frame the hand's thread was sending at the switch may still arrive: let it pass.
+    count(&mut master, 0x710, 50);
     let (beats, _) = count(&mut master, 0x710, 500);
     assert_eq!(beats, 0, "a bus-off controller sends nothing");
     ctl.set_bus_off(false);
