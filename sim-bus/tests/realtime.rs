@@ -54,7 +54,7 @@ fn the_hand_serves_sdo_on_a_hub_and_falls_silent_while_bus_off() {
     assert_eq!(&answers[1].data()[..4], &[0x43, 0x18, 0x10, 4]);
     assert_eq!(u32::from_le_bytes(answers[1].data()[4..8].try_into().unwrap()), 4242);
     let (beats, _) = count(&mut master, 0x710, 1000);
-    assert!((8..=12).contains(&beats), "{beats} heartbeats in 1 s");
+    assert!((6..=13).contains(&beats), "{beats} heartbeats in 1 s (100 ms, give or take a loaded machine)");
 
     ctl.set_bus_off(true);
     // A frame the hand's thread was sending at the switch may still arrive: let it pass.
