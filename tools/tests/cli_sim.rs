@@ -183,3 +183,23 @@ fn monitor_prints_the_status_and_records_csv() {
     assert!(err(&["monitor", "--duration", "1 parsec"], None).contains("--duration"));
     let _ = std::fs::remove_file(f);
 }
+
+#[test]
+fn a_reader_that_stops_early_ends_the_tool_quietly() {
+    use std::io::Read;
+    use std::process::{Command, Stdio};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_myohand"))
+        .args(["dictionary", "--json"]) // 116 KB: more than a pipe holds
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut out = child.stdout.take().unwrap();
+    let mut first = [0u8; 16];
+    out.read_exact(&mut first).unwrap();
+    drop(out); // like `| head -c 16`
+    let mut err = String::new();
+    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    child.wait().unwrap();
+    assert!(!err.contains("panicked"), "{err}");
+}
