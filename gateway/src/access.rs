@@ -57,6 +57,16 @@ pub trait Sdo {
     }
 }
 
+/// An access key as typed or stored in a key file: decimal or `0x` hex.
+pub fn parse_key(text: &str) -> anyhow::Result<u32> {
+    let t = text.trim();
+    let r = match t.strip_prefix("0x").or_else(|| t.strip_prefix("0X")) {
+        Some(h) => u32::from_str_radix(h, 16),
+        None => t.parse(),
+    };
+    r.map_err(|_| anyhow!("the access key must be a number (decimal or 0x hex), not `{t}`"))
+}
+
 pub fn cli(e: &EntryRef) -> String {
     let mut buf = [0u8; 64];
     e.cli_name(&mut buf).to_string()

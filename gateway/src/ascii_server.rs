@@ -49,11 +49,11 @@ fn lss_answer(
 ) -> String {
     match r {
         Ok(Ok(f)) => match value(f) {
-            Some(v) => format!("{}{v}", seq.map(|s| format!("[{s}] ")).unwrap_or_default()),
+            Some(v) => format!("{}{v}", ascii::prefix(seq)),
             None => ascii::ok(seq),
         },
         Ok(Err(why)) if why.starts_with("no LSS answer") => ascii::request_error(seq, RequestError::Timeout),
-        Ok(Err(why)) => format!("{}ERROR: 102 #{why}", seq.map(|s| format!("[{s}] ")).unwrap_or_default()),
+        Ok(Err(why)) => format!("{}ERROR: 102 #{why}", ascii::prefix(seq)),
         Err(e) => gateway_error(seq, e),
     }
 }
@@ -72,10 +72,7 @@ pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> String {
             session.authenticated = true;
             return ascii::ok(seq);
         }
-        return format!(
-            "{}ERROR: 102 #Authentication required: send `auth TOKEN` first.",
-            seq.map(|s| format!("[{s}] ")).unwrap_or_default()
-        );
+        return format!("{}ERROR: 102 #Authentication required: send `auth TOKEN` first.", ascii::prefix(seq));
     }
     let (seq, cmd) = ascii::parse(trimmed);
     let cmd = match cmd {
@@ -83,7 +80,7 @@ pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> String {
         Err(e) => return ascii::request_error(seq, e),
     };
     match cmd {
-        Command::Help => format!("{}{HELP}", seq.map(|s| format!("[{s}] ")).unwrap_or_default()),
+        Command::Help => format!("{}{HELP}", ascii::prefix(seq)),
         Command::SetSdoTimeout { ms } => {
             if !(1..=60_000).contains(&ms) {
                 return ascii::request_error(seq, RequestError::Range);
@@ -106,7 +103,7 @@ pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> String {
         Command::LssFastscan { timeout_ms } => match gw.lss_fastscan(timeout_ms).await {
             Ok(Ok(a)) => format!(
                 "{}0x{:08X} 0x{:08X} 0x{:08X} 0x{:08X}",
-                seq.map(|s| format!("[{s}] ")).unwrap_or_default(),
+                ascii::prefix(seq),
                 a.vendor_id,
                 a.product_code,
                 a.revision_number,

@@ -87,7 +87,8 @@ impl RequestError {
     }
 }
 
-fn number(s: &str) -> Option<u64> {
+/// A number as 309-3 (and the HTTP API's paths) write them: decimal or `0x` hex.
+pub fn number(s: &str) -> Option<u64> {
     match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
         Some(h) => u64::from_str_radix(h, 16).ok(),
         None => s.parse().ok(),
@@ -213,7 +214,8 @@ pub fn parse(line: &str) -> (Option<u32>, Result<Command, RequestError>) {
     (seq, r)
 }
 
-fn prefix(seq: Option<u32>) -> String {
+/// The answer's `[seq] ` (nothing without a sequence number).
+pub fn prefix(seq: Option<u32>) -> String {
     seq.map(|s| format!("[{s}] ")).unwrap_or_default()
 }
 

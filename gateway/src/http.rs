@@ -28,6 +28,7 @@ use axum::{Json, Router};
 use futures_util::StreamExt;
 use serde_json::{json, Value as Json_};
 
+use crate::gateway_ascii::number;
 use crate::sdo_client::SdoError;
 use crate::shell::{Gateway, GatewayError};
 
@@ -70,13 +71,6 @@ impl From<GatewayError> for ApiError {
                 ApiError(StatusCode::SERVICE_UNAVAILABLE, json!({ "error": "the gateway is stopping" }))
             }
         }
-    }
-}
-
-fn number(s: &str) -> Option<u64> {
-    match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
-        Some(h) => u64::from_str_radix(h, 16).ok(),
-        None => s.parse().ok(),
     }
 }
 

@@ -81,15 +81,6 @@ struct Args {
     seconds: u64,
 }
 
-fn parse_key(text: &str) -> anyhow::Result<u32> {
-    let t = text.trim();
-    let v = match t.strip_prefix("0x").or_else(|| t.strip_prefix("0X")) {
-        Some(h) => u32::from_str_radix(h, 16),
-        None => t.parse(),
-    };
-    v.map_err(|_| anyhow::anyhow!("the access key is not a number"))
-}
-
 fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -157,10 +148,10 @@ async fn run(args: Args) -> anyhow::Result<()> {
         eds.push((node, Eds::parse(&text).with_context(|| file.to_string())?));
     }
     let key = match (&args.key_file, std::env::var("MYOHAND_KEY")) {
-        (Some(f), _) => {
-            Some(parse_key(&std::fs::read_to_string(f).with_context(|| format!("cannot read {}", f.display()))?)?)
-        }
-        (None, Ok(k)) => Some(parse_key(&k)?),
+        (Some(f), _) => Some(myohand_gateway::access::parse_key(
+            &std::fs::read_to_string(f).with_context(|| format!("cannot read {}", f.display()))?,
+        )?),
+        (None, Ok(k)) => Some(myohand_gateway::access::parse_key(&k)?),
         (None, Err(_)) => None,
     };
     let recording = match &args.record {

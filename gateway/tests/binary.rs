@@ -27,11 +27,17 @@ fn beyond_loopback_without_a_token_is_refused() {
 
 #[test]
 fn bad_arguments_are_clear_errors() {
-    let cases: [(&[&str], &str); 4] = [
+    let garbage_key = std::env::temp_dir().join(format!("myohand-gw-key-{}", std::process::id()));
+    std::fs::write(&garbage_key, "not a key\n").unwrap();
+    let key = garbage_key.to_str().unwrap();
+    let cases: [(&[&str], &str); 7] = [
+        (&["--sim", "--key-file", key], "the access key must be a number"),
+        (&["--sim", "--key-file", "/nonexistent/key"], "cannot read /nonexistent/key"),
+        (&["--sim", "--record", "/nonexistent/dir/bus.log"], "cannot record to /nonexistent/dir/bus.log"),
+        (&["--sim", "--event-log", "/nonexistent/dir/events.jsonl"], "cannot write /nonexistent/dir/events.jsonl"),
         (&["--sim", "--eds", "banana"], "NODE=FILE"),
         (&["--sim", "--eds", "300=x.eds"], "1-127"),
         (&["--sim", "--eds", "32=/nonexistent.eds"], "cannot read"),
-        (&["--bus", "nosuchcan0"], "cannot open SocketCAN nosuchcan0"),
     ];
     for (args, want) in cases {
         let o = gateway().args(args).output().unwrap();
@@ -39,8 +45,11 @@ fn bad_arguments_are_clear_errors() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains(want), "{args:?}: {err}");
     }
+    let o = gateway().args(["--bus", "nosuchcan0"]).output().unwrap();
+    assert!(String::from_utf8_lossy(&o.stderr).contains("cannot open SocketCAN nosuchcan0"));
     let o = gateway().output().unwrap();
     assert_eq!(o.status.code(), Some(2), "neither --bus nor --sim: a usage error");
+    std::fs::remove_file(garbage_key).unwrap();
 }
 
 #[test]

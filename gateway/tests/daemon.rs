@@ -496,3 +496,36 @@ async fn the_gateways_own_controller_going_bus_off_is_an_event_and_it_recovers()
     assert_eq!(gw.upload(16, 0x1018, 4).await.unwrap(), 4u32.to_le_bytes());
     assert!(gw.stats().await.unwrap().bus_errors >= 2);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_corrupt_or_foreign_profile_is_refused_and_nothing_is_written() {
+    let dir = std::env::temp_dir().join(format!("myohand-gw-bad-profiles-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(config::profile_path(&dir, 16), "[profile]\nproduct = \"myohand\"\nserial = [oops\n").unwrap();
+    let foreign = "[profile]\nproduct = \"otherhand\"\nproduct_code = 1\nfirmware = \"0.1.0\"\nserial = 1\n\n[values]\n\"grip.max-force.opposed\" = \"60.0 N\"\n";
+    std::fs::write(config::profile_path(&dir, 20), foreign).unwrap();
+    let r = rig(None).await;
+    let mut ev = r.gw.subscribe();
+    config::spawn(r.gw.clone(), dir.clone(), myohand_od::table::FACTORY_KEY);
+    let _a = SimHand::start(&r.hub, 1);
+    let _b = SimHand::with_id(&r.hub, 2, 20);
+    let mut outcomes = std::collections::BTreeMap::new();
+    while outcomes.len() < 2 {
+        if let GwEvent::Config { node, outcome } =
+            wait_for(&mut ev, 10_000, |e| matches!(e, GwEvent::Config { .. })).await
+        {
+            outcomes.insert(node, outcome);
+        }
+    }
+    assert!(outcomes[&16].starts_with("failed") && outcomes[&16].contains("not a valid profile"), "{}", outcomes[&16]);
+    assert!(outcomes[&20].starts_with("failed") && outcomes[&20].contains("otherhand"), "{}", outcomes[&20]);
+    for node in [16, 20] {
+        let force = r.gw.upload(node, 0x2100, 1).await.unwrap();
+        assert_eq!(u16::from_le_bytes([force[0], force[1]]), 400, "node {node} keeps its settings");
+    }
+    assert!(
+        std::fs::read_to_string(config::profile_path(&dir, 16)).unwrap().contains("[oops"),
+        "the file is left as it was"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

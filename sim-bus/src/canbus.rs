@@ -328,10 +328,10 @@ impl CanBus for Reconnecting {
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, BusError> {
-        let now = self.now_us();
         match self.sock() {
+            // On this endpoint's clock, which outlives the sockets it reopens.
             Some(s) => match s.recv(timeout) {
-                Ok(r) => Ok(r.map(|r| Received { at_us: now, event: r.event })),
+                Ok(r) => Ok(r.map(|r| Received { at_us: self.start.elapsed().as_micros() as u64, event: r.event })),
                 Err(e) => self.lost(e),
             },
             None => {

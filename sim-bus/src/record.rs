@@ -97,38 +97,37 @@ impl Drop for RotatingLog {
 
 /// Where a recorder puts its frames.
 pub enum LogSink {
-    /// Not recorded (a shell whose recording is optional keeps one type).
-    Discard,
     /// Kept in memory (for a tool that writes the file atomically at the end, and tests).
     Memory(Vec<Entry>),
     File(RotatingLog),
 }
 
-/// A shared handle on a recorder's sink.
+/// A shared handle on a recorder's sink; `none()` records nothing and costs nothing per
+/// frame (no lock, no clock), so a shell whose recording is optional keeps one type.
 #[derive(Clone)]
-pub struct Recording(Arc<Mutex<LogSink>>);
+pub struct Recording(Option<Arc<Mutex<LogSink>>>);
 
 impl Recording {
     pub fn none() -> Recording {
-        Recording(Arc::new(Mutex::new(LogSink::Discard)))
+        Recording(None)
     }
 
     pub fn memory() -> Recording {
-        Recording(Arc::new(Mutex::new(LogSink::Memory(Vec::new()))))
+        Recording(Some(Arc::new(Mutex::new(LogSink::Memory(Vec::new())))))
     }
 
     pub fn file(log: RotatingLog) -> Recording {
-        Recording(Arc::new(Mutex::new(LogSink::File(log))))
+        Recording(Some(Arc::new(Mutex::new(LogSink::File(log)))))
+    }
+
+    fn sink(&self) -> Option<std::sync::MutexGuard<'_, LogSink>> {
+        self.0.as_ref().map(|m| m.lock().unwrap_or_else(|p| p.into_inner()))
     }
 
     fn push(&self, frame: &CanFrame) {
-        let mut sink = self.0.lock().unwrap_or_else(|p| p.into_inner());
-        if matches!(&*sink, LogSink::Discard) {
-            return;
-        }
+        let Some(mut sink) = self.sink() else { return };
         let e = Entry { t_us: epoch_us(), frame: *frame };
         match &mut *sink {
-            LogSink::Discard => {}
             LogSink::Memory(v) => v.push(e),
             // A full disk must not stop the bus: the frame is lost from the log only.
             LogSink::File(f) => {
@@ -137,18 +136,18 @@ impl Recording {
         }
     }
 
-    /// The frames recorded in memory so far (empty for a file sink).
+    /// The frames recorded in memory so far (empty for a file sink or none).
     pub fn entries(&self) -> Vec<Entry> {
-        match &*self.0.lock().unwrap_or_else(|p| p.into_inner()) {
-            LogSink::Memory(v) => v.clone(),
-            LogSink::File(_) | LogSink::Discard => Vec::new(),
+        match self.sink().as_deref() {
+            Some(LogSink::Memory(v)) => v.clone(),
+            _ => Vec::new(),
         }
     }
 
     pub fn flush(&self) -> std::io::Result<()> {
-        match &mut *self.0.lock().unwrap_or_else(|p| p.into_inner()) {
-            LogSink::Memory(_) | LogSink::Discard => Ok(()),
-            LogSink::File(f) => f.flush(),
+        match self.sink().as_deref_mut() {
+            Some(LogSink::File(f)) => f.flush(),
+            _ => Ok(()),
         }
     }
 }

@@ -28,6 +28,31 @@ pub struct Options {
     pub reset_after_downloads: Option<u32>,
 }
 
+/// The injected power glitch of `Options::reset_after_downloads`: counts the SDO download
+/// requests to the hand and gives the NMT reset to deliver right after the N-th.
+struct Glitch {
+    node_id: u8,
+    after: Option<u32>,
+    downloads: u32,
+}
+
+impl Glitch {
+    fn new(opts: &Options) -> Glitch {
+        Glitch { node_id: opts.node_id, after: opts.reset_after_downloads, downloads: 0 }
+    }
+
+    fn after(&mut self, f: &myohand_device::CanFrame) -> Option<myohand_device::CanFrame> {
+        let d = f.data();
+        let download = f.id() == 0x600 + self.node_id as u16 && d.len() == 8 && d[0] >> 5 == 1;
+        if !download || self.after.is_none() {
+            return None;
+        }
+        self.downloads += 1;
+        (self.after == Some(self.downloads))
+            .then(|| myohand_device::CanFrame::new(0, &[0x81, self.node_id]).expect("NMT"))
+    }
+}
+
 struct Client {
     stream: TcpStream,
     session: Session,
@@ -64,7 +89,7 @@ pub fn run<D: NvmDevice + 'static>(
     hand.node.set_serial(opts.serial);
     let mut clients: Vec<Client> = Vec::new();
     let mut buf = [0u8; 4096];
-    let mut downloads = 0u32;
+    let mut glitch = Glitch::new(opts);
     while !stop.load(Ordering::SeqCst) {
         let now = now_us();
         while let Ok((stream, _)) = listener.accept() {
@@ -92,14 +117,8 @@ pub fn run<D: NvmDevice + 'static>(
                                 }
                                 Action::Send(f) => {
                                     bus.send(c.ep, f);
-                                    let d = f.data();
-                                    if f.id() == 0x600 + opts.node_id as u16 && d.len() == 8 && d[0] >> 5 == 1 {
-                                        downloads += 1;
-                                        if opts.reset_after_downloads == Some(downloads) {
-                                            let reset =
-                                                myohand_device::CanFrame::new(0, &[0x81, opts.node_id]).expect("NMT");
-                                            bus.send(c.ep, reset);
-                                        }
+                                    if let Some(reset) = glitch.after(&f) {
+                                        bus.send(c.ep, reset);
                                     }
                                 }
                             }
@@ -197,7 +216,7 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
     let mut served = Served::default();
     let mut errors = 0u64;
     let mut down = false;
-    let mut downloads = 0u32;
+    let mut glitch = Glitch::new(opts);
     let t0 = bus.now_us();
     while !stop.load(Ordering::SeqCst) {
         let now = bus.now_us() - t0;
@@ -230,14 +249,8 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
                     served.frames += 1;
                     let t = at_us.saturating_sub(t0);
                     hand.handle_frame(t, &f);
-                    let d = f.data();
-                    if f.id() == 0x600 + opts.node_id as u16 && d.len() == 8 && d[0] >> 5 == 1 {
-                        downloads += 1;
-                        if opts.reset_after_downloads == Some(downloads) {
-                            // The injected power glitch: the hand resets right after this write.
-                            let reset = myohand_device::CanFrame::new(0, &[0x81, opts.node_id]).expect("NMT");
-                            hand.handle_frame(t, &reset);
-                        }
+                    if let Some(reset) = glitch.after(&f) {
+                        hand.handle_frame(t, &reset);
                     }
                 }
                 Ok(Some(Received { event: BusEvent::Error(kind), .. })) => {

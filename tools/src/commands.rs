@@ -33,15 +33,7 @@ pub fn access_key(key_file: Option<&Path>) -> anyhow::Result<u32> {
              (the built-in simulated hand has the factory key 0x4D594F48)"
         );
     };
-    parse_key(text.trim())
-}
-
-fn parse_key(t: &str) -> anyhow::Result<u32> {
-    let r = match t.strip_prefix("0x").or_else(|| t.strip_prefix("0X")) {
-        Some(h) => u32::from_str_radix(h, 16),
-        None => t.parse(),
-    };
-    r.map_err(|_| anyhow!("the access key must be a number (decimal or 0x hex), not `{t}`"))
+    myohand_gateway::access::parse_key(&text)
 }
 
 /// `params [GROUP]` and `get NAME`: rows with the hand's values.

@@ -13,23 +13,13 @@
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use myohand_sim::canbus::CanFrame;
 use myohand_sim::canbus::{BusError, CanBus, SocketCan};
 
-struct Proc(Child);
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn env(name: &str, default: &str) -> String {
-    std::env::var(name).unwrap_or_else(|_| default.to_string())
-}
+use myohand_tests::{env_or as env, Proc};
 
 const N: u64 = 50_000;
 
@@ -80,50 +70,32 @@ fn cpu_ticks(pid: u32) -> u64 {
         + f.get(12).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0)
 }
 
-/// Requests that stay in the gateway (no bus): the TCP and runtime share of a round trip.
-fn ascii_local(n: usize) -> Duration {
-    let mut s = TcpStream::connect("127.0.0.1:60200").expect("the gateway");
-    s.set_nodelay(true).unwrap();
-    let mut r = BufReader::new(s.try_clone().unwrap());
+/// `n` 309-3 requests on one session, one at a time; each answer must contain `expect`.
+/// Each request goes out in one write (a formatted write would send each piece on its own).
+fn timed_requests(mut tx: impl Write, rx: impl Read, n: usize, body: &str, expect: &str) -> Duration {
+    let mut r = BufReader::new(rx);
     let mut line = String::new();
     let t = Instant::now();
     for i in 0..n {
-        s.write_all(format!("[{i}] set sdo_timeout 1000\n").as_bytes()).unwrap();
+        tx.write_all(format!("[{i}] {body}\n").as_bytes()).unwrap();
         line.clear();
         r.read_line(&mut line).unwrap();
+        assert!(line.contains(expect), "`{body}`: {line}");
     }
     t.elapsed()
 }
 
-/// The same reads over the gateway's Unix socket (an app on the same board).
-fn unix_reads(n: usize) -> Duration {
-    let mut s = std::os::unix::net::UnixStream::connect("/tmp/vcan-bench-gw.sock").expect("the gateway's socket");
-    let mut r = BufReader::new(s.try_clone().unwrap());
-    let mut line = String::new();
-    let t = Instant::now();
-    for i in 0..n {
-        s.write_all(format!("[{i}] 16 read 0x1018 4 u32\n").as_bytes()).unwrap();
-        line.clear();
-        r.read_line(&mut line).unwrap();
-        assert!(line.contains("] 1"), "{line}");
-    }
-    t.elapsed()
+/// Over TCP to the gateway.
+fn tcp_requests(n: usize, body: &str, expect: &str) -> Duration {
+    let s = TcpStream::connect("127.0.0.1:60200").expect("the gateway");
+    s.set_nodelay(true).unwrap();
+    timed_requests(s.try_clone().unwrap(), s, n, body, expect)
 }
 
-fn ascii_reads(n: usize) -> Duration {
-    let mut s = TcpStream::connect("127.0.0.1:60200").expect("the gateway");
-    s.set_nodelay(true).unwrap();
-    let mut r = BufReader::new(s.try_clone().unwrap());
-    let mut line = String::new();
-    let t = Instant::now();
-    for i in 0..n {
-        // One write per request (write! would send each formatted piece on its own).
-        s.write_all(format!("[{i}] 16 read 0x1018 4 u32\n").as_bytes()).unwrap();
-        line.clear();
-        r.read_line(&mut line).unwrap();
-        assert!(line.contains("] 1"), "{line}");
-    }
-    t.elapsed()
+/// Over the gateway's Unix socket (an app on the same board).
+fn unix_requests(n: usize, body: &str, expect: &str) -> Duration {
+    let s = std::os::unix::net::UnixStream::connect("/tmp/vcan-bench-gw.sock").expect("the gateway's socket");
+    timed_requests(s.try_clone().unwrap(), s, n, body, expect)
 }
 
 /// The stack's own SDO client (the CLI's, the gateway core's) directly on SocketCAN.
@@ -307,10 +279,13 @@ fn main() {
     );
     std::thread::sleep(Duration::from_millis(1500));
     let reads = 300;
-    ascii_reads(20); // warm up
-    let ours = ascii_reads(reads).as_secs_f64() / reads as f64 * 1e6;
-    let local = ascii_local(reads).as_secs_f64() / reads as f64 * 1e6;
-    let unix = unix_reads(reads).as_secs_f64() / reads as f64 * 1e6;
+    const READ: &str = "16 read 0x1018 4 u32";
+    let per_request = |d: Duration| d.as_secs_f64() / reads as f64 * 1e6;
+    tcp_requests(20, READ, "] 1"); // warm up
+    let ours = per_request(tcp_requests(reads, READ, "] 1"));
+    // Requests that stay in the gateway (no bus): the TCP and runtime share of a round trip.
+    let local = per_request(tcp_requests(reads, "set sdo_timeout 1000", "OK"));
+    let unix = per_request(unix_requests(reads, READ, "] 1"));
     let direct = direct_reads(reads).as_secs_f64() / reads as f64 * 1e6;
     let py = env("MYOHAND_PYTHON", "python3");
     let out = Command::new(&py)
