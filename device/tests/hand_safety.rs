@@ -204,3 +204,36 @@ proptest! {
         }
     }
 }
+
+/// Found by the property above in CI: closing in a lateral grip, the thumb leaves lateral (a
+/// thumb-snapped fault) and a release at speed 0 arrives in the same tick. The closing drive
+/// used to ramp down through the fault (duty 1 left); it must stop at once.
+#[test]
+fn a_release_in_a_fault_state_stops_a_closing_drive_at_once() {
+    let at = |code, speed, current_counts, finger_deg, thumb_counts, dt_ms| Step {
+        code,
+        speed,
+        force_dn: 0,
+        current_counts,
+        battery_counts: 860,
+        finger_deg,
+        thumb_counts,
+        dt_ms,
+    };
+    let steps = [
+        at(command::CLOSE, 1, 0, 87.0, 50, 1),
+        at(command::CLOSE, 1, 0, 87.0, 50, 12),
+        at(command::CLOSE, 1, 0, 87.0, 50, 6),
+        at(command::CLOSE, 6, 11, 87.0, 950, 13),
+        at(command::RELEASE, 0, 0, 54.991215, 0, 1),
+    ];
+    let mut r = Run::new();
+    let mut last = (0, 0);
+    for s in &steps {
+        r.command(s);
+        last = (r.tick(s).0, r.node.get(0x2001, 9));
+    }
+    let (duty, faults) = last;
+    assert_ne!(faults & fault::THUMB_SNAPPED, 0, "faults {faults:x}");
+    assert_eq!(duty, 0, "faults {faults:x}: drive {duty}");
+}

@@ -415,9 +415,11 @@ impl Hand {
         if self.sensor_fault || halted && !release_allowed || protective && !release {
             code = command::STOP;
         }
-        // A stop forced by a fault is immediate (no deceleration ramp).
+        // A stop forced by a fault is immediate (no deceleration ramp). A release allowed in a
+        // fault state only ever opens: a closing drive still running stops at once rather than
+        // ramping down through the fault.
         let forced = self.sensor_fault || halted && !release_allowed || protective && !release;
-        let immediate_stop = forced;
+        let immediate_stop = forced || (halted || protective) && self.duty > 0.0;
 
         // ---- the target speed, and the force limit
         let max_f = match mode {
