@@ -443,7 +443,11 @@ async fn core_task<B, F>(
         let deadline = start + Duration::from_micros(core.poll_timeout());
         let retry = if bus.is_none() { next_open } else { Instant::now() + Duration::from_secs(3600) };
         let wake = tokio::time::Instant::from_std(deadline.min(retry));
-        if timer.deadline() != wake {
+        // Moved earlier, or fired: re-armed. Moved later (a node's heartbeat deadline after each
+        // of its frames, a transfer done): left to fire early, which costs one empty timeout
+        // here; re-arming it would cost tokio a self-wake (an eventfd write and an extra
+        // epoll round) on most frames.
+        if wake < timer.deadline() || timer.is_elapsed() {
             timer.as_mut().reset(wake);
         }
         tokio::select! {

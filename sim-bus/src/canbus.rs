@@ -353,6 +353,52 @@ pub struct AsyncSocketCan {
     iface: String,
     sock: tokio::io::unix::AsyncFd<socketcan::CanSocket>,
     start: Instant,
+    /// Frames read in a batch and not yet handed out.
+    pending: Mutex<std::collections::VecDeque<Received>>,
+}
+
+/// Frames read per system call (`recvmmsg`).
+const BATCH: usize = 32;
+
+/// Reads up to `BATCH` frames in one `recvmmsg` without waiting, into `out`; the number of
+/// messages read (0 is an empty queue: `WouldBlock`). A batch shorter than `BATCH` means the
+/// queue was empty when the call returned: the caller clears the readiness (no empty read).
+fn read_batch(
+    sock: &socketcan::CanSocket,
+    at_us: u64,
+    out: &mut std::collections::VecDeque<Received>,
+) -> std::io::Result<usize> {
+    use std::os::fd::AsRawFd;
+    const SIZE: usize = std::mem::size_of::<libc::can_frame>();
+    // SAFETY: plain C structs, valid when zeroed.
+    let mut frames: [libc::can_frame; BATCH] = unsafe { std::mem::zeroed() };
+    let mut iov: [libc::iovec; BATCH] = unsafe { std::mem::zeroed() };
+    let mut msgs: [libc::mmsghdr; BATCH] = unsafe { std::mem::zeroed() };
+    for i in 0..BATCH {
+        iov[i] = libc::iovec { iov_base: (&mut frames[i] as *mut libc::can_frame).cast(), iov_len: SIZE };
+        msgs[i].msg_hdr.msg_iov = &mut iov[i];
+        msgs[i].msg_hdr.msg_iovlen = 1;
+    }
+    // SAFETY: every message points at one frame-sized buffer that outlives the call.
+    let n = unsafe {
+        libc::recvmmsg(sock.as_raw_fd(), msgs.as_mut_ptr(), BATCH as u32, libc::MSG_DONTWAIT, std::ptr::null_mut())
+    };
+    if n < 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    let n = n as usize;
+    for (m, f) in msgs.iter().zip(frames).take(n) {
+        // A truncated message is not a classic frame (CAN FD is not enabled on the socket).
+        if m.msg_len as usize == SIZE {
+            if let Some(event) = from_socketcan(socketcan::CanFrame::from(f)) {
+                out.push_back(Received { at_us, event });
+            }
+        }
+    }
+    if n == 0 {
+        return Err(std::io::ErrorKind::WouldBlock.into());
+    }
+    Ok(n)
 }
 
 impl AsyncSocketCan {
@@ -368,7 +414,13 @@ impl AsyncSocketCan {
         // AsyncFd (which owns the socket) is dropped.
         let sock = unsafe { tokio::io::unix::AsyncFd::register_with_interest(sock, interest) }
             .map_err(|e| BusError::Io(std::io::Error::other(e.to_string())))?;
-        Ok(AsyncSocketCan { iface: iface.to_string(), sock, start: Instant::now() })
+        Ok(AsyncSocketCan { iface: iface.to_string(), sock, start: Instant::now(), pending: Mutex::default() })
+    }
+}
+
+impl AsyncSocketCan {
+    fn pop(&self) -> Option<Received> {
+        self.pending.lock().expect("not poisoned").pop_front()
     }
 }
 
@@ -385,15 +437,22 @@ impl AsyncCanBus for AsyncSocketCan {
     }
 
     async fn recv(&self) -> Result<Received, BusError> {
-        use socketcan::Socket;
         loop {
-            let f = self
+            if let Some(r) = self.pop() {
+                return Ok(r);
+            }
+            let mut ready = self
                 .sock
-                .async_io(tokio::io::Interest::READABLE | tokio::io::Interest::ERROR, |s| s.read_frame())
+                .ready(tokio::io::Interest::READABLE | tokio::io::Interest::ERROR)
                 .await
                 .map_err(|e| map_io(&self.iface, e))?;
-            if let Some(event) = from_socketcan(f) {
-                return Ok(Received { at_us: self.now_us(), event });
+            let got = read_batch(ready.get_inner(), self.now_us(), &mut self.pending.lock().expect("not poisoned"));
+            match got {
+                Ok(n) if n == BATCH => {}
+                // Drained (a short batch or none): wait for the next frame without an empty read.
+                Ok(_) => ready.clear_ready(),
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => ready.clear_ready(),
+                Err(e) => return Err(map_io(&self.iface, e)),
             }
         }
     }
@@ -405,14 +464,24 @@ impl AsyncCanBus for AsyncSocketCan {
     }
 
     fn try_recv(&self) -> Option<Received> {
-        use socketcan::Socket;
         loop {
+            if let Some(r) = self.pop() {
+                return Some(r);
+            }
             // Through the reactor's readiness: no system call when the socket is known to be
-            // empty, and an empty read clears the readiness so `recv` waits without one.
-            // An error ends the burst; the next `recv` reports it.
-            let f = self.sock.try_io(tokio::io::Interest::READABLE, |s| s.read_frame()).ok()?;
-            if let Some(event) = from_socketcan(f) {
-                return Some(Received { at_us: self.now_us(), event });
+            // empty; a short batch clears the readiness (reported as `WouldBlock`, its frames
+            // kept), so neither this nor `recv` reads an empty queue. An error ends the burst;
+            // the next `recv` reports it.
+            let at_us = self.now_us();
+            let full = self.sock.try_io(tokio::io::Interest::READABLE, |s| {
+                let n = read_batch(s, at_us, &mut self.pending.lock().expect("not poisoned"))?;
+                if n < BATCH {
+                    return Err(std::io::ErrorKind::WouldBlock.into());
+                }
+                Ok(())
+            });
+            if full.is_err() {
+                return self.pop();
             }
         }
     }

@@ -4,8 +4,10 @@
 //! 1. throughput: our SocketCAN backend sending and receiving, beside can-utils' `cangen`
 //!    sending and `candump` receiving;
 //! 2. frame round trip between two of our sockets;
-//! 3. SDO read round trip through the gateway (309-3 over TCP) to the simulated hand, beside
-//!    python-canopen doing the same read on the same bus;
+//! 3. SDO read round trip through the gateway (309-3 over TCP and its Unix socket) to the
+//!    simulated hand, beside python-canopen doing the same read on the same bus, and beside
+//!    the physical floor of any gateway: a line echoed by a do-nothing process over the same
+//!    kind of socket plus the SDO read by the fastest client on the bus;
 //! 4. the gateway under a fully loaded bus (8,000 PDOs/s decoded and streamed over SSE): its
 //!    share of one core, and frames lost.
 //!
@@ -85,6 +87,43 @@ fn timed_requests(mut tx: impl Write, rx: impl Read, n: usize, body: &str, expec
     t.elapsed()
 }
 
+/// The floor of a request over a socket between two processes: a process that answers each
+/// line with the line, doing nothing else (blocking reads, no runtime, no parsing).
+fn echo<S: Read + Write>(s: S) {
+    let mut r = BufReader::new(s);
+    let mut line = Vec::new();
+    while r.read_until(b'\n', &mut line).map(|n| n > 0).unwrap_or(false) {
+        if r.get_mut().write_all(&line).is_err() {
+            return;
+        }
+        line.clear();
+    }
+}
+
+/// `n` requests to a fresh echo process over TCP (`tcp`) or a Unix socket: the round trip any
+/// gateway reached that way costs at least.
+fn echo_floor(n: usize, tcp: bool) -> Duration {
+    let me = std::env::current_exe().unwrap();
+    let (mode, addr) = if tcp { ("echo-tcp", "127.0.0.1:60201") } else { ("echo-unix", "/tmp/vcan-bench-echo.sock") };
+    let _p = Proc(Command::new(me).args([mode, addr]).spawn().expect("the echo process"));
+    let t = Instant::now();
+    let d = loop {
+        std::thread::sleep(Duration::from_millis(50));
+        if tcp {
+            if let Ok(s) = TcpStream::connect(addr) {
+                s.set_nodelay(true).unwrap();
+                timed_requests(s.try_clone().unwrap(), &s, 20, "x", "x");
+                break timed_requests(s.try_clone().unwrap(), s, n, "16 read 0x1018 4 u32", "read");
+            }
+        } else if let Ok(s) = std::os::unix::net::UnixStream::connect(addr) {
+            timed_requests(s.try_clone().unwrap(), &s, 20, "x", "x");
+            break timed_requests(s.try_clone().unwrap(), s, n, "16 read 0x1018 4 u32", "read");
+        }
+        assert!(t.elapsed() < Duration::from_secs(10), "the echo process did not listen");
+    };
+    d
+}
+
 /// Over TCP to the gateway.
 fn tcp_requests(n: usize, body: &str, expect: &str) -> Duration {
     let s = TcpStream::connect("127.0.0.1:60200").expect("the gateway");
@@ -132,9 +171,28 @@ fn http_get(path: &str) -> String {
 }
 
 fn main() {
+    // `vcan-bench sdo`: the SDO section alone (for profiling the gateway's path).
+    // `vcan-bench echo-tcp ADDR` / `echo-unix PATH`: the floor's echo process (spawned below).
+    let args: Vec<String> = std::env::args().collect();
+    match args.get(1).map(String::as_str) {
+        Some("echo-tcp") => return echo(std::net::TcpListener::bind(&args[2]).expect("bind").accept().unwrap().0),
+        Some("echo-unix") => {
+            let _ = std::fs::remove_file(&args[2]);
+            let l = std::os::unix::net::UnixListener::bind(&args[2]).expect("bind");
+            return echo(l.accept().unwrap().0);
+        }
+        _ => {}
+    }
+    let only_sdo = args.get(1).map(String::as_str) == Some("sdo");
     println!("| figure (vcan0, in the VM) | ours | peer | ratio |");
     println!("|---|---|---|---|");
+    if !only_sdo {
+        throughput_and_round_trip();
+    }
+    sdo_and_load(only_sdo);
+}
 
+fn throughput_and_round_trip() {
     // 1. Throughput.
     let mut rx = SocketCan::open("vcan0").expect("vcan0");
     let sender = std::thread::spawn(|| blast(N, 0x181));
@@ -235,7 +293,9 @@ fn main() {
         "| frame round trip (us; peer: two 8-byte frames' wire time at 1 Mbit/s) | {rt:.1} | {wire:.1} | {:.2} |",
         wire / rt
     );
+}
 
+fn sdo_and_load(only_sdo: bool) {
     // 3. SDO round trip: the gateway vs python-canopen, same node, same bus. The node is the
     // firmware's CANopen node alone (no plant: under emulation the physics would dominate).
     std::thread::spawn(|| {
@@ -287,6 +347,8 @@ fn main() {
     let local = per_request(tcp_requests(reads, "set sdo_timeout 1000", "OK"));
     let unix = per_request(unix_requests(reads, READ, "] 1"));
     let direct = direct_reads(reads).as_secs_f64() / reads as f64 * 1e6;
+    let floor_tcp = per_request(echo_floor(reads, true));
+    let floor_unix = per_request(echo_floor(reads, false));
     let py = env("MYOHAND_PYTHON", "python3");
     let out = Command::new(&py)
         .args([
@@ -304,6 +366,16 @@ fn main() {
     println!("| of which a 309-3 request answered by the gateway itself (TCP + runtime), us | {local:.0} | | |");
     println!("| SDO read round trip, us (gateway 309-3 over its Unix socket vs python-canopen direct) | {unix:.0} | {theirs:.0} | {:.1}x faster |", theirs / unix);
     println!("| SDO read round trip, us (our SDO client direct on SocketCAN vs python-canopen direct) | {direct:.0} | {theirs:.0} | {:.1}x faster |", theirs / direct);
+    // The physical floor of "through a gateway": a line echoed by a process that does nothing
+    // else, plus the SDO read on the bus by the fastest client; any gateway costs at least this.
+    let ft = floor_tcp + direct;
+    let fu = floor_unix + direct;
+    println!("| floor over TCP, us: a line echoed by a do-nothing process ({floor_tcp:.0}) + the direct SDO read, vs the gateway over TCP | {ours:.0} | {ft:.0} | {:.2}x the floor |", ours / ft);
+    println!("| floor over a Unix socket, us: the same ({floor_unix:.0} + direct), vs the gateway's Unix socket | {unix:.0} | {fu:.0} | {:.2}x the floor |", unix / fu);
+    println!("| python-canopen's read / 5 (the goal), us, beside the TCP floor and the Unix floor | {:.0} | {ft:.0} / {fu:.0} | goal {} the TCP floor |", theirs / 5.0, if theirs / 5.0 < ft { "below" } else { "above" });
+    if only_sdo {
+        return;
+    }
 
     // 4. A fully loaded bus: 8,000 PDO frames/s for 5 s, decoded and streamed to an SSE client.
     let mut sse = Proc(
