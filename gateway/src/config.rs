@@ -1,5 +1,6 @@
 //! The configuration manager: each node's approved configuration is a profile file
-//! (`DIR/node-NN.toml`, the format of `myohand profile export`). When a node comes up or
+//! (`DIR/node-NN.toml`, the format of `myohand profile export`, or `DIR/node-NN.dcf`, the
+//! same as a CiA 306 DCF). When a node comes up or
 //! reboots, its identity and settings are checked against it; a replaced hand (another
 //! serial number) or a drifted setting gets the profile restored all or nothing, stored
 //! (0x1010) and verified by reading back, and the file is updated atomically with the new
@@ -13,8 +14,12 @@ use crate::access::{Sdo, Value};
 use crate::profile;
 use crate::shell::{BlockingSdo, Gateway, GwEvent};
 
-/// The profile file of a node.
+/// The profile file of a node: its DCF if there is one, else its TOML profile.
 pub fn profile_path(dir: &Path, node: u8) -> PathBuf {
+    let dcf = dir.join(format!("node-{node}.dcf"));
+    if dcf.exists() {
+        return dcf;
+    }
     dir.join(format!("node-{node}.toml"))
 }
 
@@ -42,7 +47,7 @@ impl std::fmt::Display for Outcome {
 
 /// Checks one node against its profile and restores it if needed (blocking: run it in a
 /// blocking thread).
-pub fn check_and_restore(sdo: &mut dyn Sdo, path: &Path, key: u32) -> anyhow::Result<Outcome> {
+pub fn check_and_restore(sdo: &mut dyn Sdo, path: &Path, node: u8, key: u32) -> anyhow::Result<Outcome> {
     let p = profile::load(path)?;
     let serial = match sdo.read(&myohand_od::by_name("identity.serial").expect("the identity entry"))? {
         Value::Int(v) => v as u32,
@@ -57,11 +62,8 @@ pub fn check_and_restore(sdo: &mut dyn Sdo, path: &Path, key: u32) -> anyhow::Re
     if serial != was {
         let mut updated = p;
         updated.profile.serial = serial;
-        let text = format!(
-            "# myohand approved configuration, kept by myohand-gateway (restored to serial {serial})\n{}",
-            toml::to_string_pretty(&updated)?
-        );
-        profile::write_atomic(path, &text)?;
+        let title = format!("myohand approved configuration, kept by myohand-gateway (restored to serial {serial})");
+        profile::save(path, &updated, node, &title)?;
     }
     Ok(Outcome::Restored { changed: changes.len(), serial, was })
 }
@@ -89,7 +91,7 @@ pub fn spawn(gw: Gateway, dir: PathBuf, key: u32) -> tokio::task::JoinHandle<()>
                 // Let the node finish booting (it is started by the NMT master meanwhile).
                 std::thread::sleep(std::time::Duration::from_millis(50));
                 let mut sdo = BlockingSdo { gw: gw2.clone(), node };
-                let outcome = match check_and_restore(&mut sdo, &path, key) {
+                let outcome = match check_and_restore(&mut sdo, &path, node, key) {
                     Ok(o) => {
                         tracing::info!(node, "configuration {o}");
                         o.to_string()

@@ -1,5 +1,6 @@
 //! Reading an EDS (CiA 306) for what the gateway needs of a node it did not build: object
-//! names and types, and the default TPDO layout, so its PDOs decode into named signals.
+//! names and types, and the default TPDO layout, so its PDOs decode into named signals; and
+//! a DCF (an EDS with the configured `ParameterValue`s), which `profile` reads as a profile.
 //! Strict: a malformed line or value is an error naming the line.
 
 use std::collections::BTreeMap;
@@ -13,6 +14,8 @@ pub struct EdsEntry {
     pub data_type: Option<DataType>,
     /// The default value as written (`$NODEID+0x180`, `0x20000108`, `12`).
     pub default: Option<String>,
+    /// The configured value of a DCF, as written (and the line it is on).
+    pub value: Option<(String, usize)>,
 }
 
 /// A parsed EDS.
@@ -21,6 +24,8 @@ pub struct Eds {
     /// Keyed by (index, sub); a VAR object is sub 0.
     pub entries: BTreeMap<(u16, u8), EdsEntry>,
     pub product_name: String,
+    /// The `[Comments]` lines.
+    pub comments: Vec<String>,
 }
 
 /// Why a file is not an EDS we can use.
@@ -31,7 +36,8 @@ pub struct EdsError {
     pub why: String,
 }
 
-fn section_key(name: &str) -> Option<(u16, u8)> {
+/// A section name's object key: `[2100sub3]` -> (0x2100, 3), `[1017]` -> (0x1017, 0).
+pub fn section_key(name: &str) -> Option<(u16, u8)> {
     let n = name.to_ascii_lowercase();
     let (idx, sub) = match n.split_once("sub") {
         Some((i, s)) => (i.to_string(), u8::from_str_radix(s, 16).ok()?),
@@ -43,7 +49,8 @@ fn section_key(name: &str) -> Option<(u16, u8)> {
     Some((u16::from_str_radix(&idx, 16).ok()?, sub))
 }
 
-/// Parses an EDS value: decimal, `0x` hex, or `$NODEID+...` resolved for `node`.
+/// Parses an EDS value: decimal, `0x` hex, `0` octal (CiA 306), or `$NODEID+...` resolved
+/// for `node`.
 pub fn resolve(value: &str, node: u8) -> Option<i64> {
     let v = value.trim().replace(' ', "");
     let (base, rest) = match v.to_ascii_uppercase().strip_prefix("$NODEID") {
@@ -53,10 +60,15 @@ pub fn resolve(value: &str, node: u8) -> Option<i64> {
     if rest.is_empty() {
         return Some(base);
     }
-    let n = match rest.strip_prefix("0X").or_else(|| rest.strip_prefix("0x")) {
-        Some(h) => i64::from_str_radix(h, 16).ok()?,
-        None => rest.parse().ok()?,
+    let (sign, digits) = match rest.strip_prefix('-') {
+        Some(d) => (-1, d),
+        None => (1, rest.as_str()),
     };
+    let n = match digits.strip_prefix("0X").or_else(|| digits.strip_prefix("0x")) {
+        Some(h) => i64::from_str_radix(h, 16).ok()?,
+        None if digits.len() > 1 && digits.starts_with('0') => i64::from_str_radix(&digits[1..], 8).ok()?,
+        None => digits.parse::<i64>().ok()?,
+    } * sign;
     Some(base + n)
 }
 
@@ -65,6 +77,7 @@ impl Eds {
         let mut eds = Eds::default();
         let mut current: Option<(u16, u8)> = None;
         let mut in_device_info = false;
+        let mut in_comments = false;
         for (i, raw) in text.lines().enumerate() {
             let line = raw.trim();
             let err = |why: &str| EdsError { line: i + 1, why: why.to_string() };
@@ -74,9 +87,11 @@ impl Eds {
             if let Some(name) = line.strip_prefix('[') {
                 let name = name.strip_suffix(']').ok_or_else(|| err("a section name is not closed by `]`"))?;
                 in_device_info = name.eq_ignore_ascii_case("DeviceInfo");
+                in_comments = name.eq_ignore_ascii_case("Comments");
                 current = section_key(name);
                 if let Some(k) = current {
-                    eds.entries.insert(k, EdsEntry { name: String::new(), data_type: None, default: None });
+                    eds.entries
+                        .insert(k, EdsEntry { name: String::new(), data_type: None, default: None, value: None });
                 }
                 continue;
             }
@@ -86,15 +101,29 @@ impl Eds {
             if in_device_info && key.eq_ignore_ascii_case("ProductName") {
                 eds.product_name = value.to_string();
             }
+            let numbered_line =
+                key.len() > 4 && key[..4].eq_ignore_ascii_case("line") && key[4..].bytes().all(|b| b.is_ascii_digit());
+            if in_comments && numbered_line {
+                eds.comments.push(value.to_string());
+            }
             let Some(k) = current else { continue };
             let e = eds.entries.get_mut(&k).expect("inserted with its section");
+            let twice =
+                |set: bool| if set { Err(err(&format!("`{key}` is given twice in the section"))) } else { Ok(()) };
             match key.to_ascii_lowercase().as_str() {
                 "parametername" => e.name = value.to_string(),
                 "datatype" => {
                     let code = resolve(value, 0).ok_or_else(|| err("DataType is not a number"))?;
                     e.data_type = DataType::from_code(code as u16);
                 }
-                "defaultvalue" => e.default = Some(value.to_string()),
+                "defaultvalue" => {
+                    twice(e.default.is_some())?;
+                    e.default = Some(value.to_string());
+                }
+                "parametervalue" => {
+                    twice(e.value.is_some())?;
+                    e.value = Some((value.to_string(), i + 1));
+                }
                 _ => {}
             }
         }
@@ -133,10 +162,23 @@ mod tests {
     }
 
     #[test]
+    fn values_are_decimal_hex_octal_or_relative_to_the_node_id() {
+        assert_eq!(resolve("12", 0), Some(12));
+        assert_eq!(resolve("-12", 0), Some(-12));
+        assert_eq!(resolve("0x1F", 0), Some(31));
+        assert_eq!(resolve("017", 0), Some(15));
+        assert_eq!(resolve("0", 0), Some(0));
+        assert_eq!(resolve("$NODEID+0x180", 5), Some(0x185));
+        assert_eq!(resolve("08", 0), None);
+        assert_eq!(resolve("1x", 0), None);
+    }
+
+    #[test]
     fn malformed_files_name_the_line() {
         assert_eq!(Eds::parse("[1000\nx=1").unwrap_err().line, 1);
         assert_eq!(Eds::parse("[1000]\nnonsense").unwrap_err().line, 2);
         assert_eq!(Eds::parse("[1000]\nDataType=zz").unwrap_err().line, 2);
+        assert_eq!(Eds::parse("[1000]\nParameterValue=1\nParameterValue=2").unwrap_err().line, 3);
         assert!(Eds::parse("").is_err());
     }
 }

@@ -13,6 +13,12 @@
 //! "grip.timeout" = "300 ms"
 //! ```
 //!
+//! The same profile can be a CiA 306 DCF (a file named `*.dcf`): the hand's EDS with a
+//! `ParameterValue` (raw, as CANopen tools write it) for each setting and for the identity
+//! (product code 0x1018:2, serial 0x1018:4, firmware 0x100A), a `[DeviceComissioning]`
+//! section and the comment in `[Comments]`; python-canopen and other CANopen tools read and
+//! write it. Any other entry with a `ParameterValue` is refused, as an unknown TOML key is.
+//!
 //! Import validates every value before anything is sent, shows the differences, asks, then
 //! writes all or nothing (a refused write restores what was written before it), stores with
 //! 0x1010 and reads everything back. Unstored writes do not survive a reset of the hand, so a
@@ -105,21 +111,169 @@ pub fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
-pub fn export(c: &mut dyn Sdo, path: &Path, comment: &str) -> anyhow::Result<usize> {
+/// Whether a path names a DCF (`*.dcf`) rather than a TOML profile.
+pub fn is_dcf(path: &Path) -> bool {
+    path.extension().is_some_and(|x| x.eq_ignore_ascii_case("dcf"))
+}
+
+/// Writes a profile to `path` atomically, as a DCF for `*.dcf` (for node `node`), else TOML
+/// under the `title` comment line.
+pub fn save(path: &Path, p: &Profile, node: u8, title: &str) -> anyhow::Result<()> {
+    let text = if is_dcf(path) {
+        to_dcf(p, node, path.file_name().and_then(|n| n.to_str()).unwrap_or("myohand.dcf"))?
+    } else {
+        format!("# {title}\n{}", toml::to_string_pretty(p).context("formatting the profile")?)
+    };
+    write_atomic(path, &text)
+}
+
+/// Reads the hand's profile into `path` (TOML, or a DCF for `*.dcf`).
+pub fn export(c: &mut dyn Sdo, path: &Path, comment: &str, node: u8) -> anyhow::Result<usize> {
     let p = read(c, comment)?;
-    let text = format!(
-        "# myohand patient profile: `myohand profile import {}` restores it\n{}",
-        path.display(),
-        toml::to_string_pretty(&p).context("formatting the profile")?
-    );
-    write_atomic(path, &text)?;
+    let title = format!("myohand patient profile: `myohand profile import {}` restores it", path.display());
+    save(path, &p, node, &title)?;
     Ok(p.values.len())
 }
 
-/// Reads and checks a profile file; every problem is listed, none is written.
+/// Reads and checks a profile file (TOML, or a DCF for `*.dcf`); every problem is listed,
+/// none is written.
 pub fn load(path: &Path) -> anyhow::Result<Profile> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    if is_dcf(path) {
+        return from_dcf(&text).map_err(|e| anyhow!("{} is not a valid DCF profile: {e:#}", path.display()));
+    }
     toml::from_str(&text).map_err(|e| anyhow!("{} is not a valid profile: {e}", path.display()))
+}
+
+const PRODUCT_CODE: (u16, u8) = (0x1018, 2);
+const SERIAL: (u16, u8) = (0x1018, 4);
+const FIRMWARE: (u16, u8) = (0x100A, 0);
+
+/// The profile as a DCF: the hand's EDS with the values of the profile.
+pub fn to_dcf(p: &Profile, node: u8, file_name: &str) -> anyhow::Result<String> {
+    let mut values = BTreeMap::new();
+    values.insert(PRODUCT_CODE, p.profile.product_code.to_string());
+    values.insert(SERIAL, p.profile.serial.to_string());
+    values.insert(FIRMWARE, p.profile.firmware.clone());
+    let mut errors = Vec::new();
+    for (name, text) in &p.values {
+        match by_name(name) {
+            None => errors.push(format!("{name}: no such entry")),
+            Some(e) if e.sub.data_type == myohand_od::DataType::VisibleString => {
+                values.insert((e.index(), e.subindex()), text.clone());
+            }
+            Some(e) => match e.parse_value(text) {
+                Ok(raw) => {
+                    values.insert((e.index(), e.subindex()), raw.to_string());
+                }
+                Err(err) => errors.push(format!("{name} = {text}: {err}")),
+            },
+        }
+    }
+    if !errors.is_empty() {
+        bail!("the profile has bad values:\n  {}", errors.join("\n  "));
+    }
+    let mut out = String::new();
+    let mut in_comments = false;
+    for line in myohand_od::eds::generate().lines() {
+        // The EDS's own comments give way to the profile's (one [Comments] section).
+        if line.starts_with('[') {
+            in_comments = line.eq_ignore_ascii_case("[Comments]");
+        }
+        if in_comments {
+            continue;
+        }
+        if line.starts_with("FileName=") {
+            out.push_str(&format!("FileName={file_name}\n"));
+            continue;
+        }
+        out.push_str(line);
+        out.push('\n');
+        let key = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')).and_then(crate::eds::section_key);
+        if let Some(v) = key.and_then(|k| values.get(&k)) {
+            out.push_str(&format!("ParameterValue={v}\n"));
+        }
+    }
+    out.push_str(&format!("\n[DeviceComissioning]\nNodeID={node}\nNodeName=myohand\n"));
+    let comments: Vec<&str> = p.profile.comment.lines().collect();
+    out.push_str(&format!("\n[Comments]\nLines={}\n", comments.len()));
+    for (i, l) in comments.iter().enumerate() {
+        out.push_str(&format!("Line{}={l}\n", i + 1));
+    }
+    Ok(out)
+}
+
+/// A raw DCF value of an entry of this type: decimal, hex or octal (a hex value of a signed
+/// type is its two's complement, as tools write it).
+fn dcf_raw(data_type: myohand_od::DataType, text: &str) -> Option<i64> {
+    let v = crate::eds::resolve(text, 0)?;
+    let bits = data_type.size_bits() as u32;
+    let hex = text.trim().to_ascii_lowercase().starts_with("0x");
+    if data_type.is_signed() && hex && bits < 64 && v >= 1 << (bits - 1) && v < 1 << bits {
+        return Some(v - (1 << bits));
+    }
+    Some(v)
+}
+
+/// Reads a DCF as a profile; every problem is listed.
+pub fn from_dcf(text: &str) -> anyhow::Result<Profile> {
+    let dcf = crate::eds::Eds::parse(text)?;
+    let mut errors = Vec::new();
+    let mut values = BTreeMap::new();
+    let (mut code, mut serial, mut firmware) = (None, None, None);
+    for (&(index, sub), entry) in &dcf.entries {
+        let Some((text, line)) = &entry.value else { continue };
+        let at = format!("line {line}, 0x{index:04X}:{sub}");
+        let Ok(e) = myohand_od::entry(index, sub) else {
+            errors.push(format!("{at}: not in the hand's dictionary"));
+            continue;
+        };
+        if (index, sub) == FIRMWARE {
+            firmware = Some(text.clone());
+            continue;
+        }
+        if e.sub.data_type == myohand_od::DataType::VisibleString {
+            values.insert(cli(&e), text.clone());
+            continue;
+        }
+        let Some(raw) = dcf_raw(e.sub.data_type, text) else {
+            errors.push(format!("{at} ({}): `{text}` is not a number", cli(&e)));
+            continue;
+        };
+        match (index, sub) {
+            PRODUCT_CODE => code = Some(raw as u32),
+            SERIAL => serial = Some(raw as u32),
+            _ => {
+                if let Err(err) = e.check_raw(raw) {
+                    let limit = if err == myohand_od::units::RangeError::TooHigh { "above" } else { "below" };
+                    errors.push(format!("{at} ({}): {raw} is {limit} the entry's limits", cli(&e)));
+                } else {
+                    values.insert(cli(&e), e.display(raw).to_string());
+                }
+            }
+        }
+    }
+    // Entries the profile does not carry are refused by `plan`, with the others' problems;
+    // here only what a profile header needs.
+    if code.is_none() {
+        errors.push("no ParameterValue for the product code (0x1018:2)".into());
+    }
+    if firmware.is_none() {
+        errors.push("no ParameterValue for the firmware version (0x100A)".into());
+    }
+    if !errors.is_empty() {
+        bail!("{}", errors.join("\n  "));
+    }
+    Ok(Profile {
+        profile: Header {
+            product: if dcf.product_name.is_empty() { "myohand".into() } else { dcf.product_name.clone() },
+            product_code: code.unwrap_or(0),
+            firmware: firmware.unwrap_or_default(),
+            serial: serial.unwrap_or(0),
+            comment: dcf.comments.join("\n"),
+        },
+        values,
+    })
 }
 
 /// One setting to change: (entry, raw now, raw wanted) for numbers; text as raw text.
@@ -249,5 +403,73 @@ fn rollback(c: &mut dyn Sdo, done: &[&Change], key: u32, cause: anyhow::Error) -
              at a reset, the stored previous settings are what it runs)",
             failed.join(", ")
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn defaults() -> Profile {
+        let values = profile_entries()
+            .into_iter()
+            .map(|e| {
+                let text = match e.sub.data_type {
+                    myohand_od::DataType::VisibleString => "patient A".to_string(),
+                    _ => e.display(e.sub.default.resolve(16)).to_string(),
+                };
+                (cli(&e), text)
+            })
+            .collect();
+        let header = Header {
+            product: "myohand".into(),
+            product_code: 1,
+            firmware: "0.1.0".into(),
+            serial: 7,
+            comment: "left hand\nfitted 2026-12-13".into(),
+        };
+        Profile { profile: header, values }
+    }
+
+    #[test]
+    fn a_profile_survives_the_dcf_and_back() {
+        let p = defaults();
+        let text = to_dcf(&p, 16, "node-16.dcf").unwrap();
+        assert!(text.contains("FileName=node-16.dcf") && text.contains("NodeID=16"));
+        assert_eq!(text.matches("[Comments]").count(), 1);
+        let back = from_dcf(&text).unwrap();
+        assert_eq!(back.values, p.values);
+        assert_eq!(
+            (back.profile.product.as_str(), back.profile.product_code, back.profile.firmware.as_str()),
+            ("myohand", 1, "0.1.0")
+        );
+        assert_eq!((back.profile.serial, back.profile.comment.as_str()), (7, "left hand\nfitted 2026-12-13"));
+    }
+
+    #[test]
+    fn a_signed_value_in_hex_is_its_twos_complement() {
+        use myohand_od::DataType::*;
+        assert_eq!(dcf_raw(Integer16, "0xFFFF"), Some(-1));
+        assert_eq!(dcf_raw(Integer16, "-1"), Some(-1));
+        assert_eq!(dcf_raw(Integer8, "0x80"), Some(-128));
+        assert_eq!(dcf_raw(Unsigned16, "0xFFFF"), Some(65535));
+        assert_eq!(dcf_raw(Integer32, "0x7FFFFFFF"), Some(i32::MAX as i64));
+        assert_eq!(dcf_raw(Unsigned8, "twelve"), None);
+    }
+
+    #[test]
+    fn a_dcf_without_identity_or_with_foreign_entries_is_refused_with_every_reason() {
+        let p = defaults();
+        let text = to_dcf(&p, 16, "x.dcf").unwrap().replace("ParameterValue=0.1.0\n", "");
+        let at = text.find("[1018sub2]\n").unwrap();
+        let v = at + text[at..].find("ParameterValue=1\n").unwrap();
+        let text = format!("{}ParameterValue=one{}", &text[..v], &text[v + "ParameterValue=1".len()..]);
+        let err = format!("{:#}", from_dcf(&text).unwrap_err());
+        assert!(err.contains("firmware version (0x100A)"), "{err}");
+        assert!(err.contains("0x1018:2") && err.contains("is not a number"), "{err}");
+        let foreign =
+            to_dcf(&p, 16, "x.dcf").unwrap() + "\n[6000]\nParameterName=x\nDataType=0x0005\nParameterValue=1\n";
+        let err = format!("{:#}", from_dcf(&foreign).unwrap_err());
+        assert!(err.contains("0x6000:0: not in the hand's dictionary"), "{err}");
     }
 }

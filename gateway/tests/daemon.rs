@@ -299,7 +299,16 @@ async fn with_a_token_requests_without_it_are_refused() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_replacement_hand_gets_the_approved_profile_restored_stored_and_verified() {
-    let dir = std::env::temp_dir().join(format!("myohand-gw-profiles-{}", std::process::id()));
+    replacement_hand_restored("toml").await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_approved_configuration_can_be_a_dcf() {
+    replacement_hand_restored("dcf").await;
+}
+
+async fn replacement_hand_restored(format: &str) {
+    let dir = std::env::temp_dir().join(format!("myohand-gw-profiles-{}-{format}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let r = rig(None).await;
     let mut ev = r.gw.subscribe();
@@ -307,7 +316,7 @@ async fn a_replacement_hand_gets_the_approved_profile_restored_stored_and_verifi
     let first = SimHand::start(&r.hub, 1);
     wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
     let gw = r.gw.clone();
-    let path = config::profile_path(&dir, 16);
+    let path = dir.join(format!("node-16.{format}"));
     let p2 = path.clone();
     tokio::task::spawn_blocking(move || {
         use myohand_gateway::access::Sdo;
@@ -315,10 +324,11 @@ async fn a_replacement_hand_gets_the_approved_profile_restored_stored_and_verifi
         sdo.unlock(myohand_od::table::FACTORY_KEY).unwrap();
         sdo.write(&myohand_od::by_name("grip.max-force.opposed").unwrap(), 450).unwrap();
         let p = myohand_gateway::profile::read(&mut sdo, "patient A").unwrap();
-        myohand_gateway::profile::write_atomic(&p2, &toml::to_string_pretty(&p).unwrap()).unwrap();
+        myohand_gateway::profile::save(&p2, &p, 16, "approved").unwrap();
     })
     .await
     .unwrap();
+    assert_eq!(config::profile_path(&dir, 16), path);
     config::spawn(r.gw.clone(), dir.clone(), myohand_od::table::FACTORY_KEY);
 
     // The hand goes for repair; a replacement (serial 2, factory settings) is fitted.
@@ -329,8 +339,7 @@ async fn a_replacement_hand_gets_the_approved_profile_restored_stored_and_verifi
     assert!(outcome.starts_with("restored: replacement node (serial 2"), "{outcome}");
     let force = r.gw.upload(16, 0x2100, 1).await.unwrap();
     assert_eq!(u16::from_le_bytes([force[0], force[1]]), 450, "the approved force is back");
-    let text = std::fs::read_to_string(&path).unwrap();
-    let p: myohand_gateway::profile::Profile = toml::from_str(&text).unwrap();
+    let p = myohand_gateway::profile::load(&path).unwrap();
     assert_eq!(p.profile.serial, 2, "the file follows the new hand");
     assert_eq!(p.profile.comment, "patient A");
     assert!(std::fs::read_dir(&dir).unwrap().all(|f| !f.unwrap().file_name().to_string_lossy().contains(".tmp")));

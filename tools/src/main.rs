@@ -216,7 +216,7 @@ enum LogCommand {
 
 #[derive(Subcommand)]
 enum ProfileCommand {
-    /// Writes the hand's settings to FILE (TOML; written atomically).
+    /// Writes the hand's settings to FILE (TOML, or a CiA 306 DCF for *.dcf; written atomically).
     Export {
         file: PathBuf,
         /// A note kept in the profile (patient, fitting, date).
@@ -503,7 +503,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Profile { action } => match action {
             ProfileCommand::Export { file, comment } => {
                 let mut c = connect(&cli)?;
-                let n = profile::export(&mut c, file, comment)?;
+                let n = profile::export(&mut c, file, comment, cli.node)?;
                 println!("exported {n} settings to {}", file.display());
             }
             ProfileCommand::Diff { file } => {

@@ -154,3 +154,73 @@ fn a_reset_of_the_hand_half_way_leaves_its_previous_settings() {
     assert_eq!(value(hand.port, "grip.accel"), 35.0);
     let _ = std::fs::remove_file(f);
 }
+
+fn dcf(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("myohand-profile-{}-{name}.dcf", std::process::id()))
+}
+
+/// `INDEX:SUB=RAW` of an entry, as the python helper takes it.
+fn spec(name: &str, raw: i64) -> String {
+    let e = myohand_od::by_name(name).unwrap();
+    format!("{:04X}:{:X}={raw}", e.index(), e.subindex())
+}
+
+#[test]
+fn a_dcf_profile_goes_through_python_canopen_both_ways_and_imports() {
+    // Exported as a DCF by us, read by python-canopen (values found), changed and written
+    // back by python-canopen's exporter, then imported by us into the hand.
+    let hand = ServedHand::start(16);
+    let (ours, theirs) = (dcf("ours"), dcf("theirs"));
+    let (ok, out, err) = run(Some(hand.port), &["profile", "export", ours.to_str().unwrap(), "--comment", "left hand"]);
+    assert!(ok && out.contains("exported"), "{err}");
+    let text = std::fs::read_to_string(&ours).unwrap();
+    assert!(text.contains("[DeviceComissioning]\nNodeID=16") && text.contains("Line1=left hand"), "{text}");
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    let python = std::env::var("MYOHAND_PYTHON").unwrap_or_else(|_| "python3".into());
+    let res = Command::new(&python)
+        .arg(root.join("tests/python/dcf_roundtrip.py"))
+        .args([ours.to_str().unwrap(), theirs.to_str().unwrap(), "16"])
+        .args([spec("grip.max-force.opposed", 400), spec("grip.timeout", 300), "1018:2=1".into()])
+        .arg("--")
+        .args([spec("grip.max-force.opposed", 455), spec("grip.timeout", 250)])
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {python}: {e}; run tools/setup"));
+    let said = format!("{}{}", String::from_utf8_lossy(&res.stdout), String::from_utf8_lossy(&res.stderr));
+    assert!(res.status.success() && said.contains("3 values checked, 2 set"), "python-canopen:\n{said}");
+    let (ok, out, err) = run(Some(hand.port), &["profile", "diff", theirs.to_str().unwrap()]);
+    assert!(ok && out.contains("40.0 N -> 45.5 N") && out.contains("300 ms -> 250 ms"), "{out}{err}");
+    let (ok, out, err) = run(Some(hand.port), &["profile", "import", theirs.to_str().unwrap(), "--yes"]);
+    assert!(ok && out.contains("imported 2 settings, stored and verified"), "{out}{err}");
+    assert_eq!(value(hand.port, "grip.max-force.opposed"), 45.5);
+    assert_eq!(value(hand.port, "grip.timeout"), 250.0);
+    let _ = (std::fs::remove_file(ours), std::fs::remove_file(theirs));
+}
+
+#[test]
+fn a_bad_dcf_is_refused_with_its_lines_and_nothing_written() {
+    let hand = ServedHand::start(16);
+    let f = dcf("bad");
+    assert!(run(Some(hand.port), &["profile", "export", f.to_str().unwrap()]).0);
+    let e = myohand_od::by_name("grip.max-force.opposed").unwrap();
+    let t = std::fs::read_to_string(&f).unwrap();
+    let section = format!("[{:04X}sub{:X}]\n", e.index(), e.subindex());
+    let at = t.find(&section).expect("the entry's section");
+    let start = at + t[at..].find("ParameterValue=").unwrap();
+    let end = start + t[start..].find('\n').unwrap();
+    // Far above the limits, a value that is no number, a line that is no key=value.
+    let bad = format!("{}ParameterValue=60000{}", &t[..start], &t[end..]).replacen(
+        "[1017]\n",
+        "[1017]\nParameterValue=often\n",
+        1,
+    );
+    std::fs::write(&f, &bad).unwrap();
+    let (ok, _, err) = run(Some(hand.port), &["profile", "import", f.to_str().unwrap(), "--yes"]);
+    assert!(!ok, "a DCF out of the limits must be refused");
+    assert!(err.contains("not a valid DCF profile") && err.contains("above the entry's limits"), "{err}");
+    assert!(err.contains("`often` is not a number") && err.contains("line "), "{err}");
+    std::fs::write(&f, bad.replacen("[1017]\n", "[1017]\nnonsense\n", 1)).unwrap();
+    let (ok, _, err) = run(Some(hand.port), &["profile", "import", f.to_str().unwrap(), "--yes"]);
+    assert!(!ok && err.contains("EDS line"), "{err}");
+    assert_eq!(value(hand.port, "grip.max-force.opposed"), 40.0);
+    let _ = std::fs::remove_file(f);
+}
