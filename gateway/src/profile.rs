@@ -446,6 +446,36 @@ mod tests {
         assert_eq!((back.profile.serial, back.profile.comment.as_str()), (7, "left hand\nfitted 2026-12-13"));
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(if std::env::var("MYOHAND_FUZZ").is_ok() { 5_000 } else { 64 }))]
+        /// Any edit of a DCF's lines (garbage, values of any text, sections cut) gives a
+        /// profile whose every value is within its entry's limits, or an error: no panic.
+        #[test]
+        fn an_edited_dcf_reads_as_a_valid_profile_or_an_error(
+            edits in proptest::collection::vec((0usize..3000, "[ -~]{0,24}", 0u8..4), 1..12)
+        ) {
+            let text = to_dcf(&defaults(), 16, "x.dcf").unwrap();
+            let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+            for (at, junk, how) in edits {
+                let i = at % lines.len();
+                match how {
+                    0 => lines[i] = junk,
+                    1 => lines[i] = format!("ParameterValue={junk}"),
+                    2 => { lines.remove(i); }
+                    _ => lines.insert(i, format!("[{junk}]")),
+                }
+            }
+            if let Ok(p) = from_dcf(&lines.join("\n")) {
+                for (name, text) in &p.values {
+                    let e = by_name(name).unwrap();
+                    if e.sub.data_type != myohand_od::DataType::VisibleString {
+                        proptest::prop_assert!(e.parse_value(text).is_ok(), "{name} = {text}");
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn a_signed_value_in_hex_is_its_twos_complement() {
         use myohand_od::DataType::*;
