@@ -30,6 +30,8 @@ pub struct AsciiClient {
     /// The node SDO transfers go to.
     pub node: u8,
     timeout_ms: u64,
+    addr: String,
+    token: Option<String>,
 }
 
 /// The dictionary type of an entry, for the request's type field: the hand's own, else by
@@ -53,7 +55,15 @@ impl AsciiClient {
         stream.set_nodelay(true)?;
         stream.set_read_timeout(Some(Duration::from_secs(10)))?;
         let reader = BufReader::new(stream.try_clone()?);
-        let mut c = AsciiClient { stream, reader, seq: 0, node, timeout_ms: 1000 };
+        let mut c = AsciiClient {
+            stream,
+            reader,
+            seq: 0,
+            node,
+            timeout_ms: 1000,
+            addr: addr.into(),
+            token: token.map(str::to_string),
+        };
         if let Some(t) = token {
             let a = c.request(&format!("auth {t}"))?;
             if a != "OK" {
@@ -61,6 +71,32 @@ impl AsciiClient {
             }
         }
         Ok(c)
+    }
+
+    /// Another session with the same gateway, token and SDO timeout (transfers to different
+    /// nodes run in parallel in the gateway, one per session at a time).
+    pub fn fork(&self) -> Result<AsciiClient, AsciiError> {
+        let mut c = AsciiClient::connect(&self.addr, self.node, self.token.as_deref())?;
+        if self.timeout_ms != 1000 {
+            c.set_sdo_timeout(self.timeout_ms)?;
+        }
+        Ok(c)
+    }
+
+    /// The nodes the gateway has heard and their states (`operational`, `pre-operational`,
+    /// `stopped`, `booting`, or `lost` once its heartbeat stopped): its `_nodes` command.
+    pub fn nodes(&mut self) -> Result<Vec<(u8, String)>, AsciiError> {
+        let a = self.request("_nodes")?;
+        if a.starts_with("ERROR") {
+            return Err(AsciiError::Refused(a));
+        }
+        a.split_whitespace()
+            .map(|w| {
+                let (n, st) = w.split_once(':').ok_or_else(|| AsciiError::Refused(format!("`{w}` in `{a}`")))?;
+                let n = n.parse().map_err(|_| AsciiError::Refused(format!("`{w}` in `{a}`")))?;
+                Ok((n, st.to_string()))
+            })
+            .collect()
     }
 
     /// One request; the answer without its sequence number.

@@ -11,7 +11,7 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use crate::gateway_ascii::{self as ascii, Command, RequestError, MAX_LINE};
 use crate::shell::{Gateway, GatewayError};
 
-const HELP: &str = "Commands (CiA 309-3, cocomm syntax): [seq] NODE read INDEX SUB TYPE | [seq] NODE write INDEX SUB TYPE VALUE | [seq] NODE start|stop|preop|reset node|reset comm | [seq] set sdo_timeout MS | lss_switch_glob 0|1 | lss_set_node NODE | lss_store | lss_get_node | _lss_fastscan [MS] | help; TYPE: b i8 i16 i32 u8 u16 u32 vs";
+const HELP: &str = "Commands (CiA 309-3, cocomm syntax): [seq] NODE read INDEX SUB TYPE | [seq] NODE write INDEX SUB TYPE VALUE | [seq] NODE start|stop|preop|reset node|reset comm | [seq] set sdo_timeout MS | lss_switch_glob 0|1 | lss_set_node NODE | lss_store | lss_get_node | _lss_fastscan [MS] | _nodes (NODE:STATE of each node heard, `lost` when its heartbeat stopped) | help; TYPE: b i8 i16 i32 u8 u16 u32 vs";
 
 /// How long a client may take to accept an answer before it is dropped.
 pub const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
@@ -81,6 +81,15 @@ pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> String {
     };
     match cmd {
         Command::Help => format!("{}{HELP}", ascii::prefix(seq)),
+        Command::Nodes => match gw.nodes().await {
+            Ok(mut rows) => {
+                rows.sort_by_key(|r| r.node);
+                let list: Vec<String> =
+                    rows.iter().map(|r| format!("{}:{}", r.node, if r.alive { r.state } else { "lost" })).collect();
+                format!("{}{}", ascii::prefix(seq), list.join(" "))
+            }
+            Err(_) => ascii::request_error(seq, RequestError::NotSupported),
+        },
         Command::SetSdoTimeout { ms } => {
             if !(1..=60_000).contains(&ms) {
                 return ascii::request_error(seq, RequestError::Range);

@@ -48,6 +48,8 @@ pub enum Command {
     LssFastscan {
         timeout_ms: u64,
     },
+    /// `_nodes` (this gateway's own): the nodes heard on the bus and their states.
+    Nodes,
     Help,
 }
 
@@ -137,6 +139,7 @@ pub fn parse(line: &str) -> (Option<u32>, Result<Command, RequestError>) {
     let r = (|| {
         match w.as_slice() {
             ["help"] => return Ok(Command::Help),
+            ["_nodes"] => return Ok(Command::Nodes),
             ["lss_switch_glob", m] => {
                 return match *m {
                     "0" => Ok(Command::LssSwitchGlobal { configuration: false }),
@@ -270,6 +273,8 @@ mod tests {
         assert_eq!(parse("[5] 16 reset comm").1, Ok(Command::Nmt { node: 16, cs: 0x82 }));
         assert_eq!(parse("[6] set sdo_timeout 500").1, Ok(Command::SetSdoTimeout { ms: 500 }));
         assert_eq!(parse("help").1, Ok(Command::Help));
+        assert_eq!(parse("[3] _nodes").1, Ok(Command::Nodes));
+        assert_eq!(parse("[3] _nodes 4").1, Err(RequestError::Syntax));
         assert_eq!(parse("[7] lss_switch_glob 1").1, Ok(Command::LssSwitchGlobal { configuration: true }));
         assert_eq!(parse("[8] lss_set_node 20").1, Ok(Command::LssSetNode { node: 20 }));
         assert_eq!(parse("[9] _lss_fastscan 50").1, Ok(Command::LssFastscan { timeout_ms: 50 }));

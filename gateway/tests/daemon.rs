@@ -159,6 +159,8 @@ async fn a_hand_boots_is_started_and_answers_309_3_sessions() {
             "[11] 42 read 0x1000 0 u32",
             "[12] 16 write 0x2100 1 u16 450",
             "help",
+            "[14] _nodes",
+            "[15] _nodes 16",
         ],
     )
     .await;
@@ -178,7 +180,9 @@ async fn a_hand_boots_is_started_and_answers_309_3_sessions() {
         "locked: {}",
         a[11]
     );
-    assert!(a[12].contains("read INDEX SUB TYPE"));
+    assert!(a[12].contains("read INDEX SUB TYPE") && a[12].contains("_nodes"));
+    assert_eq!(a[13], "[14] 16:operational", "the nodes heard and their states");
+    assert_eq!(a[14], "[15] ERROR: 101 #Syntax error.");
 
     // An oversized line is refused and the session goes on.
     let long = format!("[1] 16 read {}", "0".repeat(2000));

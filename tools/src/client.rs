@@ -32,6 +32,14 @@ impl Client {
         Client { transport: Transport::Gateway { ascii, start: std::time::Instant::now() }, node }
     }
 
+    /// The 309-3 session, when the client goes through the gateway.
+    pub fn gateway_session(&mut self) -> Option<&mut AsciiClient> {
+        match &mut self.transport {
+            Transport::Gateway { ascii, .. } => Some(ascii),
+            Transport::Bus { .. } => None,
+        }
+    }
+
     pub fn via_gateway(&self) -> bool {
         matches!(self.transport, Transport::Gateway { .. })
     }

@@ -10,6 +10,8 @@ use serde_json::json;
 
 use crate::client::{cli, Client, Sdo, Value};
 use crate::dictionary;
+use myohand_gateway::ascii_client::AsciiClient;
+use myohand_gateway::sdo_client::SdoError;
 
 /// Looks up a CLI name, with the nearest name as a hint when it does not exist.
 pub fn entry(name: &str) -> anyhow::Result<EntryRef> {
@@ -201,8 +203,44 @@ pub fn grip(
     Ok(())
 }
 
+/// What a node says of itself: device type (0x1000) and identity (0x1018:1-4).
+struct Identity {
+    device_type: u32,
+    ids: [Option<u32>; 4],
+}
+
+/// Reads a node's identity by SDO; `None` when it does not answer 0x1000 (no such node).
+fn identity(upload: &mut dyn FnMut(u16, u8) -> Result<Vec<u8>, SdoError>) -> Option<Identity> {
+    let word = |b: Vec<u8>| {
+        let mut a = [0u8; 4];
+        a[..b.len().min(4)].copy_from_slice(&b[..b.len().min(4)]);
+        u32::from_le_bytes(a)
+    };
+    let device_type = word(upload(0x1000, 0).ok()?);
+    let mut ids = [None; 4];
+    for (sub, v) in (1u8..).zip(ids.iter_mut()) {
+        *v = upload(0x1018, sub).ok().map(word);
+    }
+    Some(Identity { device_type, ids })
+}
+
+fn scan_row(node: u8, state: &str, i: &Identity) -> serde_json::Value {
+    let [vendor, product, revision, serial] = i.ids;
+    let myohand = vendor == Some(myohand_od::table::VENDOR_ID) && product == Some(myohand_od::table::PRODUCT_CODE);
+    json!({
+        "node": node, "state": state, "device_type": i.device_type,
+        "vendor_id": vendor, "product_code": product, "revision": revision, "serial": serial, "myohand": myohand,
+    })
+}
+
+/// SDO timeout of a scan's probes: a node on the bus answers within a few milliseconds.
+const PROBE_TIMEOUT_MS: u64 = 30;
+
 /// `scan`: asks every node id for its device type and identity (short SDO timeouts).
 pub fn scan(c: &mut Client, up_to: u8) -> anyhow::Result<serde_json::Value> {
+    if let Some(ascii) = c.gateway_session() {
+        return scan_via_gateway(ascii, up_to);
+    }
     // Heartbeats tell the states: a little over one default period (1 s) collects them.
     let mut states = std::collections::BTreeMap::new();
     for (_, f) in c.wait(1100) {
@@ -212,38 +250,71 @@ pub fn scan(c: &mut Client, up_to: u8) -> anyhow::Result<serde_json::Value> {
     }
     let mut found = Vec::new();
     let (node, timeout) = (c.node, c.timeout_ms());
-    c.set_timeout_ms(30);
-    for id in 1..=up_to {
-        if id == 1 {
-            continue; // this tool
-        }
+    c.set_timeout_ms(PROBE_TIMEOUT_MS);
+    for id in 2..=up_to {
+        // (1 is this tool.)
         c.retarget(id);
-        let Ok(device_type) = c.upload(0x1000, 0) else { continue };
-        let read = |p: &mut Client, sub: u8| {
-            p.upload(0x1018, sub).ok().map(|b| {
-                let mut a = [0u8; 4];
-                a[..b.len().min(4)].copy_from_slice(&b[..b.len().min(4)]);
-                u32::from_le_bytes(a)
-            })
-        };
-        let vendor = read(c, 1);
-        let product = read(c, 2);
-        let revision = read(c, 3);
-        let serial = read(c, 4);
+        let Some(ident) = identity(&mut |i, sub| c.upload(i, sub)) else { continue };
         let state = match states.get(&id) {
             Some(0x05) => "operational",
-            Some(0x7F) => "pre-op",
+            Some(0x7F) => "pre-operational",
             Some(0x04) => "stopped",
             Some(0x00) => "booting",
             _ => "unknown",
         };
-        let myohand = vendor == Some(myohand_od::table::VENDOR_ID) && product == Some(myohand_od::table::PRODUCT_CODE);
-        found.push(json!({
-            "node": id, "state": state, "device_type": u32::from_le_bytes(device_type.get(..4).and_then(|b| b.try_into().ok()).unwrap_or([0; 4])),
-            "vendor_id": vendor, "product_code": product, "revision": revision, "serial": serial, "myohand": myohand,
-        }));
+        found.push(scan_row(id, state, &ident));
     }
     c.retarget(node);
     c.set_timeout_ms(timeout);
     Ok(serde_json::Value::Array(found))
+}
+
+/// Through the gateway: the states are the gateway's (`_nodes`), and the ids are probed in
+/// parallel over several sessions (the gateway runs transfers to different nodes at once).
+fn scan_via_gateway(a: &mut AsciiClient, up_to: u8) -> anyhow::Result<serde_json::Value> {
+    const SESSIONS: usize = 8;
+    let states: std::collections::BTreeMap<u8, String> = a.nodes()?.into_iter().collect();
+    let mut sessions = Vec::new();
+    for _ in 0..SESSIONS {
+        let mut s = a.fork()?;
+        s.set_sdo_timeout(PROBE_TIMEOUT_MS)?;
+        sessions.push(s);
+    }
+    let ids: Vec<u8> = (2..=up_to).collect();
+    let mut found: Vec<(u8, Identity)> = std::thread::scope(|scope| {
+        let workers: Vec<_> = sessions
+            .into_iter()
+            .enumerate()
+            .map(|(k, mut s)| {
+                let ids = &ids;
+                scope.spawn(move || {
+                    let mut mine = Vec::new();
+                    for &id in ids.iter().skip(k).step_by(SESSIONS) {
+                        s.node = id;
+                        let mut failed = None;
+                        let ident = identity(&mut |i, sub| {
+                            s.upload(i, sub).inspect_err(|e| {
+                                if matches!(e, SdoError::Protocol(_)) {
+                                    failed = Some(e.to_string());
+                                }
+                            })
+                        });
+                        if let Some(why) = failed {
+                            return Err(anyhow::anyhow!("scanning node {id} through the gateway: {why}"));
+                        }
+                        mine.extend(ident.map(|i| (id, i)));
+                    }
+                    Ok(mine)
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .map(|w| w.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a scanning session failed"))))
+            .collect::<anyhow::Result<Vec<Vec<_>>>>()
+            .map(|v| v.into_iter().flatten().collect())
+    })?;
+    found.sort_by_key(|(id, _)| *id);
+    let rows = found.iter().map(|(id, i)| scan_row(*id, states.get(id).map_or("unknown", String::as_str), i));
+    Ok(serde_json::Value::Array(rows.collect()))
 }

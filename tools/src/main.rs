@@ -328,7 +328,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             } else {
                 for n in found.as_array().into_iter().flatten() {
                     println!(
-                        "node {:>3}  {:<10} vendor 0x{:08X} product 0x{:08X} rev 0x{:08X} serial {}{}",
+                        "node {:>3}  {:<15} vendor 0x{:08X} product 0x{:08X} rev 0x{:08X} serial {}{}",
                         n["node"],
                         n["state"].as_str().unwrap_or("?"),
                         n["vendor_id"].as_u64().unwrap_or(0),

@@ -56,6 +56,11 @@ fn info_params_get_set_store_and_scan_through_the_gateway() {
     let found: Vec<serde_json::Value> = serde_json::from_str(&out).unwrap();
     assert_eq!(found.len(), 1);
     assert_eq!((found[0]["node"].as_u64(), found[0]["myohand"].as_bool()), (Some(16), Some(true)));
+    // The state is the gateway's, not "unknown": its boot-up, or its first heartbeat since
+    // the gateway started it (one a second).
+    let state = found[0]["state"].as_str().unwrap();
+    assert!(["booting", "operational"].contains(&state), "{out}");
+    assert_eq!(found[0]["serial"], 7);
 }
 
 #[test]

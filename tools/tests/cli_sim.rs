@@ -129,7 +129,7 @@ fn scan_finds_the_hand_with_its_identity_and_state() {
     assert_eq!(nodes.len(), 1);
     assert_eq!(nodes[0]["node"], 16);
     assert_eq!(nodes[0]["myohand"], true);
-    assert_eq!(nodes[0]["state"], "pre-op");
+    assert_eq!(nodes[0]["state"], "pre-operational");
 }
 
 #[test]
