@@ -143,7 +143,7 @@ pub fn monitor(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) -> an
     let mut rows = 0;
     let mut last: Option<Sample> = None;
     let mut next_print = 0u64;
-    while c.link()?.now_us() - t0 < ms * 1000 {
+    while c.link()?.now_us() - t0 < ms * 1000 && !screen.quit_requested() {
         for (t, f) in c.wait(every_ms.min(100)) {
             let d = f.data();
             if f.id() == 0x280 + node as u16 && d.len() == 8 {
@@ -207,7 +207,7 @@ fn monitor_by_sdo(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) ->
     let mut screen = crate::dashboard::Dashboard::new(c.node);
     let t0 = c.now_us();
     let mut rows = 0;
-    while c.now_us() - t0 < ms * 1000 {
+    while c.now_us() - t0 < ms * 1000 && !screen.quit_requested() {
         let s = crate::commands::status(c)?;
         let t = (c.now_us() - t0) as f64 / 1e6;
         let f = |k: &str| s[k].as_f64().unwrap_or(0.0);

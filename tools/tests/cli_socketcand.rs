@@ -44,3 +44,65 @@ fn no_server_is_a_clear_error() {
     assert!(!ok);
     assert!(err.contains("cannot reach socketcand"), "{err}");
 }
+
+#[test]
+fn monitor_on_a_terminal_is_full_screen_and_q_ends_it_with_the_terminal_restored() {
+    // A real pseudo-terminal (util-linux `script`), the hand in real time: the monitor takes
+    // the alternate screen, draws the hand, ends at `q` long before its 60 s, and gives the
+    // terminal back (leaves the alternate screen, shows the cursor).
+    use std::io::{Read, Write};
+    use std::process::Stdio;
+    use std::time::{Duration, Instant};
+    let hand = ServedHand::start(16);
+    let cmd = format!(
+        "stty rows 30 cols 100; exec {} --socketcand 127.0.0.1:{} monitor --duration 60s --every 100ms",
+        env!("CARGO_BIN_EXE_myohand"),
+        hand.port
+    );
+    let mut child = Command::new("script")
+        .args(["-qefc", &cmd, "/dev/null"])
+        .env("TERM", "xterm-256color")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("util-linux `script` (bsdutils)");
+    let mut out = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<Vec<u8>>();
+    std::thread::spawn(move || {
+        let mut buf = [0u8; 4096];
+        while let Ok(n) = out.read(&mut buf) {
+            if n == 0 || tx.send(buf[..n].to_vec()).is_err() {
+                break;
+            }
+        }
+    });
+    let start = Instant::now();
+    let mut seen = Vec::new();
+    let text = |b: &[u8]| String::from_utf8_lossy(b).to_string();
+    // (ratatui moves the cursor over blanks: words, not phrases, are in the stream.)
+    while !text(&seen).contains("aperture") {
+        assert!(start.elapsed() < Duration::from_secs(15), "no screen drawn:\n{}", text(&seen));
+        if let Ok(b) = rx.recv_timeout(Duration::from_millis(100)) {
+            seen.extend(b);
+        }
+    }
+    let drawn = text(&seen);
+    assert!(drawn.contains("\x1b[?1049h"), "the alternate screen is taken");
+    assert!(drawn.contains("myohand node 16") && drawn.contains("aperture"), "{drawn}");
+    child.stdin.as_mut().unwrap().write_all(b"q").unwrap();
+    let asked = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(asked.elapsed() < Duration::from_secs(10), "`q` did not end the monitor");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    while let Ok(b) = rx.recv_timeout(Duration::from_millis(300)) {
+        seen.extend(b);
+    }
+    let all = text(&seen);
+    assert!(status.success(), "exit {status}:\n{all}");
+    assert!(start.elapsed() < Duration::from_secs(40), "ended by `q`, not by its duration");
+    assert!(all.contains("\x1b[?1049l") && all.contains("\x1b[?25h"), "the terminal is given back");
+}
