@@ -181,8 +181,13 @@ impl crate::access::Sdo for AsciiClient {
         match ty.size_bytes() {
             None => Ok(v.as_bytes().to_vec()),
             Some(n) => {
-                let x: i64 =
-                    v.trim().parse().map_err(|_| SdoError::Protocol("the gateway's answer is not a number"))?;
+                // Decimal (ours), or hex as other 309-3 gateways may answer.
+                let t = v.trim();
+                let x: i64 = t
+                    .parse()
+                    .ok()
+                    .or_else(|| crate::gateway_ascii::number(t).map(|u| u as i64))
+                    .ok_or(SdoError::Protocol("the gateway's answer is not a number"))?;
                 Ok((x as u32).to_le_bytes()[..n].to_vec())
             }
         }

@@ -273,7 +273,12 @@ pub fn scan(c: &mut Client, up_to: u8) -> anyhow::Result<serde_json::Value> {
 /// parallel over several sessions (the gateway runs transfers to different nodes at once).
 fn scan_via_gateway(a: &mut AsciiClient, up_to: u8) -> anyhow::Result<serde_json::Value> {
     const SESSIONS: usize = 8;
-    let states: std::collections::BTreeMap<u8, String> = a.nodes()?.into_iter().collect();
+    // Another 309-3 gateway (CANopenLinux's canopend) does not know `_nodes`: states unknown.
+    let states: std::collections::BTreeMap<u8, String> = match a.nodes() {
+        Ok(v) => v.into_iter().collect(),
+        Err(myohand_gateway::ascii_client::AsciiError::Refused(_)) => Default::default(),
+        Err(e) => return Err(e.into()),
+    };
     let mut sessions = Vec::new();
     for _ in 0..SESSIONS {
         let mut s = a.fork()?;

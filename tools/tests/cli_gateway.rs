@@ -144,3 +144,51 @@ fn bus_only_commands_an_unreachable_gateway_and_the_token_are_clear_errors() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("cannot reach the gateway at 127.0.0.1:1") && err.contains("myohand-gateway"), "{err}");
 }
+
+/// A minimal foreign CiA 309-3 gateway (as CANopenLinux's canopend could answer): no
+/// `_nodes`, numbers in hex, one node (20) on its bus; every connection served.
+fn foreign_gateway() -> u16 {
+    use std::io::{BufRead, BufReader, Write};
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = l.local_addr().unwrap().port();
+    std::thread::spawn(move || {
+        for s in l.incoming().flatten() {
+            std::thread::spawn(move || {
+                let mut w = s.try_clone().unwrap();
+                for line in BufReader::new(s).lines().map_while(Result::ok) {
+                    let (seq, rest) = line.split_once(' ').unwrap_or((&line, ""));
+                    let words: Vec<&str> = rest.split_whitespace().collect();
+                    let answer = match words.as_slice() {
+                        ["set", "sdo_timeout", _] => "OK".to_string(),
+                        ["20", "read", "0x1000", ..] => "0x00000191".to_string(),
+                        ["20", "read", "0x1018", sub, ..] => format!("0x{:08X}", 0x100 + sub.parse::<u32>().unwrap()),
+                        [_, "read", ..] => "ERROR: 103 #Time-out.".to_string(),
+                        _ => "ERROR: 100 #Request not supported.".to_string(),
+                    };
+                    if w.write_all(format!("{seq} {answer}\r\n").as_bytes()).is_err() {
+                        return;
+                    }
+                }
+            });
+        }
+    });
+    port
+}
+
+#[test]
+fn scan_through_another_309_3_gateway_without_our_extension() {
+    let port = foreign_gateway();
+    let o = Command::new(env!("CARGO_BIN_EXE_myohand"))
+        .args(["--gateway", &format!("127.0.0.1:{port}"), "scan", "--up-to", "30", "--json"])
+        .env_remove("MYOHAND_GATEWAY_TOKEN")
+        .output()
+        .unwrap();
+    let (out, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "{err}");
+    let found: Vec<serde_json::Value> = serde_json::from_str(&out).unwrap();
+    assert_eq!(found.len(), 1, "{out}");
+    assert_eq!(found[0]["node"], 20);
+    assert_eq!(found[0]["state"], "unknown", "no `_nodes` there: {out}");
+    assert_eq!(found[0]["device_type"], 0x191);
+    assert_eq!(found[0]["serial"], 0x104, "hex answers read: {out}");
+}
