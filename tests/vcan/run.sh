@@ -43,7 +43,7 @@ run "myohand over SocketCAN: set with a unit, read back, grip" sh -c \
    $tool --bus vcan0 get grip.max-force.opposed --json | grep -q '\"value\": 42.0' && \
    $tool --bus vcan0 grip close --duration 900ms --json | grep -q '\"aperture_mm\"'"
 fresh_hand
-run "myohand over SocketCAN: info, params, scan, monitor, test closing-time, profile export and diff, store" sh -c \
+run "myohand over SocketCAN: info, params, scan, monitor, test closing-time, profile export and diff (TOML and DCF), store" sh -c \
   "export MYOHAND_KEY=0x4D594F48; \
    $tool --bus vcan0 info --json | grep -q '\"serial\"' && \
    $tool --bus vcan0 params grip --json | grep -q 'grip.max-force.opposed' && \
@@ -52,6 +52,8 @@ run "myohand over SocketCAN: info, params, scan, monitor, test closing-time, pro
    $tool --bus vcan0 test closing-time --json | grep -q '\"closing_time_s\"' && \
    $tool --bus vcan0 profile export /tmp/vcan-profile.toml > /dev/null && \
    $tool --bus vcan0 profile diff /tmp/vcan-profile.toml | grep -q 'already has every setting' && \
+   $tool --bus vcan0 profile export /tmp/vcan-profile.dcf > /dev/null && \
+   $tool --bus vcan0 profile diff /tmp/vcan-profile.dcf | grep -q 'already has every setting' && \
    $tool --bus vcan0 store > /dev/null"
 kill "$simpid" 2>/dev/null
 wait "$simpid" 2>/dev/null

@@ -258,12 +258,13 @@ fn main() {
     );
 
     check(
-        "myohand --gateway over SocketCAN: info, set with a unit, read back, grip by SDO",
+        "myohand --gateway over SocketCAN: info, set with a unit, read back, grip by SDO, scan with the gateway's states",
         (|| {
             sh(&format!("{tool} --gateway {ASCII} info --json | grep -q '\"serial\": 2'"))?;
             sh(&format!("{tool} --gateway {ASCII} set grip.timeout 400ms > /dev/null"))?;
             sh(&format!("{tool} --gateway {ASCII} get grip.timeout --json | grep -q '\"value\": 400'"))?;
-            sh(&format!("{tool} --gateway {ASCII} grip close --duration 900ms --json | grep -q '\"aperture_mm\"'"))
+            sh(&format!("{tool} --gateway {ASCII} grip close --duration 900ms --json | grep -q '\"aperture_mm\"'"))?;
+            sh(&format!("{tool} --gateway {ASCII} scan --json | grep -q '\"state\": \"operational\"'"))
         })(),
     );
 
