@@ -23,6 +23,7 @@
 #![deny(unsafe_code)]
 
 pub mod abort;
+pub mod bit_timing;
 pub mod emcy;
 pub mod flash;
 pub mod frame;

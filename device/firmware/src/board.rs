@@ -9,6 +9,8 @@ pub const TICK_US: u64 = 1000;
 pub const NVM_OFFSET: u32 = 0x1C000;
 /// Flash page size of the STM32G431.
 pub const PAGE: usize = 2048;
+/// FDCAN1's kernel clock (the 24 MHz HSE): the bit timings are derived from it.
+pub const CAN_CLOCK_HZ: u32 = 24_000_000;
 /// PWM frequency of the H-bridge.
 pub const PWM_HZ: u32 = 20_000;
 

@@ -19,13 +19,29 @@ use hal::pwr::PwrExt;
 use hal::rcc::{Config, RccExt};
 use hal::stm32::Peripherals;
 use hal::time::RateExtU32;
+use myohand_device::bit_timing::{BitTiming, FDCAN};
 use myohand_device::flash::FlashNvm;
 use myohand_device::hand::{Hand, HandHooks, Sensors};
-use myohand_device::{CanFrame, Node};
+use myohand_device::{CanFrame, Event, Node};
 use panic_halt as _;
 use stm32g4xx_hal as hal;
 
 use crate::board;
+
+/// The FDCAN nominal timing for `kbit` from the board's clock; 1 Mbit/s if the clock cannot
+/// give that rate exactly (the node refuses to configure such a rate in the first place only
+/// when its table lacks it).
+fn nominal_timing(kbit: u16) -> NominalBitTiming {
+    let t = BitTiming::for_rate(board::CAN_CLOCK_HZ, kbit, FDCAN)
+        .or_else(|| BitTiming::for_rate(board::CAN_CLOCK_HZ, 1000, FDCAN))
+        .expect("1 Mbit/s from 24 MHz");
+    NominalBitTiming {
+        prescaler: NonZeroU16::new(t.prescaler).expect("nonzero"),
+        seg1: NonZeroU8::new(t.seg1 as u8).expect("nonzero"),
+        seg2: NonZeroU8::new(t.seg2).expect("nonzero"),
+        sync_jump_width: NonZeroU8::new(t.sjw).expect("nonzero"),
+    }
+}
 
 /// The HAL's flash writer as `embedded-storage` NOR flash, over the NVM pages.
 struct Flash {
@@ -87,7 +103,8 @@ fn main() -> ! {
     let mut hand = Hand::new(&node);
     let mut hooks = HandHooks;
 
-    // FDCAN1, classic CAN, 1 Mbit/s from a 24 MHz kernel clock: 24 quanta, sample point 87.5 %.
+    // FDCAN1, classic CAN, at the stored LSS bit rate (1 Mbit/s by default: 24 quanta of the
+    // 24 MHz kernel clock, sample point 87.5 %).
     let gpioa = dp.GPIOA.split(&mut rcc);
     let gpiob = dp.GPIOB.split(&mut rcc);
     let mut can = {
@@ -95,12 +112,7 @@ fn main() -> ! {
         let tx = gpioa.pa12.into_alternate();
         let mut can = dp.FDCAN1.fdcan(tx, rx, &mut rcc);
         can.set_protocol_exception_handling(false);
-        can.set_nominal_bit_timing(NominalBitTiming {
-            prescaler: NonZeroU16::new(1).expect("nonzero"),
-            seg1: NonZeroU8::new(20).expect("nonzero"),
-            seg2: NonZeroU8::new(3).expect("nonzero"),
-            sync_jump_width: NonZeroU8::new(3).expect("nonzero"),
-        });
+        can.set_nominal_bit_timing(nominal_timing(node.bit_rate_kbit()));
         can.set_standard_filter(StandardFilterSlot::_0, StandardFilter::accept_all_into_fifo0());
         can.into_normal()
     };
@@ -131,6 +143,10 @@ fn main() -> ! {
 
     let mut now_us: u64 = 0;
     let mut buf = [0u8; 8];
+    // An LSS bit-rate switch in progress (CiA 305): silent from the activation, the new rate
+    // after one switch delay, transmitting again after a second one.
+    // (switch at, resume at, kbit, switched)
+    let mut switch: Option<(u64, u64, u16, bool)> = None;
     loop {
         // Frames in: every one waiting, as soon as it arrives.
         while let Ok(rx) = can.receive0(&mut buf) {
@@ -145,7 +161,22 @@ fn main() -> ! {
             now_us += board::TICK_US;
             node.handle_timeout(now_us);
             while let Some(e) = node.poll_event() {
+                if let Event::ActivateBitRate { kbit, delay_ms } = e {
+                    let delay_us = delay_ms as u64 * 1000;
+                    switch = Some((now_us + delay_us, now_us + 2 * delay_us, kbit, false));
+                }
                 hand.on_event(now_us, &e, &mut node);
+            }
+            if let Some((at, resume, kbit, switched)) = switch {
+                if !switched && now_us >= at {
+                    let mut config = can.into_config_mode();
+                    config.set_nominal_bit_timing(nominal_timing(kbit));
+                    can = config.into_normal();
+                    switch = Some((at, resume, kbit, true));
+                }
+                if now_us >= resume {
+                    switch = None;
+                }
             }
             let s = Sensors {
                 current_counts: board::to_10_bit(adc1.convert(&pa0, SampleTime::Cycles_24_5)),
@@ -175,7 +206,11 @@ fn main() -> ! {
                 }
             }
         }
-        // Frames out, while the controller has room.
+        // Frames out, while the controller has room. None while the bit rate switches: what
+        // the node queues meanwhile is stale by the time the bus runs at the new rate.
+        if switch.is_some() {
+            while node.poll_transmit().is_some() {}
+        }
         while let Some(f) = node.poll_transmit() {
             let header = TxFrameHeader {
                 len: f.len() as u8,
