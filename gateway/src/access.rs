@@ -79,11 +79,14 @@ pub fn explain(e: &EntryRef, err: SdoError) -> anyhow::Error {
 pub fn decode(t: DataType, bytes: &[u8]) -> Value {
     match t {
         DataType::VisibleString => Value::Text(String::from_utf8_lossy(bytes).trim_end_matches('\0').to_string()),
-        _ => {
-            let mut b = [0u8; 4];
-            let n = bytes.len().min(4);
-            b[..n].copy_from_slice(&bytes[..n]);
-            Value::Int(t.from_raw_u32(u32::from_le_bytes(b)))
-        }
+        _ => Value::Int(t.from_raw_u32(le_u32(bytes))),
     }
+}
+
+/// The little-endian number in an SDO answer of up to 4 bytes (a shorter one zero-extended).
+pub fn le_u32(bytes: &[u8]) -> u32 {
+    let mut b = [0u8; 4];
+    let n = bytes.len().min(4);
+    b[..n].copy_from_slice(&bytes[..n]);
+    u32::from_le_bytes(b)
 }

@@ -16,7 +16,8 @@ pub enum State {
 }
 
 impl State {
-    fn from_byte(b: u8) -> Option<State> {
+    /// The state a heartbeat's byte reports (the toggle bit ignored).
+    pub fn from_byte(b: u8) -> Option<State> {
         Some(match b & 0x7F {
             0x00 => State::Booting,
             0x04 => State::Stopped,

@@ -267,11 +267,10 @@ impl Gateway {
                 let read = |sub: u8, index: u16| {
                     let gw = gw.clone();
                     async move {
-                        gw.sdo(node, SdoRequest::Upload { index, sub }, Some(timeout_ms)).await.ok().map(|b| {
-                            let mut a = [0u8; 4];
-                            a[..b.len().min(4)].copy_from_slice(&b[..b.len().min(4)]);
-                            u32::from_le_bytes(a)
-                        })
+                        gw.sdo(node, SdoRequest::Upload { index, sub }, Some(timeout_ms))
+                            .await
+                            .ok()
+                            .map(|b| crate::access::le_u32(&b))
                     }
                 };
                 let device_type = read(0, 0x1000).await?;

@@ -114,6 +114,11 @@ async fn request(addr: std::net::SocketAddr, method: &str, path: &str, headers: 
     (status, body)
 }
 
+/// Until the gateway has started the hand (node 16): its state change to operational.
+async fn hand_started(rx: &mut tokio::sync::broadcast::Receiver<Arc<GwEvent>>) {
+    wait_for(rx, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+}
+
 async fn wait_for(
     rx: &mut tokio::sync::broadcast::Receiver<Arc<GwEvent>>,
     ms: u64,
@@ -140,7 +145,7 @@ async fn a_hand_boots_is_started_and_answers_309_3_sessions() {
     let r = rig(None).await;
     let mut ev = r.gw.subscribe();
     let _hand = SimHand::start(&r.hub, 77);
-    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    hand_started(&mut ev).await;
     assert_eq!(node_state(&r.gw, 16).await, Some(("operational", true)));
 
     let a = session(
@@ -195,7 +200,7 @@ async fn heartbeat_loss_and_return_and_emcy_are_events() {
     let r = rig(None).await;
     let mut ev = r.gw.subscribe();
     let hand = SimHand::start(&r.hub, 1);
-    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    hand_started(&mut ev).await;
     r.gw.download(16, 0x1017, 0, 100u16.to_le_bytes().to_vec()).await.unwrap();
 
     hand.faults.set_bus_off(true);
@@ -209,7 +214,7 @@ async fn heartbeat_loss_and_return_and_emcy_are_events() {
     // restarting it is the application's decision, taken here.
     assert_eq!(node_state(&r.gw, 16).await, Some(("pre-operational", true)));
     r.gw.nmt(0x01, 16).await.unwrap();
-    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    hand_started(&mut ev).await;
 
     // A too-short RPDO: the hand answers with EMCY 0x8210, the gateway logs and streams it.
     r.gw.send_raw(CanFrame::new(0x210, &[1]).unwrap()).await.unwrap();
@@ -225,7 +230,7 @@ async fn the_http_api_reads_writes_streams_and_refuses_bad_requests() {
     let r = rig(None).await;
     let mut ev = r.gw.subscribe();
     let _hand = SimHand::start(&r.hub, 5);
-    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    hand_started(&mut ev).await;
 
     let (st, body) = request(r.http, "GET", "/api/nodes", "", "").await;
     assert_eq!(st, 200);
@@ -318,7 +323,7 @@ async fn replacement_hand_restored(format: &str) {
     let mut ev = r.gw.subscribe();
     // The fitted hand (serial 1): its profile is exported with a changed force.
     let first = SimHand::start(&r.hub, 1);
-    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    hand_started(&mut ev).await;
     let gw = r.gw.clone();
     let path = dir.join(format!("node-16.{format}"));
     let p2 = path.clone();
@@ -355,7 +360,7 @@ async fn babbling_malformed_and_127_nodes_do_not_stop_the_gateway() {
     let r = rig(None).await;
     let mut ev = r.gw.subscribe();
     let _hand = SimHand::start(&r.hub, 1);
-    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    hand_started(&mut ev).await;
     // 110 more nodes' heartbeats (so 111 + 16 others below), malformed frames on service ids.
     let hub = r.hub.clone();
     tokio::task::spawn_blocking(move || {
@@ -393,7 +398,7 @@ async fn a_unix_socket_session_and_a_client_that_never_reads_do_not_hold_up_othe
     let r = rig(None).await;
     let mut ev = r.gw.subscribe();
     let _hand = SimHand::start(&r.hub, 3);
-    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    hand_started(&mut ev).await;
     let path = std::env::temp_dir().join(format!("myohand-gw-{}.sock", std::process::id()));
     let _ = std::fs::remove_file(&path);
     let l = tokio::net::UnixListener::bind(&path).unwrap();
@@ -452,7 +457,7 @@ async fn a_flapping_node_gives_one_down_and_one_up_per_flap() {
     let r = rig(None).await;
     let mut ev = r.gw.subscribe();
     let hand = SimHand::start(&r.hub, 9);
-    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    hand_started(&mut ev).await;
     r.gw.download(16, 0x1017, 0, 50u16.to_le_bytes().to_vec()).await.unwrap();
     for _ in 0..4 {
         hand.faults.set_bus_off(true);
@@ -497,7 +502,7 @@ async fn the_gateways_own_controller_going_bus_off_is_an_event_and_it_recovers()
     let gw = Gateway::spawn(Options::default(), move || Ok(Faulty::with_control(h.async_port(), c2.clone())));
     let mut ev = gw.subscribe();
     let _hand = SimHand::start(&hub, 4);
-    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "operational", .. })).await;
+    hand_started(&mut ev).await;
     ctl.set_bus_off(true);
     wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::Bus { condition } if condition == "bus-off")).await;
     assert!(

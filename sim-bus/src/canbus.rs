@@ -416,9 +416,7 @@ impl AsyncSocketCan {
             .map_err(|e| BusError::Io(std::io::Error::other(e.to_string())))?;
         Ok(AsyncSocketCan { iface: iface.to_string(), sock, start: Instant::now(), pending: Mutex::default() })
     }
-}
 
-impl AsyncSocketCan {
     fn pop(&self) -> Option<Received> {
         self.pending.lock().expect("not poisoned").pop_front()
     }

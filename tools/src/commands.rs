@@ -211,15 +211,11 @@ struct Identity {
 
 /// Reads a node's identity by SDO; `None` when it does not answer 0x1000 (no such node).
 fn identity(upload: &mut dyn FnMut(u16, u8) -> Result<Vec<u8>, SdoError>) -> Option<Identity> {
-    let word = |b: Vec<u8>| {
-        let mut a = [0u8; 4];
-        a[..b.len().min(4)].copy_from_slice(&b[..b.len().min(4)]);
-        u32::from_le_bytes(a)
-    };
-    let device_type = word(upload(0x1000, 0).ok()?);
+    use myohand_gateway::access::le_u32;
+    let device_type = le_u32(&upload(0x1000, 0).ok()?);
     let mut ids = [None; 4];
     for (sub, v) in (1u8..).zip(ids.iter_mut()) {
-        *v = upload(0x1018, sub).ok().map(word);
+        *v = upload(0x1018, sub).ok().map(|b| le_u32(&b));
     }
     Some(Identity { device_type, ids })
 }
@@ -242,10 +238,11 @@ pub fn scan(c: &mut Client, up_to: u8) -> anyhow::Result<serde_json::Value> {
         return scan_via_gateway(ascii, up_to);
     }
     // Heartbeats tell the states: a little over one default period (1 s) collects them.
+    use myohand_gateway::{nmt_master::State, shell::state_name};
     let mut states = std::collections::BTreeMap::new();
     for (_, f) in c.wait(1100) {
         if (0x701..=0x77F).contains(&f.id()) && f.len() == 1 {
-            states.insert((f.id() - 0x700) as u8, f.data()[0] & 0x7F);
+            states.insert((f.id() - 0x700) as u8, State::from_byte(f.data()[0]));
         }
     }
     let mut found = Vec::new();
@@ -255,18 +252,34 @@ pub fn scan(c: &mut Client, up_to: u8) -> anyhow::Result<serde_json::Value> {
         // (1 is this tool.)
         c.retarget(id);
         let Some(ident) = identity(&mut |i, sub| c.upload(i, sub)) else { continue };
-        let state = match states.get(&id) {
-            Some(0x05) => "operational",
-            Some(0x7F) => "pre-operational",
-            Some(0x04) => "stopped",
-            Some(0x00) => "booting",
-            _ => "unknown",
-        };
+        let state = states.get(&id).copied().flatten().map_or("unknown", state_name);
         found.push(scan_row(id, state, &ident));
     }
     c.retarget(node);
     c.set_timeout_ms(timeout);
     Ok(serde_json::Value::Array(found))
+}
+
+/// One scanning session's ids: the nodes that answer. A broken session (the gateway's
+/// connection failed) is an error, not silence.
+fn probe(mut s: AsciiClient, ids: &[u8]) -> anyhow::Result<Vec<(u8, Identity)>> {
+    let mut found = Vec::new();
+    for &id in ids {
+        s.node = id;
+        let mut broken = None;
+        let ident = identity(&mut |i, sub| {
+            s.upload(i, sub).inspect_err(|e| {
+                if matches!(e, SdoError::Protocol(_)) {
+                    broken = Some(e.to_string());
+                }
+            })
+        });
+        if let Some(why) = broken {
+            anyhow::bail!("scanning node {id} through the gateway: {why}");
+        }
+        found.extend(ident.map(|i| (id, i)));
+    }
+    Ok(found)
 }
 
 /// Through the gateway: the states are the gateway's (`_nodes`), and the ids are probed in
@@ -290,34 +303,16 @@ fn scan_via_gateway(a: &mut AsciiClient, up_to: u8) -> anyhow::Result<serde_json
         let workers: Vec<_> = sessions
             .into_iter()
             .enumerate()
-            .map(|(k, mut s)| {
-                let ids = &ids;
-                scope.spawn(move || {
-                    let mut mine = Vec::new();
-                    for &id in ids.iter().skip(k).step_by(SESSIONS) {
-                        s.node = id;
-                        let mut failed = None;
-                        let ident = identity(&mut |i, sub| {
-                            s.upload(i, sub).inspect_err(|e| {
-                                if matches!(e, SdoError::Protocol(_)) {
-                                    failed = Some(e.to_string());
-                                }
-                            })
-                        });
-                        if let Some(why) = failed {
-                            return Err(anyhow::anyhow!("scanning node {id} through the gateway: {why}"));
-                        }
-                        mine.extend(ident.map(|i| (id, i)));
-                    }
-                    Ok(mine)
-                })
+            .map(|(k, s)| {
+                let mine: Vec<u8> = ids.iter().copied().skip(k).step_by(SESSIONS).collect();
+                scope.spawn(move || probe(s, &mine))
             })
             .collect();
-        workers
-            .into_iter()
-            .map(|w| w.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a scanning session failed"))))
-            .collect::<anyhow::Result<Vec<Vec<_>>>>()
-            .map(|v| v.into_iter().flatten().collect())
+        let mut all = Vec::new();
+        for w in workers {
+            all.extend(w.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a scanning session failed")))?);
+        }
+        anyhow::Ok(all)
     })?;
     found.sort_by_key(|(id, _)| *id);
     let rows = found.iter().map(|(id, i)| scan_row(*id, states.get(id).map_or("unknown", String::as_str), i));

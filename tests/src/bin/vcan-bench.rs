@@ -107,7 +107,7 @@ fn echo_floor(n: usize, tcp: bool) -> Duration {
     let (mode, addr) = if tcp { ("echo-tcp", "127.0.0.1:60201") } else { ("echo-unix", "/tmp/vcan-bench-echo.sock") };
     let _p = Proc(Command::new(me).args([mode, addr]).spawn().expect("the echo process"));
     let t = Instant::now();
-    let d = loop {
+    loop {
         std::thread::sleep(Duration::from_millis(50));
         if tcp {
             if let Ok(s) = TcpStream::connect(addr) {
@@ -120,8 +120,7 @@ fn echo_floor(n: usize, tcp: bool) -> Duration {
             break timed_requests(s.try_clone().unwrap(), s, n, "16 read 0x1018 4 u32", "read");
         }
         assert!(t.elapsed() < Duration::from_secs(10), "the echo process did not listen");
-    };
-    d
+    }
 }
 
 /// Over TCP to the gateway.
