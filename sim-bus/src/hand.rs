@@ -5,6 +5,7 @@ use myohand_device::hand::{Drive, Hand, HandHooks};
 use myohand_device::{CanFrame, Event, Node, NvmDevice};
 
 use crate::plant::{Plant, PlantParams};
+use crate::scenario::Observed;
 use crate::sim::Device;
 
 /// Control period (us).
@@ -30,6 +31,8 @@ pub struct SimHand<D: NvmDevice> {
     pub events: Vec<(u64, Event)>,
     /// Set to log every tick.
     pub trace: Option<Vec<TracePoint>>,
+    /// Set to keep the force peaks and the EMCYs sent (scenarios, the force tests).
+    pub observed: Option<Observed>,
     next_tick_us: u64,
     hooks: HandHooks,
 }
@@ -46,6 +49,7 @@ impl<D: NvmDevice> SimHand<D> {
             drive: Drive::default(),
             events: Vec::new(),
             trace: None,
+            observed: None,
             next_tick_us: 0,
             hooks: HandHooks,
         }
@@ -78,6 +82,15 @@ impl<D: NvmDevice + 'static> Device for SimHand<D> {
             let s = self.plant.sensors();
             self.drive = self.hand.tick(t, &s, &mut self.node);
             self.plant.step(TICK_US as f64 * 1e-6, self.drive.duty_permille, self.drive.brake);
+            if let Some(o) = self.observed.as_mut() {
+                let peak = self.plant.take_peak_force_n();
+                if peak > o.peak_true_force_n {
+                    o.peak_true_force_n = peak;
+                    let sub = if self.plant.lateral() { 2 } else { 1 };
+                    o.max_force_setting_n = self.node.get(0x2100, sub) as f64 / 10.0;
+                }
+                o.peak_estimated_force_n = o.peak_estimated_force_n.max(self.node.get(0x2001, 4) as f64 / 10.0);
+            }
             if let Some(tr) = self.trace.as_mut() {
                 tr.push(TracePoint {
                     t_us: t,
@@ -94,7 +107,14 @@ impl<D: NvmDevice + 'static> Device for SimHand<D> {
     }
 
     fn poll_transmit(&mut self) -> Option<CanFrame> {
-        self.node.poll_transmit()
+        let f = self.node.poll_transmit()?;
+        if let Some(o) = self.observed.as_mut() {
+            let emcy_cob = (self.node.get(0x1014, 0) & 0x7FF) as u16;
+            if let (true, [lo, hi, ..]) = (f.id() == emcy_cob, f.data()) {
+                o.emcy.push(u16::from_le_bytes([*lo, *hi]));
+            }
+        }
+        Some(f)
     }
 
     fn poll_timeout(&self) -> Option<u64> {

@@ -41,6 +41,10 @@ struct Args {
     /// Run the scenario on the in-process bus (simulated time) and print its summary.
     #[arg(long, requires = "scenario")]
     in_process: bool,
+    /// Print a scenario's summary as one JSON object (peak_true_force_n,
+    /// peak_estimated_force_n, emcy, final_state, faults, max_force_setting_n, ...).
+    #[arg(long, requires = "scenario")]
+    json: bool,
     /// Stop after this many seconds (0: run until Ctrl-C).
     #[arg(long, default_value_t = 0)]
     seconds: u64,
@@ -66,7 +70,7 @@ fn run() -> anyhow::Result<()> {
         None => None,
     };
     if let (Some(s), true) = (&scenario, args.in_process) {
-        println!("{}", serde_json::to_string(&myohand_sim::scenario::run_in_process(s))?);
+        print_summary(&myohand_sim::scenario::run_in_process(s), args.json)?;
         return Ok(());
     }
     if scenario.is_some() && args.bus.is_none() {
@@ -76,12 +80,44 @@ fn run() -> anyhow::Result<()> {
         anyhow::bail!("--node-id must be 1-127 (or 255 for an unconfigured hand), not {}", args.node_id);
     }
     match &args.nvm {
-        Some(p) => go(&args, FileNvm::open(p).with_context(|| format!("opening {}", p.display()))?),
-        None => go(&args, RamNvm::default()),
+        Some(p) => go(&args, scenario.as_ref(), FileNvm::open(p).with_context(|| format!("opening {}", p.display()))?),
+        None => go(&args, scenario.as_ref(), RamNvm::default()),
     }
 }
 
-fn go<D: NvmDevice + 'static>(args: &Args, nvm: D) -> anyhow::Result<()> {
+/// A scenario's outcome: one JSON object, or lines for a person.
+fn print_summary(s: &myohand_sim::scenario::Summary, json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(s)?);
+        return Ok(());
+    }
+    let faults: Vec<&str> = (0..myohand_od::table::fault::NAMES.len())
+        .filter(|b| s.faults & (1 << b) != 0)
+        .map(|b| myohand_od::table::fault::NAMES[b])
+        .collect();
+    let o = &s.observed;
+    println!("final state      {}", s.final_state);
+    println!("faults           {}", if faults.is_empty() { "none".to_string() } else { faults.join(", ") });
+    println!("aperture         {:.1} mm", s.aperture_mm);
+    println!("force            {:.1} N reported", s.force_n);
+    println!(
+        "peak force       {:.1} N true, {:.1} N estimated (tuned maximum {:.1} N: {:.2}x)",
+        o.peak_true_force_n,
+        o.peak_estimated_force_n,
+        o.max_force_setting_n,
+        if o.max_force_setting_n > 0.0 { o.peak_true_force_n / o.max_force_setting_n } else { f64::NAN }
+    );
+    let codes: Vec<String> = o.emcy.iter().map(|c| format!("0x{c:04X}")).collect();
+    println!("EMCY             {}", if codes.is_empty() { "none".to_string() } else { codes.join(" ") });
+    println!("grip cycles      {}", s.grip_cycles);
+    Ok(())
+}
+
+fn go<D: NvmDevice + 'static>(
+    args: &Args,
+    scenario: Option<&myohand_sim::scenario::Scenario>,
+    nvm: D,
+) -> anyhow::Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     ctrlc::set_handler(move || s.store(true, Ordering::SeqCst)).context("installing the Ctrl-C handler")?;
@@ -97,15 +133,13 @@ fn go<D: NvmDevice + 'static>(args: &Args, nvm: D) -> anyhow::Result<()> {
         node_id: args.node_id,
         serial: args.serial,
         bitrate: args.bitrate,
-        plant: PlantParams::default(),
+        plant: scenario.map_or_else(PlantParams::default, |s| s.plant_params()),
         reset_after_downloads: None,
     };
-    if let (Some(iface), Some(path)) = (&args.bus, &args.scenario) {
-        let text = std::fs::read_to_string(path)?;
-        let s = myohand_sim::scenario::Scenario::parse(&text).map_err(|e| anyhow::anyhow!(e))?;
-        let (_, summary) = serve::run_socketcan_scenario(&opts, nvm, iface, stop, Some(&s))?;
-        println!("{}", serde_json::to_string(&summary)?);
-        return Ok(());
+    if let (Some(iface), Some(s)) = (&args.bus, scenario) {
+        let (_, summary) = serve::run_socketcan_scenario(&opts, nvm, iface, stop, Some(s))?;
+        let summary = summary.context("the scenario's summary")?;
+        return print_summary(&summary, args.json);
     }
     if let Some(iface) = &args.bus {
         eprintln!("myohand-sim: hand node {} on SocketCAN {iface}", args.node_id);

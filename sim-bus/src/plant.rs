@@ -8,15 +8,27 @@
 //!   a torque on the fingers never turns the motor (the worm self-locks).
 //! - Mechanism: the paper's cable hand (or the four-bar), from `myohand-kinematics`, in the
 //!   grip mode the thumb is in; hard stops at the open stop and at finger-thumb contact.
+//!   The kinematics are sampled once per grip mode on a fine table (1,024 points over the
+//!   stroke, interpolated: within 0.01 mm of the solver).
+//! - Transmission compliance, from the materials ([`PlantParams::transmission_n_per_mm`]):
+//!   the flexor is a 1 mm steel wire rope (the paper's prototype) whose stretch moves the
+//!   thumb tip by (thumb length / cable lever) per mm, so its stiffness at the grip is
+//!   EA/L x (lever / thumb length)^2, in series with the bending of the finger and thumb
+//!   bodies. It sits between the mechanism and the contact, in series with the glove's
+//!   padding and the object.
 //! - Thumb retropulsion joint: two detents (0 and 90 deg) held by a spring blade up to an
 //!   indexing torque; the silicone glove pulls it towards opposed (it is moulded opposed),
 //!   and the grip force adds a torque in lateral: close to the indexing torque, as the
 //!   paper's user found, the thumb can snap back.
-//! - Grasped objects: a size and a stiffness; the contact force by the kinematics' virtual
-//!   work. Battery: open-circuit voltage with the charge, internal resistance (sag).
-//!   Motor temperatures: the two-node model with the datasheet-like constants.
+//! - Grasped objects: a size and a stiffness (or rigid: no glove between it and the hand);
+//!   the contact force by the kinematics' virtual work. Battery: open-circuit voltage with
+//!   the charge, internal resistance (sag). Motor temperatures: the two-node model with the
+//!   datasheet-like constants.
+//! - Sensor faults ([`SensorFault`]): a reading stuck, scaled, or open, in the sensor's own
+//!   unit, between the physics and the ADC.
 //!
-//! Deterministic: the sensor noise comes from a seeded generator.
+//! Deterministic: the sensor noise comes from a seeded generator. The true contact force is
+//! sampled every 100 us sub-step ([`Plant::peak_force_n`]): the oracle of the force tests.
 
 use myohand_device::hand::Sensors;
 use myohand_kinematics::{CableHand, FourBar, GripMode, Mechanism};
@@ -44,10 +56,24 @@ pub struct PlantParams {
     /// Glove torque on the fingers, opposing closing, per rad from the open stop.
     pub glove_finger_nm_per_rad: f64,
     pub ambient_c: f64,
-    /// The glove's silicone padding, in series with every object (N/mm).
+    /// The glove's silicone padding, in series with every object but a rigid one (N/mm).
     pub padding_n_per_mm: f64,
     /// Current-sense noise (ADC counts, peak).
     pub current_noise_counts: f64,
+    /// Flexor cable: axial stiffness E A (N). A 1 mm 7x7 steel wire rope: 0.43 mm2 of
+    /// metal (fill factor 0.55) at the rope modulus of about 100 GPa (strands: about half
+    /// of steel's 200 GPa).
+    pub cable_ea_n: f64,
+    /// Flexor length under load: finger winder to idler pulley to thumb eyelet (mm).
+    pub cable_length_mm: f64,
+    /// The four-bar's rod instead (mechanism 0): a 3 mm steel rod of 40 mm, E A / L (N/mm),
+    /// acting on the thumb at l_2 = 13 mm of its 52 mm.
+    pub rod_n_per_mm: f64,
+    /// Bending of the finger body at its contact point M (N/mm): additively manufactured
+    /// aluminium (E 70 GPa), a hollow box 16 x 18 mm with 2 mm walls, 75 mm cantilever.
+    pub finger_stiffness_n_per_mm: f64,
+    /// Bending of the thumb at T: the same section, 52 mm.
+    pub thumb_stiffness_n_per_mm: f64,
 }
 
 impl Default for PlantParams {
@@ -71,7 +97,56 @@ impl Default for PlantParams {
             ambient_c: 21.0,
             padding_n_per_mm: 8.0,
             current_noise_counts: 1.0,
+            cable_ea_n: 43_000.0,
+            cable_length_mm: 80.0,
+            rod_n_per_mm: 35_000.0,
+            // 3 E I / L^3 with I = (16 x 18^3 - 12 x 14^3) / 12 = 5,032 mm4.
+            finger_stiffness_n_per_mm: 2_500.0,
+            thumb_stiffness_n_per_mm: 7_500.0,
         }
+    }
+}
+
+/// A plant away from its nominal values, within the tolerances a production hand has.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Variation {
+    pub kt_scale: f64,
+    pub resistance_scale: f64,
+    pub efficiency_scale: f64,
+    pub glove_stiffness_scale: f64,
+}
+
+impl Default for Variation {
+    fn default() -> Self {
+        Variation { kt_scale: 1.0, resistance_scale: 1.0, efficiency_scale: 1.0, glove_stiffness_scale: 1.0 }
+    }
+}
+
+impl PlantParams {
+    /// These parameters varied: motor constant and resistance, gear efficiency, and the
+    /// glove's stiffness (its padding and its resistance to closing).
+    pub fn varied(self, v: Variation) -> PlantParams {
+        PlantParams {
+            kt_nm_per_a: self.kt_nm_per_a * v.kt_scale,
+            resistance_ohm: self.resistance_ohm * v.resistance_scale,
+            gear_efficiency: (self.gear_efficiency * v.efficiency_scale).min(0.95),
+            padding_n_per_mm: self.padding_n_per_mm * v.glove_stiffness_scale,
+            glove_finger_nm_per_rad: self.glove_finger_nm_per_rad * v.glove_stiffness_scale,
+            ..self
+        }
+    }
+
+    /// Stiffness of the transmission at the grip (N/mm of aperture), for a flexor lever of
+    /// `lever_mm` on a thumb of `thumb_mm` (the cable hand), or the rod (the four-bar).
+    pub fn transmission_n_per_mm(&self, flexor: Option<(f64, f64)>) -> f64 {
+        let link = match flexor {
+            Some((lever_mm, thumb_mm)) => {
+                let ratio = (lever_mm / thumb_mm).abs().max(0.02);
+                self.cable_ea_n / self.cable_length_mm * ratio * ratio
+            }
+            None => self.rod_n_per_mm * (13.0f64 / 52.0).powi(2),
+        };
+        1.0 / (1.0 / link + 1.0 / self.finger_stiffness_n_per_mm + 1.0 / self.thumb_stiffness_n_per_mm)
     }
 }
 
@@ -80,14 +155,139 @@ impl Default for PlantParams {
 pub struct Object {
     pub size_mm: f64,
     pub stiffness_n_per_mm: f64,
+    /// Rigid and bare: no object compliance, and no glove padding in between (the glove
+    /// torn, or a hand without one). Only the transmission gives.
+    pub rigid: bool,
+}
+
+impl Object {
+    pub fn soft(size_mm: f64, stiffness_n_per_mm: f64) -> Object {
+        Object { size_mm, stiffness_n_per_mm, rigid: false }
+    }
+    pub fn rigid(size_mm: f64) -> Object {
+        Object { size_mm, stiffness_n_per_mm: f64::INFINITY, rigid: true }
+    }
+}
+
+/// A sensor of the hand.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Sensor {
+    Battery,
+    Current,
+    Finger,
+    Thumb,
+    Temperature,
+    EmgClose,
+    EmgOpen,
+}
+
+impl Sensor {
+    pub const ALL: [Sensor; 7] = [
+        Sensor::Battery,
+        Sensor::Current,
+        Sensor::Finger,
+        Sensor::Thumb,
+        Sensor::Temperature,
+        Sensor::EmgClose,
+        Sensor::EmgOpen,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Sensor::Battery => "battery",
+            Sensor::Current => "current",
+            Sensor::Finger => "finger",
+            Sensor::Thumb => "thumb",
+            Sensor::Temperature => "temperature",
+            Sensor::EmgClose => "emg-close",
+            Sensor::EmgOpen => "emg-open",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Sensor> {
+        Sensor::ALL.into_iter().find(|s| s.name() == name)
+    }
+
+    /// The unit a stuck value is given in.
+    pub fn unit(self) -> &'static str {
+        match self {
+            Sensor::Battery => "V",
+            Sensor::Current => "A",
+            Sensor::Finger | Sensor::Thumb => "deg",
+            Sensor::Temperature => "degC",
+            Sensor::EmgClose | Sensor::EmgOpen => "counts",
+        }
+    }
+}
+
+/// How a sensor reading is wrong.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum SensorFault {
+    /// Reads this value (in the sensor's unit) whatever the truth.
+    Stuck(f64),
+    /// Reads the truth times (1 + this): -0.2 is 20 % low.
+    Offset(f64),
+    /// A broken wire: the input's pull-down reads 0 counts.
+    Open,
+}
+
+impl SensorFault {
+    fn apply(self, truth: f64) -> Option<f64> {
+        match self {
+            SensorFault::Stuck(v) => Some(v),
+            SensorFault::Offset(f) => Some(truth * (1.0 + f)),
+            SensorFault::Open => None,
+        }
+    }
+}
+
+const SAMPLES: usize = 1024;
+
+/// One grip mode's stroke, sampled: aperture (mm), lossless grip force per N.m at the
+/// fingers, and the transmission's stiffness at the grip (N/mm).
+#[derive(Clone, Debug)]
+struct Stroke {
+    lo: f64,
+    hi: f64,
+    aperture_mm: Vec<f64>,
+    force_per_nm: Vec<f64>,
+    transmission_n_per_mm: Vec<f64>,
+}
+
+impl Stroke {
+    fn sample<M: Mechanism>(m: &M, flexor: impl Fn(f64) -> Option<(f64, f64)>, p: &PlantParams) -> Stroke {
+        let (lo, hi) = m.finger_range();
+        let mut s = Stroke {
+            lo,
+            hi,
+            aperture_mm: Vec::with_capacity(SAMPLES),
+            force_per_nm: Vec::with_capacity(SAMPLES),
+            transmission_n_per_mm: Vec::with_capacity(SAMPLES),
+        };
+        for i in 0..SAMPLES {
+            let t = lo + (hi - lo) * i as f64 / (SAMPLES - 1) as f64;
+            let st = m.state(t).ok();
+            s.aperture_mm.push(st.map(|s| s.aperture_mm).unwrap_or(0.0));
+            s.force_per_nm.push(st.map(|s| s.grip_force_n(1.0).min(1e4)).unwrap_or(10.0));
+            s.transmission_n_per_mm.push(p.transmission_n_per_mm(flexor(t)));
+        }
+        s
+    }
+
+    fn at(&self, v: &[f64], t: f64) -> f64 {
+        let u = ((t - self.lo) / (self.hi - self.lo)).clamp(0.0, 1.0) * (SAMPLES - 1) as f64;
+        let i = (u as usize).min(SAMPLES - 2);
+        let f = u - i as f64;
+        v[i] + (v[i + 1] - v[i]) * f
+    }
 }
 
 /// The plant's state.
 #[derive(Clone, Debug)]
 pub struct Plant {
     pub p: PlantParams,
-    opposed: Mech,
-    lateral: Mech,
+    opposed: Stroke,
+    lateral: Stroke,
     /// Motor speed (rad/s, > 0 closes).
     pub motor_rad_s: f64,
     pub current_a: f64,
@@ -100,35 +300,17 @@ pub struct Plant {
     pub battery_v: f64,
     pub rotor_c: f64,
     pub stator_c: f64,
+    /// The true contact force now (N).
     pub grip_force_n: f64,
+    /// The highest true contact force since the last [`Plant::take_peak_force_n`], sampled
+    /// every sub-step (100 us).
+    pub peak_force_n: f64,
     /// Force on the sensors' finger channel: a broken wire reads 0.
     pub finger_sensor_broken: bool,
     /// The two EMG electrodes (close, open), ADC counts.
     pub emg: (u16, u16),
+    faults: [Option<SensorFault>; 7],
     rng: u64,
-}
-
-/// The mechanism of one grip mode.
-#[derive(Clone, Copy, Debug)]
-#[allow(clippy::large_enum_variant)] // two per plant, never moved in a hot loop
-enum Mech {
-    FourBar(FourBar),
-    Cable(CableHand),
-}
-
-impl Mech {
-    fn finger_range(&self) -> (f64, f64) {
-        match self {
-            Mech::FourBar(m) => m.finger_range(),
-            Mech::Cable(m) => m.finger_range(),
-        }
-    }
-    fn state(&self, t: f64) -> Result<myohand_kinematics::State, myohand_kinematics::KinError> {
-        match self {
-            Mech::FourBar(m) => m.state(t),
-            Mech::Cable(m) => m.state(t),
-        }
-    }
 }
 
 const LATERAL: f64 = std::f64::consts::FRAC_PI_2;
@@ -137,11 +319,18 @@ impl Plant {
     /// The cable hand (mechanism 1) or the four-bar (0), fully open, thumb opposed.
     pub fn new(p: PlantParams, mechanism: u8, seed: u64) -> Plant {
         let (opposed, lateral) = if mechanism == 0 {
-            (Mech::FourBar(FourBar::paper()), Mech::FourBar(FourBar::paper()))
+            let m = FourBar::paper();
+            let s = Stroke::sample(&m, |_| None, &p);
+            (s.clone(), s)
         } else {
-            (Mech::Cable(CableHand::paper(GripMode::Opposed)), Mech::Cable(CableHand::paper(GripMode::Lateral)))
+            let stroke = |mode| {
+                let h = CableHand::paper(mode);
+                let thumb_mm = h.params.thumb_mm;
+                Stroke::sample(&h, |t| h.thumb_pose_at(t).ok().map(|pose| (pose.lever_mm, thumb_mm)), &p)
+            };
+            (stroke(GripMode::Opposed), stroke(GripMode::Lateral))
         };
-        let open = opposed.finger_range().1;
+        let open = opposed.hi;
         Plant {
             p,
             opposed,
@@ -157,13 +346,15 @@ impl Plant {
             rotor_c: p.ambient_c,
             stator_c: p.ambient_c,
             grip_force_n: 0.0,
+            peak_force_n: 0.0,
             finger_sensor_broken: false,
             emg: (0, 0),
+            faults: [None; 7],
             rng: seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407),
         }
     }
 
-    fn mechanism(&self) -> &Mech {
+    fn stroke(&self) -> &Stroke {
         if self.thumb_rad > LATERAL / 2.0 {
             &self.lateral
         } else {
@@ -171,14 +362,26 @@ impl Plant {
         }
     }
 
+    /// Is the thumb in the lateral position's half of its travel?
+    pub fn lateral(&self) -> bool {
+        self.thumb_rad > LATERAL / 2.0
+    }
+
     /// The finger stroke of the present grip: (contact, open stop), rad.
     pub fn finger_range(&self) -> (f64, f64) {
-        self.mechanism().finger_range()
+        (self.stroke().lo, self.stroke().hi)
     }
 
     /// Aperture now (mm).
     pub fn aperture_mm(&self) -> f64 {
-        self.mechanism().state(self.clamped_finger()).map(|s| s.aperture_mm).unwrap_or(0.0)
+        let s = self.stroke();
+        s.at(&s.aperture_mm, self.clamped_finger())
+    }
+
+    /// Stiffness of the transmission at the grip now (N/mm).
+    pub fn transmission_n_per_mm(&self) -> f64 {
+        let s = self.stroke();
+        s.at(&s.transmission_n_per_mm, self.clamped_finger())
     }
 
     fn clamped_finger(&self) -> f64 {
@@ -196,32 +399,58 @@ impl Plant {
         self.object = object;
     }
 
+    /// Makes a sensor read wrong from now on (`None`: right again).
+    pub fn set_sensor_fault(&mut self, sensor: Sensor, fault: Option<SensorFault>) {
+        self.faults[sensor as usize] = fault;
+    }
+
+    pub fn sensor_fault(&self, sensor: Sensor) -> Option<SensorFault> {
+        self.faults[sensor as usize]
+    }
+
+    /// The peak true force since the last call (N), and a new peak window from now.
+    pub fn take_peak_force_n(&mut self) -> f64 {
+        std::mem::replace(&mut self.peak_force_n, self.grip_force_n)
+    }
+
     fn noise(&mut self) -> f64 {
         self.rng = self.rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         ((self.rng >> 33) as f64 / (1u64 << 31) as f64) * 2.0 - 1.0
     }
 
+    /// Contact force from the object at this aperture: the object, the glove's padding
+    /// (unless the object is rigid) and the transmission in series, all springs.
+    fn contact_force_n(&self, aperture_mm: f64, transmission_n_per_mm: f64) -> f64 {
+        match self.object {
+            Some(o) if aperture_mm < o.size_mm => {
+                let mut compliance = 1.0 / transmission_n_per_mm;
+                if !o.rigid {
+                    compliance += 1.0 / o.stiffness_n_per_mm + 1.0 / self.p.padding_n_per_mm;
+                }
+                (o.size_mm - aperture_mm) / compliance
+            }
+            _ => 0.0,
+        }
+    }
+
     /// Advances `dt_s` with the H-bridge at `duty_permille` (brake when 0 and `brake`).
     pub fn step(&mut self, dt_s: f64, duty_permille: i16, brake: bool) {
-        // 100 us steps: a tenth of the motor's 1.3 ms mechanical time constant.
+        // 100 us steps: a tenth of the motor's 1.3 ms mechanical time constant, and of the
+        // period of the rotor's inertia on the stiffest contact (about 45 ms).
         let sub = 10;
         let h = dt_s / sub as f64;
         let p = self.p;
-        let (lo, hi) = self.finger_range();
-        let fin = self.clamped_finger();
-        let st = self.mechanism().state(fin).ok();
-        let fpn = st.map(|s| s.grip_force_n(1.0).min(1e4)).unwrap_or(10.0);
-        let aperture = st.map(|s| s.aperture_mm).unwrap_or(0.0);
-        // Contact force from the object (a spring), by the kinematics.
-        // The object in series with the glove's padding.
-        let k_eff = |o: &Object| 1.0 / (1.0 / o.stiffness_n_per_mm + 1.0 / p.padding_n_per_mm);
-        let object_force = match self.object {
-            Some(o) if aperture < o.size_mm => k_eff(&o) * (o.size_mm - aperture),
-            _ => 0.0,
-        };
-        // Torque the fingers need against the object and the glove (N.m at the fingers).
-        let finger_load = object_force / (p.transmission_efficiency * fpn) + p.glove_finger_nm_per_rad * (hi - fin);
         for _ in 0..sub {
+            let (lo, hi) = self.finger_range();
+            let fin = self.clamped_finger();
+            let s = self.stroke();
+            let (fpn, aperture, k_trans) =
+                (s.at(&s.force_per_nm, fin), s.at(&s.aperture_mm, fin), s.at(&s.transmission_n_per_mm, fin));
+            let object_force = self.contact_force_n(aperture, k_trans);
+            self.grip_force_n = object_force;
+            self.peak_force_n = self.peak_force_n.max(object_force);
+            // Torque the fingers need against the object and the glove (N.m at the fingers).
+            let finger_load = object_force / (p.transmission_efficiency * fpn) + p.glove_finger_nm_per_rad * (hi - fin);
             let v_batt = self.battery_v;
             let v = duty_permille as f64 / 1000.0 * v_batt;
             let open_circuit = duty_permille == 0 && !brake;
@@ -259,13 +488,6 @@ impl Plant {
                 self.finger_rad = self.finger_rad.clamp(lo, hi);
                 self.motor_rad_s = 0.0;
             }
-            // An incompressible object stops the fingers too.
-            if let Some(o) = self.object {
-                let max_force = k_eff(&o) * o.size_mm;
-                if object_force >= max_force * 0.999 && self.motor_rad_s > 0.0 {
-                    self.motor_rad_s = 0.0;
-                }
-            }
             // Battery and motor heating.
             let i = self.current_a.abs();
             self.charge_ah = (self.charge_ah - i * h / 3600.0).max(0.0);
@@ -279,7 +501,10 @@ impl Plant {
             self.rotor_c += (power - r_s) / c_r * h;
             self.stator_c += (r_s - s_a) / c_s * h;
         }
-        self.grip_force_n = object_force;
+        let (fin, s) = (self.clamped_finger(), self.stroke());
+        let force = self.contact_force_n(s.at(&s.aperture_mm, fin), s.at(&s.transmission_n_per_mm, fin));
+        self.grip_force_n = force;
+        self.peak_force_n = self.peak_force_n.max(force);
         // The thumb: moved by the user, or snapped back by glove and grip force.
         if let Some(target) = self.thumb_target_rad {
             let step = (400f64).to_radians() * dt_s;
@@ -298,24 +523,90 @@ impl Plant {
         }
     }
 
+    /// A reading through its fault, if any, as ADC counts of `gain` units per count.
+    fn reading(&self, sensor: Sensor, truth: f64, counts_at: impl Fn(f64) -> f64) -> u16 {
+        match self.faults[sensor as usize] {
+            None => counts_at(truth),
+            Some(f) => f.apply(truth).map_or(0.0, counts_at),
+        }
+        .round()
+        .clamp(0.0, 1023.0) as u16
+    }
+
     /// The sensor readings the firmware sees (default calibration of 0x2600).
     pub fn sensors(&mut self) -> Sensors {
         let noise = self.noise() * self.p.current_noise_counts;
-        let current_counts = (self.current_a.abs() / 34.912e-3 + noise).clamp(0.0, 1023.0) as u16;
-        let battery_counts = (self.battery_v / 9.775e-3).clamp(0.0, 1023.0) as u16;
-        let finger_deg = self.finger_rad.to_degrees();
-        let finger_counts =
-            if self.finger_sensor_broken { 0 } else { ((finger_deg - 40.0) / 0.1).round().clamp(0.0, 1023.0) as u16 };
-        let thumb_counts = ((self.thumb_rad.to_degrees() + 5.0) / 0.1).round().clamp(0.0, 1023.0) as u16;
-        let temperature_counts = (self.p.ambient_c / 0.488).round() as u16;
-        Sensors {
-            current_counts,
-            battery_counts,
-            finger_counts,
-            thumb_counts,
-            temperature_counts,
-            emg_close: self.emg.0,
-            emg_open: self.emg.1,
+        let current_counts = self.reading(Sensor::Current, self.current_a.abs(), |a| (a / 34.912e-3 + noise).floor());
+        let battery_counts = self.reading(Sensor::Battery, self.battery_v, |v| (v / 9.775e-3).floor());
+        let finger_counts = if self.finger_sensor_broken {
+            0
+        } else {
+            self.reading(Sensor::Finger, self.finger_rad.to_degrees(), |d| (d - 40.0) / 0.1)
+        };
+        let thumb_counts = self.reading(Sensor::Thumb, self.thumb_rad.to_degrees(), |d| (d + 5.0) / 0.1);
+        let temperature_counts = self.reading(Sensor::Temperature, self.p.ambient_c, |c| c / 0.488);
+        let emg_close = self.reading(Sensor::EmgClose, self.emg.0 as f64, |c| c);
+        let emg_open = self.reading(Sensor::EmgOpen, self.emg.1 as f64, |c| c);
+        Sensors { current_counts, battery_counts, finger_counts, thumb_counts, temperature_counts, emg_close, emg_open }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_transmission_is_stiffest_in_the_opposed_grip_and_dominated_by_the_cable() {
+        let p = PlantParams::default();
+        let mut plant = Plant::new(p, 1, 1);
+        let opposed = plant.transmission_n_per_mm();
+        // Lever 7.7-9.6 mm on a 52 mm thumb: 537 N/mm of cable give 11.6-17.9 N/mm at the grip
+        // (the softest at the open stop).
+        assert!((11.0..19.0).contains(&opposed), "{opposed}");
+        plant.thumb_rad = LATERAL;
+        let lateral = plant.transmission_n_per_mm();
+        assert!(lateral < opposed, "lateral {lateral} N/mm");
+        assert!(p.transmission_n_per_mm(None) > 1000.0, "the four-bar's rod is nearly rigid");
+    }
+
+    #[test]
+    fn a_rigid_object_is_held_by_the_transmission_alone() {
+        let mut plant = Plant::new(PlantParams::default(), 1, 1);
+        let a = plant.aperture_mm();
+        plant.set_object(Some(Object::rigid(a + 1.0)));
+        plant.step(1e-3, 0, true);
+        let k = plant.transmission_n_per_mm();
+        assert!((plant.grip_force_n - k).abs() < 0.01, "1 mm of the transmission: {} N", plant.grip_force_n);
+        plant.set_object(Some(Object::soft(a + 1.0, 1e9)));
+        plant.step(1e-3, 0, true);
+        let with_glove = 1.0 / (1.0 / k + 1.0 / 8.0);
+        assert!((plant.grip_force_n - with_glove).abs() < 0.01, "{}", plant.grip_force_n);
+    }
+
+    #[test]
+    fn sensor_faults_stick_scale_or_open_the_reading() {
+        let mut plant = Plant::new(PlantParams::default(), 1, 1);
+        let good = plant.sensors();
+        plant.set_sensor_fault(Sensor::Battery, Some(SensorFault::Stuck(0.3)));
+        assert_eq!(plant.sensors().battery_counts, (0.3f64 / 9.775e-3).floor() as u16);
+        plant.set_sensor_fault(Sensor::Battery, Some(SensorFault::Offset(-0.2)));
+        let low = plant.sensors().battery_counts as f64;
+        assert!((low / good.battery_counts as f64 - 0.8).abs() < 0.01, "{low}");
+        plant.set_sensor_fault(Sensor::Finger, Some(SensorFault::Open));
+        assert_eq!(plant.sensors().finger_counts, 0);
+        plant.set_sensor_fault(Sensor::Finger, None);
+        assert_eq!(plant.sensors().finger_counts, good.finger_counts);
+    }
+
+    #[test]
+    fn the_peak_force_is_sampled_within_the_control_step() {
+        let mut plant = Plant::new(PlantParams::default(), 1, 1);
+        let a = plant.aperture_mm();
+        plant.set_object(Some(Object::rigid(a - 0.5)));
+        for _ in 0..200 {
+            plant.step(1e-3, 1000, false);
         }
+        let peak = plant.take_peak_force_n();
+        assert!(peak >= plant.grip_force_n && peak > 0.0, "{peak}");
     }
 }

@@ -1,32 +1,63 @@
-//! Scripted scenarios for the simulated hand, from TOML: what the user and a scripted master
-//! do, and when. The same file runs on the in-process bus (deterministic, fast) and in real
-//! time on SocketCAN (`myohand-sim --bus vcan0 --scenario FILE`); both end with the same
-//! summary, compared by a test.
+//! Scripted scenarios for the simulated hand, from TOML: what the user, the world and a
+//! scripted master do, and when. The same file runs on the in-process bus (deterministic,
+//! fast) and in real time on SocketCAN (`myohand-sim --bus vcan0 --scenario FILE`); both end
+//! with the same summary, compared by a test.
 //!
 //! ```toml
-//! name = "grip a ball at 25 N, then release"
+//! name = "grip a rigid block at 15 N with the battery reading stuck"
+//! duration_ms = 2000
+//! [plant]                      # a production hand at its tolerances (all default to 1)
+//! kt_scale = 1.2
+//! resistance_scale = 0.8
+//! efficiency_scale = 1.15
+//! glove_stiffness_scale = 2.0
 //! [[step]]
 //! at_ms = 0
 //! nmt_start = true
+//! sdo_write = { index = 0x2100, sub = 1, value = 150 }   # raw, as the entry stores it
 //! [[step]]
 //! at_ms = 100
-//! object = { size_mm = 70.0, stiffness_n_per_mm = 3.0 }
-//! command = { code = 4, speed_permille = 1000, force_dn = 250 }
-//! repeat_every_ms = 100      # a master streams the command
-//! until_ms = 1500
+//! object = { size_mm = 40.0, rigid = true }              # or stiffness_n_per_mm = 3.0
+//! command = { code = 4, speed_permille = 1000, force_dn = 150 }
+//! repeat_every_ms = 50       # a master streams the command
+//! until_ms = 2000
+//! [[step]]
+//! at_ms = 250
+//! sensor = { name = "battery", mode = "stuck", value = 0.3 }
+//! [[step]]
+//! at_ms = 1500
+//! sensor_clear = "battery"
 //! ```
+//!
+//! A sensor is one of battery (V), current (A), finger (deg), thumb (deg), temperature
+//! (degC), emg-close and emg-open (counts): `stuck` at `value` in that unit, `offset` by the
+//! fraction `value` (-0.2 reads 20 % low), or `open` (a broken wire). An `sdo_write` is an
+//! expedited download from the scripted master, after the factory access key when the entry
+//! is locked.
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use myohand_device::CanFrame;
+use myohand_od::table::FACTORY_KEY;
 
-use crate::plant::{Object, Plant};
+use crate::plant::{Object, Plant, PlantParams, Sensor, SensorFault, Variation};
 
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct ObjectSpec {
     pub size_mm: f64,
-    pub stiffness_n_per_mm: f64,
+    pub stiffness_n_per_mm: Option<f64>,
+    #[serde(default)]
+    pub rigid: bool,
+}
+
+impl ObjectSpec {
+    pub fn object(&self) -> Object {
+        match self.stiffness_n_per_mm {
+            Some(k) if !self.rigid => Object::soft(self.size_mm, k),
+            _ => Object::rigid(self.size_mm),
+        }
+    }
 }
 
 #[derive(Clone, Debug, Deserialize, PartialEq)]
@@ -45,6 +76,98 @@ fn full() -> u16 {
     1000
 }
 
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SensorSpec {
+    pub name: String,
+    pub mode: String,
+    pub value: Option<f64>,
+}
+
+impl SensorSpec {
+    /// The sensor and its fault; an error says what is wrong.
+    pub fn fault(&self) -> Result<(Sensor, SensorFault), String> {
+        let names = Sensor::ALL.map(Sensor::name).join(", ");
+        let sensor = Sensor::from_name(&self.name)
+            .ok_or_else(|| format!("sensor \"{}\" does not exist (one of {names})", self.name))?;
+        let value = |what: &str| {
+            self.value
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| format!("sensor {}: mode \"{}\" needs a finite value ({what})", self.name, self.mode))
+        };
+        let fault = match self.mode.as_str() {
+            "stuck" => SensorFault::Stuck(value(sensor.unit())?),
+            "offset" => {
+                let f = value("a fraction: -0.2 reads 20 % low")?;
+                if !(-1.0..=10.0).contains(&f) {
+                    return Err(format!("sensor {}: offset {f} is not a fraction between -1 and 10", self.name));
+                }
+                SensorFault::Offset(f)
+            }
+            "open" if self.value.is_none() => SensorFault::Open,
+            "open" => return Err(format!("sensor {}: mode \"open\" takes no value", self.name)),
+            other => return Err(format!("sensor {}: mode \"{other}\" is not stuck, offset or open", self.name)),
+        };
+        Ok((sensor, fault))
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SdoWriteSpec {
+    pub index: u16,
+    pub sub: u8,
+    /// The raw value, in the entry's own scale (0x2100:1 in 0.1 N: 150 is 15 N).
+    pub value: i64,
+}
+
+impl SdoWriteSpec {
+    fn check(&self) -> Result<myohand_od::EntryRef, String> {
+        let e = myohand_od::entry(self.index, self.sub)
+            .map_err(|_| format!("sdo_write: 0x{:04X}:{} is not in the dictionary", self.index, self.sub))?;
+        if !e.sub.access.writable() || e.sub.data_type.size_bytes().is_none() {
+            return Err(format!("sdo_write: 0x{:04X}:{} is not a writable number", self.index, self.sub));
+        }
+        let (min, max) = e.limits();
+        if !(min..=max).contains(&self.value) {
+            return Err(format!(
+                "sdo_write: {} is outside 0x{:04X}:{}'s {min}..{max}",
+                self.value, self.index, self.sub
+            ));
+        }
+        Ok(e)
+    }
+}
+
+/// The plant's deviation from nominal (`[plant]`); every scale defaults to 1.
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PlantSpec {
+    #[serde(default = "one")]
+    pub kt_scale: f64,
+    #[serde(default = "one")]
+    pub resistance_scale: f64,
+    #[serde(default = "one")]
+    pub efficiency_scale: f64,
+    #[serde(default = "one")]
+    pub glove_stiffness_scale: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+impl PlantSpec {
+    pub fn variation(&self) -> Variation {
+        Variation {
+            kt_scale: self.kt_scale,
+            resistance_scale: self.resistance_scale,
+            efficiency_scale: self.efficiency_scale,
+            glove_stiffness_scale: self.glove_stiffness_scale,
+        }
+    }
+}
+
 /// One step: at a time, any of the actions.
 #[derive(Clone, Debug, Default, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -60,6 +183,9 @@ pub struct Step {
     pub command: Option<CommandSpec>,
     pub repeat_every_ms: Option<u64>,
     pub until_ms: Option<u64>,
+    pub sensor: Option<SensorSpec>,
+    pub sensor_clear: Option<String>,
+    pub sdo_write: Option<SdoWriteSpec>,
 }
 
 #[derive(Clone, Debug, Deserialize, PartialEq)]
@@ -70,6 +196,7 @@ pub struct Scenario {
     pub node_id: Option<u8>,
     /// How long the scenario runs (ms).
     pub duration_ms: u64,
+    pub plant: Option<PlantSpec>,
     #[serde(rename = "step", default)]
     pub steps: Vec<Step>,
 }
@@ -78,18 +205,39 @@ impl Scenario {
     /// Parses and checks a scenario (times in order, sane values); errors say where.
     pub fn parse(text: &str) -> Result<Scenario, String> {
         let s: Scenario = toml::from_str(text).map_err(|e| format!("not a scenario: {e}"))?;
-        for (i, st) in s.steps.iter().enumerate() {
+        s.check()?;
+        Ok(s)
+    }
+
+    /// Checks a scenario built in code as [`Scenario::parse`] checks a file.
+    pub fn check(&self) -> Result<(), String> {
+        if let Some(p) = &self.plant {
+            for (name, v) in [
+                ("kt_scale", p.kt_scale),
+                ("resistance_scale", p.resistance_scale),
+                ("efficiency_scale", p.efficiency_scale),
+                ("glove_stiffness_scale", p.glove_stiffness_scale),
+            ] {
+                if !(v > 0.05 && v <= 10.0) {
+                    return Err(format!("[plant] {name} = {v}: a scale between 0.05 and 10"));
+                }
+            }
+        }
+        for (i, st) in self.steps.iter().enumerate() {
             let n = i + 1;
-            if st.at_ms > s.duration_ms {
-                return Err(format!("step {n}: at_ms {} is after duration_ms {}", st.at_ms, s.duration_ms));
+            if st.at_ms > self.duration_ms {
+                return Err(format!("step {n}: at_ms {} is after duration_ms {}", st.at_ms, self.duration_ms));
             }
             if let Some(o) = &st.object {
-                if !(o.size_mm > 0.0
-                    && o.size_mm <= 120.0
-                    && o.stiffness_n_per_mm > 0.0
-                    && o.stiffness_n_per_mm.is_finite())
-                {
-                    return Err(format!("step {n}: an object needs 0 < size_mm <= 120 and a positive stiffness"));
+                let stiff_ok = match (o.rigid, o.stiffness_n_per_mm) {
+                    (true, None) => true,
+                    (false, Some(k)) => k > 0.0 && k.is_finite(),
+                    _ => false,
+                };
+                if !(o.size_mm > 0.0 && o.size_mm <= 120.0 && stiff_ok) {
+                    return Err(format!(
+                        "step {n}: an object needs 0 < size_mm <= 120 and either a positive stiffness_n_per_mm or rigid = true"
+                    ));
                 }
             }
             if let Some(t) = st.thumb_deg {
@@ -105,16 +253,40 @@ impl Scenario {
             if st.repeat_every_ms == Some(0) {
                 return Err(format!("step {n}: repeat_every_ms must be positive"));
             }
+            if let Some(s) = &st.sensor {
+                s.fault().map_err(|e| format!("step {n}: {e}"))?;
+            }
+            if let Some(name) = &st.sensor_clear {
+                Sensor::from_name(name).ok_or_else(|| format!("step {n}: sensor_clear: no sensor \"{name}\""))?;
+            }
+            if let Some(w) = &st.sdo_write {
+                w.check().map_err(|e| format!("step {n}: {e}"))?;
+            }
         }
-        Ok(s)
+        Ok(())
     }
 
-    /// Frames the scripted master sends at `t_ms` (start, commands); in order.
+    /// The plant this scenario runs on: nominal, or as `[plant]` varies it.
+    pub fn plant_params(&self) -> PlantParams {
+        let nominal = PlantParams::default();
+        self.plant.map_or(nominal, |p| nominal.varied(p.variation()))
+    }
+
+    /// Frames the scripted master sends at `t_ms` (start, SDO writes, commands); in order.
     pub fn frames_at(&self, t_ms: u64, node: u8) -> Vec<CanFrame> {
         let mut out = Vec::new();
         for st in &self.steps {
             if st.at_ms == t_ms && st.nmt_start {
                 out.push(CanFrame::new(0, &[0x01, node]).expect("NMT"));
+            }
+            if let (true, Some(w)) = (st.at_ms == t_ms, &st.sdo_write) {
+                if let Ok(e) = w.check() {
+                    if e.sub.needs_unlock {
+                        out.push(sdo_download(node, 0x2F00, 1, &FACTORY_KEY.to_le_bytes()));
+                    }
+                    let size = e.sub.data_type.size_bytes().unwrap_or(4);
+                    out.push(sdo_download(node, w.index, w.sub, &(w.value as u32).to_le_bytes()[..size]));
+                }
             }
             if let Some(c) = &st.command {
                 let due = match st.repeat_every_ms {
@@ -142,7 +314,7 @@ impl Scenario {
     pub fn apply_plant(&self, t_ms: u64, plant: &mut Plant) {
         for st in self.steps.iter().filter(|s| s.at_ms == t_ms) {
             if let Some(o) = &st.object {
-                plant.set_object(Some(Object { size_mm: o.size_mm, stiffness_n_per_mm: o.stiffness_n_per_mm }));
+                plant.set_object(Some(o.object()));
             }
             if st.remove_object {
                 plant.set_object(None);
@@ -153,30 +325,67 @@ impl Scenario {
             if let Some(c) = st.battery_charge_ah {
                 plant.charge_ah = c;
             }
+            if let Some(Ok((sensor, fault))) = st.sensor.as_ref().map(SensorSpec::fault) {
+                plant.set_sensor_fault(sensor, Some(fault));
+            }
+            if let Some(sensor) = st.sensor_clear.as_deref().and_then(Sensor::from_name) {
+                plant.set_sensor_fault(sensor, None);
+            }
         }
     }
 }
 
+/// An expedited SDO download request of 1 to 4 bytes.
+fn sdo_download(node: u8, index: u16, sub: u8, data: &[u8]) -> CanFrame {
+    let n = data.len().clamp(1, 4);
+    let i = index.to_le_bytes();
+    let mut req = [0x23 | (((4 - n) as u8) << 2), i[0], i[1], sub, 0, 0, 0, 0];
+    req[4..4 + n].copy_from_slice(&data[..n]);
+    CanFrame::new(0x600 + node as u16, &req).expect("SDO request")
+}
+
+/// What a run showed beyond its end state: the true and estimated force peaks and the
+/// EMCYs the hand sent. [`crate::hand::SimHand`] keeps it when asked to.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Observed {
+    /// The plant's true contact force, its highest value over every 100 us sub-step (N).
+    pub peak_true_force_n: f64,
+    /// The highest force the hand reported (0x2001:4, N).
+    pub peak_estimated_force_n: f64,
+    /// The tuned maximum of the grip mode the plant was in at the true peak (N).
+    pub max_force_setting_n: f64,
+    /// The EMCY error codes the hand sent, in order (0 is an error reset).
+    pub emcy: Vec<u16>,
+}
+
 /// The end of a run, for comparisons: coarse enough that real time and simulated time agree.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Summary {
     pub state: u32,
+    pub final_state: &'static str,
     pub grip_mode: u32,
     pub faults: u32,
     pub aperture_mm: f64,
     pub force_n: f64,
     pub grip_cycles: u32,
+    #[serde(flatten)]
+    pub observed: Observed,
 }
 
+const STATE_NAMES: [&str; 6] = ["holding", "opening", "closing", "gripping", "stalled", "fault"];
+
 impl Summary {
-    pub fn of<D: myohand_device::NvmDevice>(node: &myohand_device::Node<D>) -> Summary {
+    pub fn of<D: myohand_device::NvmDevice>(node: &myohand_device::Node<D>, observed: Observed) -> Summary {
+        let state = node.get(0x2001, 1);
         Summary {
-            state: node.get(0x2001, 1),
+            state,
+            final_state: STATE_NAMES.get(state as usize).copied().unwrap_or("unknown"),
             grip_mode: node.get(0x2001, 2),
             faults: node.get(0x2001, 9),
             aperture_mm: node.get(0x2001, 3) as f64 / 10.0,
             force_n: node.get(0x2001, 4) as f64 / 10.0,
             grip_cycles: node.get(0x2700, 1),
+            observed,
         }
     }
 
@@ -194,18 +403,21 @@ impl Summary {
 /// Runs a scenario on the in-process bus (simulated time) and returns its summary.
 pub fn run_in_process(s: &Scenario) -> Summary {
     use crate::hand::SimHand;
-    use crate::plant::PlantParams;
     use crate::sim::{Master, Sim};
+    type Hand = SimHand<myohand_device::RamNvm>;
     let node = s.node_id.unwrap_or(16);
     let mut sim = Sim::new(1_000_000);
-    let hand = sim.add(Box::new(SimHand::new(node, myohand_device::RamNvm::default(), PlantParams::default(), 1)));
+    let mut hand = SimHand::new(node, myohand_device::RamNvm::default(), s.plant_params(), 1);
+    hand.observed = Some(Observed::default());
+    let hand = sim.add(Box::new(hand));
     let master = sim.add(Box::new(Master::new(1, Some(100))));
     for t in 0..=s.duration_ms {
         for f in s.frames_at(t, node) {
             sim.get::<Master>(master).expect("master").send_at(t * 1000, f);
         }
-        s.apply_plant(t, &mut sim.get::<SimHand<myohand_device::RamNvm>>(hand).expect("hand").plant);
+        s.apply_plant(t, &mut sim.get::<Hand>(hand).expect("hand").plant);
         sim.run_until((t + 1) * 1000);
     }
-    Summary::of(&sim.get::<SimHand<myohand_device::RamNvm>>(hand).expect("hand").node)
+    let h = sim.get::<Hand>(hand).expect("hand");
+    Summary::of(&h.node, h.observed.take().unwrap_or_default())
 }

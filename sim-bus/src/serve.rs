@@ -212,6 +212,9 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
     let mut next_ms = 0u64;
     let mut hand = SimHand::new(opts.node_id, nvm, opts.plant, opts.serial as u64);
     hand.node.set_serial(opts.serial);
+    if master.is_some() {
+        hand.observed = Some(Default::default());
+    }
     let mut pending: std::collections::VecDeque<myohand_device::CanFrame> = Default::default();
     let mut served = Served::default();
     let mut errors = 0u64;
@@ -297,6 +300,6 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
     if errors > 0 {
         eprintln!("myohand-sim: {errors} error frames");
     }
-    let summary = master.map(|_| crate::scenario::Summary::of(&hand.node));
+    let summary = master.map(|_| crate::scenario::Summary::of(&hand.node, hand.observed.take().unwrap_or_default()));
     Ok((served, summary))
 }

@@ -40,7 +40,7 @@ fn lost_corrupted_and_duplicated_master_frames_never_make_the_hand_unsafe() {
     for seed in 1..=4u64 {
         let mut r = Rig::new();
         r.start();
-        r.hand().plant.set_object(Some(Object { size_mm: 45.0, stiffness_n_per_mm: 20.0 }));
+        r.hand().plant.set_object(Some(Object::soft(45.0, 20.0)));
         let m = r.master_handle();
         r.sim.set_faults(m, Faults { drop: 0.2, corrupt: 0.1, duplicate: 0.1, delay_us: 300, seed });
         r.hand().trace = Some(vec![]);

@@ -8,7 +8,7 @@ use myohand_sim::plant::{Object, PlantParams};
 use rig::*;
 
 fn object(size_mm: f64, k: f64) -> Option<Object> {
-    Some(Object { size_mm, stiffness_n_per_mm: k })
+    Some(Object::soft(size_mm, k))
 }
 
 #[test]

@@ -25,8 +25,40 @@ fn bad_scenarios_say_what_is_wrong() {
         ("name = \"x\"\nduration_ms = 10\n[[step]]\nat_ms = 1\ncommand = { code = 9 }", "code 9"),
         ("name = \"x\"\nduration_ms = 10\n[[step]]\nat_ms = 1\nobject = { size_mm = -3.0, stiffness_n_per_mm = 1.0 }", "object"),
         ("name = \"x\"\nduration_ms = 10\n[[step]]\nat_ms = 1\nsquash = true", "unknown field"),
+        ("name = \"x\"\nduration_ms = 10\n[[step]]\nat_ms = 1\nobject = { size_mm = 30.0 }", "rigid = true"),
+        ("name = \"x\"\nduration_ms = 10\n[[step]]\nat_ms = 1\nsensor = { name = \"pressure\", mode = \"open\" }", "does not exist"),
+        ("name = \"x\"\nduration_ms = 10\n[[step]]\nat_ms = 1\nsensor = { name = \"battery\", mode = \"stuck\" }", "needs a finite value (V)"),
+        ("name = \"x\"\nduration_ms = 10\n[[step]]\nat_ms = 1\nsensor = { name = \"current\", mode = \"melted\", value = 1.0 }", "not stuck, offset or open"),
+        ("name = \"x\"\nduration_ms = 10\n[[step]]\nat_ms = 1\nsensor_clear = \"nose\"", "no sensor"),
+        ("name = \"x\"\nduration_ms = 10\n[[step]]\nat_ms = 1\nsdo_write = { index = 0x2100, sub = 1, value = 5000 }", "outside"),
+        ("name = \"x\"\nduration_ms = 10\n[[step]]\nat_ms = 1\nsdo_write = { index = 0x2001, sub = 4, value = 1 }", "not a writable number"),
+        ("name = \"x\"\nduration_ms = 10\n[plant]\nkt_scale = 0.0", "kt_scale"),
     ] {
         let e = Scenario::parse(text).unwrap_err();
         assert!(e.contains(want), "{text}: {e}");
     }
+}
+
+#[test]
+fn a_scenario_sets_the_plant_the_sensors_and_the_settings_and_reports_the_true_peak() {
+    let base = |extra: &str| {
+        format!(
+            "name = \"rigid\"\nduration_ms = 1500\n{extra}\n[[step]]\nat_ms = 0\nnmt_start = true\n\
+             sdo_write = {{ index = 0x2100, sub = 1, value = 200 }}\n[[step]]\nat_ms = 100\n\
+             object = {{ size_mm = 40.0, rigid = true }}\ncommand = {{ code = 4, force_dn = 1500 }}\n\
+             repeat_every_ms = 50\nuntil_ms = 1500\n"
+        )
+    };
+    let nominal = run_in_process(&Scenario::parse(&base("")).unwrap());
+    assert_eq!(nominal.observed.max_force_setting_n, 20.0, "the write took effect (after the key)");
+    assert!(nominal.observed.peak_true_force_n > 10.0, "{nominal:?}");
+    let strong = run_in_process(&Scenario::parse(&base("[plant]\nkt_scale = 1.2\nefficiency_scale = 1.15")).unwrap());
+    assert_ne!(strong.observed.peak_true_force_n, nominal.observed.peak_true_force_n, "the plant varied");
+    let open = run_in_process(
+        &Scenario::parse(&(base("") + "[[step]]\nat_ms = 300\nsensor = { name = \"finger\", mode = \"open\" }\n"))
+            .unwrap(),
+    );
+    assert_eq!(open.final_state, "fault");
+    assert_ne!(open.faults & myohand_od::table::fault::SENSOR, 0);
+    assert!(open.observed.emcy.contains(&myohand_device::hand::emcy_code::SENSOR), "{:?}", open.observed.emcy);
 }

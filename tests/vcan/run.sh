@@ -60,8 +60,8 @@ wait "$simpid" 2>/dev/null
 simpid=
 scenario=tests/scenarios/grip_ball.toml
 run "the same scenario file gives the same outcome in process and on SocketCAN" sh -c \
-  "\"$sim\" --scenario $scenario --in-process > /tmp/vcan-inproc.json && \
-   \"$sim\" --bus vcan0 --scenario $scenario > /tmp/vcan-socketcan.json && \
+  "\"$sim\" --scenario $scenario --in-process --json > /tmp/vcan-inproc.json && \
+   \"$sim\" --bus vcan0 --scenario $scenario --json > /tmp/vcan-socketcan.json && \
    $py -c 'import json,sys; a=json.load(open(\"/tmp/vcan-inproc.json\")); b=json.load(open(\"/tmp/vcan-socketcan.json\")); print(a); print(b); same=all(a[k]==b[k] for k in (\"state\",\"grip_mode\",\"faults\",\"grip_cycles\")) and abs(a[\"aperture_mm\"]-b[\"aperture_mm\"])<=1.0 and abs(a[\"force_n\"]-b[\"force_n\"])<=1.5; sys.exit(0 if same else 1)'"
 sleep 0.2
 kill "$dumppid" 2>/dev/null

@@ -96,7 +96,7 @@ pub fn grip_force(c: &mut Client, out: Option<&Path>) -> anyhow::Result<serde_js
     start(c)?;
     if let Some(h) = c.link()?.sim_hand() {
         // The simulated prosthetist holds a force gauge: 40 mm, 10 N/mm.
-        h.plant.set_object(Some(myohand_sim::plant::Object { size_mm: 40.0, stiffness_n_per_mm: 10.0 }));
+        h.plant.set_object(Some(myohand_sim::plant::Object::soft(40.0, 10.0)));
     }
     stream(c, command::RELEASE, 0, 1200, "opening")?;
     let samples = stream(c, command::FORCE, 1500, 2000, "gripping")?;

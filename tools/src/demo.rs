@@ -127,7 +127,7 @@ pub fn run(node: u8, out: &Path) -> anyhow::Result<()> {
     t.idle(10);
 
     println!("\n== Opposed (tripod) grip on a soft ball (70 mm, 3 N/mm) at a target force of 25 N");
-    t.hand().plant.set_object(Some(Object { size_mm: 70.0, stiffness_n_per_mm: 3.0 }));
+    t.hand().plant.set_object(Some(Object::soft(70.0, 3.0)));
     t.stream(command::FORCE, 1000, 250, 1200);
     t.show()?;
     let true_force = t.hand().plant.grip_force_n;
@@ -141,7 +141,7 @@ pub fn run(node: u8, out: &Path) -> anyhow::Result<()> {
     println!("\n== The user turns the thumb to lateral; key grip on a key (12 mm with its head) at 20 N");
     t.hand().plant.move_thumb(90.0);
     t.idle(400);
-    t.hand().plant.set_object(Some(Object { size_mm: 12.0, stiffness_n_per_mm: 10.0 }));
+    t.hand().plant.set_object(Some(Object::soft(12.0, 10.0)));
     t.stream(command::FORCE, 1000, 200, 1500);
     t.show()?;
     println!("  (the key feels {:.1} N)", t.hand().plant.grip_force_n);
