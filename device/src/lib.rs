@@ -7,7 +7,9 @@
 //! - [`hand`]: the hand application (grip, force, stall, thermal, battery, EMG, watchdog),
 //!   kept apart from the CANopen services it runs on.
 //! - [`node`]: composition and NMT (7.2.8.2), write pipeline, store/restore (0x1010/0x1011),
-//!   access key (0x2F00), LSS slave (CiA 305, through `canopen-rs`).
+//!   access key (0x2F00).
+//! - [`lss`]: LSS slave (CiA 305, around `canopen-rs`), configuration services only in the
+//!   configuration state, the store behind the access key.
 //! - [`sdo`]: SDO server, expedited, segmented, block (7.2.4).
 //! - [`heartbeat`]: producer 0x1017 and consumer 0x1016 (7.2.8.3).
 //! - [`pdo`]: mapping, transmission types, RPDO timeout (7.2.2).
@@ -29,6 +31,7 @@ pub mod flash;
 pub mod frame;
 pub mod hand;
 pub mod heartbeat;
+pub mod lss;
 pub mod node;
 pub mod pdo;
 pub mod sdo;

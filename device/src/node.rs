@@ -3,7 +3,7 @@
 //! [`Node::handle_timeout`]), drained of frames ([`Node::poll_transmit`]) and events
 //! ([`Node::poll_event`]); [`Node::poll_timeout`] says when to call again.
 
-use canopen_rs::lss::{LssAddress, LssSlave};
+use canopen_rs::lss::LssAddress;
 use canopen_rs::nmt::{NmtCommand, NmtState};
 use heapless::Deque;
 use myohand_od::table::{FACTORY_KEY, RESTORE_SIGNATURE, STORE_SIGNATURE};
@@ -13,6 +13,8 @@ use crate::abort::AbortCode;
 use crate::emcy::{self, Emcy};
 use crate::frame::CanFrame;
 use crate::heartbeat::{Consumer, ConsumerEvent, Producer};
+use crate::lss::Lss;
+pub use crate::lss::{BIT_RATES as LSS_BIT_RATES, UNCONFIGURED};
 use crate::pdo::{self, Dir, Rpdo, Tpdo};
 use crate::sdo::{SdoDictionary, SdoServer, MAX_OBJECT};
 use crate::storage::{Group, NvmDevice, ParamStore, BANK_SIZE};
@@ -23,11 +25,6 @@ const SYNC_COB: usize = myohand_od::ordinal(0x1005, 0);
 const EMCY_COB: usize = myohand_od::ordinal(0x1014, 0);
 const EMCY_INHIBIT: usize = myohand_od::ordinal(0x1015, 0);
 const UNLOCKED: usize = myohand_od::ordinal(0x2F00, 2);
-
-/// Node id of a hand that has none yet (configured by LSS).
-pub const UNCONFIGURED: u8 = 0xFF;
-const LSS_MASTER_ID: u16 = 0x7E5;
-const LSS_SLAVE_ID: u16 = 0x7E4;
 
 /// Where a write came from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -86,10 +83,6 @@ pub enum Event {
     },
 }
 
-/// CiA 305 standard bit timing table (index -> kbit/s); index 5 is reserved.
-pub const LSS_BIT_RATES: [Option<u16>; 9] =
-    [Some(1000), Some(800), Some(500), Some(250), Some(125), None, Some(50), Some(20), Some(10)];
-
 /// The application's say on every write, before it takes effect (SDO and RPDO alike).
 pub trait Hooks {
     /// Return an abort code to refuse `raw` for `entry`; `values` holds the current values
@@ -122,11 +115,8 @@ pub struct Node<D: NvmDevice> {
     tcfg: [pdo::Config; pdo::COUNT],
     rcfg: [pdo::Config; pdo::COUNT],
     emcy: Emcy,
-    lss: LssSlave,
+    lss: Lss,
     unlocked_until_us: Option<u64>,
-    /// LSS bit timing: the one in force and the one configured (applied on activation).
-    bit_rate_kbit: u16,
-    pending_bit_rate: Option<u8>,
     tx: Deque<CanFrame, 48>,
     events: Deque<Event, 32>,
     /// Frames and events dropped because the shell did not drain them.
@@ -167,16 +157,14 @@ impl<D: NvmDevice> Node<D> {
             tcfg: [pdo::Config::default(); pdo::COUNT],
             rcfg: [pdo::Config::default(); pdo::COUNT],
             emcy: Emcy::default(),
-            lss: LssSlave::new(address, id),
+            lss: Lss::new(address, id, bit_rate_kbit),
             unlocked_until_us: None,
-            bit_rate_kbit,
-            pending_bit_rate: None,
             tx: Deque::new(),
             events: Deque::new(),
             overflows: 0,
         };
         node.load_all();
-        node.lss = LssSlave::new(node.lss_address(), id);
+        node.lss.readdress(node.lss_address());
         if id != UNCONFIGURED {
             node.boot(now_us);
         }
@@ -237,7 +225,7 @@ impl<D: NvmDevice> Node<D> {
     }
     /// The bus bit rate in force (kbit/s): stored by LSS, 1000 by default.
     pub fn bit_rate_kbit(&self) -> u16 {
-        self.bit_rate_kbit
+        self.lss.bit_rate_kbit()
     }
     /// Is an SDO segmented or block transfer in progress?
     pub fn sdo_busy(&self) -> bool {
@@ -250,7 +238,7 @@ impl<D: NvmDevice> Node<D> {
     /// Sets the identity serial number (production data: 0x1018:4).
     pub fn set_serial(&mut self, serial: u32) {
         self.values.set_at(0x1018, 4, serial);
-        self.lss = LssSlave::new(self.lss_address(), self.lss.node_id());
+        self.lss.readdress(self.lss_address());
     }
 
     // ------------------------------------------------------------------ queues
@@ -269,9 +257,13 @@ impl<D: NvmDevice> Node<D> {
         }
     }
 
-    /// The next frame to put on the bus.
+    /// The next frame to put on the bus: the queued ones, then the segments of a block
+    /// upload's sub-block, pulled one at a time.
     pub fn poll_transmit(&mut self) -> Option<CanFrame> {
-        self.tx.pop_front()
+        self.tx.pop_front().or_else(|| {
+            let data = self.sdo.poll_transmit()?;
+            CanFrame::new(0x580 + self.node_id as u16, &data)
+        })
     }
 
     /// The next event for the application.
@@ -400,7 +392,7 @@ impl<D: NvmDevice> Node<D> {
     pub fn handle_frame(&mut self, now_us: u64, frame: &CanFrame, hooks: &mut impl Hooks) {
         let id = frame.id();
         let data = frame.data();
-        if id == LSS_MASTER_ID {
+        if id == crate::lss::MASTER_COB {
             return self.lss_frame(now_us, data);
         }
         if id == 0 {
@@ -420,7 +412,8 @@ impl<D: NvmDevice> Node<D> {
         }
         if id == 0x600 + self.node_id as u16 {
             let mut sdo = core::mem::take(&mut self.sdo);
-            let mut out: heapless::Vec<[u8; 8], 40> = heapless::Vec::new();
+            // One answer per request (a block upload's segments are pulled later).
+            let mut out: heapless::Vec<[u8; 8], 2> = heapless::Vec::new();
             sdo.handle(now_us, data, &mut Dict { node: self, hooks, now_us }, &mut |f| {
                 let _ = out.push(f);
             });
@@ -443,43 +436,20 @@ impl<D: NvmDevice> Node<D> {
     }
 
     fn lss_frame(&mut self, now_us: u64, data: &[u8]) {
-        let Ok(req) = <[u8; 8]>::try_from(data) else { return };
-        let configuring = self.lss.state() == canopen_rs::lss::LssState::Configuration;
-        match req[0] {
-            // Configure bit timing (canopen-rs has none): table 0 is CiA 305's standard one.
-            0x13 if configuring => {
-                let ok = req[1] == 0 && LSS_BIT_RATES.get(req[2] as usize).copied().flatten().is_some();
-                if ok {
-                    self.pending_bit_rate = Some(req[2]);
-                }
-                self.send(LSS_SLAVE_ID, &[0x13, if ok { 0 } else { 1 }, 0, 0, 0, 0, 0, 0]);
-                return;
-            }
-            // Activate bit timing: the shell switches after the delay; no answer.
-            0x15 => {
-                if let Some(i) = self.pending_bit_rate {
-                    let kbit = LSS_BIT_RATES[i as usize].unwrap_or(1000);
-                    self.bit_rate_kbit = kbit;
-                    self.event(Event::ActivateBitRate { kbit, delay_ms: u16::from_le_bytes([req[1], req[2]]) });
-                }
-                return;
-            }
-            _ => {}
+        let unlocked = self.unlocked();
+        let a = self.lss.handle(data, self.node_id, unlocked);
+        if let Some((id, rate)) = a.store {
+            // Kept across power cycles: the assigned id and bit rate.
+            let ok = self.store.save(Group::Lss, &[id, rate]).is_ok();
+            self.send(crate::lss::SLAVE_COB, &Lss::stored(ok));
         }
-        let before = self.lss.pending_node_id();
-        if let Some(resp) = self.lss.handle(&req) {
-            self.send(LSS_SLAVE_ID, &resp);
+        if let Some(resp) = a.respond {
+            self.send(crate::lss::SLAVE_COB, &resp);
         }
-        // LSS "store configuration" (cs 0x17) keeps the assigned id and bit rate across power cycles.
-        if req[0] == 0x17 {
-            let id = self.lss.pending_node_id();
-            let rate = self.pending_bit_rate.unwrap_or_else(|| {
-                LSS_BIT_RATES.iter().position(|r| *r == Some(self.bit_rate_kbit)).unwrap_or(0) as u8
-            });
-            let _ = self.store.save(Group::Lss, &[id, rate]);
+        if let Some((kbit, delay_ms)) = a.activate {
+            self.event(Event::ActivateBitRate { kbit, delay_ms });
         }
-        // Back to waiting with a new id: an unconfigured node starts (CiA 305 8.3.2).
-        if req[0] == 0x04 && req[1] == 0 && self.node_id == UNCONFIGURED && before != UNCONFIGURED {
+        if a.boot {
             self.adopt_lss_id();
             self.boot(now_us);
         }
@@ -954,7 +924,7 @@ struct Dict<'a, D: NvmDevice, H: Hooks> {
 }
 
 impl<D: NvmDevice, H: Hooks> SdoDictionary for Dict<'_, D, H> {
-    fn read(&mut self, index: u16, sub: u8, buf: &mut [u8; MAX_OBJECT]) -> Result<usize, AbortCode> {
+    fn read(&mut self, index: u16, sub: u8, buf: &mut [u8]) -> Result<usize, AbortCode> {
         let e = myohand_od::entry(index, sub).map_err(|l| AbortCode(l.abort_code()))?;
         if !e.sub.access.readable() {
             return Err(AbortCode::WRITE_ONLY);

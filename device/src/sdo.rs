@@ -19,8 +19,9 @@ pub const TIMEOUT_US: u64 = 1_000_000;
 
 /// The object dictionary as the SDO server needs it.
 pub trait SdoDictionary {
-    /// Checks that `index:sub` may be read; returns its bytes into `buf` and their count.
-    fn read(&mut self, index: u16, sub: u8, buf: &mut [u8; MAX_OBJECT]) -> Result<usize, AbortCode>;
+    /// Checks that `index:sub` may be read; returns its bytes into `buf` (the server's
+    /// capacity) and their count.
+    fn read(&mut self, index: u16, sub: u8, buf: &mut [u8]) -> Result<usize, AbortCode>;
     /// Checks, before any data, that `index:sub` may be written; returns its capacity in
     /// bytes and whether the size is fixed (numbers) or up to that capacity (text).
     fn writable(&mut self, index: u16, sub: u8) -> Result<(usize, bool), AbortCode>;
@@ -40,17 +41,33 @@ enum Transfer {
     BlockUploadEnd { index: u16, sub: u8 },
 }
 
-/// The server's transfer state machine.
-#[derive(Clone, Debug)]
-pub struct SdoServer {
-    transfer: Transfer,
-    /// The value in transfer; 7 more bytes hold a block segment's padding.
-    buf: [u8; MAX_OBJECT + 7],
-    len: usize,
-    deadline_us: u64,
+/// A block upload's sub-block being sent: the next segment's byte position and sequence
+/// number, and the client's block size.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct SubBlock {
+    pos: usize,
+    seq: u8,
+    blksize: u8,
 }
 
-impl Default for SdoServer {
+/// The server's transfer state machine, for objects of up to `N` bytes.
+///
+/// A block upload's sub-block (up to the client's 127 segments) is not built at once: the
+/// node pulls its segments one by one with [`SdoServer::poll_transmit`] as the bus takes
+/// them, so no queue bounds what a client may ask for.
+#[derive(Clone, Debug)]
+pub struct SdoServer<const N: usize = MAX_OBJECT> {
+    transfer: Transfer,
+    /// The value in transfer.
+    buf: [u8; N],
+    /// Bytes in transfer; while a block download runs it counts the padding of the last
+    /// segment too, which may run past `N` (those bytes are not kept).
+    len: usize,
+    deadline_us: u64,
+    sub_block: Option<SubBlock>,
+}
+
+impl<const N: usize> Default for SdoServer<N> {
     fn default() -> Self {
         SdoServer::new()
     }
@@ -72,9 +89,21 @@ fn with_addr(cmd: u8, index: u16, sub: u8, data: [u8; 4]) -> [u8; 8] {
     [cmd, i[0], i[1], sub, data[0], data[1], data[2], data[3]]
 }
 
-impl SdoServer {
-    pub const fn new() -> SdoServer {
-        SdoServer { transfer: Transfer::Idle, buf: [0; MAX_OBJECT + 7], len: 0, deadline_us: 0 }
+impl<const N: usize> SdoServer<N> {
+    pub const fn new() -> SdoServer<N> {
+        SdoServer { transfer: Transfer::Idle, buf: [0; N], len: 0, deadline_us: 0, sub_block: None }
+    }
+
+    /// The next segment of a block upload's sub-block, if one is being sent.
+    pub fn poll_transmit(&mut self) -> Option<[u8; 8]> {
+        let sb = self.sub_block?;
+        let n = (self.len - sb.pos).min(7);
+        let last = sb.pos + n >= self.len;
+        let mut f = [0u8; 8];
+        f[0] = sb.seq | if last { 0x80 } else { 0 };
+        f[1..1 + n].copy_from_slice(&self.buf[sb.pos..sb.pos + n]);
+        self.sub_block = (!last && sb.seq < sb.blksize).then_some(SubBlock { pos: sb.pos + n, seq: sb.seq + 1, ..sb });
+        Some(f)
     }
 
     /// Is a segmented or block transfer in progress?
@@ -91,6 +120,7 @@ impl SdoServer {
     pub fn reset(&mut self) {
         self.transfer = Transfer::Idle;
         self.len = 0;
+        self.sub_block = None;
     }
 
     /// Aborts a transfer idle past its timeout; returns the abort frame to send.
@@ -127,6 +157,8 @@ impl SdoServer {
             return; // not an SDO request: CiA 301 SDO frames are 8 bytes
         };
         self.deadline_us = now_us.saturating_add(TIMEOUT_US);
+        // Segments of a sub-block not sent by now are stale: the client has moved on.
+        self.sub_block = None;
         // Block download sub-block segments carry no command specifier.
         if let Transfer::BlockDownload { .. } = self.transfer {
             if req[0] != 0x80 {
@@ -197,7 +229,7 @@ impl SdoServer {
         }
         let n = 7 - ((req[0] >> 1) & 0x07) as usize;
         let last = req[0] & 1 != 0;
-        if self.len + n > MAX_OBJECT || size.is_some_and(|s| self.len + n > s) {
+        if self.len + n > N || size.is_some_and(|s| self.len + n > s) {
             // More data than the entry or the announced size holds.
             return self.fail(index, sub, AbortCode::TOO_LONG, out);
         }
@@ -223,18 +255,16 @@ impl SdoServer {
     fn initiate_upload(&mut self, req: &[u8; 8], dict: &mut impl SdoDictionary, out: &mut impl FnMut([u8; 8])) {
         self.reset();
         let (index, sub) = addr(req);
-        let mut buf = [0u8; MAX_OBJECT];
-        let len = match dict.read(index, sub, &mut buf) {
-            Ok(n) => n,
+        let len = match dict.read(index, sub, &mut self.buf) {
+            Ok(n) => n.min(N),
             Err(code) => return self.fail(index, sub, code, out),
         };
         if len <= 4 && len > 0 {
             let mut d = [0u8; 4];
-            d[..len].copy_from_slice(&buf[..len]);
+            d[..len].copy_from_slice(&self.buf[..len]);
             out(with_addr(0x43 | (((4 - len) as u8) << 2), index, sub, d));
             return;
         }
-        self.buf[..MAX_OBJECT].copy_from_slice(&buf);
         self.len = len;
         self.transfer = Transfer::SegUpload { index, sub, toggle: 0, pos: 0 };
         out(with_addr(0x41, index, sub, (len as u32).to_le_bytes()));
@@ -293,7 +323,7 @@ impl SdoServer {
             return self.fail(index, sub, AbortCode::LENGTH_MISMATCH, out);
         }
         let len = self.len - unused;
-        if len > MAX_OBJECT {
+        if len > N {
             return self.fail(index, sub, AbortCode::TOO_LONG, out);
         }
         if size.is_some_and(|s| s != len) {
@@ -322,10 +352,12 @@ impl SdoServer {
         let mut expect = expect_seq;
         let mut done = last_done;
         if seq == expect && !done {
-            if self.len + 7 > self.buf.len() {
+            if self.len + 7 > N + 7 {
                 return self.fail(index, sub, AbortCode::TOO_LONG, out);
             }
-            self.buf[self.len..self.len + 7].copy_from_slice(&req[1..8]);
+            // Past N only the last segment's padding can fall (the end checks it).
+            let room = N.saturating_sub(self.len).min(7);
+            self.buf[self.len..self.len + room].copy_from_slice(&req[1..1 + room]);
             self.len += 7;
             expect += 1;
             done = last;
@@ -356,19 +388,17 @@ impl SdoServer {
                 if blksize == 0 || blksize > 127 {
                     return self.fail(index, sub, AbortCode::BAD_BLOCK_SIZE, out);
                 }
-                let mut buf = [0u8; MAX_OBJECT];
-                let len = match dict.read(index, sub, &mut buf) {
-                    Ok(n) => n,
+                let len = match dict.read(index, sub, &mut self.buf) {
+                    Ok(n) => n.min(N),
                     Err(code) => return self.fail(index, sub, code, out),
                 };
-                self.buf[..MAX_OBJECT].copy_from_slice(&buf);
                 self.len = len;
                 let crc = req[0] & 0x04 != 0;
                 self.transfer = Transfer::BlockUploadStart { index, sub, blksize, crc };
                 out(with_addr(0xC6, index, sub, (len as u32).to_le_bytes()));
             }
             (3, Transfer::BlockUploadStart { index, sub, blksize, crc }) => {
-                self.send_sub_block(index, sub, blksize, crc, 0, out);
+                self.send_sub_block(index, sub, blksize, crc, 0);
             }
             (2, Transfer::BlockUploading { index, sub, blksize: _, crc, pos }) => {
                 let ackseq = req[1] as usize;
@@ -384,7 +414,7 @@ impl SdoServer {
                     self.transfer = Transfer::BlockUploadEnd { index, sub };
                     out([0xC1 | ((unused as u8) << 2), c[0], c[1], 0, 0, 0, 0, 0]);
                 } else {
-                    self.send_sub_block(index, sub, blksize, crc, acked, out);
+                    self.send_sub_block(index, sub, blksize, crc, acked);
                 }
             }
             (1, Transfer::BlockUploadEnd { .. }) => self.reset(),
@@ -395,30 +425,9 @@ impl SdoServer {
         }
     }
 
-    fn send_sub_block(
-        &mut self,
-        index: u16,
-        sub: u8,
-        blksize: u8,
-        crc: bool,
-        pos: usize,
-        out: &mut impl FnMut([u8; 8]),
-    ) {
-        let mut p = pos;
-        let mut seq = 1u8;
-        loop {
-            let n = (self.len - p).min(7);
-            let last = p + n >= self.len;
-            let mut f = [0u8; 8];
-            f[0] = seq | if last { 0x80 } else { 0 };
-            f[1..1 + n].copy_from_slice(&self.buf[p..p + n]);
-            out(f);
-            p += n;
-            if last || seq == blksize {
-                break;
-            }
-            seq += 1;
-        }
+    /// Starts a sub-block from byte `pos`: its segments go out by [`SdoServer::poll_transmit`].
+    fn send_sub_block(&mut self, index: u16, sub: u8, blksize: u8, crc: bool, pos: usize) {
+        self.sub_block = Some(SubBlock { pos, seq: 1, blksize });
         self.transfer = Transfer::BlockUploading { index, sub, blksize, crc, pos };
     }
 }
@@ -431,5 +440,83 @@ fn check_size(len: usize, capacity: usize, fixed: bool) -> Result<(), AbortCode>
         Err(AbortCode::TOO_SHORT)
     } else {
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One object of 900 bytes at 0x2F02:0, readable.
+    struct Big([u8; 900]);
+    impl SdoDictionary for Big {
+        fn read(&mut self, index: u16, sub: u8, buf: &mut [u8]) -> Result<usize, AbortCode> {
+            if (index, sub) != (0x2F02, 0) {
+                return Err(AbortCode::NO_OBJECT);
+            }
+            buf[..900].copy_from_slice(&self.0);
+            Ok(900)
+        }
+        fn writable(&mut self, _: u16, _: u8) -> Result<(usize, bool), AbortCode> {
+            Err(AbortCode::READ_ONLY)
+        }
+        fn write(&mut self, _: u16, _: u8, _: &[u8]) -> Result<(), AbortCode> {
+            Err(AbortCode::READ_ONLY)
+        }
+    }
+
+    #[test]
+    fn a_block_upload_sends_every_segment_of_a_127_segment_sub_block() {
+        let mut data = [0u8; 900];
+        for (i, b) in data.iter_mut().enumerate() {
+            *b = (i * 7 + 3) as u8;
+        }
+        let mut dict = Big(data);
+        let mut server = SdoServer::<1024>::new();
+        let mut answers = Vec::new();
+        let mut req = |server: &mut SdoServer<1024>, f: [u8; 8], answers: &mut Vec<[u8; 8]>| {
+            server.handle(0, &f, &mut dict, &mut |a| answers.push(a));
+        };
+        // Initiate with CRC and blksize 127, then start.
+        req(&mut server, [0xA4, 0x02, 0x2F, 0, 127, 0, 0, 0], &mut answers);
+        assert_eq!(answers.pop().map(|a| a[0]), Some(0xC6));
+        req(&mut server, [0xA3, 0, 0, 0, 0, 0, 0, 0], &mut answers);
+        let mut got = Vec::new();
+        let mut sub_blocks = 0;
+        loop {
+            let segments: Vec<[u8; 8]> = std::iter::from_fn(|| server.poll_transmit()).collect();
+            sub_blocks += 1;
+            let last = segments.last().unwrap()[0] & 0x80 != 0;
+            assert!(segments.iter().enumerate().all(|(i, s)| s[0] & 0x7F == i as u8 + 1), "sequence 1, 2, ...");
+            if !last {
+                assert_eq!(segments.len(), 127, "a full sub-block, none dropped");
+            }
+            for s in &segments {
+                got.extend_from_slice(&s[1..8]);
+            }
+            req(&mut server, [0xA2, segments.len() as u8, 127, 0, 0, 0, 0, 0], &mut answers);
+            if last {
+                break;
+            }
+        }
+        assert_eq!(sub_blocks, 2, "900 bytes: 127 segments, then 2");
+        let end = answers.pop().unwrap();
+        let unused = ((end[0] >> 2) & 7) as usize;
+        got.truncate(got.len() - unused);
+        assert_eq!(got, data.to_vec());
+        assert_eq!(u16::from_le_bytes([end[1], end[2]]), canopen_rs::sdo::block::crc16(&data));
+    }
+
+    #[test]
+    fn a_new_request_discards_the_segments_not_sent() {
+        let mut dict = Big([1; 900]);
+        let mut server = SdoServer::<1024>::new();
+        let mut sink = |_| {};
+        server.handle(0, &[0xA4, 0x02, 0x2F, 0, 127, 0, 0, 0], &mut dict, &mut sink);
+        server.handle(0, &[0xA3, 0, 0, 0, 0, 0, 0, 0], &mut dict, &mut sink);
+        assert!(server.poll_transmit().is_some());
+        server.handle(0, &[0x80, 0x02, 0x2F, 0, 0, 0, 0, 0], &mut dict, &mut sink); // the client aborts
+        assert_eq!(server.poll_transmit(), None);
+        assert!(!server.busy());
     }
 }

@@ -91,7 +91,8 @@ impl Values {
     }
 
     /// The bytes an entry reads as (little-endian numbers, text without terminator).
-    pub fn read_bytes(&self, e: &EntryRef, buf: &mut [u8; MAX_OBJECT]) -> usize {
+    /// Writes an entry's bytes into `buf` (at least [`MAX_OBJECT`] long); returns their count.
+    pub fn read_bytes(&self, e: &EntryRef, buf: &mut [u8]) -> usize {
         match e.sub.data_type.size_bytes() {
             Some(n) => {
                 buf[..n].copy_from_slice(&self.raw[e.ordinal].to_le_bytes()[..n]);
@@ -103,7 +104,7 @@ impl Values {
             }
             None => match e.sub.default {
                 DefaultValue::Text(t) => {
-                    let n = t.len().min(MAX_OBJECT);
+                    let n = t.len().min(MAX_OBJECT).min(buf.len());
                     buf[..n].copy_from_slice(&t.as_bytes()[..n]);
                     n
                 }

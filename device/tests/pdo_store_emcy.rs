@@ -169,9 +169,37 @@ fn stored_parameters_survive_a_power_cycle() {
 #[test]
 fn a_wrong_store_signature_aborts_and_stores_nothing() {
     let mut b = Bench::new();
+    b.unlock();
     assert_eq!(b.write_u32(0x1010, 1, 0x7365_7661), Err(0x0800_0020), "byte-swapped \"save\"");
     assert_eq!(b.write_u32(0x1011, 1, 0), Err(0x0800_0020));
     assert_eq!(b.read_u32(0x1010, 1), 1, "reads: saves on command");
+}
+
+#[test]
+fn store_and_restore_need_the_access_key_so_the_patients_settings_stay() {
+    // The patient's maximum, stored as 25 N by the prosthetist.
+    let mut b = Bench::new();
+    b.unlock();
+    b.write_u16(0x2100, 1, 250).unwrap();
+    b.write_u32(0x1010, 1, myohand_od::table::STORE_SIGNATURE).unwrap();
+    b.nmt(0x81); // locks again
+    assert!(!b.node.unlocked());
+    let written = b.node.storage().device.written;
+    // A client without the key: "load" and "save" are refused, nothing reaches the memory.
+    for sub in 1..=3 {
+        assert_eq!(b.write_u32(0x1011, sub, myohand_od::table::RESTORE_SIGNATURE), Err(0x0800_0020), "0x1011:{sub}");
+        assert_eq!(b.write_u32(0x1010, sub, myohand_od::table::STORE_SIGNATURE), Err(0x0800_0020), "0x1010:{sub}");
+    }
+    b.write_u16(0x1017, 0, 50).unwrap(); // open to all, but it cannot be made permanent
+    assert_eq!(b.node.storage().device.written, written, "nothing written");
+    b.nmt(0x81);
+    assert_eq!(b.read(0x2100, 1).unwrap(), 250u16.to_le_bytes(), "still the patient's 25 N");
+    assert_eq!(b.read(0x1017, 0).unwrap(), 1000u16.to_le_bytes());
+    // The lock is declared once, in the dictionary: the EDS and the CLI see it.
+    for sub in 1..=3 {
+        assert!(myohand_od::entry(0x1010, sub).unwrap().sub.needs_unlock);
+        assert!(myohand_od::entry(0x1011, sub).unwrap().sub.needs_unlock);
+    }
 }
 
 #[test]
@@ -310,10 +338,35 @@ fn lss_sets_the_bit_rate_activates_it_and_keeps_it() {
     send(&mut node, lss::encode_switch_global(true));
     assert_eq!(send(&mut node, [0x13, 0, 9, 0, 0, 0, 0, 0]), vec![vec![0x13, 1, 0, 0, 0, 0, 0, 0]], "no such rate");
     assert_eq!(send(&mut node, [0x13, 0, 4, 0, 0, 0, 0, 0]), vec![vec![0x13, 0, 0, 0, 0, 0, 0, 0]], "125 kbit/s");
-    send(&mut node, lss::encode_store());
+    // The store needs the access key, as 0x1010 does: refused with CiA 305's
+    // implementation-specific error, nothing stored.
+    assert_eq!(send(&mut node, lss::encode_store()), vec![vec![0x17, 255, 1, 0, 0, 0, 0, 0]], "locked");
+    assert_eq!(myohand_device::Node::new(16, node.storage().device.clone(), 0).bit_rate_kbit(), 1000);
+    let key = myohand_od::table::FACTORY_KEY.to_le_bytes();
+    let unlock = [0x23, 0x00, 0x2F, 1, key[0], key[1], key[2], key[3]];
+    node.handle_frame(0, &myohand_device::CanFrame::new(0x610, &unlock).unwrap(), &mut ());
+    assert_eq!(send(&mut node, lss::encode_store()), vec![vec![0x17, 0, 0, 0, 0, 0, 0, 0]], "stored with the key");
     while node.poll_event().is_some() {}
     send(&mut node, [0x15, 0xF4, 0x01, 0, 0, 0, 0, 0]);
     assert!(std::iter::from_fn(|| node.poll_event()).any(|e| e == Event::ActivateBitRate { kbit: 125, delay_ms: 500 }));
     let again = myohand_device::Node::new(16, node.storage().device.clone(), 0);
     assert_eq!(again.bit_rate_kbit(), 125, "stored");
+}
+
+#[test]
+fn a_stray_activate_bit_timing_cannot_silence_the_hand() {
+    use canopen_rs::lss;
+    let mut node = myohand_device::Node::new(16, RamNvm::default(), 0);
+    let mut send = |d: [u8; 8]| {
+        node.handle_frame(0, &myohand_device::CanFrame::new(0x7E5, &d).unwrap(), &mut ());
+        std::iter::from_fn(|| node.poll_event()).filter(|e| matches!(e, Event::ActivateBitRate { .. })).count()
+    };
+    assert_eq!(send([0x15, 0xFF, 0xFF, 0, 0, 0, 0, 0]), 0, "waiting state: ignored");
+    send(lss::encode_switch_global(true));
+    send([0x13, 0, 4, 0, 0, 0, 0, 0]);
+    send(lss::encode_switch_global(false));
+    assert_eq!(send([0x15, 0xFF, 0xFF, 0, 0, 0, 0, 0]), 0, "back in waiting: the configured rate does not activate");
+    send(lss::encode_switch_global(true));
+    assert_eq!(send([0x15, 0x0A, 0, 0, 0, 0, 0, 0]), 1, "in configuration it does");
+    assert_eq!(send([0x15, 0x0A, 0, 0, 0, 0, 0, 0]), 0, "once: the pending rate is consumed");
 }

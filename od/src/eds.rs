@@ -114,6 +114,10 @@ fn object(w: &mut String, o: &Object) {
 }
 
 fn var_body(w: &mut String, name: &str, s: &Sub) {
+    if s.needs_unlock {
+        // CiA 306 has no key for it: a comment line, which every INI reader skips.
+        let _ = writeln!(w, "; Locked: write the access key to 0x2F00:1 first (else abort 0x08000020)");
+    }
     kv(w, "ParameterName", name);
     kv(w, "ObjectType", "0x7");
     kv(w, "DataType", &format!("0x{:04X}", s.data_type.code()));

@@ -205,7 +205,7 @@ const fn signature_array(save: bool) -> [Sub; 4] {
     let (names, what) = if save {
         (
             ["Save all parameters", "Save communication parameters", "Save application parameters"],
-            "Write \"save\" (0x65766173) to store.",
+            "Write \"save\" (0x65766173) to store (after the access key: the patient's settings are kept).",
         )
     } else {
         (
@@ -214,14 +214,14 @@ const fn signature_array(save: bool) -> [Sub; 4] {
                 "Restore communication default parameters",
                 "Restore application default parameters",
             ],
-            "Write \"load\" (0x64616F6C) to restore the defaults at the next reset.",
+            "Write \"load\" (0x64616F6C) to restore the defaults at the next reset (after the access key).",
         )
     };
     let clis = ["all", "communication", "application"];
     let mut subs = [Sub::highest(3); 4];
     let mut i = 0;
     while i < 3 {
-        subs[i + 1] = Sub::new(i as u8 + 1, names[i], clis[i], Unsigned32).default(1).desc(what);
+        subs[i + 1] = Sub::new(i as u8 + 1, names[i], clis[i], Unsigned32).default(1).locked().desc(what);
         i += 1;
     }
     subs

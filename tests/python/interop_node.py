@@ -136,10 +136,17 @@ def main():
 
     def store_with_the_standard_signature():
         node.sdo[0x1017].raw = 250
+        node.nmt.state = "RESET"  # locks again; 0x1017 back to its stored value
+        time.sleep(0.5)
+        node.sdo[0x1017].raw = 250
+        expect_abort(0x08000020, node.store)  # "save" needs the access key
+        expect_abort(0x08000020, node.restore)  # and so does "load"
+        node.sdo[0x2F00][1].raw = KEY
         node.store()  # python-canopen writes "save"
         node.nmt.state = "RESET"
         time.sleep(0.5)
         assert node.sdo[0x1017].raw == 250
+        node.sdo[0x2F00][1].raw = KEY  # the reset locked it again
         node.restore()
         node.nmt.state = "RESET"
         time.sleep(0.5)

@@ -149,6 +149,7 @@ pub fn run(node: u8, out: &Path) -> anyhow::Result<()> {
 
     println!("\n== Squeezing harder in lateral: the glove and the grip force push the thumb out of its detent");
     println!("   (the paper's user saw it snap back to opposed); the hand detects it and stops");
+    t.hand().plant.set_object(Some(Object::soft(12.0, 100.0))); // the key's metal, no head
     t.stream(command::CLOSE, 1000, 0, 1500);
     t.show()?;
     t.stream(command::RELEASE, 1000, 0, 1200);

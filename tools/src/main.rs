@@ -86,7 +86,8 @@ enum Command {
     },
     /// Enters the access key (from --key-file, MYOHAND_KEY or a prompt).
     Unlock,
-    /// Restores the factory defaults (0x1011, "load"); they take effect at the next reset.
+    /// Restores the factory defaults (0x1011, "load"; needs the access key); they take effect
+    /// at the next reset.
     RestoreDefaults {
         /// Do not ask for confirmation.
         #[arg(long)]
@@ -111,7 +112,7 @@ enum Command {
     },
     /// Prints a shell completion script (bash, zsh, fish, elvish, powershell).
     Completions { shell: clap_complete::Shell },
-    /// Stores the parameters in the hand's memory (0x1010, "save").
+    /// Stores the parameters in the hand's memory (0x1010, "save"; needs the access key).
     Store,
     /// Moves the hand: open, close, stop, release, aperture 50mm, force 30N.
     Grip {
@@ -354,7 +355,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     anyhow::bail!("cancelled; nothing was changed");
                 }
             }
+            let key = commands::access_key(cli.key_file.as_deref())?;
             let mut c = connect(&cli)?;
+            c.unlock(key)?;
             c.download(0x1011, 1, &myohand_od::table::RESTORE_SIGNATURE.to_le_bytes())
                 .context("restoring the defaults")?;
             println!("the defaults take effect at the next reset of node {} (the access key is kept)", cli.node);
@@ -422,7 +425,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             println!("unlocked");
         }
         Command::Store => {
+            let key = commands::access_key(cli.key_file.as_deref())?;
             let mut c = connect(&cli)?;
+            c.unlock(key)?;
             c.download(0x1010, 1, &myohand_od::table::STORE_SIGNATURE.to_le_bytes()).context("storing")?;
             println!("stored");
         }

@@ -689,10 +689,11 @@ impl Hand {
         self.stats_dirty |= dirty;
         let interval_us = node.values().slot(U_INTERVAL) as u64 * 1_000_000;
         if self.stats_dirty && now_us.saturating_sub(self.last_store_us) >= interval_us {
-            // Rate-limited: a day of heavy use writes at most 24 h / interval records.
+            // Rate-limited: a day of heavy use writes at most 24 h / interval records. A failing
+            // store is tried again one interval later, not on every tick.
+            self.last_store_us = now_us;
             if node.store_persistent().is_ok() {
                 self.stats_dirty = false;
-                self.last_store_us = now_us;
             }
         }
     }
