@@ -156,9 +156,12 @@ impl Values {
                     let mut b = [0u8; 4];
                     b[..n].copy_from_slice(bytes);
                     let raw = u32::from_le_bytes(b);
-                    if e.check_raw(e.sub.data_type.from_raw_u32(raw)).is_ok() {
-                        self.raw[e.ordinal] = raw;
-                    }
+                    // A value outside today's limits (stored by a firmware with other ones) is
+                    // brought to the nearest limit, not replaced by the default: a patient's
+                    // 3 N maximum becomes the lowest allowed, never the factory 40 N.
+                    let (min, max) = e.limits();
+                    let v = e.sub.data_type.from_raw_u32(raw).clamp(min, max);
+                    self.raw[e.ordinal] = v as u32;
                 }
                 None if index == LABEL_INDEX => self.set_label(bytes),
                 _ => {}

@@ -1,9 +1,15 @@
 //! Safety properties of the hand application over random command and sensor sequences
-//! (proptest), on a simulated clock, with the real node:
-//! - the force limit the controller applies never exceeds the tuned maximum of the grip mode
-//!   (checked through the drive's current cap: at any duty the stall current gives no more);
+//! (proptest), on a simulated clock, with the real node and a master whose heartbeat comes
+//! every period until the property stops it:
 //! - in a fault state the drive is zero, except for an opening release;
-//! - after the master's heartbeat stops, the drive is zero within one tick of the loss.
+//! - without the current sense, a blocked motor's stall current (the motor's own equation)
+//!   stays within the backstop over the tuned maximum;
+//! - after the master's heartbeat stops, the drive is zero within one tick of the loss, and
+//!   the loss is reported (the property fails if it never happened);
+//! - a command timeout stops a moving drive within a tick, with its fault.
+//!
+//! The force limit itself is checked where the patient feels it, on the plant's true force:
+//! `sim-bus/tests/force_limit.rs`.
 
 use myohand_device::hand::{Hand, HandHooks, Sensors};
 use myohand_device::{CanFrame, Event, Node, RamNvm};
@@ -34,9 +40,9 @@ fn step() -> impl Strategy<Value = Step> {
         0u16..=1000,
         0u16..1500,
         0u16..400,
-        prop_oneof![Just(860u16), 600u16..900],
-        prop_oneof![40.0f32..90.0, Just(87.0)],
-        prop_oneof![Just(50u16), Just(950), 0u16..1023],
+        prop_oneof![8 => Just(860u16), 1 => 600u16..900],
+        prop_oneof![3 => 40.0f32..90.0, 1 => Just(87.0)],
+        prop_oneof![4 => Just(50u16), 4 => Just(950), 1 => 0u16..1023],
         prop_oneof![Just(1u64), 1u64..20],
     )
         .prop_map(|(code, speed, force_dn, current_counts, battery_counts, finger_deg, thumb_counts, dt_ms)| {
@@ -68,6 +74,32 @@ impl Run {
         }
         while self.node.poll_transmit().is_some() {}
         evs
+    }
+    /// The master's heartbeat (node 1), as it sends one every period.
+    fn heartbeat(&mut self) {
+        self.node.handle_frame(self.now_us, &CanFrame::new(0x701, &[0x05]).unwrap(), &mut HandHooks);
+        self.pump();
+    }
+    fn sdo_write(&mut self, index: u16, sub: u8, data: &[u8]) {
+        let n = data.len();
+        let mut req = [0x23 | (((4 - n) as u8) << 2), index as u8, (index >> 8) as u8, sub, 0, 0, 0, 0];
+        req[4..4 + n].copy_from_slice(data);
+        self.node.handle_frame(self.now_us, &CanFrame::new(0x610, &req).unwrap(), &mut HandHooks);
+        self.pump();
+    }
+    fn set_command_timeout(&mut self, ms: u16) {
+        self.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
+        self.sdo_write(0x2100, 5, &ms.to_le_bytes());
+    }
+    /// NMT reset node then start: the faults of the random prefix (sensor faults hold until
+    /// a reset) are gone; the reset reloads the stored settings, so the timeout is set again.
+    fn reset_faults_by_nmt(&mut self) {
+        let timeout = self.node.get(0x2100, 5) as u16;
+        self.node.handle_frame(self.now_us, &CanFrame::new(0, &[0x81, ID]).unwrap(), &mut HandHooks);
+        self.node.handle_frame(self.now_us, &CanFrame::new(0, &[0x01, ID]).unwrap(), &mut HandHooks);
+        self.pump();
+        self.set_command_timeout(timeout);
+        self.heartbeat();
     }
     fn command(&mut self, s: &Step) {
         let sp = s.speed.to_le_bytes();
@@ -113,6 +145,7 @@ proptest! {
     fn in_a_fault_state_the_drive_is_zero_except_an_opening_release(steps in proptest::collection::vec(step(), 1..150)) {
         let mut r = Run::new();
         for s in &steps {
+            r.heartbeat();
             r.command(s);
             let (duty, _) = r.tick(s);
             let st = r.node.get(0x2001, 1) as u8;
@@ -128,42 +161,26 @@ proptest! {
     }
 
     #[test]
-    fn the_applied_force_limit_never_exceeds_the_tuned_maximum_of_the_grip_mode(steps in proptest::collection::vec(step(), 1..150)) {
-        let mut r = Run::new();
-        for s in &steps {
-            r.command(s);
-            r.tick(s);
-            let mode = r.node.get(0x2001, 2) as u8;
-            let max = if mode == myohand_od::table::grip_mode::LATERAL { 30.0 } else { 40.0 };
-            prop_assert!(r.hand.force_limit_n() <= max + 1e-3, "limit {} in mode {mode}", r.hand.force_limit_n());
-        }
-    }
-
-    #[test]
-    fn a_blocked_motor_cannot_exceed_the_tuned_maximum_force(
+    fn the_backstop_caps_a_blocked_motor_without_the_current_sense(
         steps in proptest::collection::vec(step(), 1..150),
         block_at in 0usize..150,
     ) {
-        // A plausible finger (it moves with the drive, at most at the no-load speed) that an
-        // object blocks from step `block_at` on: once blocked for longer than the speed
-        // estimate's 10 ms filter, the stall current at the duty applied stays within the
-        // opposed maximum (40 N), whatever the command asks.
+        // The current sense reads nothing (the fault the backstop is for) and an object blocks
+        // a plausible finger (it moves with the drive, at most at the no-load speed) from step
+        // `block_at` on. Once the speed estimate has seen the stop, the motor's stall current
+        // at the duty applied (V d / R: the motor's own equation, not the firmware's) makes at
+        // most the backstop's share over the opposed maximum (40 N), whatever the command asks.
         let mut r = Run::new();
         let mut finger = 87.0f32;
         let mut blocked_ms = 0u64;
-        let mut last_duty = 0i16;
         for (i, s) in steps.iter().enumerate() {
             let mut s = s.clone();
             s.thumb_counts = 50;
             s.finger_deg = finger;
-            if i >= block_at {
-                // A blocked motor draws its stall current, duty x Vbat / R.
-                let vbat = s.battery_counts as f32 * 9.775e-3;
-                s.current_counts = ((last_duty.max(0) as f32 / 1000.0 * vbat / 0.65) / 34.912e-3).min(1023.0) as u16;
-            }
+            s.current_counts = 0;
+            r.heartbeat();
             r.command(&s);
             let (duty, _) = r.tick(&s);
-            last_duty = duty;
             let vbat = s.battery_counts as f32 * 9.775e-3;
             let noload_dps = (vbat / 0.009 / 336.0).to_degrees();
             if i < block_at {
@@ -171,19 +188,20 @@ proptest! {
             } else {
                 blocked_ms += s.dt_ms;
                 if blocked_ms > 30 && duty > 0 {
-                    // 2 %: the current sense's 35 mA steps and the duty's per-mille rounding.
+                    // 2 %: the duty's per-mille rounding.
                     let f = stall_force_n(duty, s.battery_counts, finger);
-                    prop_assert!(f <= 40.0 * 1.02, "duty {duty}: {f} N after {blocked_ms} ms blocked");
+                    prop_assert!(f <= 40.0 * 0.95 * 1.02, "duty {duty}: {f} N after {blocked_ms} ms blocked");
                 }
             }
         }
     }
 
     #[test]
-    fn the_drive_stops_within_one_tick_of_the_master_heartbeat_loss(steps in proptest::collection::vec(step(), 1..60)) {
+    fn the_drive_stops_within_one_tick_of_the_master_heartbeat_loss(steps in proptest::collection::vec(step(), 2..60)) {
         let mut r = Run::new();
+        r.set_command_timeout(0); // the heartbeat alone
         for s in steps.iter().take(steps.len() / 2) {
-            r.node.handle_frame(r.now_us, &CanFrame::new(0x701, &[0x05]).unwrap(), &mut HandHooks);
+            r.heartbeat(); // every period while alive
             r.command(s);
             r.tick(s);
         }
@@ -199,41 +217,97 @@ proptest! {
                 if r.now_us >= t {
                     prop_assert!(duty <= 0, "closing {duty} at {} after the loss at {t}", r.now_us);
                     prop_assert!(duty == 0 || s.code == command::RELEASE);
+                    prop_assert_ne!(r.node.get(0x2001, 9) & fault::MASTER_LOST, 0);
                 }
             }
         }
+        prop_assert!(lost_at.is_some(), "the loss was detected: the property has something to check");
+    }
+
+    #[test]
+    fn a_command_timeout_stops_a_moving_drive_with_its_fault(
+        steps in proptest::collection::vec(step(), 1..40),
+        timeout_ms in 50u16..1000,
+    ) {
+        // The master stays alive but stops commanding while the hand moves: the drive is zero
+        // within a tick of the timeout, with the fault raised.
+        let mut r = Run::new();
+        r.set_command_timeout(timeout_ms);
+        for s in &steps {
+            // A good battery: the hand keeps its battery model across a reset, and an empty
+            // one would (rightly) refuse to close at all.
+            let s = Step { battery_counts: 860, ..s.clone() };
+            r.heartbeat();
+            r.command(&s);
+            r.tick(&s);
+        }
+        // Move: a plausible finger, a fresh close, then nothing more from the master.
+        // 20 % speed: 32 deg/s, so the finger is still on its way when the timeout comes.
+        let s = Step { dt_ms: 1, code: command::CLOSE, speed: 200, current_counts: 5, battery_counts: 860,
+            finger_deg: 87.0, thumb_counts: 50, force_dn: 0 };
+        r.reset_faults_by_nmt();
+        r.command(&s);
+        let t0 = r.now_us;
+        let mut stopped = None;
+        let mut moved = false;
+        let mut finger = 87.0f32;
+        for _ in 0..(timeout_ms as u64 + 200) {
+            if (r.now_us - t0) % 100_000 < 1000 {
+                r.heartbeat();
+            }
+            let (duty, _) = r.tick(&Step { finger_deg: finger, ..s.clone() });
+            finger = (finger - duty as f32 / 1000.0 * 0.16).max(43.0);
+            moved |= duty > 0;
+            let late_us = r.now_us - t0;
+            if late_us > timeout_ms as u64 * 1000 + 1000 {
+                prop_assert_eq!(duty, 0, "still driving {} us after the last command", late_us);
+                prop_assert_ne!(r.node.get(0x2001, 9) & fault::COMMAND_TIMEOUT, 0);
+                stopped.get_or_insert(late_us);
+            }
+        }
+        prop_assert!(moved, "the hand moved, so the timeout had something to stop");
+        prop_assert!(stopped.is_some());
     }
 }
 
 /// Found by the property above in CI: closing in a lateral grip, the thumb leaves lateral (a
 /// thumb-snapped fault) and a release at speed 0 arrives in the same tick. The closing drive
-/// used to ramp down through the fault (duty 1 left); it must stop at once.
+/// used to ramp down through the fault (duty 1 left); it must stop at once. (The thumb turns
+/// back at 1,000 deg/s, a snap: a jump straight to opposed is the thumb sensor's fault now.)
 #[test]
 fn a_release_in_a_fault_state_stops_a_closing_drive_at_once() {
-    let at = |code, speed, current_counts, finger_deg, thumb_counts, dt_ms| Step {
+    let at = |code, speed, current_counts, thumb_counts| Step {
         code,
         speed,
         force_dn: 0,
         current_counts,
         battery_counts: 860,
-        finger_deg,
+        finger_deg: 87.0,
         thumb_counts,
-        dt_ms,
+        dt_ms: 1,
     };
-    let steps = [
-        at(command::CLOSE, 1, 0, 87.0, 50, 1),
-        at(command::CLOSE, 1, 0, 87.0, 50, 12),
-        at(command::CLOSE, 1, 0, 87.0, 50, 6),
-        at(command::CLOSE, 6, 11, 87.0, 950, 13),
-        at(command::RELEASE, 0, 0, 54.991215, 0, 1),
-    ];
     let mut r = Run::new();
+    for _ in 0..20 {
+        let s = at(command::CLOSE, 1000, 3, 950);
+        r.command(&s);
+        r.tick(&s);
+    }
+    // Contact: the current shows a force, the hand squeezes in lateral.
+    let s = at(command::CLOSE, 1000, 40, 950);
+    r.command(&s);
+    r.tick(&s);
+    let mut thumb = 950u16;
     let mut last = (0, 0);
-    for s in &steps {
-        r.command(s);
-        last = (r.tick(s).0, r.node.get(0x2001, 9));
+    // The release arrives in the tick the thumb first reads out of lateral (75 deg).
+    while thumb > 800 {
+        thumb -= 10; // 1 deg per ms
+        let code = if thumb <= 800 { command::RELEASE } else { command::CLOSE };
+        let s = at(code, if code == command::RELEASE { 0 } else { 1000 }, 40, thumb);
+        r.command(&s);
+        last = (r.tick(&s).0, r.node.get(0x2001, 9));
     }
     let (duty, faults) = last;
-    assert_ne!(faults & fault::THUMB_SNAPPED, 0, "faults {faults:x}");
+    assert_eq!(faults & fault::THUMB_SNAPPED, fault::THUMB_SNAPPED, "faults {faults:x}");
+    assert_eq!(faults & (fault::SENSOR | fault::THUMB_SENSOR), 0, "a snap, not a sensor fault: {faults:x}");
     assert_eq!(duty, 0, "faults {faults:x}: drive {duty}");
 }

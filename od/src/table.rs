@@ -72,8 +72,13 @@ pub mod fault {
     pub const THUMB_SNAPPED: u32 = 1 << 8;
     pub const RPDO_TIMEOUT: u32 = 1 << 9;
     pub const THERMAL_GRADIENT: u32 = 1 << 10;
+    pub const CURRENT_SENSOR: u32 = 1 << 11;
+    pub const BATTERY_SENSOR: u32 = 1 << 12;
+    pub const THUMB_SENSOR: u32 = 1 << 13;
+    pub const TEMPERATURE_SENSOR: u32 = 1 << 14;
+    pub const EMG_SENSOR: u32 = 1 << 15;
     /// Names in bit order, for tools and docs.
-    pub const NAMES: [&str; 11] = [
+    pub const NAMES: [&str; 16] = [
         "master lost",
         "command timeout",
         "stall",
@@ -81,10 +86,15 @@ pub mod fault {
         "stator hot",
         "undervoltage",
         "thumb position invalid",
-        "sensor fault",
+        "finger sensor fault",
         "thumb left lateral while gripping",
         "RPDO timeout",
         "rotor-stator difference",
+        "current sensor fault",
+        "battery sensor fault",
+        "thumb sensor fault",
+        "temperature sensor fault",
+        "EMG electrode off",
     ];
 }
 
@@ -339,7 +349,7 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(8, "Battery voltage", "battery", Unsigned16).ro().pdo().unit(Unit::MilliVolt, 1.0)
             .desc("Low-pass filtered battery voltage."),
         Sub::new(9, "Fault flags", "faults", Unsigned32).ro().pdo()
-            .desc("Bit 0 master lost, 1 command timeout, 2 stall, 3 rotor hot, 4 stator hot, 5 undervoltage, 6 thumb position invalid, 7 sensor fault, 8 thumb left lateral while gripping, 9 RPDO timeout, 10 rotor-stator difference."),
+            .desc("Bit 0 master lost, 1 command timeout, 2 stall, 3 rotor hot, 4 stator hot, 5 undervoltage, 6 thumb position invalid, 7 finger sensor fault, 8 thumb left lateral while gripping, 9 RPDO timeout, 10 rotor-stator difference, 11 current sensor, 12 battery sensor, 13 thumb sensor, 14 temperature sensor fault, 15 an EMG electrode off."),
         Sub::new(10, "Rotor temperature", "rotor-temperature", Integer16).ro().pdo().unit(Unit::DegreeCelsius, 0.1)
             .desc("Estimated by the two-node thermal model."),
         Sub::new(11, "Stator temperature", "stator-temperature", Integer16).ro().pdo().unit(Unit::DegreeCelsius, 0.1),
@@ -348,10 +358,10 @@ pub const OBJECTS: &[Object] = &[
     ]),
     Object::record(0x2100, "Grip tuning", "grip", &tuning([
         Sub::highest(9),
-        Sub::new(1, "Max grip force opposed", "max-force.opposed", Unsigned16).unit(Unit::Newton, 0.1).range(0, 1000).default(400)
-            .desc("Never exceeded in the opposed (tridigital) grip."),
-        Sub::new(2, "Max grip force lateral", "max-force.lateral", Unsigned16).unit(Unit::Newton, 0.1).range(0, 1000).default(300)
-            .desc("Never exceeded in the lateral (key) grip."),
+        Sub::new(1, "Max grip force opposed", "max-force.opposed", Unsigned16).unit(Unit::Newton, 0.1).range(50, 1000).default(400)
+            .desc("Never exceeded by more than 10 % in the opposed (tridigital) grip, whatever the object (docs/safety.md). At least 5 N: below it the glove's own resistance and the current sense's resolution are too large a part of it."),
+        Sub::new(2, "Max grip force lateral", "max-force.lateral", Unsigned16).unit(Unit::Newton, 0.1).range(50, 1000).default(300)
+            .desc("Never exceeded by more than 10 % in the lateral (key) grip."),
         Sub::new(3, "Max closing speed", "max-speed.close", Unsigned16).unit(Unit::PerMille, 1.0).range(1, 1000).default(1000)
             .desc("Per mille of the full motor command."),
         Sub::new(4, "Max opening speed", "max-speed.open", Unsigned16).unit(Unit::PerMille, 1.0).range(1, 1000).default(1000),
@@ -412,10 +422,14 @@ pub const OBJECTS: &[Object] = &[
             .desc("A thermal stop clears this far below its limit."),
     ])),
     Object::record(0x2500, "Battery protection", "battery", &tuning([
-        Sub::highest(3),
+        Sub::highest(5),
         Sub::new(1, "Undervoltage threshold", "undervoltage", Unsigned16).unit(Unit::MilliVolt, 1.0).range(5000, 12000).default(7000),
         Sub::new(2, "Filter time constant", "filter-time", Unsigned16).unit(Unit::Second, 0.1).range(1, 6000).default(300),
         Sub::new(3, "Hysteresis", "hysteresis", Unsigned16).unit(Unit::MilliVolt, 1.0).range(0, 2000).default(300),
+        Sub::new(4, "Full-charge voltage", "full-voltage", Unsigned16).unit(Unit::MilliVolt, 1.0).range(3000, 16000).default(8400)
+            .desc("The pack's highest voltage (2S Li-ion: 8.4 V): the drive limits assume it, so a battery reading too low cannot raise the motor's voltage. A reading 10 % above it is a sensor fault."),
+        Sub::new(5, "Lowest plausible reading", "plausible-min", Unsigned16).unit(Unit::MilliVolt, 1.0).range(1000, 12000).default(5000)
+            .desc("A battery reading below this is a sensor fault (2S Li-ion: 2.5 V a cell, where the pack's protection cuts it off)."),
     ])),
     Object::record(0x2600, "Calibration", "calibration", &tuning([
         Sub::highest(11),
@@ -455,7 +469,7 @@ pub const OBJECTS: &[Object] = &[
             .desc("The statistics are written to memory at most this often (and on 0x1010 store): the flash wear budget."),
     ]),
     Object::record(0x2800, "Drive train", "drive", &tuning([
-        Sub::highest(5),
+        Sub::highest(9),
         Sub::new(1, "Motor torque constant", "torque-constant-unm-per-a", Unsigned32).range(1000, 100_000).default(9000)
             .desc("Micro-newton-metres per ampere (Portescap 22N78 class, 8 V winding)."),
         Sub::new(2, "Motor no-load current", "no-load-current", Unsigned16).unit(Unit::MilliAmpere, 1.0).range(0, 1000).default(50),
@@ -465,6 +479,14 @@ pub const OBJECTS: &[Object] = &[
             .desc("Motor to fingers (the irreversible worm stage dominates)."),
         Sub::new(5, "Transmission efficiency", "transmission-efficiency", Unsigned16).unit(Unit::PerMille, 1.0).range(50, 1000).default(870)
             .desc("Fingers to grip force (cable path or rod)."),
+        Sub::new(6, "Efficiency tolerance", "efficiency-tolerance", Unsigned16).unit(Unit::PerMille, 1.0).range(0, 500).default(150)
+            .desc("How much more efficient than declared the drive train may be: the force estimate assumes the top of it. 150 for an uncalibrated hand; lower after a load-cell calibration."),
+        Sub::new(7, "Torque constant tolerance", "torque-constant-tolerance", Unsigned16).unit(Unit::PerMille, 1.0).range(0, 500).default(200)
+            .desc("Spread of the motor's torque constant: assumed at its top until the hand measures its back-EMF while moving freely."),
+        Sub::new(8, "Rotor inertia", "rotor-inertia-g-mm2", Unsigned16).range(1, 60000).default(160)
+            .desc("Motor rotor inertia in g.mm2 (22N78: 1.6 g.cm2): sets the acceleration current and the braking time."),
+        Sub::new(9, "Transmission stiffness", "transmission-stiffness-dn-per-mm", Unsigned16).range(1, 60000).default(180)
+            .desc("Stiffness at the grip of the fingers, cable and thumb on a rigid object, in 0.1 N/mm (18 N/mm: 1 mm steel flexor, docs/safety.md): sets how fast the hand may meet an object for its force limit."),
     ])),
     Object::record(0x2F00, "Access", "access", &[
         Sub::highest(5),

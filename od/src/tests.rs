@@ -141,9 +141,9 @@ fn a_wrong_unit_is_refused() {
 #[test]
 fn out_of_range_is_refused_with_the_limits_in_the_unit() {
     let err = opposed().parse_value("150N").unwrap_err();
-    assert_eq!(err, ValueError::OutOfRange { min: 0.0, max: 100.0, unit: Unit::Newton });
-    assert_eq!(err.to_string(), "out of range: allowed 0 to 100 N");
-    assert!(matches!(opposed().parse_value("-1N"), Err(ValueError::OutOfRange { .. })));
+    assert_eq!(err, ValueError::OutOfRange { min: 5.0, max: 100.0, unit: Unit::Newton });
+    assert_eq!(err.to_string(), "out of range: allowed 5 to 100 N");
+    assert!(matches!(opposed().parse_value("4.9N"), Err(ValueError::OutOfRange { .. })));
 }
 
 #[test]
@@ -197,7 +197,7 @@ proptest! {
     }
 
     #[test]
-    fn every_in_range_value_round_trips_through_its_display(raw in 0i64..=1000) {
+    fn every_in_range_value_round_trips_through_its_display(raw in 50i64..=1000) {
         let e = opposed();
         let shown = e.display(raw).to_string().replace(' ', "");
         prop_assert_eq!(e.parse_value(&shown), Ok(raw));

@@ -20,6 +20,10 @@ pub struct TracePoint {
     pub force_n: f64,
     pub current_a: f64,
     pub duty_permille: i16,
+    /// The hand's own view: its force estimate (N), state and fault flags (0x2001).
+    pub estimated_force_n: f64,
+    pub state: u8,
+    pub faults: u32,
 }
 
 pub struct SimHand<D: NvmDevice> {
@@ -83,10 +87,10 @@ impl<D: NvmDevice + 'static> Device for SimHand<D> {
             self.drive = self.hand.tick(t, &s, &mut self.node);
             self.plant.step(TICK_US as f64 * 1e-6, self.drive.duty_permille, self.drive.brake);
             if let Some(o) = self.observed.as_mut() {
-                let peak = self.plant.take_peak_force_n();
-                if peak > o.peak_true_force_n {
+                let (peak, lateral) = self.plant.take_peak_force_n();
+                if peak > o.peak_true_force_n || o.peak_true_force_n == 0.0 {
                     o.peak_true_force_n = peak;
-                    let sub = if self.plant.lateral() { 2 } else { 1 };
+                    let sub = if lateral { 2 } else { 1 };
                     o.max_force_setting_n = self.node.get(0x2100, sub) as f64 / 10.0;
                 }
                 o.peak_estimated_force_n = o.peak_estimated_force_n.max(self.node.get(0x2001, 4) as f64 / 10.0);
@@ -98,6 +102,9 @@ impl<D: NvmDevice + 'static> Device for SimHand<D> {
                     force_n: self.plant.grip_force_n,
                     current_a: self.plant.current_a,
                     duty_permille: self.drive.duty_permille,
+                    estimated_force_n: self.node.get(0x2001, 4) as f64 / 10.0,
+                    state: self.node.get(0x2001, 1) as u8,
+                    faults: self.node.get(0x2001, 9),
                 });
             }
             self.next_tick_us += TICK_US;

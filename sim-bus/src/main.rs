@@ -45,6 +45,10 @@ struct Args {
     /// peak_estimated_force_n, emcy, final_state, faults, max_force_setting_n, ...).
     #[arg(long, requires = "scenario")]
     json: bool,
+    /// With --in-process: every control tick as CSV (time, aperture, true and estimated
+    /// force, current, duty, state, faults) into this file.
+    #[arg(long, value_name = "FILE", requires = "in_process")]
+    trace: Option<PathBuf>,
     /// Stop after this many seconds (0: run until Ctrl-C).
     #[arg(long, default_value_t = 0)]
     seconds: u64,
@@ -70,7 +74,11 @@ fn run() -> anyhow::Result<()> {
         None => None,
     };
     if let (Some(s), true) = (&scenario, args.in_process) {
-        print_summary(&myohand_sim::scenario::run_in_process(s), args.json)?;
+        let (summary, trace) = myohand_sim::scenario::run_in_process_traced(s);
+        if let Some(path) = &args.trace {
+            write_trace(path, &trace).with_context(|| format!("writing {}", path.display()))?;
+        }
+        print_summary(&summary, args.json)?;
         return Ok(());
     }
     if scenario.is_some() && args.bus.is_none() {
@@ -83,6 +91,27 @@ fn run() -> anyhow::Result<()> {
         Some(p) => go(&args, scenario.as_ref(), FileNvm::open(p).with_context(|| format!("opening {}", p.display()))?),
         None => go(&args, scenario.as_ref(), RamNvm::default()),
     }
+}
+
+fn write_trace(path: &std::path::Path, trace: &[myohand_sim::hand::TracePoint]) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(w, "t_ms,aperture_mm,true_force_n,estimated_force_n,current_a,duty_permille,state,faults")?;
+    for p in trace {
+        writeln!(
+            w,
+            "{:.3},{:.2},{:.3},{:.1},{:.3},{},{},0x{:X}",
+            p.t_us as f64 / 1000.0,
+            p.aperture_mm,
+            p.force_n,
+            p.estimated_force_n,
+            p.current_a,
+            p.duty_permille,
+            p.state,
+            p.faults
+        )?;
+    }
+    w.flush()
 }
 
 /// A scenario's outcome: one JSON object, or lines for a person.

@@ -303,8 +303,9 @@ pub struct Plant {
     /// The true contact force now (N).
     pub grip_force_n: f64,
     /// The highest true contact force since the last [`Plant::take_peak_force_n`], sampled
-    /// every sub-step (100 us).
+    /// every sub-step (100 us), and whether the thumb was lateral then.
     pub peak_force_n: f64,
+    pub peak_in_lateral: bool,
     /// Force on the sensors' finger channel: a broken wire reads 0.
     pub finger_sensor_broken: bool,
     /// The two EMG electrodes (close, open), ADC counts.
@@ -347,6 +348,7 @@ impl Plant {
             stator_c: p.ambient_c,
             grip_force_n: 0.0,
             peak_force_n: 0.0,
+            peak_in_lateral: false,
             finger_sensor_broken: false,
             emg: (0, 0),
             faults: [None; 7],
@@ -408,9 +410,21 @@ impl Plant {
         self.faults[sensor as usize]
     }
 
-    /// The peak true force since the last call (N), and a new peak window from now.
-    pub fn take_peak_force_n(&mut self) -> f64 {
-        std::mem::replace(&mut self.peak_force_n, self.grip_force_n)
+    /// The peak true force since the last call (N) and whether the thumb was lateral at it;
+    /// a new peak window from now.
+    pub fn take_peak_force_n(&mut self) -> (f64, bool) {
+        let peak = (self.peak_force_n, self.peak_in_lateral);
+        self.peak_force_n = 0.0;
+        self.peak_in_lateral = self.lateral();
+        peak
+    }
+
+    fn note_force(&mut self, force: f64) {
+        self.grip_force_n = force;
+        if force >= self.peak_force_n {
+            self.peak_force_n = force;
+            self.peak_in_lateral = self.lateral();
+        }
     }
 
     fn noise(&mut self) -> f64 {
@@ -447,8 +461,7 @@ impl Plant {
             let (fpn, aperture, k_trans) =
                 (s.at(&s.force_per_nm, fin), s.at(&s.aperture_mm, fin), s.at(&s.transmission_n_per_mm, fin));
             let object_force = self.contact_force_n(aperture, k_trans);
-            self.grip_force_n = object_force;
-            self.peak_force_n = self.peak_force_n.max(object_force);
+            self.note_force(object_force);
             // Torque the fingers need against the object and the glove (N.m at the fingers).
             let finger_load = object_force / (p.transmission_efficiency * fpn) + p.glove_finger_nm_per_rad * (hi - fin);
             let v_batt = self.battery_v;
@@ -503,8 +516,7 @@ impl Plant {
         }
         let (fin, s) = (self.clamped_finger(), self.stroke());
         let force = self.contact_force_n(s.at(&s.aperture_mm, fin), s.at(&s.transmission_n_per_mm, fin));
-        self.grip_force_n = force;
-        self.peak_force_n = self.peak_force_n.max(force);
+        self.note_force(force);
         // The thumb: moved by the user, or snapped back by glove and grip force.
         if let Some(target) = self.thumb_target_rad {
             let step = (400f64).to_radians() * dt_s;
@@ -606,7 +618,7 @@ mod tests {
         for _ in 0..200 {
             plant.step(1e-3, 1000, false);
         }
-        let peak = plant.take_peak_force_n();
-        assert!(peak >= plant.grip_force_n && peak > 0.0, "{peak}");
+        let (peak, lateral) = plant.take_peak_force_n();
+        assert!(peak >= plant.grip_force_n && peak > 0.0 && !lateral, "{peak}");
     }
 }

@@ -402,6 +402,15 @@ impl Summary {
 
 /// Runs a scenario on the in-process bus (simulated time) and returns its summary.
 pub fn run_in_process(s: &Scenario) -> Summary {
+    run(s, false).0
+}
+
+/// The same, with every control tick of the hand logged.
+pub fn run_in_process_traced(s: &Scenario) -> (Summary, Vec<crate::hand::TracePoint>) {
+    run(s, true)
+}
+
+fn run(s: &Scenario, traced: bool) -> (Summary, Vec<crate::hand::TracePoint>) {
     use crate::hand::SimHand;
     use crate::sim::{Master, Sim};
     type Hand = SimHand<myohand_device::RamNvm>;
@@ -409,6 +418,7 @@ pub fn run_in_process(s: &Scenario) -> Summary {
     let mut sim = Sim::new(1_000_000);
     let mut hand = SimHand::new(node, myohand_device::RamNvm::default(), s.plant_params(), 1);
     hand.observed = Some(Observed::default());
+    hand.trace = traced.then(Vec::new);
     let hand = sim.add(Box::new(hand));
     let master = sim.add(Box::new(Master::new(1, Some(100))));
     for t in 0..=s.duration_ms {
@@ -419,5 +429,5 @@ pub fn run_in_process(s: &Scenario) -> Summary {
         sim.run_until((t + 1) * 1000);
     }
     let h = sim.get::<Hand>(hand).expect("hand");
-    Summary::of(&h.node, h.observed.take().unwrap_or_default())
+    (Summary::of(&h.node, h.observed.take().unwrap_or_default()), h.trace.take().unwrap_or_default())
 }

@@ -73,7 +73,9 @@ fn a_grip_at_target_force_stops_the_motor_and_holds_with_no_current() {
     r.hand().plant.set_object(object(50.0, 5.0));
     r.stream(cmd::FORCE, 1000, 0, 250, 1200);
     let f = r.hand().plant.grip_force_n;
-    assert!((f - 25.0).abs() < 2.0, "held {f} N");
+    // Under the target by the estimate's margin: it takes the gear efficiency 15 % high
+    // (0x2800:6), the measured motor constant 3 % high, and stops at 0.97 of the target.
+    assert!((0.78 * 25.0..=25.0).contains(&f), "held {f} N");
     assert_eq!(r.state(), state::GRIPPING);
     assert_eq!(r.duty(), 0);
     assert!(r.hand().plant.current_a.abs() < 0.01, "the worm gear holds");
@@ -93,9 +95,10 @@ fn the_force_never_exceeds_the_tuned_maximum_whatever_the_object() {
         r.stream(cmd::FORCE, 1000, 0, 1500, 1500); // asks 150 N; the opposed maximum is 40 N
         let peak = r.hand().trace.take().unwrap().iter().map(|p| p.force_n).fold(0.0, f64::max);
         assert!(peak <= 40.0, "k {k}: {peak} N");
-        // A soft 40 mm object can give at most k_eff x 40 mm; stiffer ones reach the limit.
+        // A soft 40 mm object can give at most k_eff x 40 mm; stiffer ones reach the limit,
+        // less the estimate's margin for the drive train's tolerances.
         if k >= 5.0 {
-            assert!(peak > 36.0, "k {k}: a useful grip, {peak} N");
+            assert!(peak > 0.78 * 40.0, "k {k}: a useful grip, {peak} N");
         }
     }
 }
@@ -107,11 +110,16 @@ fn the_lateral_grip_has_its_own_maximum() {
     r.hand().plant.move_thumb(90.0);
     r.run_ms(500);
     assert_eq!(r.hand().status(2) as u8, grip_mode::LATERAL);
+    // A free close and open first: the hand measures its motor's constant on the way (the
+    // first grip after power-up, before it has, keeps the constant's whole tolerance).
+    r.stream(cmd::CLOSE, 1000, 0, 0, 600);
+    r.stream(cmd::OPEN, 1000, 0, 0, 600);
+    assert!(r.hand().hand.measured_motor_constant().is_some());
     r.hand().plant.set_object(object(20.0, 5.0));
     r.hand().trace = Some(vec![]);
     r.stream(cmd::CLOSE, 1000, 0, 0, 1000);
     let peak = r.hand().trace.take().unwrap().iter().map(|p| p.force_n).fold(0.0, f64::max);
-    assert!(peak <= 30.0 && peak > 25.0, "lateral maximum 30 N: {peak}");
+    assert!(peak <= 30.0 && peak > 0.78 * 30.0, "lateral maximum 30 N: {peak}");
 }
 
 #[test]
@@ -170,7 +178,7 @@ fn overheating_stops_closing_with_emcy_4210_and_release_still_opens() {
     let mut r = Rig::new();
     r.unlock();
     r.sdo_write(0x2400, 9, &5i16.to_le_bytes()).unwrap(); // hysteresis 0.5 degC
-    r.sdo_write(0x2400, 7, &220i16.to_le_bytes()).unwrap(); // rotor limit 22 degC
+    r.sdo_write(0x2400, 7, &215i16.to_le_bytes()).unwrap(); // rotor limit 21.5 degC
     r.sdo_write(0x2100, 1, &1000u16.to_le_bytes()).unwrap();
     r.start();
     r.hand().plant.set_object(object(50.0, 1000.0));

@@ -62,3 +62,26 @@ fn a_scenario_sets_the_plant_the_sensors_and_the_settings_and_reports_the_true_p
     assert_ne!(open.faults & myohand_od::table::fault::SENSOR, 0);
     assert!(open.observed.emcy.contains(&myohand_device::hand::emcy_code::SENSOR), "{:?}", open.observed.emcy);
 }
+
+/// The counterexamples the force-limit properties found, kept as scenario files: each one's
+/// true peak stays within 1.10 x the tuned maximum of the grip it happened in.
+#[test]
+fn the_force_limit_regressions_stay_within_the_bound() {
+    let dir = root().join("tests/scenarios/regressions");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        let s = Scenario::parse(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let o = run_in_process(&s).observed;
+        assert!(o.peak_true_force_n > 1.0, "{}: something was gripped", path.display());
+        assert!(
+            o.peak_true_force_n <= 1.10 * o.max_force_setting_n,
+            "{}: {:.2} N against {:.1} N tuned",
+            path.display(),
+            o.peak_true_force_n,
+            o.max_force_setting_n
+        );
+        n += 1;
+    }
+    assert!(n >= 4, "the regressions are there: {n}");
+}

@@ -12,9 +12,11 @@
 //! produce more.
 
 pub mod emg;
+pub mod force;
 pub mod mechanism;
 pub mod motion;
 pub mod stall;
+pub mod supervisor;
 pub mod thermal;
 
 use myohand_od::ordinal;
@@ -26,8 +28,10 @@ use crate::emcy::register;
 use crate::node::{Event, Hooks, Node, Origin};
 use crate::storage::NvmDevice;
 use crate::values::Values;
+use force::{DriveTrain, Estimate, MotorConstant};
 use mechanism::Mechanisms;
 use stall::{Stall, StallState, StallTuning};
+use supervisor::{sensor, Readings, Supervisor};
 use thermal::{Battery, Thermal, ThermalTuning};
 
 /// EMCY error codes of the hand's faults.
@@ -38,8 +42,18 @@ pub mod emcy_code {
     pub const TEMPERATURE: u16 = 0x4210;
     /// Supply undervoltage.
     pub const UNDERVOLTAGE: u16 = 0x3100;
-    /// Sensor (finger position implausible).
+    /// Sensor: the finger position implausible.
     pub const SENSOR: u16 = 0x7300;
+    /// Sensor: the motor current implausible.
+    pub const CURRENT_SENSOR: u16 = 0x7310;
+    /// Sensor: the battery voltage implausible.
+    pub const BATTERY_SENSOR: u16 = 0x7320;
+    /// Sensor: the thumb position implausible.
+    pub const THUMB_SENSOR: u16 = 0x7330;
+    /// Sensor: the temperature implausible.
+    pub const TEMPERATURE_SENSOR: u16 = 0x7340;
+    /// Sensor: an EMG electrode off the skin (its channel saturated).
+    pub const EMG_SENSOR: u16 = 0x7350;
     /// Manufacturer: no command within the command timeout while moving.
     pub const COMMAND_TIMEOUT: u16 = 0xFF01;
     /// Manufacturer: closing refused, the thumb is between its positions.
@@ -88,13 +102,14 @@ slots! {
     S_LONG = 0x2300:5; S_RESTART = 0x2300:6; S_MIN = 0x2300:7; S_R = 0x2300:8;
     T_RR = 0x2400:1; T_RTAU = 0x2400:2; T_SR = 0x2400:3; T_STAU = 0x2400:4; T_AMB = 0x2400:5;
     T_SLIM = 0x2400:6; T_RLIM = 0x2400:7; T_DLIM = 0x2400:8; T_HYST = 0x2400:9;
-    B_UNDER = 0x2500:1; B_TAU = 0x2500:2; B_HYST = 0x2500:3;
+    B_UNDER = 0x2500:1; B_TAU = 0x2500:2; B_HYST = 0x2500:3; B_FULL = 0x2500:4; B_MIN = 0x2500:5;
     C_IGAIN = 0x2600:1; C_IOFF = 0x2600:2; C_BGAIN = 0x2600:3; C_TGAIN = 0x2600:4;
     C_FOFF = 0x2600:5; C_FGAIN = 0x2600:6; C_THOFF = 0x2600:7; C_THGAIN = 0x2600:8;
     C_OPP = 0x2600:9; C_LAT = 0x2600:10; C_MECH = 0x2600:11;
     U_CYCLES = 0x2700:1; U_DIRS = 0x2700:2; U_TIME = 0x2700:3; U_STALLS = 0x2700:4;
     U_THERMAL = 0x2700:5; U_UNDER = 0x2700:6; U_FORCE = 0x2700:7; U_INTERVAL = 0x2700:9;
     D_KT = 0x2800:1; D_I0 = 0x2800:2; D_RATIO = 0x2800:3; D_ETA_G = 0x2800:4; D_ETA_T = 0x2800:5;
+    D_ETA_TOL = 0x2800:6; D_KT_TOL = 0x2800:7; D_INERTIA = 0x2800:8; D_STIFF = 0x2800:9;
     HB_MASTER = 0x1016:1;
 }
 
@@ -105,47 +120,33 @@ fn u(v: &Values, slot: usize) -> f32 {
     v.slot(slot) as f32
 }
 
-/// Overshoot of a full-speed closing onto a rigid object through the glove's padding, before
-/// the contact shows in the motor current (measured on the simulated hand: 11 N).
-const IMPACT_N: f32 = 12.0;
 /// Position margin at the end stops (deg): three counts of the finger sensor.
 const END_MARGIN_DEG: f32 = 0.3;
-/// The rotor reaches speed within a few of its 1.3 ms time constants; after this the current is load.
-const STARTUP_MS: f32 = 30.0;
-/// The motor stops when the force estimate reaches this share of the limit (the rest is the
-/// braking's and the estimate's margin).
-const STOP_FRACTION: f32 = 0.97;
+/// The force estimate takes the kinematics' highest force per N.m this close to the finger
+/// reading (deg): its 0.1 deg counts and what the fingers travel in a tick at full speed.
+/// (A sensor that jumps further is a fault: supervisor.rs.)
+const FINGER_WINDOW_DEG: f32 = 0.5;
+/// The backstop's current cap, as a share of the current at which the declared drive train
+/// makes the limit. It binds if the current sense fails, and then holds the force under the
+/// limit with room for the rotor's momentum. Otherwise the estimate stops the motor first, at
+/// 0.82 of this current (0.97 of the limit, the efficiency 15 % and the measured motor
+/// constant 3 % high), 0.79 for a winding 20 % hotter than declared, where the backstop
+/// binds a little before (at 0.95 / 1.2).
+const BACKSTOP: f32 = 0.95;
 
-/// The drive-train constants, from 0x2300 and 0x2800.
-#[derive(Clone, Copy, Debug)]
-struct DriveTrain {
-    kt: f32,
-    i0: f32,
-    ratio: f32,
-    eta_gear: f32,
-    eta_trans: f32,
-    resistance: f32,
-}
-
-impl DriveTrain {
-    fn read(v: &Values) -> DriveTrain {
-        DriveTrain {
-            kt: u(v, D_KT) * 1e-6,
-            i0: u(v, D_I0) * 1e-3,
-            ratio: u(v, D_RATIO) * 0.01,
-            eta_gear: u(v, D_ETA_G) * 1e-3,
-            eta_trans: u(v, D_ETA_T) * 1e-3,
-            resistance: u(v, S_R) * 1e-3,
-        }
-    }
-    /// Grip force (N) from motor current at a force-per-N.m of the mechanism.
-    fn force_n(&self, current_a: f32, force_per_nm: f32) -> f32 {
-        let torque = self.kt * (current_a - self.i0).max(0.0) * self.ratio * self.eta_gear;
-        torque * self.eta_trans * force_per_nm
-    }
-    /// Motor current (A) that makes `force_n` at a force-per-N.m.
-    fn current_for(&self, force_n: f32, force_per_nm: f32) -> f32 {
-        force_n / (self.eta_trans * force_per_nm.max(0.1)) / (self.kt * self.ratio * self.eta_gear) + self.i0
+fn drive_train(v: &Values) -> DriveTrain {
+    DriveTrain {
+        kt: u(v, D_KT) * 1e-6,
+        i0: u(v, D_I0) * 1e-3,
+        ratio: u(v, D_RATIO) * 0.01,
+        eta_gear: u(v, D_ETA_G) * 1e-3,
+        eta_trans: u(v, D_ETA_T) * 1e-3,
+        resistance: u(v, S_R) * 1e-3,
+        eta_tol: u(v, D_ETA_TOL) * 1e-3,
+        kt_tol: u(v, D_KT_TOL) * 1e-3,
+        inertia: u(v, D_INERTIA) * 1e-9,
+        stiffness_n_per_mm: u(v, D_STIFF) * 0.1,
+        v_full: u(v, B_FULL) * 1e-3,
     }
 }
 
@@ -165,19 +166,29 @@ pub struct Hand {
     nmt_stopped: bool,
     thumb_invalid: bool,
     thumb_snapped: bool,
+    /// The finger sensor failed: nothing moves, not even a release.
     sensor_fault: bool,
+    supervisor: Supervisor,
+    motor: MotorConstant,
+    /// The voltage ramp of the last duty change (V/s): the rotor's acceleration current.
+    ramp_v_per_s: f32,
     stall: Stall,
     stall_state: StallState,
     thermal: Thermal,
     battery: Battery,
     prev_finger_deg: Option<f32>,
     finger_speed_dps: f32,
+    /// The most the rotor's back-EMF can be now (V): the applied voltage, or what an unloaded
+    /// rotor keeps of a higher one it ran at.
+    emf_upper_v: f32,
+    emf_sign: f32,
+    /// The finger's last readings (deg), newest first: what it moved lately bounds its speed
+    /// at an impact, where the filtered speed lags.
+    recent_finger_deg: [f32; 11],
     gripping: bool,
     /// A contact force appeared while closing: squeeze slowly up to the limit.
     squeezing: bool,
     force_limit_n: f32,
-    /// Time the motor has been closing (ms): its start-up current is not a contact.
-    closing_ms: f32,
     grip_mode_at_grip: u8,
     held_force_n: f32,
     faults: u32,
@@ -208,16 +219,21 @@ impl Hand {
             thumb_invalid: false,
             thumb_snapped: false,
             sensor_fault: false,
+            supervisor: Supervisor::default(),
+            motor: MotorConstant::default(),
+            ramp_v_per_s: 0.0,
             stall: Stall::default(),
             stall_state: StallState::Running,
             thermal: Thermal::new(ambient),
             battery: Battery::new(),
             prev_finger_deg: None,
             finger_speed_dps: 0.0,
+            emf_upper_v: 0.0,
+            emf_sign: 0.0,
+            recent_finger_deg: [f32::NAN; 11],
             gripping: false,
             squeezing: false,
             force_limit_n: 0.0,
-            closing_ms: 0.0,
             grip_mode_at_grip: grip_mode::UNKNOWN,
             held_force_n: 0.0,
             faults: 0,
@@ -232,6 +248,11 @@ impl Hand {
     /// The force limit applied in the last tick (N): the target, capped by the tuned maximum.
     pub fn force_limit_n(&self) -> f32 {
         self.force_limit_n
+    }
+
+    /// The motor constant measured from the back-EMF (V.s/rad), once measured.
+    pub fn measured_motor_constant(&self) -> Option<f32> {
+        self.motor.measured()
     }
 
     /// The fault flags (0x2001:9).
@@ -313,34 +334,76 @@ impl Hand {
         self.last_us = Some(now_us);
         let v = node.values();
         let i16t = myohand_od::DataType::Integer16;
-        let dt = DriveTrain::read(v);
+        let dt = drive_train(v);
 
         // ---- sensors, through the calibration
-        let current_a = ((s.current_counts as f32 - signed(v, C_IOFF, i16t)) * u(v, C_IGAIN) * 1e-6).max(0.0);
-        let vbat = s.battery_counts as f32 * u(v, C_BGAIN) * 1e-6;
-        let finger_deg = signed(v, C_FOFF, i16t) * 0.01 + s.finger_counts as f32 * u(v, C_FGAIN) * 1e-3;
-        let thumb_deg = signed(v, C_THOFF, i16t) * 0.01 + s.thumb_counts as f32 * u(v, C_THGAIN) * 1e-3;
-        let temperature_c = s.temperature_counts as f32 * u(v, C_TGAIN) * 1e-3;
+        let r = Readings {
+            current_a: ((s.current_counts as f32 - signed(v, C_IOFF, i16t)) * u(v, C_IGAIN) * 1e-6).max(0.0),
+            vbat: s.battery_counts as f32 * u(v, C_BGAIN) * 1e-6,
+            finger_deg: signed(v, C_FOFF, i16t) * 0.01 + s.finger_counts as f32 * u(v, C_FGAIN) * 1e-3,
+            thumb_deg: signed(v, C_THOFF, i16t) * 0.01 + s.thumb_counts as f32 * u(v, C_THGAIN) * 1e-3,
+            temperature_c: s.temperature_counts as f32 * u(v, C_TGAIN) * 1e-3,
+            current_counts: s.current_counts,
+            finger_counts: s.finger_counts,
+            thumb_counts: s.thumb_counts,
+            temperature_counts: s.temperature_counts,
+            emg: (s.emg_close, s.emg_open),
+        };
+        let (current_a, vbat, finger_deg) = (r.current_a, r.vbat, r.finger_deg);
         if let Some(p) = self.prev_finger_deg {
             let raw = (finger_deg - p) / (dt_ms.max(0.001) / 1000.0);
             self.finger_speed_dps += (raw - self.finger_speed_dps) * (dt_ms / (10.0 + dt_ms));
         }
         self.prev_finger_deg = Some(finger_deg);
+        self.recent_finger_deg.rotate_right(1);
+        self.recent_finger_deg[0] = finger_deg;
 
-        let mode = if thumb_deg < signed(v, C_OPP, i16t) * 0.01 {
+        let mode = if r.thumb_deg < signed(v, C_OPP, i16t) * 0.01 {
             grip_mode::OPPOSED
-        } else if thumb_deg > signed(v, C_LAT, i16t) * 0.01 {
+        } else if r.thumb_deg > signed(v, C_LAT, i16t) * 0.01 {
             grip_mode::LATERAL
         } else {
             grip_mode::UNKNOWN
         };
         let table = *self.mech.table(mode);
-        let rails = s.finger_counts <= 2 || s.finger_counts >= 1021;
-        let implausible = finger_deg < table.closed_deg.min(self.mech.opposed.closed_deg) - 15.0
-            || finger_deg > table.open_deg + 15.0;
-        self.sensor_fault = rails || implausible;
+
+        // The current sense gives a magnitude: while the rotor brakes (its back-EMF above the
+        // voltage, after a cut) it flows backwards and is no load. It can only do so after the
+        // voltage fell, and by at most (back-EMF - V) / R; that much is not counted. (Both
+        // signed as the drive; a reversal plugs the motor, which is no braking.)
+        let v_applied = self.duty.abs() / 1000.0 * vbat;
+        let decay = libm::expf(-dt_ms / 1000.0 / (1.5 * dt.tau_m_s()));
+        if self.duty.signum() != self.emf_sign {
+            self.emf_upper_v = 0.0;
+            self.emf_sign = self.duty.signum();
+        }
+        self.emf_upper_v = v_applied.max(v_applied + (self.emf_upper_v - v_applied) * decay);
+        let braking_a = (self.emf_upper_v - v_applied) / (0.8 * dt.resistance);
+
+        // ---- the sensors' plausibility, and the motor constant measured while they hold
+        let ke_low = self.motor.ke_low(&dt);
+        let kt_high = self.motor.kt_high(&dt);
+        let ctx = supervisor::Context {
+            duty: self.duty,
+            dt_ms,
+            finger_range_deg: (table.closed_deg.min(self.mech.opposed.closed_deg), table.open_deg),
+            resistance: dt.resistance,
+            ke_low,
+            ke_high: kt_high,
+            ratio: dt.ratio,
+            i0: dt.i0,
+            v_full: dt.v_full,
+            v_min: u(v, B_MIN) * 1e-3,
+            emg_active: v.slot(EMG_SRC) != 0,
+            may_brake: braking_a > 0.05,
+        };
+        let sensor_faults = self.supervisor.check(&r, &ctx);
+        self.sensor_fault = sensor_faults & sensor::FINGER != 0;
+        let omega_finger = -self.finger_speed_dps.to_radians() * dt.ratio; // > 0 closing
+        if sensor_faults == 0 {
+            self.motor.update(&dt, self.duty, vbat, current_a, finger_deg, dt_ms);
+        }
         let aperture_mm = table.aperture_mm(finger_deg);
-        let fpn = table.force_per_nm(finger_deg);
 
         // ---- battery and motor temperatures
         let under =
@@ -356,8 +419,9 @@ impl Hand {
             difference_limit_c: signed(v, T_DLIM, i16t) * 0.1,
             hysteresis_c: signed(v, T_HYST, i16t) * 0.1,
         };
-        if (-20.0..=60.0).contains(&temperature_c) && s.temperature_counts > 0 {
-            tt.ambient_c = temperature_c; // a plausible sensor reading beats the tuned ambient
+        if sensor_faults & sensor::TEMPERATURE == 0 {
+            // A warmer room than tuned is taken into account; a colder one is not trusted.
+            tt.ambient_c = tt.ambient_c.max(r.temperature_c);
         }
         let over = self.thermal.update(&tt, dt.resistance * current_a * current_a, dt_ms / 1000.0);
 
@@ -409,7 +473,8 @@ impl Hand {
         }
         let halted = can
             && (self.need_fresh || self.master_lost || self.rpdo_timeout || self.command_timeout || self.nmt_stopped);
-        let protective = over.any() || under || self.thumb_invalid || self.thumb_snapped;
+        // Any sensor fault forbids closing; the finger's forbids everything (below).
+        let protective = over.any() || under || self.thumb_invalid || self.thumb_snapped || sensor_faults != 0;
         let release = code == command::RELEASE || code == command::OPEN;
         let release_allowed = release && (self.release_ok || !halted);
         if self.sensor_fault || halted && !release_allowed || protective && !release {
@@ -438,49 +503,55 @@ impl Hand {
             }
             _ => (0.0, max_f),
         };
-        // The current sense gives a magnitude: it is load only while the motor is motoring (the
-        // applied voltage above the back-EMF); while it brakes (after a cut) it is not.
-        let back_emf = dt.kt * self.finger_speed_dps.abs().to_radians() * dt.ratio;
-        let motoring = self.duty / 1000.0 * vbat > back_emf;
-        self.closing_ms = if self.duty > 0.0 { self.closing_ms + dt_ms } else { 0.0 };
-        // Accelerating the rotor draws current too: for the first STARTUP_MS of a closing the
-        // estimate is not trusted (the current cap still bounds the force meanwhile).
-        let settled = self.closing_ms > STARTUP_MS;
         self.force_limit_n = limit_n;
-        let force_n = if self.duty > 0.0 && motoring && settled { dt.force_n(current_a, fpn) } else { 0.0 };
+
+        // ---- the force the hand can vouch for (force::Estimate: every tolerance high)
+        let est = Estimate::new(&dt, &self.motor, &table, finger_deg, FINGER_WINDOW_DEG);
+        let accel_a = dt.inertia * self.ramp_v_per_s / (dt.kt * dt.kt);
+        let force_n = if self.duty > 0.0 { est.force_n(&dt, current_a - braking_a, accel_a) } else { 0.0 };
         if target > 0.0 && self.gripping {
             target = 0.0; // the grip holds; a new command starts a new one
         }
         // Contact: the rotor's momentum would squeeze past the limit, so slow down at once.
-        if self.duty > 0.0 && force_n > (0.1 * limit_n).max(2.0) && !self.squeezing {
+        if self.duty > 0.0 && force_n > force::contact_n(limit_n) && !self.squeezing {
             self.squeezing = true;
             self.grip_mode_at_grip = mode;
         }
         if target <= 0.0 {
             self.squeezing = false;
         }
-        // Squeezing is force control: the duty that drives the current of the force limit,
-        // at a motor speed capped at the squeeze speed (a fraction of the no-load speed).
+        let g = force::motor_rad_per_mm(&dt, &table, finger_deg);
+        let v_drive = vbat.max(dt.v_full); // what a speed limit must assume: a full pack
+                                           // Squeezing is force control: the duty that drives the current of the force limit, at
+                                           // a motor speed capped so that the stop at the limit overshoots by little.
         let mut squeeze_cut = false;
-        if self.squeezing && target > 0.0 && vbat > 0.5 {
-            let omega_sq = u(v, SQUEEZE) / 1000.0 * vbat / dt.kt;
-            let omega = (self.finger_speed_dps.abs().to_radians() * dt.ratio).min(omega_sq);
-            let i_max = dt.current_for(limit_n, fpn);
-            target = ((i_max * dt.resistance + dt.kt * omega) / vbat * 1000.0).clamp(0.0, target);
+        if self.squeezing && target > 0.0 {
+            let budget = (force::BOUND - force::STOP_FRACTION - 0.03) * limit_n;
+            let omega_sq =
+                (u(v, SQUEEZE) / 1000.0 * dt.v_full / dt.kt).min(force::impact_omega(&dt, ke_low, budget, g));
+            let omega = omega_finger.abs().min(omega_sq);
+            let i_max = est.current_for(&dt, limit_n);
+            let by_current = (i_max * dt.resistance + ke_low * omega) / vbat.max(0.5) * 1000.0;
+            let by_speed = (omega_sq * ke_low + current_a * dt.resistance) / v_drive * 1000.0;
+            target = by_current.min(by_speed).clamp(0.0, target);
             squeeze_cut = true;
         }
-        // Approach: a rigid object met at full speed (through the glove's padding) overshoots
-        // by about IMPACT_N before the contact shows in the current; a small force limit
-        // therefore closes slower, so that the overshoot stays within half the limit.
+        // Approach: meeting a rigid object with no glove at this speed overshoots, in the
+        // reaction time, by at most the budget between the contact and the bound.
         if target > 0.0 && !self.squeezing {
-            target *= (0.5 * limit_n / IMPACT_N).clamp(0.2, 1.0);
+            let budget = force::BOUND * limit_n - force::contact_n(limit_n) - 0.05 * limit_n;
+            let omega = force::impact_omega(&dt, ke_low, budget, g);
+            target = target.min(omega * ke_low / v_drive * 1000.0);
         }
         let mut force_stop = false;
-        if self.duty > 0.0 && force_n >= STOP_FRACTION * limit_n {
+        // A contact while the drive still closes but the command no longer does (a stop or a
+        // release ramping the closing down): stop now rather than ramp on into the object.
+        let contact_unwanted = self.duty > 0.0 && target <= 0.0 && force_n > force::contact_n(limit_n);
+        if self.duty > 0.0 && force_n >= force::STOP_FRACTION * limit_n || contact_unwanted {
             force_stop = true;
             self.gripping = true;
             self.grip_mode_at_grip = mode;
-            self.held_force_n = force_n.min(limit_n);
+            self.held_force_n = est.likely_n(force_n.min(limit_n));
             target = 0.0;
         }
         if target < 0.0 {
@@ -519,7 +590,7 @@ impl Hand {
             // A stall while closing is a grip: the worm gear holds what the motor squeezed.
             self.gripping = true;
             self.grip_mode_at_grip = mode;
-            self.held_force_n = dt.force_n(current_a, fpn).min(limit_n);
+            self.held_force_n = est.likely_n(force_n.min(limit_n));
         }
 
         // ---- the duty: slew-limited, safety stops at once, current-limited when closing
@@ -531,19 +602,34 @@ impl Hand {
         } else {
             self.duty = motion::slew(self.duty, target, u(v, ACCEL), u(v, DECEL), dt_ms);
         }
-        if self.duty > 0.0 && vbat > 0.5 {
-            // Back-EMF credit from the measured speed, never more than the motor can turn at
-            // this voltage: a glitching position sensor must not unlock a larger current.
-            // And never more than the motor equation says from the current it draws
-            // (omega = (V - I R) / ke): zero as soon as the motor stalls, with no lag.
+        if self.duty > 0.0 {
+            // The backstop, which does not rest on the current sense: the motor equation's
+            // current cap for the limit (the declared drive train, BACKSTOP over it). The
+            // back-EMF credit from the measured speed, never more than the motor can turn at
+            // this voltage (a glitching position sensor must not unlock a larger current), and
+            // never more than the motor equation says from the current it draws (omega =
+            // (V - I R) / ke: zero as soon as the motor stalls, with no lag).
             let from_current = ((applied.max(0.0) / 1000.0 * vbat - current_a * dt.resistance) / dt.kt).max(0.0);
-            let omega = (self.finger_speed_dps.abs().to_radians() * dt.ratio)
-                .min(self.duty / 1000.0 * vbat / dt.kt)
-                .min(from_current);
-            let i_max = dt.current_for(limit_n, fpn);
-            let cap = (i_max * dt.resistance + dt.kt * omega) / vbat * 1000.0;
+            // What the finger moved in the last three ticks, a count either way: the speed's
+            // bound at an impact, before the filtered speed sees it.
+            // What the finger moved in the last 3 and 10 ticks, a count either way: bounds on
+            // its speed at an impact, before the filtered speed sees it, and at a slow creep,
+            // finer than the counts' speed resolution (0.1 deg a tick is 100 deg/s).
+            let bound = |n: usize| {
+                let moved = (self.recent_finger_deg[0] - self.recent_finger_deg[n]).abs();
+                if moved.is_nan() {
+                    f32::MAX
+                } else {
+                    (moved + 0.15).to_radians() / (0.001 * n as f32 * dt_ms) * dt.ratio
+                }
+            };
+            let lately = bound(3).min(bound(10));
+            let omega = omega_finger.abs().min(lately).min(self.duty / 1000.0 * vbat / ke_low).min(from_current);
+            let i_cap = dt.nominal_current_for(BACKSTOP * limit_n, est.force_per_nm);
+            let cap = (i_cap * dt.resistance + ke_low * omega) / vbat.max(0.5) * 1000.0;
             self.duty = self.duty.min(cap.max(0.0));
         }
+        self.ramp_v_per_s = (self.duty - applied).max(0.0) / 1000.0 * vbat / (dt_ms.max(0.1) / 1000.0);
 
         // ---- faults, EMCYs, statistics, status
         let mut faults = 0;
@@ -561,6 +647,11 @@ impl Hand {
         set(under, fault::UNDERVOLTAGE, &mut faults);
         set(self.thumb_invalid, fault::THUMB_INVALID, &mut faults);
         set(self.sensor_fault, fault::SENSOR, &mut faults);
+        set(sensor_faults & sensor::CURRENT != 0, fault::CURRENT_SENSOR, &mut faults);
+        set(sensor_faults & sensor::BATTERY != 0, fault::BATTERY_SENSOR, &mut faults);
+        set(sensor_faults & sensor::THUMB != 0, fault::THUMB_SENSOR, &mut faults);
+        set(sensor_faults & sensor::TEMPERATURE != 0, fault::TEMPERATURE_SENSOR, &mut faults);
+        set(sensor_faults & sensor::EMG != 0, fault::EMG_SENSOR, &mut faults);
         set(self.thumb_snapped, fault::THUMB_SNAPPED, &mut faults);
         set(self.rpdo_timeout, fault::RPDO_TIMEOUT, &mut faults);
         self.emcys(node, faults);
@@ -580,14 +671,15 @@ impl Hand {
         } else {
             state::HOLDING
         };
-        let shown_force = if self.gripping { self.held_force_n } else { force_n };
+        // The status shows the most likely force; the limit acts on the estimate's top.
+        let shown_force = if self.gripping { self.held_force_n } else { est.likely_n(force_n) };
         let clamp16 = |x: f32| x.clamp(i16::MIN as f32, i16::MAX as f32) as i16 as u16 as u32;
         node.set_slot(ST_STATE, st_code as u32);
         node.set_slot(ST_MODE, mode as u32);
         node.set_slot(ST_APERTURE, (aperture_mm * 10.0).clamp(0.0, 65535.0) as u32);
         node.set_slot(ST_FORCE, (shown_force * 10.0).clamp(0.0, 65535.0) as u32);
         node.set_slot(ST_FINGER, clamp16(finger_deg * 100.0));
-        node.set_slot(ST_THUMB, clamp16(thumb_deg * 100.0));
+        node.set_slot(ST_THUMB, clamp16(r.thumb_deg * 100.0));
         node.set_slot(ST_CURRENT, clamp16(current_a * 1000.0 * if self.duty < 0.0 { -1.0 } else { 1.0 }));
         node.set_slot(ST_BATTERY, (self.battery.filtered_v.unwrap_or(0.0) * 1000.0).clamp(0.0, 65535.0) as u32);
         node.set_slot(ST_FAULTS, faults);
@@ -607,12 +699,17 @@ impl Hand {
     fn emcys<D: NvmDevice>(&mut self, node: &mut Node<D>, faults: u32) {
         let rose = faults & !self.faults;
         let fell = self.faults & !faults;
-        let table: [(u32, u16, u8); 7] = [
+        let table: [(u32, u16, u8); 12] = [
             (fault::COMMAND_TIMEOUT, emcy_code::COMMAND_TIMEOUT, register::COMMUNICATION),
             (fault::STALL, emcy_code::STALL, register::CURRENT),
             (fault::UNDERVOLTAGE, emcy_code::UNDERVOLTAGE, register::VOLTAGE),
             (fault::THUMB_INVALID, emcy_code::THUMB_INVALID, register::MANUFACTURER),
             (fault::SENSOR, emcy_code::SENSOR, register::GENERIC),
+            (fault::CURRENT_SENSOR, emcy_code::CURRENT_SENSOR, register::CURRENT),
+            (fault::BATTERY_SENSOR, emcy_code::BATTERY_SENSOR, register::VOLTAGE),
+            (fault::THUMB_SENSOR, emcy_code::THUMB_SENSOR, register::GENERIC),
+            (fault::TEMPERATURE_SENSOR, emcy_code::TEMPERATURE_SENSOR, register::TEMPERATURE),
+            (fault::EMG_SENSOR, emcy_code::EMG_SENSOR, register::GENERIC),
             (fault::THUMB_SNAPPED, emcy_code::THUMB_SNAPPED, register::MANUFACTURER),
             (
                 fault::ROTOR_HOT | fault::STATOR_HOT | fault::THERMAL_GRADIENT,

@@ -1,0 +1,310 @@
+//! The grip force the hand can vouch for, and how fast it may meet an object.
+//!
+//! The estimate comes from the motor current through the gear train and the kinematics of
+//! the grip: `F = kt (I - I0 - I_accel) N eta_gear eta_trans F/tau(finger)`. Each constant a
+//! production hand does not know exactly is taken at the end of its tolerance that makes the
+//! estimate *high* (0x2800:6, 0x2800:7), so the plant's true force is at most the estimate
+//! and stopping at the limit keeps the true force under it:
+//!
+//! - the gear efficiency at its top (`eta_gear (1 + tol)`): it cannot be measured in the
+//!   hand; a load-cell calibration lowers the tolerance;
+//! - the torque constant at its top until the hand has measured it: `kt = ke` in SI units,
+//!   and the back-EMF of a freely moving motor gives ke to a few per cent
+//!   ([`MotorConstant`]). A measurement only ever raises the constant used: a battery
+//!   reading too low, or a finger speed too high, make it look smaller, and are ignored;
+//! - the acceleration current of the rotor (`J alpha / kt`, from the duty's ramp) is not a
+//!   load: it is taken off, at 90 % so that its error counts as force.
+//!
+//! The approach speed follows from the physics of an impact on the stiffest contact the
+//! hand can meet (a rigid object with no glove: only the transmission gives, 0x2800:9). The
+//! current shows a contact after about the motor's mechanical time constant
+//! `tau_m = J R / kt^2`, the control reacts within one tick, and braking takes about another
+//! `tau_m`; meanwhile the fingers travel `v (1 ms + 2 tau_m)` into the contact. The speed is
+//! limited so that this travel, times the stiffness, stays within the force budget.
+
+use super::mechanism::Table;
+
+/// The force estimate's margin at the stop: the motor stops when the estimate reaches this
+/// share of the limit.
+pub const STOP_FRACTION: f32 = 0.97;
+/// The bound the design holds: the true force stays within this many times the limit.
+pub const BOUND: f32 = 1.10;
+/// A contact is a force estimate above this share of the limit, and at least [`CONTACT_N`].
+pub const CONTACT_FRACTION: f32 = 0.1;
+/// The lowest force taken for a contact (N): above the glove's own resistance to closing
+/// (about 1 N at the end of the stroke, 2 N for a stiff glove) and a few current-sense counts.
+pub const CONTACT_N: f32 = 2.0;
+/// The control tick's share of the reaction time (s).
+const TICK_S: f32 = 0.001;
+/// Copper's resistance 60 K above the declared one (0.39 %/K): a winding at its limit.
+pub const HOT_WINDING: f32 = 1.25;
+/// The speed measurement's error on the motor constant (back-EMF identification).
+const KE_MEASUREMENT: f32 = 0.03;
+
+/// The drive-train constants, from 0x2300, 0x2500 and 0x2800.
+#[derive(Clone, Copy, Debug)]
+pub struct DriveTrain {
+    /// Torque constant (N.m/A), declared.
+    pub kt: f32,
+    pub i0: f32,
+    pub ratio: f32,
+    pub eta_gear: f32,
+    pub eta_trans: f32,
+    pub resistance: f32,
+    /// Tolerances (fractions): efficiency, torque constant.
+    pub eta_tol: f32,
+    pub kt_tol: f32,
+    /// Rotor inertia (kg.m2).
+    pub inertia: f32,
+    /// Stiffness of the transmission on a rigid contact (N/mm).
+    pub stiffness_n_per_mm: f32,
+    /// The pack's full-charge voltage (V).
+    pub v_full: f32,
+}
+
+impl DriveTrain {
+    /// The motor's mechanical time constant (s).
+    pub fn tau_m_s(&self) -> f32 {
+        self.inertia * self.resistance / (self.kt * self.kt)
+    }
+
+    /// Grip force per ampere of load current at a force-per-N.m, with these constants.
+    fn force_per_a(&self, kt: f32, eta_gear: f32, force_per_nm: f32) -> f32 {
+        kt * self.ratio * eta_gear * self.eta_trans * force_per_nm
+    }
+
+    /// The efficiency the estimate assumes: at the top of its tolerance.
+    fn eta_high(&self) -> f32 {
+        (self.eta_gear * (1.0 + self.eta_tol)).min(1.0)
+    }
+
+    /// Motor current (A) at which the declared (nominal) drive train makes `force_n`: the
+    /// backstop's current cap, which does not rest on the current sense.
+    pub fn nominal_current_for(&self, force_n: f32, force_per_nm: f32) -> f32 {
+        force_n / self.force_per_a(self.kt, self.eta_gear, force_per_nm.max(0.1)) + self.i0
+    }
+}
+
+/// The motor constant measured from the back-EMF while the motor moves freely.
+///
+/// The winding's equation `V = I R + ke omega` holds at every instant (its inductance is
+/// negligible at 1 kHz), so over a window `ke = integral(V - I R) / (motor angle turned)`:
+/// no steadiness needed, and the finger's quantisation (0.1 deg) is small against the angle
+/// of a window (at least [`WINDOW_MIN_DEG`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MotorConstant {
+    ke: f32,
+    windows: u8,
+    /// The window in progress: integral of V - I R (V.s), its start angle, its length.
+    volt_s: f32,
+    start_deg: Option<f32>,
+    window_ms: f32,
+    sign: f32,
+}
+
+/// Windows that make a measurement, and their bounds.
+const WINDOWS: u8 = 2;
+const WINDOW_MIN_DEG: f32 = 4.0;
+const WINDOW_MAX_MS: f32 = 200.0;
+
+impl MotorConstant {
+    /// One tick: the duty the motor ran under (per mille, signed), the battery voltage and
+    /// the current's magnitude, and the finger angle now (deg).
+    pub fn update(&mut self, dt: &DriveTrain, duty: f32, vbat: f32, current_a: f32, finger_deg: f32, dt_ms: f32) {
+        // Free motion in one direction: enough voltage, little current (the resistance's
+        // uncertainty weighs little), no braking.
+        let free = duty.abs() >= 200.0 && current_a < 1.5 && (self.sign == 0.0 || duty.signum() == self.sign);
+        let Some(start) = self.start_deg.filter(|_| free) else {
+            *self = MotorConstant { start_deg: Some(finger_deg), sign: duty.signum(), ..*self };
+            self.volt_s = 0.0;
+            self.window_ms = 0.0;
+            if !free {
+                self.sign = 0.0;
+            }
+            return;
+        };
+        // The resistance low (a cold winding at -20 %): the sample, if anything, high.
+        self.volt_s += (duty.abs() / 1000.0 * vbat - current_a * dt.resistance * 0.8) * dt_ms / 1000.0;
+        self.window_ms += dt_ms;
+        let turned_deg = (finger_deg - start).abs();
+        if turned_deg >= WINDOW_MIN_DEG {
+            let sample = self.volt_s / (turned_deg.to_radians() * dt.ratio);
+            self.ke = if self.windows == 0 { sample } else { (self.ke + sample) / 2.0 };
+            self.windows = self.windows.saturating_add(1);
+            self.start_deg = Some(finger_deg);
+            self.volt_s = 0.0;
+            self.window_ms = 0.0;
+        } else if self.window_ms > WINDOW_MAX_MS {
+            self.start_deg = None; // too slow to measure well: start again
+        }
+    }
+
+    /// The measured constant, once there is enough of it.
+    pub fn measured(&self) -> Option<f32> {
+        (self.windows >= WINDOWS).then_some(self.ke)
+    }
+
+    /// The torque constant the force estimate uses: the measurement (never below the
+    /// declared value), else the declared one at the top of its tolerance.
+    pub fn kt_high(&self, dt: &DriveTrain) -> f32 {
+        match self.measured() {
+            Some(ke) => ke.max(dt.kt) * (1.0 + KE_MEASUREMENT),
+            None => dt.kt * (1.0 + dt.kt_tol),
+        }
+    }
+
+    /// The back-EMF constant the speed limits use: low (the motor turning faster per volt).
+    pub fn ke_low(&self, dt: &DriveTrain) -> f32 {
+        match self.measured() {
+            Some(ke) => ke.min(dt.kt * (1.0 + dt.kt_tol)) * (1.0 - KE_MEASUREMENT),
+            None => dt.kt * (1.0 - dt.kt_tol),
+        }
+    }
+}
+
+/// The conservative force estimate of one tick.
+#[derive(Clone, Copy, Debug)]
+pub struct Estimate {
+    /// Grip force per ampere of load current (N/A).
+    pub force_per_a: f32,
+    /// The kinematics' force per N.m of finger torque taken (lossless).
+    pub force_per_nm: f32,
+    /// The most likely force per ampere: the declared efficiency, the measured (else the
+    /// declared) torque constant, the kinematics at the reading. What the status reports.
+    pub likely_per_a: f32,
+}
+
+impl Estimate {
+    /// For the grip's kinematics at `finger_deg`: the highest force per N.m within
+    /// `window_deg` of the reading (the sensor's quantisation and lag).
+    pub fn new(dt: &DriveTrain, motor: &MotorConstant, table: &Table, finger_deg: f32, window_deg: f32) -> Estimate {
+        let fpn = table
+            .force_per_nm(finger_deg)
+            .max(table.force_per_nm(finger_deg - window_deg))
+            .max(table.force_per_nm(finger_deg + window_deg));
+        let likely_kt = motor.measured().unwrap_or(dt.kt);
+        Estimate {
+            force_per_a: dt.force_per_a(motor.kt_high(dt), dt.eta_high(), fpn),
+            force_per_nm: fpn,
+            likely_per_a: dt.force_per_a(likely_kt, dt.eta_gear, table.force_per_nm(finger_deg)),
+        }
+    }
+
+    /// The most likely force for a load estimate of [`Estimate::force_n`].
+    pub fn likely_n(&self, force_n: f32) -> f32 {
+        force_n * self.likely_per_a / self.force_per_a.max(1e-6)
+    }
+
+    /// The force for a measured current, less the no-load and the acceleration currents.
+    pub fn force_n(&self, dt: &DriveTrain, current_a: f32, accel_current_a: f32) -> f32 {
+        (current_a - dt.i0 - 0.9 * accel_current_a.max(0.0)).max(0.0) * self.force_per_a
+    }
+
+    /// The current at which the estimate reaches `force_n`.
+    pub fn current_for(&self, dt: &DriveTrain, force_n: f32) -> f32 {
+        force_n / self.force_per_a.max(1e-3) + dt.i0
+    }
+}
+
+/// The fingers' speed (motor rad/s) at which meeting a rigid object overshoots by at most
+/// `budget_n`: the travel in the reaction time times the transmission's stiffness. The
+/// reaction is slowest for a weak motor (`ke_low`) with a hot winding (the resistance
+/// [`HOT_WINDING`] high): `tau_m = J R / kt^2` at its longest.
+pub fn impact_omega(dt: &DriveTrain, ke_low: f32, budget_n: f32, motor_rad_per_mm: f32) -> f32 {
+    let tau_m = dt.inertia * dt.resistance * HOT_WINDING / (ke_low * ke_low).max(1e-9);
+    let reaction_s = TICK_S + 2.0 * tau_m;
+    let v_mm_s = budget_n.max(0.0) / (dt.stiffness_n_per_mm.max(0.1) * reaction_s);
+    v_mm_s * motor_rad_per_mm
+}
+
+/// The force at which a closing counts as a contact.
+pub fn contact_n(limit_n: f32) -> f32 {
+    (CONTACT_FRACTION * limit_n).max(CONTACT_N)
+}
+
+/// Motor radians per mm of aperture at a finger angle (the stroke's local gear).
+pub fn motor_rad_per_mm(dt: &DriveTrain, table: &Table, finger_deg: f32) -> f32 {
+    let slope_mm_per_deg = (table.aperture_mm(finger_deg + 1.0) - table.aperture_mm(finger_deg - 1.0)) / 2.0;
+    // At the stops the table is clamped: the stroke's mean gear instead.
+    let mean = (table.aperture_mm(table.open_deg) - table.aperture_mm(table.closed_deg))
+        / (table.open_deg - table.closed_deg).max(1.0);
+    let slope = if slope_mm_per_deg > 0.2 * mean { slope_mm_per_deg } else { mean };
+    dt.ratio * core::f32::consts::PI / 180.0 / slope.max(0.05)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hand::mechanism::Mechanisms;
+
+    fn train() -> DriveTrain {
+        DriveTrain {
+            kt: 0.009,
+            i0: 0.05,
+            ratio: 336.0,
+            eta_gear: 0.345,
+            eta_trans: 0.87,
+            resistance: 0.65,
+            eta_tol: 0.15,
+            kt_tol: 0.2,
+            inertia: 1.6e-7,
+            stiffness_n_per_mm: 18.0,
+            v_full: 8.4,
+        }
+    }
+
+    #[test]
+    fn the_mechanical_time_constant_is_the_motors() {
+        assert!((train().tau_m_s() - 1.284e-3).abs() < 1e-5, "{}", train().tau_m_s());
+    }
+
+    #[test]
+    fn the_estimate_is_high_by_the_tolerances_until_the_motor_is_measured() {
+        let dt = train();
+        let table = Mechanisms::new(1).opposed;
+        let unmeasured = Estimate::new(&dt, &MotorConstant::default(), &table, 65.0, 0.0);
+        let nominal = dt.force_per_a(dt.kt, dt.eta_gear, table.force_per_nm(65.0));
+        assert!((unmeasured.force_per_a / nominal - 1.2 * 1.15).abs() < 1e-3);
+        let mut m = MotorConstant::default();
+        // A free closing at 60 % on a full battery: omega = (V - I R) / ke, read through the
+        // finger sensor's 0.1 deg counts.
+        let (v, i): (f32, f32) = (0.6 * 8.4, 0.2);
+        let dps = ((v - i * 0.65) / 0.009 / 336.0).to_degrees();
+        for t in 0..200 {
+            let deg: f32 = (87.0 - dps * t as f32 / 1000.0) * 10.0;
+            m.update(&dt, 600.0, 8.4, i, deg.round() / 10.0, 1.0);
+        }
+        let ke = m.measured().expect("measured");
+        assert!((ke / 0.009 - 1.0).abs() < 0.02, "{ke}");
+        let measured = Estimate::new(&dt, &m, &table, 65.0, 0.0);
+        assert!(measured.force_per_a > nominal * 1.15 && measured.force_per_a < nominal * 1.2, "never below nominal");
+    }
+
+    #[test]
+    fn a_battery_reading_low_cannot_lower_the_torque_constant_used() {
+        let dt = train();
+        let mut m = MotorConstant::default();
+        // The true 8.4 V read as 6.7 V: the back-EMF looks 20 % smaller.
+        let (v_true, i): (f32, f32) = (0.6 * 8.4, 0.2);
+        let dps = ((v_true - i * 0.65) / 0.009 / 336.0).to_degrees();
+        for t in 0..200 {
+            m.update(&dt, 600.0, 6.72, i, 87.0 - dps * t as f32 / 1000.0, 1.0);
+        }
+        assert!(m.measured().unwrap() < 0.0080);
+        assert!(m.kt_high(&dt) >= dt.kt, "the declared constant at least");
+    }
+
+    #[test]
+    fn a_stiffer_contact_or_a_smaller_budget_means_a_slower_approach() {
+        let dt = train();
+        let g = motor_rad_per_mm(&dt, &Mechanisms::new(1).opposed, 60.0);
+        assert!((2.0..3.5).contains(&g), "{g} rad/mm");
+        let w = impact_omega(&dt, dt.kt, 10.0, g);
+        assert!(impact_omega(&dt, dt.kt, 5.0, g) < w);
+        assert!(impact_omega(&DriveTrain { stiffness_n_per_mm: 36.0, ..dt }, dt.kt, 10.0, g) < w);
+        assert!(impact_omega(&dt, 0.8 * dt.kt, 10.0, g) < w, "a weaker motor reacts slower");
+        // 10 N over 18 N/mm in 1 ms + 2 tau_m (hot): 127 mm/s.
+        let reaction = 0.001 + 2.0 * dt.tau_m_s() * HOT_WINDING;
+        assert!(((w / g) - 10.0 / (18.0 * reaction)).abs() < 1.0, "{}", w / g);
+    }
+}

@@ -1,0 +1,343 @@
+//! Plausibility of every sensor the force limit relies on: each reading is checked against
+//! its range, its rate of change and the motor's physics, and a reading that fails is a
+//! sensor fault that holds until the hand is reset (NMT reset node or power cycle).
+//!
+//! | sensor | range | rate | cross-check |
+//! |---|---|---|---|
+//! | finger | rails, 15 deg beyond the stroke | faster than twice the motor's no-load speed | frozen while the motor, by its voltage and current, must turn |
+//! | current | the rail | - | a driven motor draws at least its friction current; a stalled one at least `d V / R`; a motor at rest draws none |
+//! | battery | the lowest plausible reading, 10 % over full charge | a step not explained by the pack's sag |  |
+//! | thumb | rails, 15 deg beyond its travel | faster than a hand can turn it | |
+//! | temperature | rails, -20..70 degC | faster than the housing can change | |
+//! | EMG (when it commands) | the rail: an electrode off the skin saturates | | |
+//!
+//! A slow drift that stays within these bounds goes unseen; docs/safety.md gives what it can
+//! do to the force and why the estimate's design bounds it.
+
+/// A sensor fault, one bit per sensor (the order of 0x2001:9's sensor bits).
+pub mod sensor {
+    pub const FINGER: u8 = 1 << 0;
+    pub const CURRENT: u8 = 1 << 1;
+    pub const BATTERY: u8 = 1 << 2;
+    pub const THUMB: u8 = 1 << 3;
+    pub const TEMPERATURE: u8 = 1 << 4;
+    pub const EMG: u8 = 1 << 5;
+}
+
+/// One tick's readings, calibrated, and the raw counts the rails are judged on.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Readings {
+    pub current_a: f32,
+    pub vbat: f32,
+    pub finger_deg: f32,
+    pub thumb_deg: f32,
+    pub temperature_c: f32,
+    pub current_counts: u16,
+    pub finger_counts: u16,
+    pub thumb_counts: u16,
+    pub temperature_counts: u16,
+    pub emg: (u16, u16),
+}
+
+/// What the readings are judged against.
+#[derive(Clone, Copy, Debug)]
+pub struct Context {
+    /// The duty the readings flowed under (per mille, signed).
+    pub duty: f32,
+    pub dt_ms: f32,
+    /// Finger stroke: the lowest closed angle and the open angle of the mechanism (deg).
+    pub finger_range_deg: (f32, f32),
+    /// Motor: resistance (ohm), the back-EMF constant's low and high ends (V.s/rad), the
+    /// gear ratio, the no-load current (A).
+    pub resistance: f32,
+    pub ke_low: f32,
+    pub ke_high: f32,
+    pub ratio: f32,
+    pub i0: f32,
+    /// Battery: full-charge voltage and lowest plausible reading (V).
+    pub v_full: f32,
+    pub v_min: f32,
+    /// The EMG commands the hand (0x2200:1 = 1).
+    pub emg_active: bool,
+    /// The rotor may be braking (its back-EMF above the voltage, after a cut): the current
+    /// then flows backwards, its magnitude anything up to what it would brake with.
+    pub may_brake: bool,
+}
+
+const RAIL_LOW: u16 = 2;
+const RAIL_HIGH: u16 = 1021;
+/// How long a cross-check must fail before it is a fault (ms): longer than the rotor's
+/// electrical and mechanical transients, a few ms.
+const PERSIST_MS: f32 = 15.0;
+/// A current sense reading nothing while the motor is driven fails sooner: at a contact the
+/// motor's current rises by amperes within a few ms, and nothing else sees it. A live sense
+/// on a freely turning motor reads its friction and the glove's current, 1-3 counts: ten
+/// zeros in a row come at the odds of the ADC's noise, about 4e-6 a tick at the bare 50 mA of
+/// friction right at the open stop, and not at all once the glove loads the fingers.
+const DEAD_MS: f32 = 10.0;
+/// The finger must move by more than this (deg: two counts) in [`FROZEN_MS`] when the
+/// motor turns.
+const FROZEN_DEG: f32 = 0.2;
+const FROZEN_MS: f32 = 25.0;
+/// The finger within two counts this long is still (slower than 10 deg/s, 5 % of the motor's
+/// no-load speed).
+const STILL_MS: f32 = 20.0;
+/// A thumb turned by hand (deg/s): far quicker than anyone turns it.
+const THUMB_MAX_DPS: f32 = 2000.0;
+/// The pack's internal resistance, aged (ohm): the most a current step can sag it.
+const PACK_OHM: f32 = 0.5;
+/// A temperature sensor on the housing changes at most this fast (degC/s).
+const TEMPERATURE_MAX_C_PER_S: f32 = 10.0;
+
+/// The supervisor's state: the last readings and the cross-checks' timers.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Supervisor {
+    prev: Option<Readings>,
+    /// The faults found so far (latched).
+    pub faults: u8,
+    /// Finger: where it was when the motor last had to be turning, and for how long.
+    frozen_at_deg: f32,
+    frozen_ms: f32,
+    /// The finger's anchor and how long it has stayed within two counts of it: still.
+    still_at_deg: f32,
+    still_ms: f32,
+    /// Current: time driven with no current, stalled with too little, at rest with some.
+    dead_ms: f32,
+    low_ms: f32,
+    rest_ms: f32,
+    emg_rail_ms: f32,
+}
+
+impl Supervisor {
+    /// Checks one tick's readings; returns the faults found so far (they hold until reset).
+    pub fn check(&mut self, r: &Readings, c: &Context) -> u8 {
+        let mut f = 0;
+        let dt_s = c.dt_ms.max(0.001) / 1000.0;
+        let rail = |n: u16| !(RAIL_LOW..=RAIL_HIGH).contains(&n);
+        let (lo, hi) = c.finger_range_deg;
+        // Finger: rails, range, jumps.
+        if rail(r.finger_counts) || r.finger_deg < lo - 15.0 || r.finger_deg > hi + 15.0 {
+            f |= sensor::FINGER;
+        }
+        let noload_dps = (c.v_full / c.ke_low / c.ratio).to_degrees();
+        // Once a sensor has failed, the others are judged by their own range only: a wrong
+        // reading makes the physics cross-checks fail for the right ones too (a current read
+        // as 0 hides the sag a good battery reading shows), and the first fault is the one.
+        let cross = self.faults == 0;
+        if let Some(p) = self.prev.filter(|_| cross) {
+            if (r.finger_deg - p.finger_deg).abs() > 2.0 * noload_dps * dt_s + 0.3 {
+                f |= sensor::FINGER;
+            }
+            if (r.thumb_deg - p.thumb_deg).abs() > THUMB_MAX_DPS * dt_s + 1.0 {
+                f |= sensor::THUMB;
+            }
+            if (r.vbat - p.vbat).abs() > PACK_OHM * (r.current_a - p.current_a).abs() + 0.15 {
+                f |= sensor::BATTERY;
+            }
+            if (r.temperature_c - p.temperature_c).abs() > TEMPERATURE_MAX_C_PER_S * dt_s + 1.0 {
+                f |= sensor::TEMPERATURE;
+            }
+        }
+        // The motor's physics: omega = (d V - I R) / ke, slowest with the resistance high
+        // and ke high.
+        let v = c.duty.abs() / 1000.0 * r.vbat;
+        let must_turn = (v - r.current_a * c.resistance * 1.25) / c.ke_high;
+        let noload = c.v_full / c.ke_low;
+        if cross && c.duty.abs() >= 200.0 && must_turn > 0.25 * noload {
+            if (r.finger_deg - self.frozen_at_deg).abs() > FROZEN_DEG {
+                self.frozen_at_deg = r.finger_deg;
+                self.frozen_ms = 0.0;
+            } else {
+                self.frozen_ms += c.dt_ms;
+            }
+        } else {
+            self.frozen_at_deg = r.finger_deg;
+            self.frozen_ms = 0.0;
+        }
+        // A driven motor draws at least its friction current if it turns, V / R if it does
+        // not: the smaller of the two, whatever it does.
+        let least = (v / (c.resistance * 1.25)).min(c.i0);
+        let dead = cross && !c.may_brake && c.duty.abs() >= 30.0 && r.current_a < 0.3 * least;
+        self.dead_ms = if dead { self.dead_ms + c.dt_ms } else { 0.0 };
+        let driven = c.duty.abs() >= 200.0 && cross;
+        if self.dead_ms >= DEAD_MS {
+            f |= sensor::CURRENT;
+        } else if self.frozen_ms >= FROZEN_MS {
+            f |= sensor::FINGER;
+        }
+        // A stalled motor (the finger still: within two counts for STILL_MS) draws d V / R,
+        // R at most 25 % high. A reading at the no-load level instead says the motor runs
+        // free: the finger's fault (above).
+        if (r.finger_deg - self.still_at_deg).abs() > FROZEN_DEG {
+            self.still_at_deg = r.finger_deg;
+            self.still_ms = 0.0;
+        } else {
+            self.still_ms += c.dt_ms;
+        }
+        let still = self.still_ms >= STILL_MS;
+        let stall_current = v / (c.resistance * 1.25);
+        let low = driven
+            && !c.may_brake
+            && still
+            && stall_current > 1.0
+            && r.current_a > c.i0 + 0.5
+            && r.current_a < 0.5 * stall_current;
+        self.low_ms = if low { self.low_ms + c.dt_ms } else { 0.0 };
+        // A motor at rest draws nothing (the brake's current dies within a few tau_m).
+        let rest = cross && c.duty == 0.0 && still && r.current_a > 1.0;
+        self.rest_ms = if rest { self.rest_ms + c.dt_ms } else { 0.0 };
+        if self.low_ms >= PERSIST_MS || self.rest_ms >= PERSIST_MS || r.current_counts >= RAIL_HIGH {
+            f |= sensor::CURRENT;
+        }
+        // Battery: range.
+        if r.vbat < c.v_min || r.vbat > 1.1 * c.v_full {
+            f |= sensor::BATTERY;
+        }
+        // Thumb: rails and range (0 opposed to 90 lateral).
+        if rail(r.thumb_counts) || !(-15.0..=105.0).contains(&r.thumb_deg) {
+            f |= sensor::THUMB;
+        }
+        // Temperature: rails and range.
+        if rail(r.temperature_counts) || !(-20.0..=70.0).contains(&r.temperature_c) {
+            f |= sensor::TEMPERATURE;
+        }
+        // EMG, when it commands: an electrode off the skin saturates.
+        let saturated = c.emg_active && (r.emg.0 >= RAIL_HIGH || r.emg.1 >= RAIL_HIGH);
+        self.emg_rail_ms = if saturated { self.emg_rail_ms + c.dt_ms } else { 0.0 };
+        if self.emg_rail_ms >= 50.0 {
+            f |= sensor::EMG;
+        }
+        self.prev = Some(*r);
+        self.faults |= f;
+        self.faults
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ctx(duty: f32) -> Context {
+        Context {
+            duty,
+            dt_ms: 1.0,
+            finger_range_deg: (42.6, 87.3),
+            resistance: 0.65,
+            ke_low: 0.0072,
+            ke_high: 0.0108,
+            ratio: 336.0,
+            i0: 0.05,
+            v_full: 8.4,
+            v_min: 5.0,
+            emg_active: false,
+            may_brake: false,
+        }
+    }
+
+    fn good() -> Readings {
+        Readings {
+            current_a: 0.0,
+            vbat: 8.3,
+            finger_deg: 87.0,
+            thumb_deg: 0.0,
+            temperature_c: 21.0,
+            current_counts: 0,
+            finger_counts: 470,
+            thumb_counts: 50,
+            temperature_counts: 43,
+            emg: (0, 0),
+        }
+    }
+
+    #[test]
+    fn good_readings_at_rest_are_no_fault() {
+        let mut s = Supervisor::default();
+        for _ in 0..100 {
+            assert_eq!(s.check(&good(), &ctx(0.0)), 0);
+        }
+    }
+
+    #[test]
+    fn a_jump_of_a_reading_is_a_fault_of_that_sensor() {
+        for (change, bit) in [
+            ((|r: &mut Readings| r.finger_deg *= 0.8) as fn(&mut Readings), sensor::FINGER),
+            (|r: &mut Readings| r.vbat *= 0.8, sensor::BATTERY),
+            (|r: &mut Readings| r.thumb_deg = 90.0, sensor::THUMB),
+            (|r: &mut Readings| r.temperature_c = 40.0, sensor::TEMPERATURE),
+        ] {
+            let mut s = Supervisor::default();
+            s.check(&good(), &ctx(0.0));
+            let mut r = good();
+            change(&mut r);
+            assert_eq!(s.check(&r, &ctx(0.0)), bit);
+        }
+    }
+
+    #[test]
+    fn a_driven_motor_that_draws_nothing_is_a_current_sensor_fault() {
+        let mut s = Supervisor::default();
+        let mut r = good();
+        let mut found = 0;
+        for i in 0..30 {
+            r.finger_deg -= 0.15; // moving, as a free closing at 75 %
+            found = s.check(&r, &ctx(750.0));
+            if found != 0 {
+                assert!(i as f32 >= PERSIST_MS - 1.0);
+                break;
+            }
+        }
+        assert_eq!(found, sensor::CURRENT);
+    }
+
+    #[test]
+    fn a_finger_that_stays_put_while_the_motor_turns_freely_is_a_finger_fault() {
+        let mut s = Supervisor::default();
+        let mut r = good();
+        r.current_a = 0.15; // free running: the no-load current
+        let mut at = None;
+        for i in 0..60 {
+            if s.check(&r, &ctx(800.0)) != 0 {
+                at = Some(i);
+                break;
+            }
+        }
+        assert_eq!(s.faults, sensor::FINGER);
+        assert!(at.unwrap() as f32 >= FROZEN_MS - 1.0);
+    }
+
+    #[test]
+    fn a_blocked_motor_is_not_a_sensor_fault() {
+        // Stalled against an object: the finger still, the current d V / R.
+        let mut s = Supervisor::default();
+        let mut r = good();
+        r.current_a = 0.6 * 8.3 / 0.65;
+        r.vbat = 8.3 - 0.12 * r.current_a;
+        for _ in 0..200 {
+            assert_eq!(s.check(&r, &ctx(600.0)), 0);
+        }
+    }
+
+    #[test]
+    fn a_stalled_motor_reading_too_little_current_is_a_current_fault() {
+        let mut s = Supervisor::default();
+        let mut r = good();
+        r.current_a = 0.3 * 0.6 * 8.3 / 0.65;
+        for _ in 0..(STILL_MS + PERSIST_MS) as usize + 1 {
+            s.check(&r, &ctx(600.0));
+        }
+        assert_eq!(s.faults, sensor::CURRENT);
+    }
+
+    #[test]
+    fn out_of_range_and_rails_are_faults_and_they_hold() {
+        let mut s = Supervisor::default();
+        let mut r = good();
+        r.vbat = 0.3;
+        s.check(&good(), &ctx(0.0));
+        assert_ne!(s.check(&r, &ctx(0.0)) & sensor::BATTERY, 0);
+        assert_ne!(s.check(&good(), &ctx(0.0)) & sensor::BATTERY, 0, "latched");
+        let mut s = Supervisor::default();
+        let r = Readings { finger_counts: 0, ..good() };
+        assert_ne!(s.check(&r, &ctx(0.0)) & sensor::FINGER, 0);
+    }
+}

@@ -1,0 +1,205 @@
+//! The force limit, measured where the patient feels it: the plant's true contact force,
+//! sampled every 100 us, against the tuned maximum of the grip mode the plant is in.
+//!
+//! The real firmware (node and hand application) drives the simulated plant on the virtual
+//! bus; a scripted master starts it, sets the tuned maxima through the access key, sends
+//! heartbeats every 100 ms throughout and streams random commands every 50 ms, to the end.
+//! Drawn at random:
+//! - the tuned maxima of both grips over their whole range (5-100 N), and the grip;
+//! - the object: soft to stiff with the glove, or rigid and bare (no glove at all);
+//! - the plant within a production hand's tolerances: motor constant and resistance
+//!   +-20 %, gear efficiency +-15 %, glove stiffness x0.5 to x2;
+//! - (second property) one sensor stuck, 20 % off or open, at a random time of a grip.
+//!
+//! The bound: the peak true force at most 1.10 times the tuned maximum, in every case.
+//! `MYOHAND_FUZZ=1` runs the volume quoted in BENCHMARKS.md.
+
+use myohand_od::table::command;
+use myohand_sim::scenario::{
+    run_in_process, CommandSpec, ObjectSpec, PlantSpec, Scenario, SdoWriteSpec, SensorSpec, Step, Summary,
+};
+use proptest::prelude::*;
+
+const BOUND: f64 = 1.10;
+
+fn cases(normal: u32, fuzz: u32) -> u32 {
+    if std::env::var("MYOHAND_FUZZ").is_ok() {
+        fuzz
+    } else {
+        normal
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Grip {
+    code: u8,
+    speed: u16,
+    force_dn: u16,
+    aperture_dmm: u16,
+    ms: u64,
+}
+
+fn grip() -> impl Strategy<Value = Grip> {
+    let closing = prop_oneof![
+        3 => Just(command::FORCE),
+        2 => Just(command::CLOSE),
+        1 => Just(command::APERTURE),
+    ];
+    let code =
+        prop_oneof![6 => closing, 1 => Just(command::OPEN), 1 => Just(command::RELEASE), 1 => Just(command::STOP)];
+    (code, prop_oneof![Just(1000u16), 100u16..=1000], 0u16..=1500, 0u16..=1000, 100u64..1500)
+        .prop_map(|(code, speed, force_dn, aperture_dmm, ms)| Grip { code, speed, force_dn, aperture_dmm, ms })
+}
+
+#[derive(Clone, Debug)]
+struct Case {
+    max_opposed_dn: i64,
+    max_lateral_dn: i64,
+    lateral: bool,
+    object: ObjectSpec,
+    plant: PlantSpec,
+    grips: Vec<Grip>,
+}
+
+fn object(lateral: bool) -> impl Strategy<Value = ObjectSpec> {
+    let size = if lateral { 3.0..36.0 } else { 5.0..95.0 };
+    (size, prop_oneof![Just(None), (-0.3f64..3.0).prop_map(|e| Some(10f64.powf(e)))])
+        .prop_map(|(size_mm, k)| ObjectSpec { size_mm, rigid: k.is_none(), stiffness_n_per_mm: k })
+}
+
+fn plant() -> impl Strategy<Value = PlantSpec> {
+    (0.8f64..=1.2, 0.8f64..=1.2, 0.85f64..=1.15, 0.5f64..=2.0).prop_map(|(kt, r, eta, glove)| PlantSpec {
+        kt_scale: kt,
+        resistance_scale: r,
+        efficiency_scale: eta,
+        glove_stiffness_scale: glove,
+    })
+}
+
+fn case(tolerances: bool) -> impl Strategy<Value = Case> {
+    let p = if tolerances { plant().boxed() } else { Just(PlantSpec::nominal()).boxed() };
+    (50i64..=1000, 50i64..=1000, any::<bool>(), p, proptest::collection::vec(grip(), 1..6)).prop_flat_map(
+        |(max_opposed_dn, max_lateral_dn, lateral, plant, grips)| {
+            object(lateral).prop_map(move |object| Case {
+                max_opposed_dn,
+                max_lateral_dn,
+                lateral,
+                object,
+                plant,
+                grips: grips.clone(),
+            })
+        },
+    )
+}
+
+trait Nominal {
+    fn nominal() -> Self;
+}
+impl Nominal for PlantSpec {
+    fn nominal() -> PlantSpec {
+        PlantSpec { kt_scale: 1.0, resistance_scale: 1.0, efficiency_scale: 1.0, glove_stiffness_scale: 1.0 }
+    }
+}
+
+/// The case as a scenario: start and settings at 0, the thumb and the object by 400 ms,
+/// then the commands, each streamed every 50 ms for its time; `extra` steps on top.
+fn scenario(c: &Case, extra: Vec<Step>) -> Scenario {
+    let write = |sub, value| SdoWriteSpec { index: 0x2100, sub, value };
+    let mut steps = vec![
+        Step { at_ms: 0, nmt_start: true, sdo_write: Some(write(1, c.max_opposed_dn)), ..Default::default() },
+        Step { at_ms: 10, sdo_write: Some(write(2, c.max_lateral_dn)), ..Default::default() },
+        Step { at_ms: 20, thumb_deg: Some(if c.lateral { 90.0 } else { 0.0 }), ..Default::default() },
+        Step { at_ms: 400, object: Some(c.object.clone()), ..Default::default() },
+    ];
+    let mut t = 450;
+    for g in &c.grips {
+        steps.push(Step {
+            at_ms: t,
+            command: Some(CommandSpec {
+                code: g.code,
+                speed_permille: g.speed,
+                aperture_dmm: g.aperture_dmm,
+                force_dn: g.force_dn,
+            }),
+            repeat_every_ms: Some(50),
+            until_ms: Some(t + g.ms - 1),
+            ..Default::default()
+        });
+        t += g.ms;
+    }
+    steps.extend(extra);
+    steps.sort_by_key(|s| s.at_ms);
+    let s = Scenario { name: "force limit".into(), node_id: None, duration_ms: t + 300, plant: Some(c.plant), steps };
+    s.check().expect("a valid scenario");
+    s
+}
+
+fn check_bound(c: &Case, s: &Summary) -> Result<(), TestCaseError> {
+    let o = &s.observed;
+    let tuned = [c.max_opposed_dn as f64 / 10.0, c.max_lateral_dn as f64 / 10.0];
+    prop_assert!(tuned.contains(&o.max_force_setting_n), "the settings took effect: {o:?}");
+    prop_assert!(
+        o.peak_true_force_n <= BOUND * o.max_force_setting_n,
+        "true peak {:.2} N over {:.2} x the tuned {:.1} N (estimated {:.1} N; EMCY {:x?})",
+        o.peak_true_force_n,
+        BOUND,
+        o.max_force_setting_n,
+        o.peak_estimated_force_n,
+        o.emcy
+    );
+    Ok(())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(cases(200, 20_000)))]
+
+    #[test]
+    fn the_true_force_stays_within_the_bound_whatever_the_maximum_object_and_tolerances(c in case(true)) {
+        check_bound(&c, &run_in_process(&scenario(&c, vec![])))?;
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Fault {
+    sensor: &'static str,
+    mode: &'static str,
+    value: Option<f64>,
+    /// When, as a share of the commands' time.
+    at: f64,
+}
+
+fn fault() -> impl Strategy<Value = Fault> {
+    let sensor = prop_oneof![Just("battery"), Just("current"), Just("finger"), Just("thumb"), Just("temperature")];
+    (sensor, 0u8..3, 0.0f64..1.0, 0.0f64..1.0).prop_map(|(sensor, m, x, at)| {
+        let (mode, value) = match m {
+            0 => {
+                // Stuck anywhere in the sensor's span.
+                let span = match sensor {
+                    "battery" => 10.0,
+                    "current" => 15.0,
+                    "finger" | "thumb" => 100.0,
+                    _ => 60.0,
+                };
+                ("stuck", Some(x * span))
+            }
+            1 => ("offset", Some(if x < 0.5 { -0.2 } else { 0.2 })),
+            _ => ("open", None),
+        };
+        Fault { sensor, mode, value, at }
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(cases(200, 20_000)))]
+
+    #[test]
+    fn one_sensor_stuck_off_or_open_during_a_grip_keeps_the_bound(c in case(false), f in fault()) {
+        let commands_ms: u64 = c.grips.iter().map(|g| g.ms).sum();
+        let step = Step {
+            at_ms: 450 + (f.at * commands_ms as f64) as u64,
+            sensor: Some(SensorSpec { name: f.sensor.into(), mode: f.mode.into(), value: f.value }),
+            ..Default::default()
+        };
+        check_bound(&c, &run_in_process(&scenario(&c, vec![step])))?;
+    }
+}
