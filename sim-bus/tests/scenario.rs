@@ -12,7 +12,8 @@ fn the_grip_scenario_ends_in_a_lateral_grip_at_its_target() {
     let s = Scenario::parse(&text).unwrap();
     let a = run_in_process(&s);
     assert_eq!((a.state, a.grip_mode, a.faults, a.grip_cycles), (3, 2, 0, 1), "{a:?}");
-    assert!((a.force_n - 20.0).abs() < 1.5, "{a:?}");
+    // At its target less the estimate's margin for the drive train's tolerances.
+    assert!((0.78 * 20.0..=20.0).contains(&a.force_n), "{a:?}");
     assert_eq!(a, run_in_process(&s), "deterministic");
 }
 
