@@ -148,6 +148,7 @@ proptest! {
             r.heartbeat();
             r.command(s);
             let (duty, _) = r.tick(s);
+            prop_assert!(r.hand.last_drive_is_safe(), "the watchdog's monitor agrees with the hand");
             let st = r.node.get(0x2001, 1) as u8;
             let faults = r.node.get(0x2001, 9);
             if st == state::FAULT || faults & !(fault::STALL | fault::MASTER_LOST) != 0 {
@@ -310,4 +311,46 @@ fn a_release_in_a_fault_state_stops_a_closing_drive_at_once() {
     assert_eq!(faults & fault::THUMB_SNAPPED, fault::THUMB_SNAPPED, "faults {faults:x}");
     assert_eq!(faults & (fault::SENSOR | fault::THUMB_SENSOR), 0, "a snap, not a sensor fault: {faults:x}");
     assert_eq!(duty, 0, "faults {faults:x}: drive {duty}");
+}
+
+#[test]
+fn a_watchdog_restart_is_reported_at_boot_and_counted() {
+    use myohand_device::hand::{emcy_code, ResetCause};
+    let mut node = Node::new(ID, RamNvm::default(), 0);
+    let mut hand = Hand::new(&node);
+    hand.report_boot(ResetCause::Watchdog, &mut node);
+    node.handle_timeout(1000);
+    let sent: Vec<CanFrame> = std::iter::from_fn(|| node.poll_transmit()).collect();
+    let emcy = sent.iter().find(|f| f.id() == 0x90).expect("an EMCY");
+    assert_eq!(u16::from_le_bytes([emcy.data()[0], emcy.data()[1]]), emcy_code::WATCHDOG_RESET);
+    assert_eq!(node.get(0x1003, 1) & 0xFFFF, emcy_code::WATCHDOG_RESET as u32, "in the error history");
+    assert_eq!(node.get(0x2700, 10), 1);
+    // Kept across a power cycle, counted again at the next one.
+    let mut again = Node::new(ID, node.storage().device.clone(), 0);
+    assert_eq!(again.get(0x2700, 10), 1);
+    let mut hand2 = Hand::new(&again);
+    hand2.report_boot(ResetCause::Watchdog, &mut again);
+    assert_eq!(again.get(0x2700, 10), 2);
+    // Active until the master starts the node: then the error reset.
+    again.handle_frame(0, &CanFrame::new(0, &[0x01, ID]).unwrap(), &mut HandHooks);
+    while let Some(e) = again.poll_event() {
+        hand2.on_event(0, &e, &mut again);
+    }
+    let mut sent = vec![];
+    for t in [20_000, 40_000, 60_000] {
+        again.handle_timeout(t); // past the EMCY inhibit time (0x1015: 10 ms)
+        sent.extend(std::iter::from_fn(|| again.poll_transmit()));
+    }
+    assert!(sent.iter().any(|f| f.id() == 0x90 && f.data()[..2] == [0, 0]), "error reset: {sent:02X?}");
+}
+
+#[test]
+fn a_power_on_is_not_reported() {
+    use myohand_device::hand::ResetCause;
+    let mut node = Node::new(ID, RamNvm::default(), 0);
+    let mut hand = Hand::new(&node);
+    hand.report_boot(ResetCause::PowerOn, &mut node);
+    node.handle_timeout(1000);
+    assert!(!std::iter::from_fn(|| node.poll_transmit()).any(|f| f.id() == 0x90));
+    assert_eq!(node.get(0x2700, 10), 0);
 }

@@ -23,6 +23,16 @@ impl DefaultValue {
     }
 }
 
+/// Names and CLI names are for the tools (`std`): the firmware image carries none of them
+/// (measured: the dictionary's texts are a fifth of its flash).
+const fn text_for_tools(t: &'static str) -> &'static str {
+    if cfg!(feature = "std") {
+        t
+    } else {
+        ""
+    }
+}
+
 /// One sub-entry of an object (for a VAR, its only entry, sub 0).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Sub {
@@ -51,8 +61,8 @@ impl Sub {
     pub const fn new(sub: u8, name: &'static str, cli: &'static str, data_type: DataType) -> Sub {
         Sub {
             sub,
-            name,
-            cli,
+            name: text_for_tools(name),
+            cli: text_for_tools(cli),
             data_type,
             access: Access::ReadWrite,
             unit: Unit::None,
@@ -143,13 +153,13 @@ pub struct Object {
 
 impl Object {
     pub const fn var(index: u16, name: &'static str, cli: &'static str, sub: &'static [Sub]) -> Object {
-        Object { index, name, cli, kind: ObjectKind::Var, subs: sub }
+        Object { index, name: text_for_tools(name), cli: text_for_tools(cli), kind: ObjectKind::Var, subs: sub }
     }
     pub const fn record(index: u16, name: &'static str, cli: &'static str, subs: &'static [Sub]) -> Object {
-        Object { index, name, cli, kind: ObjectKind::Record, subs }
+        Object { index, name: text_for_tools(name), cli: text_for_tools(cli), kind: ObjectKind::Record, subs }
     }
     pub const fn array(index: u16, name: &'static str, cli: &'static str, subs: &'static [Sub]) -> Object {
-        Object { index, name, cli, kind: ObjectKind::Array, subs }
+        Object { index, name: text_for_tools(name), cli: text_for_tools(cli), kind: ObjectKind::Array, subs }
     }
 
     /// The sub-entry with this sub-index.

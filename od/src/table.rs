@@ -77,6 +77,9 @@ pub mod fault {
     pub const THUMB_SENSOR: u32 = 1 << 13;
     pub const TEMPERATURE_SENSOR: u32 = 1 << 14;
     pub const EMG_SENSOR: u32 = 1 << 15;
+    /// Every sensor fault bit.
+    pub const SENSOR_ANY: u32 =
+        SENSOR | CURRENT_SENSOR | BATTERY_SENSOR | THUMB_SENSOR | TEMPERATURE_SENSOR | EMG_SENSOR;
     /// Names in bit order, for tools and docs.
     pub const NAMES: [&str; 16] = [
         "master lost",
@@ -453,7 +456,7 @@ pub const OBJECTS: &[Object] = &[
             .desc("0 tridigital four-bar (reference), 1 cable hand with thumb retropulsion."),
     ])),
     Object::record(0x2700, "Usage statistics", "usage", &[
-        Sub::highest(9),
+        Sub::highest(10),
         Sub::new(1, "Grip cycles", "grip-cycles", Unsigned32).ro().store(Storage::Persistent)
             .desc("A cycle is a close followed by an open."),
         Sub::new(2, "Direction changes", "direction-changes", Unsigned32).ro().store(Storage::Persistent),
@@ -467,6 +470,8 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(9, "Store interval", "store-interval", Unsigned16).unit(Unit::Second, 1.0).range(60, 43200).default(900)
             .locked().store(Storage::Application)
             .desc("The statistics are written to memory at most this often (and on 0x1010 store): the flash wear budget."),
+        Sub::new(10, "Watchdog resets", "watchdog-resets", Unsigned32).ro().store(Storage::Persistent)
+            .desc("Restarts by the independent watchdog: the control loop hung or the firmware crashed (each also an EMCY 0x6010 and a 0x1003 entry)."),
     ]),
     Object::record(0x2800, "Drive train", "drive", &tuning([
         Sub::highest(9),

@@ -3,11 +3,13 @@
 //! FDCAN1 in classic CAN mode at 1 Mbit/s (PA11 RX, PA12 TX), ADC1/ADC2 for the sensors,
 //! TIM1 CH1 PWM at 20 kHz (PA8) with two direction pins (PB4 INA, PB5 INB) for a
 //! VNH5019-style H-bridge, SysTick for the 1 kHz control tick, and the last flash pages for
-//! parameter storage.
+//! parameter storage. The independent watchdog restarts a hung loop; the panic, HardFault
+//! and NMI handlers put the bridge in its safe state first (board::SAFE_STATE).
 //!
 //! Build: `cargo build --release --target thumbv7em-none-eabihf --bin myohand-firmware`;
 //! `tools/firmware-size` prints the flash and RAM it takes.
 #![cfg_attr(target_arch = "arm", no_std, no_main)]
+#![deny(unsafe_code)]
 
 mod board;
 

@@ -3,7 +3,7 @@
 use core::num::{NonZeroU16, NonZeroU8};
 
 use cortex_m::peripheral::syst::SystClkSource;
-use cortex_m_rt::entry;
+use cortex_m_rt::{entry, exception, ExceptionFrame};
 use embedded_storage::nor_flash::{ErrorType, NorFlash, NorFlashError, NorFlashErrorKind, ReadNorFlash};
 use fdcan::config::NominalBitTiming;
 use fdcan::filter::{StandardFilter, StandardFilterSlot};
@@ -14,6 +14,7 @@ use hal::adc::{AdcClaim, AdcCommonExt};
 use hal::can::CanExt;
 use hal::flash::{FlashExt, FlashSize, FlashWriter, Parts};
 use hal::gpio::GpioExt;
+use hal::independent_watchdog::IndependentWatchdog;
 use hal::prelude::*;
 use hal::pwr::PwrExt;
 use hal::rcc::{Config, RccExt};
@@ -21,12 +22,59 @@ use hal::stm32::Peripherals;
 use hal::time::RateExtU32;
 use myohand_device::bit_timing::{BitTiming, FDCAN};
 use myohand_device::flash::FlashNvm;
-use myohand_device::hand::{Hand, HandHooks, Sensors};
+use myohand_device::hand::{Hand, HandHooks, ResetCause, Sensors};
 use myohand_device::{CanFrame, Event, Node};
-use panic_halt as _;
 use stm32g4xx_hal as hal;
 
-use crate::board;
+use crate::board::{self, RegOp};
+
+/// Puts the motor bridge in its safe state (board::SAFE_STATE) with plain register writes:
+/// no driver, no clock, no allocation, callable from any handler.
+#[allow(unsafe_code)] // volatile writes to the GPIO and timer registers the RM0440 documents
+fn safe_state() {
+    for op in board::SAFE_STATE {
+        // SAFETY: the addresses are GPIOA/GPIOB/TIM1 registers of this MCU (board.rs,
+        // host-tested); a stray write there can only stop the motor.
+        unsafe {
+            match op {
+                RegOp::Write { addr, value } => core::ptr::write_volatile(addr as *mut u32, value),
+                RegOp::Modify { addr, mask, bits } => {
+                    let r = core::ptr::read_volatile(addr as *const u32);
+                    core::ptr::write_volatile(addr as *mut u32, (r & !mask) | bits);
+                }
+            }
+        }
+    }
+}
+
+/// A panic: the bridge safe first, then wait for the watchdog, which restarts the hand and
+/// has it report the restart (EMCY 0x6010, 0x1003, 0x2700:10).
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo) -> ! {
+    safe_state();
+    loop {
+        cortex_m::asm::nop();
+    }
+}
+
+#[allow(unsafe_code)] // cortex-m-rt declares the HardFault handler unsafe
+#[exception]
+unsafe fn HardFault(_: &ExceptionFrame) -> ! {
+    safe_state();
+    loop {
+        cortex_m::asm::nop();
+    }
+}
+
+#[allow(unsafe_code)] // cortex-m-rt declares the NMI handler unsafe
+#[exception]
+unsafe fn NonMaskableInt() {
+    // The clock security system or a parity error: nothing the loop can trust.
+    safe_state();
+    loop {
+        cortex_m::asm::nop();
+    }
+}
 
 /// The FDCAN nominal timing for `kbit` from the board's clock; 1 Mbit/s if the clock cannot
 /// give that rate exactly (the node refuses to configure such a rate in the first place only
@@ -93,6 +141,19 @@ fn main() -> ! {
     let cp = cortex_m::Peripherals::take().expect("core peripherals");
     let pwr = dp.PWR.constrain().freeze();
     let mut rcc = dp.RCC.constrain().freeze(Config::hse(24.MHz()), pwr);
+    let reason = rcc.get_reset_reason();
+    let cause = if reason.independent_watchdog || reason.window_watchdog {
+        ResetCause::Watchdog
+    } else if reason.software {
+        ResetCause::Software
+    } else if reason.brown_out {
+        ResetCause::BrownOut
+    } else if reason.reset_pin {
+        ResetCause::ResetPin
+    } else {
+        ResetCause::PowerOn
+    };
+    rcc.clear_reset_reason();
 
     // Storage on the last flash pages.
     let parts: &'static mut Parts = cortex_m::singleton!(: Parts = dp.FLASH.constrain()).expect("flash once");
@@ -102,6 +163,7 @@ fn main() -> ! {
     let mut node = Node::new(board::NODE_ID, nvm, 0);
     let mut hand = Hand::new(&node);
     let mut hooks = HandHooks;
+    hand.report_boot(cause, &mut node);
 
     // FDCAN1, classic CAN, at the stored LSS bit rate (1 Mbit/s by default: 24 quanta of the
     // 24 MHz kernel clock, sample point 87.5 %).
@@ -133,6 +195,11 @@ fn main() -> ! {
     pwm.enable();
     let mut ina = gpiob.pb4.into_push_pull_output();
     let mut inb = gpiob.pb5.into_push_pull_output();
+
+    // The independent watchdog (its own LSI clock): fed by the control loop only, and only
+    // when the tick's drive passed the hand's own check.
+    let mut watchdog = IndependentWatchdog::new(dp.IWDG);
+    watchdog.start(hal::time::MicroSecond::from_ticks(board::WATCHDOG_MS * 1000));
 
     // SysTick: one wrap per control tick.
     let sysclk = rcc.clocks.sys_clk.raw();
@@ -188,6 +255,13 @@ fn main() -> ! {
                 emg_open: board::to_10_bit(adc1.convert(&pb1, SampleTime::Cycles_24_5)),
             };
             let d = hand.tick(now_us, &s, &mut node);
+            if !hand.last_drive_is_safe() {
+                // The drive breaks a rule a fault set: the bridge safe, and no feeding, so
+                // the watchdog restarts the hand unless the next tick is right again.
+                safe_state();
+                continue;
+            }
+            watchdog.feed();
             let magnitude = d.duty_permille.unsigned_abs().min(1000) as u32;
             let _ = pwm.set_duty_cycle_fraction(magnitude as u16, 1000);
             match (d.duty_permille.signum(), d.brake) {

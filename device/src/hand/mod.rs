@@ -60,6 +60,20 @@ pub mod emcy_code {
     pub const THUMB_INVALID: u16 = 0xFF02;
     /// Manufacturer: the thumb left the lateral position while gripping.
     pub const THUMB_SNAPPED: u16 = 0xFF03;
+    /// Software: the independent watchdog restarted the hand (the control loop hung or the
+    /// firmware crashed). Reported at boot, cleared when the master starts the node.
+    pub const WATCHDOG_RESET: u16 = 0x6010;
+}
+
+/// Why the microcontroller last started, as its reset flags tell.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ResetCause {
+    PowerOn,
+    /// The independent watchdog: a hang, or a crash whose handler waited for it.
+    Watchdog,
+    Software,
+    BrownOut,
+    ResetPin,
 }
 
 /// Raw sensor readings of one control tick (ADC counts, 10 bit), as the hardware gives them;
@@ -107,7 +121,7 @@ slots! {
     C_FOFF = 0x2600:5; C_FGAIN = 0x2600:6; C_THOFF = 0x2600:7; C_THGAIN = 0x2600:8;
     C_OPP = 0x2600:9; C_LAT = 0x2600:10; C_MECH = 0x2600:11;
     U_CYCLES = 0x2700:1; U_DIRS = 0x2700:2; U_TIME = 0x2700:3; U_STALLS = 0x2700:4;
-    U_THERMAL = 0x2700:5; U_UNDER = 0x2700:6; U_FORCE = 0x2700:7; U_INTERVAL = 0x2700:9;
+    U_THERMAL = 0x2700:5; U_UNDER = 0x2700:6; U_FORCE = 0x2700:7; U_INTERVAL = 0x2700:9; U_WATCHDOG = 0x2700:10;
     D_KT = 0x2800:1; D_I0 = 0x2800:2; D_RATIO = 0x2800:3; D_ETA_G = 0x2800:4; D_ETA_T = 0x2800:5;
     D_ETA_TOL = 0x2800:6; D_KT_TOL = 0x2800:7; D_INERTIA = 0x2800:8; D_STIFF = 0x2800:9;
     HB_MASTER = 0x1016:1;
@@ -260,6 +274,41 @@ impl Hand {
         self.faults
     }
 
+    /// Reports why the hand started, once at boot: after a watchdog restart an EMCY (0x6010),
+    /// an entry in the error history (0x1003) and one more in the usage statistics
+    /// (0x2700:10, stored at once: the motor is off at boot). The EMCY stays active until the
+    /// master starts the node, so a master that comes up later still reads it in 0x1001.
+    pub fn report_boot<D: NvmDevice>(&mut self, cause: ResetCause, node: &mut Node<D>) {
+        if cause != ResetCause::Watchdog {
+            return;
+        }
+        node.raise_error(emcy_code::WATCHDOG_RESET, register::GENERIC, [1, 0, 0, 0, 0]);
+        let n = node.values().slot(U_WATCHDOG).saturating_add(1);
+        node.set_slot(U_WATCHDOG, n);
+        let _ = node.store_persistent();
+    }
+
+    /// The monitor the watchdog is fed by: the drive of the last tick keeps the rules every
+    /// fault sets (no closing in a fault that forbids it, nothing at all after a finger
+    /// sensor fault, within the bridge's range). The control loop feeds the watchdog only
+    /// when this holds, and otherwise puts the bridge in its safe state.
+    pub fn last_drive_is_safe(&self) -> bool {
+        let closing_forbidden = self.faults
+            & (fault::MASTER_LOST
+                | fault::COMMAND_TIMEOUT
+                | fault::ROTOR_HOT
+                | fault::STATOR_HOT
+                | fault::THERMAL_GRADIENT
+                | fault::UNDERVOLTAGE
+                | fault::THUMB_INVALID
+                | fault::THUMB_SNAPPED
+                | fault::RPDO_TIMEOUT
+                | fault::SENSOR_ANY)
+            != 0;
+        let in_range = self.duty.is_finite() && self.duty.abs() <= 1000.0;
+        in_range && !(closing_forbidden && self.duty > 0.0) && !(self.sensor_fault && self.duty != 0.0)
+    }
+
     /// Rotor and stator temperatures of the model (degC).
     pub fn temperatures_c(&self) -> (f32, f32) {
         (self.thermal.rotor_c, self.thermal.stator_c)
@@ -303,6 +352,9 @@ impl Hand {
             }
             Event::RpdoResumed { .. } => self.rpdo_timeout = false,
             Event::State(s) => {
+                if s == canopen_rs::nmt::NmtState::Operational {
+                    node.clear_error(emcy_code::WATCHDOG_RESET);
+                }
                 self.nmt_stopped = s == canopen_rs::nmt::NmtState::Stopped;
                 if self.nmt_stopped {
                     self.need_fresh = true;
@@ -816,5 +868,33 @@ impl Hooks for HandHooks {
             (0x2400, 6) if i16t.from_raw_u32(raw) as f32 <= signed(v, T_AMB, i16t) => Err(inconsistent),
             _ => Ok(()),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::RamNvm;
+
+    #[test]
+    fn the_watchdog_monitor_refuses_a_drive_that_breaks_a_fault_rule() {
+        let node = Node::new(16, RamNvm::default(), 0);
+        let mut h = Hand::new(&node);
+        h.duty = 500.0;
+        assert!(h.last_drive_is_safe(), "closing with no fault");
+        for f in [fault::MASTER_LOST, fault::UNDERVOLTAGE, fault::CURRENT_SENSOR, fault::THUMB_SNAPPED] {
+            h.faults = f;
+            assert!(!h.last_drive_is_safe(), "closing in fault {f:x}");
+        }
+        h.duty = -300.0;
+        assert!(h.last_drive_is_safe(), "a release in a fault that forbids closing");
+        h.sensor_fault = true;
+        assert!(!h.last_drive_is_safe(), "nothing moves after a finger sensor fault");
+        h.sensor_fault = false;
+        h.faults = 0;
+        h.duty = f32::NAN;
+        assert!(!h.last_drive_is_safe());
+        h.duty = 1500.0;
+        assert!(!h.last_drive_is_safe(), "beyond the bridge's range");
     }
 }

@@ -282,7 +282,7 @@ mod tests {
             r.finger_deg -= 0.15; // moving, as a free closing at 75 %
             found = s.check(&r, &ctx(750.0));
             if found != 0 {
-                assert!(i as f32 >= PERSIST_MS - 1.0);
+                assert!(i as f32 >= DEAD_MS - 1.0);
                 break;
             }
         }
