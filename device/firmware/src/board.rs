@@ -19,6 +19,7 @@ pub const PWM_HZ: u32 = 20_000;
 /// storage only starts with the motor idle; short enough that a hung loop leaves the motor
 /// driven for at most this long.
 pub const WATCHDOG_MS: u32 = 50;
+const _: () = assert!(WATCHDOG_MS > 40 && WATCHDOG_MS as u64 * 1000 >= 20 * TICK_US, "outlast an erase and 20 ticks");
 
 /// 12-bit ADC readings to the 10-bit counts the calibration entries (0x2600) are in.
 pub const fn to_10_bit(sample_12: u16) -> u16 {
@@ -119,11 +120,5 @@ mod tests {
         let output =
             SAFE_STATE.iter().position(|op| matches!(op, RegOp::Modify { addr, .. } if *addr == GPIOA + MODER));
         assert!(low.unwrap() < output.unwrap());
-    }
-
-    #[test]
-    fn the_watchdog_outlasts_a_flash_erase_and_a_few_ticks() {
-        assert!(WATCHDOG_MS > 40, "a page erase stalls the loop up to 40 ms");
-        assert!(WATCHDOG_MS as u64 * 1000 >= 20 * TICK_US);
     }
 }
