@@ -22,8 +22,12 @@ use proptest::prelude::*;
 
 const BOUND: f64 = 1.10;
 
+/// `MYOHAND_FORCE_CASES` cases if set (the test command's release run), the fuzz volume with
+/// `MYOHAND_FUZZ`, else a quick run.
 fn cases(normal: u32, fuzz: u32) -> u32 {
-    if std::env::var("MYOHAND_FUZZ").is_ok() {
+    if let Some(n) = std::env::var("MYOHAND_FORCE_CASES").ok().and_then(|v| v.parse().ok()) {
+        n
+    } else if std::env::var("MYOHAND_FUZZ").is_ok() {
         fuzz
     } else {
         normal
