@@ -12,10 +12,14 @@ use myohand_device::{CanFrame, Node};
 /// Storage lives in flash, not RAM: measure the node without it.
 struct NullNvm;
 impl NvmDevice for NullNvm {
-    fn read(&mut self, _offset: usize, buf: &mut [u8]) {
+    fn read(&mut self, _offset: usize, buf: &mut [u8]) -> Result<(), NvmError> {
         buf.fill(0xFF);
+        Ok(())
     }
-    fn write(&mut self, _offset: usize, _data: &[u8]) -> Result<(), NvmError> {
+    fn erase(&mut self, _page: usize) -> Result<(), NvmError> {
+        Ok(())
+    }
+    fn program(&mut self, _offset: usize, _data: &[u8]) -> Result<(), NvmError> {
         Ok(())
     }
 }

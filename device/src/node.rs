@@ -17,7 +17,7 @@ use crate::lss::Lss;
 pub use crate::lss::{BIT_RATES as LSS_BIT_RATES, UNCONFIGURED};
 use crate::pdo::{self, Dir, Rpdo, Tpdo};
 use crate::sdo::{SdoDictionary, SdoServer, MAX_OBJECT};
-use crate::storage::{Group, NvmDevice, ParamStore, BANK_SIZE};
+use crate::storage::{Group, NvmDevice, ParamStore, Step, BANK_SIZE};
 use crate::values::{Values, LABEL_INDEX};
 
 const ERROR_REGISTER: usize = myohand_od::ordinal(0x1001, 0);
@@ -25,6 +25,12 @@ const SYNC_COB: usize = myohand_od::ordinal(0x1005, 0);
 const EMCY_COB: usize = myohand_od::ordinal(0x1014, 0);
 const EMCY_INHIBIT: usize = myohand_od::ordinal(0x1015, 0);
 const UNLOCKED: usize = myohand_od::ordinal(0x2F00, 2);
+const STORAGE_PENDING: usize = myohand_od::ordinal(0x2900, 1);
+const STORAGE_COMMITS: usize = myohand_od::ordinal(0x2900, 2);
+const STORAGE_FAILED: usize = myohand_od::ordinal(0x2900, 3);
+const STORAGE_ERASES: usize = myohand_od::ordinal(0x2900, 4);
+/// EMCY of a commit the memory refused (CiA 301: device hardware).
+pub const STORAGE_ERROR: u16 = 0x5000;
 
 /// Where a write came from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -117,6 +123,8 @@ pub struct Node<D: NvmDevice> {
     emcy: Emcy,
     lss: Lss,
     unlocked_until_us: Option<u64>,
+    /// The motor moves (the application's say): no flash operation then.
+    motor_busy: bool,
     tx: Deque<CanFrame, 48>,
     events: Deque<Event, 32>,
     /// Frames and events dropped because the shell did not drain them.
@@ -159,6 +167,7 @@ impl<D: NvmDevice> Node<D> {
             emcy: Emcy::default(),
             lss: Lss::new(address, id, bit_rate_kbit),
             unlocked_until_us: None,
+            motor_busy: false,
             tx: Deque::new(),
             events: Deque::new(),
             overflows: 0,
@@ -345,6 +354,9 @@ impl<D: NvmDevice> Node<D> {
             NmtCommand::StopRemoteNode => self.set_state(NmtState::Stopped),
             NmtCommand::EnterPreOperational => self.set_state(NmtState::PreOperational),
             NmtCommand::ResetNode => {
+                // What is staged is committed first (the reset stops the motor): the reload
+                // below reads it.
+                let _ = self.store.flush(now_us);
                 self.values = Values::defaults(self.node_id);
                 self.load_all();
                 self.emcy.reset();
@@ -354,6 +366,7 @@ impl<D: NvmDevice> Node<D> {
                 self.boot(now_us);
             }
             NmtCommand::ResetCommunication => {
+                let _ = self.store.flush(now_us);
                 self.load_group(Group::Communication, Storage::Communication);
                 self.emcy.reset();
                 self.adopt_lss_id();
@@ -439,8 +452,9 @@ impl<D: NvmDevice> Node<D> {
         let unlocked = self.unlocked();
         let a = self.lss.handle(data, self.node_id, unlocked);
         if let Some((id, rate)) = a.store {
-            // Kept across power cycles: the assigned id and bit rate.
-            let ok = self.store.save(Group::Lss, &[id, rate]).is_ok();
+            // Kept across power cycles: the assigned id and bit rate (committed with the
+            // motor idle, as every record).
+            let ok = self.store.stage(Group::Lss, &[id, rate]).is_ok();
             self.send(crate::lss::SLAVE_COB, &Lss::stored(ok));
         }
         if let Some(resp) = a.respond {
@@ -525,6 +539,7 @@ impl<D: NvmDevice> Node<D> {
     pub fn handle_timeout(&mut self, now_us: u64) {
         self.values.set_slot(ERROR_REGISTER, self.emcy.register() as u32);
         self.values.set_slot(UNLOCKED, self.unlocked() as u32);
+        self.storage_step(now_us);
         if self.node_id == UNCONFIGURED || self.state == NmtState::Initialising {
             return;
         }
@@ -817,7 +832,7 @@ impl<D: NvmDevice> Node<D> {
             }
             (0x1011, s) => {
                 for g in groups_of(s) {
-                    self.store.save(g, &[]).map_err(|_| AbortCode(0x0606_0000))?;
+                    self.store.stage(g, &[]).map_err(|_| AbortCode(0x0606_0000))?;
                 }
                 self.event(Event::DefaultsRestored);
             }
@@ -878,16 +893,46 @@ impl<D: NvmDevice> Node<D> {
                 _ => Storage::Application,
             };
             let n = self.values.serialize(s, &mut buf);
-            self.store.save(g, &buf[..n]).map_err(|_| AbortCode(0x0606_0000))?;
+            self.store.stage(g, &buf[..n]).map_err(|_| AbortCode(0x0606_0000))?;
         }
         Ok(())
     }
 
-    /// Stores the persistent group (usage statistics, access key). Callers rate-limit it.
+    /// Stages the persistent group (usage statistics, access key) for a commit. Callers
+    /// rate-limit it; the store limits it too.
     pub fn store_persistent(&mut self) -> Result<(), crate::storage::NvmError> {
         let mut buf = [0u8; BANK_SIZE];
         let n = self.values.serialize(Storage::Persistent, &mut buf);
-        self.store.save(Group::Persistent, &buf[..n])
+        self.store.stage(Group::Persistent, &buf[..n])
+    }
+
+    /// Commits everything staged now (at boot, before the control loop runs; the motor off).
+    pub fn flush_storage(&mut self, now_us: u64) -> Result<(), crate::storage::NvmError> {
+        let r = self.store.flush(now_us);
+        self.storage_step(now_us);
+        r
+    }
+
+    /// The application's say on whether the motor moves: while it does, nothing is written
+    /// to the memory (a page erase stalls a single-bank flash for tens of ms).
+    pub fn set_motor_busy(&mut self, busy: bool) {
+        self.motor_busy = busy;
+    }
+
+    /// One step of a staged commit (one flash operation at most), the storage status
+    /// (0x2900), and its EMCY.
+    fn storage_step(&mut self, now_us: u64) {
+        match self.store.step(now_us, !self.motor_busy) {
+            Step::Failed(g, _) => {
+                self.raise_error(STORAGE_ERROR, emcy::register::GENERIC, [g as u8, 0, 0, 0, 0]);
+            }
+            Step::Committed(_) if self.store.pending() == 0 => self.clear_error(STORAGE_ERROR),
+            _ => {}
+        }
+        self.values.set_slot(STORAGE_PENDING, self.store.pending() as u32);
+        self.values.set_slot(STORAGE_COMMITS, self.store.commits);
+        self.values.set_slot(STORAGE_FAILED, self.store.failures);
+        self.values.set_slot(STORAGE_ERASES, self.store.erases);
     }
 
     fn write_entry(&mut self, now_us: u64, e: &EntryRef, data: &[u8], hooks: &mut impl Hooks) -> Result<(), AbortCode> {

@@ -252,11 +252,13 @@ proptest! {
         let mut stopped = None;
         let mut moved = false;
         let mut finger = 87.0f32;
-        for _ in 0..(timeout_ms as u64 + 200) {
+        for k in 0..(timeout_ms as u64 + 200) {
             if (r.now_us - t0) % 100_000 < 1000 {
                 r.heartbeat();
             }
-            let (duty, _) = r.tick(&Step { finger_deg: finger, ..s.clone() });
+            // A live current sense: its no-load reading with the ripple of a turning motor.
+            let current_counts = 5 + (k % 2) as u16;
+            let (duty, _) = r.tick(&Step { finger_deg: finger, current_counts, ..s.clone() });
             finger = (finger - duty as f32 / 1000.0 * 0.16).max(43.0);
             moved |= duty > 0;
             let late_us = r.now_us - t0;

@@ -161,6 +161,8 @@ fn stored_parameters_survive_a_power_cycle() {
     b.unlock();
     b.write_u16(0x2100, 2, 222).unwrap();
     b.write_u32(0x1010, 3, myohand_od::table::STORE_SIGNATURE).unwrap();
+    b.advance_ms(3); // the commit: one flash operation a tick while idle
+    assert_eq!(b.read_u32(0x2900, 1), 0, "nothing pending: safe to switch off");
     let nvm: RamNvm = b.node.storage().device.clone();
     let mut b2 = Bench::with_nvm((), nvm);
     assert_eq!(b2.read(0x2100, 2).unwrap(), 222u16.to_le_bytes());
@@ -227,18 +229,64 @@ fn reset_communication_restores_only_the_communication_area() {
 }
 
 #[test]
-fn a_power_cut_during_a_store_keeps_the_previous_parameter_set() {
+fn a_power_cut_during_a_commit_keeps_the_previous_parameter_set() {
+    for cut in 0..2 {
+        let mut b = Bench::new();
+        b.unlock();
+        b.write_u16(0x2100, 1, 450).unwrap();
+        b.write_u32(0x1010, 3, myohand_od::table::STORE_SIGNATURE).unwrap();
+        b.advance_ms(5); // committed: the motor is idle (no application here)
+        assert_eq!(b.read_u32(0x2900, 1), 0);
+        b.write_u16(0x2100, 1, 500).unwrap();
+        b.write_u32(0x1010, 3, myohand_od::table::STORE_SIGNATURE).unwrap();
+        assert_eq!(b.read_u32(0x2900, 1), 2, "the application group pending (rate limit)");
+        b.node.storage().device.cut_after_ops = Some(cut);
+        b.advance_ms(11_000); // the power fails during the commit's operation `cut`
+        let mut nvm = b.node.storage().device.clone();
+        nvm.cut_after_ops = None;
+        let mut b2 = Bench::with_nvm((), nvm);
+        let back = u16::from_le_bytes(b2.read(0x2100, 1).unwrap().try_into().unwrap());
+        // The second record is appended after the first on its page: one program, which the
+        // cut at operation 0 tears (the storage tests cut every operation of page changes).
+        assert_eq!(back, if cut == 0 { 450 } else { 500 }, "cut at operation {cut}");
+    }
+}
+
+#[test]
+fn a_store_is_committed_while_the_motor_is_idle_and_shown_pending_until_then() {
     let mut b = Bench::new();
     b.unlock();
-    b.write_u16(0x2100, 1, 450).unwrap();
+    b.write_u16(0x2100, 1, 333).unwrap();
+    b.node.set_motor_busy(true);
     b.write_u32(0x1010, 3, myohand_od::table::STORE_SIGNATURE).unwrap();
-    b.write_u16(0x2100, 1, 500).unwrap();
-    b.node.storage().device.cut_after = Some(40);
-    assert_eq!(b.write_u32(0x1010, 3, myohand_od::table::STORE_SIGNATURE), Err(0x0606_0000));
-    let mut nvm = b.node.storage().device.clone();
-    nvm.cut_after = None;
-    let mut b2 = Bench::with_nvm((), nvm);
-    assert_eq!(b2.read(0x2100, 1).unwrap(), 450u16.to_le_bytes());
+    let ops = b.node.storage().device.ops;
+    b.advance_ms(500);
+    assert_eq!(b.node.storage().device.ops, ops, "nothing written while the motor moves");
+    assert_eq!(b.read_u32(0x2900, 1), 2);
+    assert_eq!(Bench::with_nvm((), b.node.storage().device.clone()).read(0x2100, 1).unwrap(), 400u16.to_le_bytes());
+    b.node.set_motor_busy(false);
+    b.advance_ms(3);
+    assert_eq!(b.read_u32(0x2900, 1), 0, "committed");
+    assert!(b.read_u32(0x2900, 2) >= 1);
+    assert_eq!(Bench::with_nvm((), b.node.storage().device.clone()).read(0x2100, 1).unwrap(), 333u16.to_le_bytes());
+}
+
+#[test]
+fn a_memory_that_refuses_the_commit_raises_an_emcy_and_keeps_the_record_pending() {
+    let mut b = Bench::new();
+    b.unlock();
+    b.node.storage().device.dead = true;
+    b.write_u32(0x1010, 3, myohand_od::table::STORE_SIGNATURE).unwrap();
+    b.advance_ms(5);
+    assert!(b.node.error_active(myohand_device::node::STORAGE_ERROR), "an EMCY is active");
+    assert_eq!(b.read_u32(0x1003, 1) & 0xFFFF, myohand_device::node::STORAGE_ERROR as u32, "and in the history");
+    assert_eq!(b.read_u32(0x2900, 1), 2, "still pending");
+    assert_eq!(b.read_u32(0x2900, 3), 1, "one failure, not one per tick");
+    b.advance_ms(2_000);
+    assert_eq!(b.read_u32(0x2900, 3), 1, "the next try waits for the rate limit");
+    b.node.storage().device.dead = false;
+    b.advance_ms(10_000);
+    assert_eq!(b.read_u32(0x2900, 1), 0, "committed on the next try");
 }
 
 #[test]
@@ -285,7 +333,10 @@ fn an_unconfigured_hand_gets_its_node_id_by_lss_and_keeps_it() {
     assert_eq!(node.node_id(), 0x21, "back to waiting with an id: the node starts");
     let boot = out[0];
     assert_eq!((boot.id(), boot.data()), (0x721, &[0u8][..]));
-    // Power cycle: the stored id wins over the built-in one.
+    // Power cycle, once committed: the stored id wins over the built-in one.
+    for t in 1..4 {
+        node.handle_timeout(t * 1000);
+    }
     let nvm = node.storage().device.clone();
     let again = myohand_device::Node::new(0xFF, nvm, 0);
     assert_eq!(again.node_id(), 0x21);
@@ -349,6 +400,9 @@ fn lss_sets_the_bit_rate_activates_it_and_keeps_it() {
     while node.poll_event().is_some() {}
     send(&mut node, [0x15, 0xF4, 0x01, 0, 0, 0, 0, 0]);
     assert!(std::iter::from_fn(|| node.poll_event()).any(|e| e == Event::ActivateBitRate { kbit: 125, delay_ms: 500 }));
+    for t in 1..4 {
+        node.handle_timeout(t * 1000); // the commit
+    }
     let again = myohand_device::Node::new(16, node.storage().device.clone(), 0);
     assert_eq!(again.bit_rate_kbit(), 125, "stored");
 }

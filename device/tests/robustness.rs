@@ -12,7 +12,7 @@
 mod common;
 use common::*;
 use myohand_device::hand::{Hand, HandHooks, Sensors};
-use myohand_device::storage::BANK_SIZE;
+use myohand_device::storage::{pages, Group, PAGE_SIZE};
 use myohand_device::CanFrame;
 use myohand_od::table::{fault, state, FACTORY_KEY, RESTORE_SIGNATURE, STORE_SIGNATURE};
 use proptest::prelude::*;
@@ -132,10 +132,13 @@ fn locked_values(b: &Bench<HandHooks>) -> Vec<(u16, u8, u32)> {
         .collect()
 }
 
-/// The communication and application records in memory (the persistent group, the hand's
-/// own statistics, is written by the hand itself).
-fn stored_settings(b: &mut Bench<HandHooks>) -> Vec<u8> {
-    b.node.storage().device.bytes[..4 * BANK_SIZE].to_vec()
+/// The communication, application and LSS records in memory, and which of them wait for a
+/// commit (the persistent group, the hand's own statistics, the hand writes itself).
+fn stored_settings(b: &mut Bench<HandHooks>) -> (Vec<u8>, u8) {
+    let (first, count) = pages(Group::Lss);
+    let end = (first + count) * PAGE_SIZE;
+    let settings = Group::Communication.bit() | Group::Application.bit() | Group::Lss.bit();
+    (b.node.storage().device.bytes[..end].to_vec(), b.node.storage().pending() & settings)
 }
 
 /// Frames sent so far by this process; with `MYOHAND_ROBUST_COUNT=FILE` the count is written
@@ -193,7 +196,9 @@ proptest! {
             // and no setting reached the memory.
             if was_locked && !b.node.unlocked() {
                 prop_assert_eq!(&locked_values(b), &locked_before, "a locked entry changed by {:03X} {:02X?}", id, data);
-                prop_assert!(stored_settings(b) == stored_before, "stored without the key by {:03X} {:02X?}", id, data);
+                let (bytes, pending) = stored_settings(b);
+                prop_assert!(bytes == stored_before.0, "stored without the key by {:03X} {:02X?}", id, data);
+                prop_assert!(pending & !stored_before.1 == 0, "staged without the key by {:03X} {:02X?}", id, data);
             }
             b.now_us += dt;
             b.node.handle_timeout(b.now_us);

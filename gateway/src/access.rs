@@ -45,6 +45,28 @@ pub trait Sdo {
         self.download(e.index(), e.subindex(), text.as_bytes()).map_err(|err| explain(e, err))
     }
 
+    /// Stores (0x1010 `sub`: 1 all, 2 communication, 3 application) and waits until the hand
+    /// has committed it to its memory (0x2900:1 back to 0: it commits while the motor is
+    /// idle, a group at most every 10 s), up to `wait`. `Ok(false)`: still pending then; a
+    /// device without 0x2900 counts as committed.
+    fn store(&mut self, sub: u8, wait: std::time::Duration) -> anyhow::Result<bool> {
+        self.download(0x1010, sub, &myohand_od::table::STORE_SIGNATURE.to_le_bytes()).map_err(|e| match e {
+            SdoError::Aborted(c) if c.0 == 0x0800_0020 => {
+                anyhow!("the hand refused to store: the access key is needed")
+            }
+            e => anyhow!("storing: {e}"),
+        })?;
+        let end = std::time::Instant::now() + wait;
+        loop {
+            match self.upload(0x2900, 1) {
+                Ok(b) if b.first() == Some(&0) => return Ok(true),
+                Ok(_) if std::time::Instant::now() < end => std::thread::sleep(std::time::Duration::from_millis(20)),
+                Ok(_) => return Ok(false),
+                Err(_) => return Ok(true), // no storage status: nothing to wait for
+            }
+        }
+    }
+
     /// Enters the access key (0x2F00:1).
     fn unlock(&mut self, key: u32) -> anyhow::Result<()> {
         match self.download(0x2F00, 1, &key.to_le_bytes()) {

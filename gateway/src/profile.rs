@@ -376,8 +376,11 @@ pub fn apply(c: &mut dyn Sdo, changes: &[Change], key: u32) -> anyhow::Result<()
         }
         todo = refused;
     }
-    c.download(0x1010, 3, &myohand_od::table::STORE_SIGNATURE.to_le_bytes())
-        .map_err(|e| rollback(c, &done, key, anyhow!("storing: {e}")))?;
+    match c.store(3, std::time::Duration::from_secs(15)) {
+        Ok(true) => {}
+        Ok(false) => bail!("stored, but the hand had not committed it to memory after 15 s (0x2900:1): check again"),
+        Err(e) => return Err(rollback(c, &done, key, e)),
+    }
     for ch in changes {
         let back = c.read(&ch.entry)?;
         if back != ch.new {

@@ -467,9 +467,9 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(7, "Highest grip force", "highest-force", Unsigned16).ro().unit(Unit::Newton, 0.1).store(Storage::Persistent),
         Sub::new(8, "Reset statistics", "reset", Unsigned8).wo().locked().range(1, 1)
             .desc("Write 1 (after unlock) to reset the statistics."),
-        Sub::new(9, "Store interval", "store-interval", Unsigned16).unit(Unit::Second, 1.0).range(60, 43200).default(900)
+        Sub::new(9, "Store interval", "store-interval", Unsigned16).unit(Unit::Second, 1.0).range(300, 43200).default(900)
             .locked().store(Storage::Application)
-            .desc("The statistics are written to memory at most this often (and on 0x1010 store): the flash wear budget."),
+            .desc("The statistics are written to memory at most this often (and on 0x1010 store): the flash wear budget, 12 years of round-the-clock use at 5 minutes (docs/safety.md)."),
         Sub::new(10, "Watchdog resets", "watchdog-resets", Unsigned32).ro().store(Storage::Persistent)
             .desc("Restarts by the independent watchdog: the control loop hung or the firmware crashed (each also an EMCY 0x6010 and a 0x1003 entry)."),
     ]),
@@ -493,6 +493,15 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(9, "Transmission stiffness", "transmission-stiffness-dn-per-mm", Unsigned16).range(1, 60000).default(180)
             .desc("Stiffness at the grip of the fingers, cable and thumb on a rigid object, in 0.1 N/mm (18 N/mm: 1 mm steel flexor, docs/safety.md): sets how fast the hand may meet an object for its force limit."),
     ])),
+    Object::record(0x2900, "Storage", "storage", &[
+        Sub::highest(4),
+        Sub::new(1, "Pending", "pending", Unsigned8).ro().range(0, 15)
+            .desc("Groups saved but not yet in memory (bit 0 communication, 1 application, 2 statistics and key, 3 LSS): the hand commits them while the motor is idle, each at most every 10 s and 100 times a day."),
+        Sub::new(2, "Commits", "commits", Unsigned32).ro().desc("Records committed since start-up."),
+        Sub::new(3, "Failed commits", "failed", Unsigned32).ro()
+            .desc("Commits the memory refused since start-up (each an EMCY 0x5000; the record stays pending)."),
+        Sub::new(4, "Page erases", "erases", Unsigned32).ro().desc("Flash pages erased since start-up: the wear."),
+    ]),
     Object::record(0x2F00, "Access", "access", &[
         Sub::highest(5),
         Sub::new(1, "Unlock key", "key", Unsigned32).wo()

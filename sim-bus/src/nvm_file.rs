@@ -1,11 +1,12 @@
 //! Non-volatile memory in a file, for the simulated hand: stored parameters survive restarts.
-//! Every write goes to the file and is synced before it counts as done.
+//! NOR semantics as the flash has them (pages erased to ones, double words programmed once);
+//! every operation goes to the file and is synced before it counts as done.
 
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::Path;
 
-use myohand_device::storage::{NvmDevice, NvmError, NVM_SIZE};
+use myohand_device::storage::{NvmDevice, NvmError, NVM_PAGES, NVM_SIZE, PAGE_SIZE, WRITE_SIZE};
 
 #[derive(Debug)]
 pub struct FileNvm {
@@ -32,27 +33,41 @@ impl FileNvm {
         }
         Ok(FileNvm { file, image })
     }
+
+    fn put(&mut self, offset: usize, data: &[u8]) -> std::io::Result<()> {
+        self.file.seek(SeekFrom::Start(offset as u64))?;
+        self.file.write_all(data)?;
+        self.file.sync_data()
+    }
 }
 
 impl NvmDevice for FileNvm {
-    fn read(&mut self, offset: usize, buf: &mut [u8]) {
-        let end = (offset + buf.len()).min(self.image.len());
-        let n = end.saturating_sub(offset);
-        buf[..n].copy_from_slice(&self.image[offset..end]);
-        buf[n..].fill(0xFF);
+    fn read(&mut self, offset: usize, buf: &mut [u8]) -> Result<(), NvmError> {
+        let end = offset.checked_add(buf.len()).filter(|&e| e <= self.image.len()).ok_or(NvmError::OutOfRange)?;
+        buf.copy_from_slice(&self.image[offset..end]);
+        Ok(())
     }
 
-    fn write(&mut self, offset: usize, data: &[u8]) -> Result<(), NvmError> {
-        if offset + data.len() > self.image.len() {
+    fn erase(&mut self, page: usize) -> Result<(), NvmError> {
+        if page >= NVM_PAGES {
+            return Err(NvmError::Erase);
+        }
+        let at = page * PAGE_SIZE;
+        self.put(at, &[0xFF; PAGE_SIZE]).map_err(|_| NvmError::Erase)?;
+        self.image[at..at + PAGE_SIZE].fill(0xFF);
+        Ok(())
+    }
+
+    fn program(&mut self, offset: usize, data: &[u8]) -> Result<(), NvmError> {
+        let end = offset.checked_add(data.len()).filter(|&e| e <= self.image.len()).ok_or(NvmError::OutOfRange)?;
+        if offset % WRITE_SIZE != 0
+            || data.len() % WRITE_SIZE != 0
+            || self.image[offset..end].iter().any(|&b| b != 0xFF)
+        {
             return Err(NvmError::Write);
         }
-        let io = (|| -> std::io::Result<()> {
-            self.file.seek(SeekFrom::Start(offset as u64))?;
-            self.file.write_all(data)?;
-            self.file.sync_data()
-        })();
-        io.map_err(|_| NvmError::Write)?;
-        self.image[offset..offset + data.len()].copy_from_slice(data);
+        self.put(offset, data).map_err(|_| NvmError::Write)?;
+        self.image[offset..end].copy_from_slice(data);
         Ok(())
     }
 }

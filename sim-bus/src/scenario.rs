@@ -42,7 +42,7 @@ use myohand_od::table::FACTORY_KEY;
 
 use crate::plant::{Object, Plant, PlantParams, Sensor, SensorFault, Variation};
 
-#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct ObjectSpec {
     pub size_mm: f64,
@@ -60,7 +60,7 @@ impl ObjectSpec {
     }
 }
 
-#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct CommandSpec {
     pub code: u8,
@@ -76,7 +76,7 @@ fn full() -> u16 {
     1000
 }
 
-#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct SensorSpec {
     pub name: String,
@@ -112,7 +112,7 @@ impl SensorSpec {
     }
 }
 
-#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct SdoWriteSpec {
     pub index: u16,
@@ -140,7 +140,7 @@ impl SdoWriteSpec {
 }
 
 /// The plant's deviation from nominal (`[plant]`); every scale defaults to 1.
-#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct PlantSpec {
     #[serde(default = "one")]
@@ -169,7 +169,7 @@ impl PlantSpec {
 }
 
 /// One step: at a time, any of the actions.
-#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Step {
     pub at_ms: u64,
@@ -188,7 +188,7 @@ pub struct Step {
     pub sdo_write: Option<SdoWriteSpec>,
 }
 
-#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Scenario {
     pub name: String,
@@ -207,6 +207,11 @@ impl Scenario {
         let s: Scenario = toml::from_str(text).map_err(|e| format!("not a scenario: {e}"))?;
         s.check()?;
         Ok(s)
+    }
+
+    /// The scenario as a file [`Scenario::parse`] reads back (a test's counterexample, kept).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_else(|e| format!("# not representable as TOML: {e}"))
     }
 
     /// Checks a scenario built in code as [`Scenario::parse`] checks a file.

@@ -16,7 +16,7 @@
 
 use myohand_od::table::command;
 use myohand_sim::scenario::{
-    run_in_process, CommandSpec, ObjectSpec, PlantSpec, Scenario, SdoWriteSpec, SensorSpec, Step, Summary,
+    run_in_process, CommandSpec, ObjectSpec, PlantSpec, Scenario, SdoWriteSpec, SensorSpec, Step,
 };
 use proptest::prelude::*;
 
@@ -138,18 +138,21 @@ fn scenario(c: &Case, extra: Vec<Step>) -> Scenario {
     s
 }
 
-fn check_bound(c: &Case, s: &Summary) -> Result<(), TestCaseError> {
+fn check_bound(c: &Case, scenario: &Scenario) -> Result<(), TestCaseError> {
+    let s = run_in_process(scenario);
     let o = &s.observed;
     let tuned = [c.max_opposed_dn as f64 / 10.0, c.max_lateral_dn as f64 / 10.0];
     prop_assert!(tuned.contains(&o.max_force_setting_n), "the settings took effect: {o:?}");
     prop_assert!(
         o.peak_true_force_n <= BOUND * o.max_force_setting_n,
-        "true peak {:.2} N over {:.2} x the tuned {:.1} N (estimated {:.1} N; EMCY {:x?})",
+        "true peak {:.2} N over {:.2} x the tuned {:.1} N (estimated {:.1} N; EMCY {:x?}); the case as a scenario \
+         (myohand-sim --scenario FILE --in-process --trace t.csv):\n{}",
         o.peak_true_force_n,
         BOUND,
         o.max_force_setting_n,
         o.peak_estimated_force_n,
-        o.emcy
+        o.emcy,
+        scenario.to_toml()
     );
     Ok(())
 }
@@ -159,7 +162,7 @@ proptest! {
 
     #[test]
     fn the_true_force_stays_within_the_bound_whatever_the_maximum_object_and_tolerances(c in case(true)) {
-        check_bound(&c, &run_in_process(&scenario(&c, vec![])))?;
+        check_bound(&c, &scenario(&c, vec![]))?;
     }
 }
 
@@ -204,6 +207,53 @@ proptest! {
             sensor: Some(SensorSpec { name: f.sensor.into(), mode: f.mode.into(), value: f.value }),
             ..Default::default()
         };
-        check_bound(&c, &run_in_process(&scenario(&c, vec![step])))?;
+        check_bound(&c, &scenario(&c, vec![step]))?;
+    }
+}
+
+/// The figures BENCHMARKS.md quotes: `MYOHAND_FORCE_STATS=N cargo test --release -p myohand-sim
+/// --test force_limit figures -- --ignored --nocapture` runs N random cases of each property
+/// and prints the peak true force over the tuned maximum (worst, 99th percentile, median),
+/// by sensor fault, and the grip a nominal hand gives.
+#[test]
+#[ignore]
+fn figures() {
+    use proptest::strategy::ValueTree;
+    use proptest::test_runner::TestRunner;
+    let n: usize = std::env::var("MYOHAND_FORCE_STATS").ok().and_then(|v| v.parse().ok()).unwrap_or(1000);
+    let mut runner = TestRunner::deterministic();
+    let mut by: std::collections::BTreeMap<String, Vec<f64>> = Default::default();
+    for i in 0..2 * n {
+        let (name, sc, c) = if i < n {
+            let c = case(true).new_tree(&mut runner).unwrap().current();
+            ("tolerances".to_string(), scenario(&c, vec![]), c)
+        } else {
+            let c = case(false).new_tree(&mut runner).unwrap().current();
+            let f = fault().new_tree(&mut runner).unwrap().current();
+            let commands_ms: u64 = c.grips.iter().map(|g| g.ms).sum();
+            let step = Step {
+                at_ms: 450 + (f.at * commands_ms as f64) as u64,
+                sensor: Some(SensorSpec { name: f.sensor.into(), mode: f.mode.into(), value: f.value }),
+                ..Default::default()
+            };
+            (format!("{} {}", f.sensor, f.mode), scenario(&c, vec![step]), c)
+        };
+        let _ = c;
+        let o = run_in_process(&sc).observed;
+        if o.peak_true_force_n > 0.5 {
+            by.entry(name).or_default().push(o.peak_true_force_n / o.max_force_setting_n);
+        }
+    }
+    for (name, mut v) in by {
+        v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        let q = |p: f64| v[((v.len() - 1) as f64 * p) as usize];
+        let over = v.iter().filter(|&&x| x > BOUND).count();
+        println!(
+            "{name:22} cases {:5}  worst {:.3}  p99 {:.3}  median {:.3}  over {BOUND}: {over}",
+            v.len(),
+            q(1.0),
+            q(0.99),
+            q(0.5)
+        );
     }
 }

@@ -342,3 +342,57 @@ fn statistics_are_stored_at_most_once_per_interval() {
     assert!(records <= 5, "a record per 15 min at most: {bytes} bytes");
     assert!(bytes > 0, "but stored");
 }
+
+#[test]
+fn storage_never_touches_the_flash_while_the_motor_moves() {
+    // Stores asked for at the worst moments: mid-closing, mid-opening, repeatedly, with the
+    // statistics due every 5 minutes of an hour's heavy use. Every flash operation happens
+    // on a tick whose drive is off and has been for the rotor to stop, one a tick at most.
+    let mut r = Rig::new();
+    r.unlock();
+    r.sdo_write(0x2700, 9, &300u16.to_le_bytes()).unwrap();
+    r.start();
+    r.hand().plant.set_object(object(50.0, 5.0));
+    r.hand().trace = Some(vec![]);
+    let mut ops_at: Vec<(u64, u64)> = vec![];
+    let mut last_ops = r.hand().node.storage().device.ops;
+    let store = myohand_od::table::STORE_SIGNATURE.to_le_bytes();
+    for cycle in 0..900 {
+        for (code, ms) in [(cmd::CLOSE, 2000), (cmd::OPEN, 2000)] {
+            r.command(code, 1000, 0, 0);
+            for t in 0..ms {
+                if t % 100 == 0 {
+                    r.command(code, 1000, 0, 0);
+                }
+                if cycle % 50 == 0 && t == 150 {
+                    r.unlock();
+                    r.sdo_write(0x1010, 1, &store).unwrap(); // while it moves
+                }
+                r.run_ms(1);
+                let ops = r.hand().node.storage().device.ops;
+                if ops != last_ops {
+                    ops_at.push((r.now_us(), ops - last_ops));
+                    last_ops = ops;
+                }
+            }
+        }
+        if let Some(tr) = r.hand().trace.as_mut() {
+            // Keep the last 50 ms of drive history for the checks below.
+            let keep = tr.len().saturating_sub(50);
+            if cycle % 10 == 9 {
+                tr.drain(..keep);
+            }
+        }
+        if cycle % 10 == 9 {
+            let tr = r.hand().trace.clone().unwrap();
+            for (at, n) in ops_at.drain(..) {
+                assert_eq!(n, 1, "one flash operation a tick");
+                let recent: Vec<i16> =
+                    tr.iter().filter(|p| p.t_us + 20_000 >= at && p.t_us < at).map(|p| p.duty_permille).collect();
+                assert!(recent.iter().all(|&d| d == 0), "a flash operation at {at} us with the drive at {recent:?}");
+            }
+        }
+    }
+    let s = r.hand().node.storage();
+    assert!(s.commits >= 12 + 18, "the statistics every 5 min and the 0x1010 stores got through: {}", s.commits);
+}

@@ -428,8 +428,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let key = commands::access_key(cli.key_file.as_deref())?;
             let mut c = connect(&cli)?;
             c.unlock(key)?;
-            c.download(0x1010, 1, &myohand_od::table::STORE_SIGNATURE.to_le_bytes()).context("storing")?;
-            println!("stored");
+            if c.store(1, std::time::Duration::from_secs(15))? {
+                println!("stored");
+            } else {
+                println!("stored; the hand commits it to memory when the motor is idle (storage.pending)");
+            }
         }
         Command::Grip { action, value, speed, duration, json } => {
             let code = commands::grip_code(action)?;

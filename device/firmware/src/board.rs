@@ -6,8 +6,9 @@
 pub const NODE_ID: u8 = 16;
 /// Control period.
 pub const TICK_US: u64 = 1000;
-/// Parameter storage: flash offset of the first of 8 pages of 2 KiB (see memory.x).
-pub const NVM_OFFSET: u32 = 0x1C000;
+/// Parameter storage: flash offset of the first of the 12 pages of 2 KiB (see memory.x).
+pub const NVM_OFFSET: u32 = 0x1A000;
+const _: () = assert!(NVM_OFFSET as usize + myohand_device::storage::NVM_SIZE == 128 * 1024, "the last pages");
 /// Flash page size of the STM32G431.
 pub const PAGE: usize = 2048;
 /// FDCAN1's kernel clock (the 24 MHz HSE): the bit timings are derived from it.

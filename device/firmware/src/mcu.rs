@@ -1,6 +1,7 @@
 //! The hardware shell: drivers of `stm32g4xx-hal` feeding the sans-I/O firmware.
 
 use core::num::{NonZeroU16, NonZeroU8};
+use core::sync::atomic::{AtomicBool, Ordering};
 
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::{entry, exception, ExceptionFrame};
@@ -66,10 +67,25 @@ unsafe fn HardFault(_: &ExceptionFrame) -> ! {
     }
 }
 
-#[allow(unsafe_code)] // cortex-m-rt declares the NMI handler unsafe
+/// A flash read met a double ECC error (a double word a power cut tore): the storage skips it.
+static ECC_FAULT: AtomicBool = AtomicBool::new(false);
+
+/// FLASH_ECCR (RM0440): ECCD, the double error that raised the NMI; written 1 to clear.
+const FLASH_ECCR: u32 = 0x4002_2018;
+const ECCD: u32 = 1 << 31;
+
+#[allow(unsafe_code)] // cortex-m-rt declares the NMI handler unsafe; FLASH_ECCR read and clear
 #[exception]
 unsafe fn NonMaskableInt() {
-    // The clock security system or a parity error: nothing the loop can trust.
+    // SAFETY: FLASH_ECCR is this MCU's flash ECC register; writing ECCD clears the flag.
+    let eccr = core::ptr::read_volatile(FLASH_ECCR as *const u32);
+    if eccr & ECCD != 0 {
+        // A torn record in the parameter pages: flag it for the reader and carry on.
+        core::ptr::write_volatile(FLASH_ECCR as *mut u32, eccr | ECCD);
+        ECC_FAULT.store(true, Ordering::SeqCst);
+        return;
+    }
+    // The clock security system or an SRAM parity error: nothing the loop can trust.
     safe_state();
     loop {
         cortex_m::asm::nop();
@@ -109,12 +125,17 @@ impl ErrorType for Flash {
 impl ReadNorFlash for Flash {
     const READ_SIZE: usize = 1;
     fn read(&mut self, offset: u32, bytes: &mut [u8]) -> Result<(), FlashError> {
+        ECC_FAULT.store(false, Ordering::SeqCst);
         let data = self.w.read(board::NVM_OFFSET + offset, bytes.len()).map_err(|_| FlashError)?;
         bytes.copy_from_slice(data);
+        // A torn double word fails its ECC: the NMI handler took the flag down (below).
+        if ECC_FAULT.load(Ordering::SeqCst) {
+            return Err(FlashError);
+        }
         Ok(())
     }
     fn capacity(&self) -> usize {
-        8 * board::PAGE
+        myohand_device::storage::NVM_SIZE
     }
 }
 impl NorFlash for Flash {
@@ -157,7 +178,8 @@ fn main() -> ! {
 
     // Storage on the last flash pages.
     let parts: &'static mut Parts = cortex_m::singleton!(: Parts = dp.FLASH.constrain()).expect("flash once");
-    let nvm = FlashNvm::new(Flash { w: parts.writer(FlashSize::Sz128K) }, 0).expect("banks fit the pages");
+    let nvm =
+        FlashNvm::new(Flash { w: parts.writer(FlashSize::Sz128K) }, 0).expect("the store's pages are the flash's");
 
     // The node and the application.
     let mut node = Node::new(board::NODE_ID, nvm, 0);

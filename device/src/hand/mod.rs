@@ -147,6 +147,8 @@ const FINGER_WINDOW_DEG: f32 = 0.5;
 /// constant 3 % high), 0.79 for a winding 20 % hotter than declared, where the backstop
 /// binds a little before (at 0.95 / 1.2).
 const BACKSTOP: f32 = 0.95;
+/// The drive off this long (ms) before the memory may be written: the rotor stopped.
+const IDLE_FOR_STORAGE_MS: f32 = 20.0;
 
 fn drive_train(v: &Values) -> DriveTrain {
     DriveTrain {
@@ -209,6 +211,8 @@ pub struct Hand {
     closing_seen: bool,
     last_dir: i8,
     powered_ms: f32,
+    /// How long the drive has been off (ms): storage commits only once the rotor has stopped.
+    idle_ms: f32,
     stats_dirty: bool,
     last_store_us: u64,
 }
@@ -254,6 +258,7 @@ impl Hand {
             closing_seen: false,
             last_dir: 0,
             powered_ms: 0.0,
+            idle_ms: 0.0,
             stats_dirty: false,
             last_store_us: 0,
         }
@@ -276,7 +281,7 @@ impl Hand {
 
     /// Reports why the hand started, once at boot: after a watchdog restart an EMCY (0x6010),
     /// an entry in the error history (0x1003) and one more in the usage statistics
-    /// (0x2700:10, stored at once: the motor is off at boot). The EMCY stays active until the
+    /// (0x2700:10, committed at once: the motor is off at boot). The EMCY stays active until the
     /// master starts the node, so a master that comes up later still reads it in 0x1001.
     pub fn report_boot<D: NvmDevice>(&mut self, cause: ResetCause, node: &mut Node<D>) {
         if cause != ResetCause::Watchdog {
@@ -285,7 +290,10 @@ impl Hand {
         node.raise_error(emcy_code::WATCHDOG_RESET, register::GENERIC, [1, 0, 0, 0, 0]);
         let n = node.values().slot(U_WATCHDOG).saturating_add(1);
         node.set_slot(U_WATCHDOG, n);
-        let _ = node.store_persistent();
+        // Committed before the loop starts: a crash that recurs at once is still counted.
+        if node.store_persistent().is_ok() {
+            let _ = node.flush_storage(0);
+        }
     }
 
     /// The monitor the watchdog is fed by: the drive of the last tick keeps the rules every
@@ -682,6 +690,9 @@ impl Hand {
             self.duty = self.duty.min(cap.max(0.0));
         }
         self.ramp_v_per_s = (self.duty - applied).max(0.0) / 1000.0 * vbat / (dt_ms.max(0.1) / 1000.0);
+        // Storage waits for the rotor to have stopped (a few mechanical time constants).
+        self.idle_ms = if self.duty == 0.0 { self.idle_ms + dt_ms } else { 0.0 };
+        node.set_motor_busy(self.idle_ms < IDLE_FOR_STORAGE_MS);
 
         // ---- faults, EMCYs, statistics, status
         let mut faults = 0;

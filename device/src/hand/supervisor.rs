@@ -82,6 +82,14 @@ const FROZEN_MS: f32 = 25.0;
 /// The finger within two counts this long is still (slower than 10 deg/s, 5 % of the motor's
 /// no-load speed).
 const STILL_MS: f32 = 20.0;
+/// A current reading frozen at one count this long while the motor is driven is a fault: a
+/// live sense on a turning brushed motor shows its commutation and PWM ripple.
+const FROZEN_CURRENT_MS: f32 = 30.0;
+/// The pack sags by its internal resistance times the current drawn: over this many ticks
+/// a sag of SAG_V with no current rise seen (at most a fifth of what the pack's highest
+/// plausible resistance, PACK_OHM, implies) means the current sense does not see the motor.
+const SAG_TICKS: usize = 10;
+const SAG_V: f32 = 0.06;
 /// A thumb turned by hand (deg/s): far quicker than anyone turns it.
 const THUMB_MAX_DPS: f32 = 2000.0;
 /// The pack's internal resistance, aged (ohm): the most a current step can sag it.
@@ -105,6 +113,12 @@ pub struct Supervisor {
     dead_ms: f32,
     low_ms: f32,
     rest_ms: f32,
+    /// The current's counts unchanged while driven, and since when (ms).
+    frozen_counts: u16,
+    frozen_current_ms: f32,
+    /// The pack's voltage and the current read, the last SAG_TICKS ticks (newest first).
+    recent: [(f32, f32); SAG_TICKS + 1],
+    recent_n: usize,
     emg_rail_ms: f32,
 }
 
@@ -188,6 +202,30 @@ impl Supervisor {
         self.rest_ms = if rest { self.rest_ms + c.dt_ms } else { 0.0 };
         if self.low_ms >= PERSIST_MS || self.rest_ms >= PERSIST_MS || r.current_counts >= RAIL_HIGH {
             f |= sensor::CURRENT;
+        }
+        // A frozen reading: the same count for FROZEN_CURRENT_MS while driven (above the
+        // no-load level, where a dead channel is the check above).
+        if cross && c.duty.abs() >= 100.0 && r.current_counts == self.frozen_counts && r.current_counts >= 2 {
+            self.frozen_current_ms += c.dt_ms;
+        } else {
+            self.frozen_counts = r.current_counts;
+            self.frozen_current_ms = 0.0;
+        }
+        if self.frozen_current_ms >= FROZEN_CURRENT_MS {
+            f |= sensor::CURRENT;
+        }
+        // The pack's sag against the current read: the motor's current leaves the battery,
+        // which the battery reading shows whatever the current sense says.
+        self.recent.rotate_right(1);
+        self.recent[0] = (r.vbat, r.current_a);
+        self.recent_n = (self.recent_n + 1).min(SAG_TICKS + 1);
+        // (Braking returns current to the pack: its voltage rises, which never counts.)
+        if cross && self.recent_n > SAG_TICKS && c.duty.abs() >= 100.0 {
+            let (v_then, i_then) = self.recent[SAG_TICKS];
+            let sag = v_then - r.vbat;
+            if sag >= SAG_V && r.current_a - i_then < 0.2 * sag / PACK_OHM {
+                f |= sensor::CURRENT;
+            }
         }
         // Battery: range.
         if r.vbat < c.v_min || r.vbat > 1.1 * c.v_full {
@@ -339,5 +377,46 @@ mod tests {
         let mut s = Supervisor::default();
         let r = Readings { finger_counts: 0, ..good() };
         assert_ne!(s.check(&r, &ctx(0.0)) & sensor::FINGER, 0);
+    }
+
+    #[test]
+    fn a_current_reading_frozen_while_driven_is_a_fault_a_live_one_is_not() {
+        let mut s = Supervisor::default();
+        let mut r = Readings { current_a: 0.25, current_counts: 7, ..good() };
+        for i in 0..60 {
+            r.finger_deg -= 0.12;
+            r.current_counts = 7 + (i % 2); // the ripple of a live sense
+            assert_eq!(s.check(&r, &ctx(450.0)), 0, "tick {i}");
+        }
+        let mut at = None;
+        for i in 0..60 {
+            r.finger_deg -= 0.12;
+            r.current_counts = 7;
+            if s.check(&r, &ctx(450.0)) != 0 {
+                at = Some(i);
+                break;
+            }
+        }
+        assert_eq!(s.faults, sensor::CURRENT);
+        assert!(at.unwrap() as f32 >= FROZEN_CURRENT_MS - 1.0);
+    }
+
+    #[test]
+    fn the_pack_sagging_with_no_current_seen_is_a_current_fault() {
+        // The motor's current rises by 1 A a tick into a contact; the pack (0.12 ohm) sags
+        // with it, the current sense stays at its no-load reading.
+        let (mut live, mut dead) = (Supervisor::default(), Supervisor::default());
+        let mut r = good();
+        for i in 0..30 {
+            let true_i = 0.1 * i as f32;
+            r.finger_deg -= 0.1;
+            r.vbat = 8.3 - 0.12 * true_i;
+            r.current_counts = 3 + (i % 2) as u16;
+            let seen = Readings { current_a: true_i, ..r };
+            let stuck = Readings { current_a: 0.1, ..r };
+            assert_eq!(live.check(&seen, &ctx(450.0)), 0, "a live sense sees the rise (tick {i})");
+            dead.check(&stuck, &ctx(450.0));
+        }
+        assert_eq!(dead.faults, sensor::CURRENT);
     }
 }
