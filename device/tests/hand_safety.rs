@@ -191,7 +191,7 @@ proptest! {
                 if blocked_ms > 30 && duty > 0 {
                     // 2 %: the duty's per-mille rounding.
                     let f = stall_force_n(duty, s.battery_counts, finger);
-                    prop_assert!(f <= 40.0 * 0.95 * 1.02, "duty {duty}: {f} N after {blocked_ms} ms blocked");
+                    prop_assert!(f <= 40.0 * 0.85 * 1.02, "duty {duty}: {f} N after {blocked_ms} ms blocked");
                 }
             }
         }
@@ -305,7 +305,10 @@ fn a_release_in_a_fault_state_stops_a_closing_drive_at_once() {
     while thumb > 800 {
         thumb -= 10; // 1 deg per ms
         let code = if thumb <= 800 { command::RELEASE } else { command::CLOSE };
-        let s = at(code, if code == command::RELEASE { 0 } else { 1000 }, 40, thumb);
+        // In the release's tick the current reads nothing (as in the CI case): no contact
+        // force to stop on, only the fault's rule.
+        let (speed, current) = if code == command::RELEASE { (0, 0) } else { (1000, 40) };
+        let s = at(code, speed, current, thumb);
         r.command(&s);
         last = (r.tick(&s).0, r.node.get(0x2001, 9));
     }
@@ -355,4 +358,45 @@ fn a_power_on_is_not_reported() {
     node.handle_timeout(1000);
     assert!(!std::iter::from_fn(|| node.poll_transmit()).any(|f| f.id() == 0x90));
     assert_eq!(node.get(0x2700, 10), 0);
+}
+
+/// A finger sensor fault stops even an opening drive at once: without the position the open
+/// end stop is unknown (no ramp down through the fault).
+#[test]
+fn a_finger_sensor_fault_stops_an_opening_drive_at_once() {
+    let mut r = Run::new();
+    let mut finger = 50.0f32;
+    let mut last = 0;
+    for k in 0..120 {
+        let s = Step {
+            code: command::OPEN,
+            speed: 1000,
+            force_dn: 0,
+            current_counts: 4 + (k % 2) as u16,
+            battery_counts: 860,
+            finger_deg: finger,
+            thumb_counts: 50,
+            dt_ms: 1,
+        };
+        r.heartbeat();
+        r.command(&s);
+        last = r.tick(&s).0;
+        finger = (finger - last as f32 / 1000.0 * 0.16).min(87.0);
+    }
+    assert!(last < -100, "opening: {last}");
+    // The wiper comes off: the reading drops to the rail.
+    let s = Step {
+        code: command::OPEN,
+        speed: 1000,
+        force_dn: 0,
+        current_counts: 4,
+        battery_counts: 860,
+        finger_deg: 40.0,
+        thumb_counts: 50,
+        dt_ms: 1,
+    };
+    r.command(&s);
+    let (duty, _) = r.tick(&s);
+    assert_ne!(r.node.get(0x2001, 9) & fault::SENSOR, 0);
+    assert_eq!(duty, 0, "stopped in the same tick");
 }

@@ -16,7 +16,7 @@
 
 use myohand_od::table::command;
 use myohand_sim::scenario::{
-    run_in_process, CommandSpec, ObjectSpec, PlantSpec, Scenario, SdoWriteSpec, SensorSpec, Step,
+    run_in_process, CommandSpec, ObjectSpec, PlantSpec, Scenario, SdoWriteSpec, SensorSpec, Step, Summary,
 };
 use proptest::prelude::*;
 
@@ -138,7 +138,7 @@ fn scenario(c: &Case, extra: Vec<Step>) -> Scenario {
     s
 }
 
-fn check_bound(c: &Case, scenario: &Scenario) -> Result<(), TestCaseError> {
+fn check_bound(c: &Case, scenario: &Scenario) -> Result<Summary, TestCaseError> {
     let s = run_in_process(scenario);
     let o = &s.observed;
     let tuned = [c.max_opposed_dn as f64 / 10.0, c.max_lateral_dn as f64 / 10.0];
@@ -154,7 +154,7 @@ fn check_bound(c: &Case, scenario: &Scenario) -> Result<(), TestCaseError> {
         o.emcy,
         scenario.to_toml()
     );
-    Ok(())
+    Ok(s)
 }
 
 proptest! {
@@ -162,7 +162,11 @@ proptest! {
 
     #[test]
     fn the_true_force_stays_within_the_bound_whatever_the_maximum_object_and_tolerances(c in case(true)) {
-        check_bound(&c, &scenario(&c, vec![]))?;
+        let s = check_bound(&c, &scenario(&c, vec![]))?;
+        // And no sensor is blamed when none failed: the plausibility checks hold on every
+        // plant within its tolerances.
+        let blamed: Vec<u16> = s.observed.emcy.iter().copied().filter(|c| c & 0xFF00 == 0x7300).collect();
+        prop_assert!(blamed.is_empty(), "a sensor fault with good sensors: {:04X?}\n{}", blamed, scenario(&c, vec![]).to_toml());
     }
 }
 

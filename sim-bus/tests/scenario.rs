@@ -75,7 +75,9 @@ fn the_force_limit_regressions_stay_within_the_bound() {
         let path = entry.unwrap().path();
         let s = Scenario::parse(&std::fs::read_to_string(&path).unwrap()).unwrap();
         let o = run_in_process(&s).observed;
-        assert!(o.peak_true_force_n > 1.0, "{}: something was gripped", path.display());
+        // Each ran to its end: the grip made, or the injected fault found before it.
+        let sensor_fault_seen = o.emcy.iter().any(|c| c & 0xFF00 == 0x7300);
+        assert!(o.peak_true_force_n > 1.0 || sensor_fault_seen, "{}: neither a grip nor a fault", path.display());
         assert!(
             o.peak_true_force_n <= 1.10 * o.max_force_setting_n,
             "{}: {:.2} N against {:.1} N tuned",

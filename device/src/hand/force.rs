@@ -78,10 +78,11 @@ impl DriveTrain {
         (self.eta_gear * (1.0 + self.eta_tol)).min(1.0)
     }
 
-    /// Motor current (A) at which the declared (nominal) drive train makes `force_n`: the
-    /// backstop's current cap, which does not rest on the current sense.
+    /// Motor current (A) at which the declared (nominal) drive train makes `force_n` with the
+    /// motor at rest: the backstop's current cap, which does not rest on the current sense.
+    /// (No friction current: a rotor at rest has no friction to lose torque to.)
     pub fn nominal_current_for(&self, force_n: f32, force_per_nm: f32) -> f32 {
-        force_n / self.force_per_a(self.kt, self.eta_gear, force_per_nm.max(0.1)) + self.i0
+        force_n / self.force_per_a(self.kt, self.eta_gear, force_per_nm.max(0.1))
     }
 }
 

@@ -141,12 +141,15 @@ const END_MARGIN_DEG: f32 = 0.3;
 /// (A sensor that jumps further is a fault: supervisor.rs.)
 const FINGER_WINDOW_DEG: f32 = 0.5;
 /// The backstop's current cap, as a share of the current at which the declared drive train
-/// makes the limit. It binds if the current sense fails, and then holds the force under the
-/// limit with room for the rotor's momentum. Otherwise the estimate stops the motor first, at
-/// 0.82 of this current (0.97 of the limit, the efficiency 15 % and the measured motor
-/// constant 3 % high), 0.79 for a winding 20 % hotter than declared, where the backstop
-/// binds a little before (at 0.95 / 1.2).
-const BACKSTOP: f32 = 0.95;
+/// makes the limit with the motor at rest. It binds if the current sense fails, and holds the
+/// force under the limit with room for the rotor's momentum and what the speed bounds
+/// over-credit at a slow creep (measured: the worst single-fault cases reach about 1.07 of
+/// the limit, BENCHMARKS.md). Otherwise it binds about where the estimate stops the motor
+/// (at 0.82 of this current plus the friction current), a little before it for a winding
+/// hotter than declared (at 0.85 / 1.2 = 0.71 for +20 %): a weaker grip, never a stronger.
+const BACKSTOP: f32 = 0.85;
+/// Held at the backstop's cap this long (ms) with the rotor still: a grip.
+const BACKSTOP_GRIP_MS: f32 = 20.0;
 /// The drive off this long (ms) before the memory may be written: the rotor stopped.
 const IDLE_FOR_STORAGE_MS: f32 = 20.0;
 
@@ -186,7 +189,10 @@ pub struct Hand {
     sensor_fault: bool,
     supervisor: Supervisor,
     motor: MotorConstant,
-    /// The voltage ramp of the last duty change (V/s): the rotor's acceleration current.
+    /// Time the drive has been held at the backstop's cap with the rotor still (ms).
+    backstop_ms: f32,
+    /// The voltage ramp of the duty (V/s), as the rotor follows it: its acceleration current
+    /// rises with a step of the drive and dies with the mechanical time constant.
     ramp_v_per_s: f32,
     stall: Stall,
     stall_state: StallState,
@@ -200,7 +206,7 @@ pub struct Hand {
     emf_sign: f32,
     /// The finger's last readings (deg), newest first: what it moved lately bounds its speed
     /// at an impact, where the filtered speed lags.
-    recent_finger_deg: [f32; 11],
+    recent_finger_deg: [f32; 21],
     gripping: bool,
     /// A contact force appeared while closing: squeeze slowly up to the limit.
     squeezing: bool,
@@ -239,6 +245,7 @@ impl Hand {
             sensor_fault: false,
             supervisor: Supervisor::default(),
             motor: MotorConstant::default(),
+            backstop_ms: 0.0,
             ramp_v_per_s: 0.0,
             stall: Stall::default(),
             stall_state: StallState::Running,
@@ -248,7 +255,7 @@ impl Hand {
             finger_speed_dps: 0.0,
             emf_upper_v: 0.0,
             emf_sign: 0.0,
-            recent_finger_deg: [f32::NAN; 11],
+            recent_finger_deg: [f32::NAN; 21],
             gripping: false,
             squeezing: false,
             force_limit_n: 0.0,
@@ -672,24 +679,41 @@ impl Hand {
             let from_current = ((applied.max(0.0) / 1000.0 * vbat - current_a * dt.resistance) / dt.kt).max(0.0);
             // What the finger moved in the last three ticks, a count either way: the speed's
             // bound at an impact, before the filtered speed sees it.
-            // What the finger moved in the last 3 and 10 ticks, a count either way: bounds on
-            // its speed at an impact, before the filtered speed sees it, and at a slow creep,
-            // finer than the counts' speed resolution (0.1 deg a tick is 100 deg/s).
+            // What the finger moved in the last 3, 10 and 20 ticks, and a count (two readings'
+            // quantisation): bounds on its speed at an impact, before the filtered speed sees
+            // it, and at a slow creep, finer than a tick's resolution (0.1 deg a tick is
+            // 100 deg/s).
             let bound = |n: usize| {
                 let moved = (self.recent_finger_deg[0] - self.recent_finger_deg[n]).abs();
                 if moved.is_nan() {
                     f32::MAX
                 } else {
-                    (moved + 0.15).to_radians() / (0.001 * n as f32 * dt_ms) * dt.ratio
+                    (moved + 0.1).to_radians() / (0.001 * n as f32 * dt_ms) * dt.ratio
                 }
             };
-            let lately = bound(3).min(bound(10));
+            let lately = bound(3).min(bound(10)).min(bound(20));
             let omega = omega_finger.abs().min(lately).min(self.duty / 1000.0 * vbat / ke_low).min(from_current);
             let i_cap = dt.nominal_current_for(BACKSTOP * limit_n, est.force_per_nm);
             let cap = (i_cap * dt.resistance + ke_low * omega) / vbat.max(0.5) * 1000.0;
+            // Held at the cap with the rotor all but still: the motor can push no more, and
+            // the grip is made (rather than a stall ground out at the backstop's current).
+            let held = cap < self.duty && omega < 0.05 * dt.v_full / ke_low;
+            self.backstop_ms = if held { self.backstop_ms + dt_ms } else { 0.0 };
             self.duty = self.duty.min(cap.max(0.0));
+            if self.backstop_ms >= BACKSTOP_GRIP_MS {
+                self.duty = 0.0;
+                self.gripping = true;
+                self.grip_mode_at_grip = mode;
+                self.held_force_n = est.likely_n(force_n.min(limit_n));
+            }
+        } else {
+            self.backstop_ms = 0.0;
         }
-        self.ramp_v_per_s = (self.duty - applied).max(0.0) / 1000.0 * vbat / (dt_ms.max(0.1) / 1000.0);
+        // The rotor takes up a step of the drive over tau_m (a hot winding's, the longest):
+        // its acceleration current follows the ramp through that lag, not the tick's step.
+        let step_ramp = (self.duty - applied).max(0.0) / 1000.0 * vbat / (dt_ms.max(0.1) / 1000.0);
+        let lag = 1.0 - libm::expf(-dt_ms / 1000.0 / (force::HOT_WINDING * dt.tau_m_s()));
+        self.ramp_v_per_s = if step_ramp > self.ramp_v_per_s { step_ramp } else { self.ramp_v_per_s * (1.0 - lag) };
         // Storage waits for the rotor to have stopped (a few mechanical time constants).
         self.idle_ms = if self.duty == 0.0 { self.idle_ms + dt_ms } else { 0.0 };
         node.set_motor_busy(self.idle_ms < IDLE_FOR_STORAGE_MS);

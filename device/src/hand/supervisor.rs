@@ -75,10 +75,12 @@ const PERSIST_MS: f32 = 15.0;
 /// zeros in a row come at the odds of the ADC's noise, about 4e-6 a tick at the bare 50 mA of
 /// friction right at the open stop, and not at all once the glove loads the fingers.
 const DEAD_MS: f32 = 10.0;
-/// The finger must move by more than this (deg: two counts) in [`FROZEN_MS`] when the
-/// motor turns.
+/// The finger has moved once it is more than this (deg: two counts) from where it was.
 const FROZEN_DEG: f32 = 0.2;
-const FROZEN_MS: f32 = 25.0;
+/// The angle the motor, by its equation, must have turned the finger (deg: five counts)
+/// with the finger still within FROZEN_DEG: a fault. (Gear backlash at the fingers is below
+/// it; a reversal starts a new count.)
+const EXPECT_DEG: f32 = 0.5;
 /// The finger within two counts this long is still (slower than 10 deg/s, 5 % of the motor's
 /// no-load speed).
 const STILL_MS: f32 = 20.0;
@@ -103,14 +105,18 @@ pub struct Supervisor {
     prev: Option<Readings>,
     /// The faults found so far (latched).
     pub faults: u8,
-    /// Finger: where it was when the motor last had to be turning, and for how long.
+    /// Finger: where it was when it last moved two counts, the angle the motor must have
+    /// turned it since (deg), and the drive's direction then.
     frozen_at_deg: f32,
-    frozen_ms: f32,
+    expected_deg: f32,
+    expect_sign: f32,
     /// The finger's anchor and how long it has stayed within two counts of it: still.
     still_at_deg: f32,
     still_ms: f32,
-    /// Current: time driven with no current, stalled with too little, at rest with some.
+    /// Current: time driven with no current, stalled with too little, at rest with some;
+    /// the drive's magnitude last tick.
     dead_ms: f32,
+    last_duty_abs: f32,
     low_ms: f32,
     rest_ms: f32,
     /// The current's counts unchanged while driven, and since when (ms).
@@ -157,27 +163,41 @@ impl Supervisor {
         let v = c.duty.abs() / 1000.0 * r.vbat;
         let must_turn = (v - r.current_a * c.resistance * 1.25) / c.ke_high;
         let noload = c.v_full / c.ke_low;
-        if cross && c.duty.abs() >= 200.0 && must_turn > 0.25 * noload {
+        // The finger must show that much turning: the angle the motor must have turned since
+        // the finger last moved two counts, accumulated; past EXPECT_DEG with the finger
+        // still within them, the finger is stuck or the current reads too little (a loaded
+        // motor draws more, which makes it turn slower).
+        let driven_same_way = c.duty.abs() >= 30.0 && c.duty.signum() == self.expect_sign;
+        if cross && driven_same_way && !c.may_brake {
             if (r.finger_deg - self.frozen_at_deg).abs() > FROZEN_DEG {
                 self.frozen_at_deg = r.finger_deg;
-                self.frozen_ms = 0.0;
+                self.expected_deg = 0.0;
             } else {
-                self.frozen_ms += c.dt_ms;
+                self.expected_deg += (must_turn.max(0.0) / c.ratio).to_degrees() * dt_s;
             }
         } else {
             self.frozen_at_deg = r.finger_deg;
-            self.frozen_ms = 0.0;
+            self.expected_deg = 0.0;
+            self.expect_sign = c.duty.signum();
         }
         // A driven motor draws at least its friction current if it turns, V / R if it does
         // not: the smaller of the two, whatever it does.
         let least = (v / (c.resistance * 1.25)).min(c.i0);
-        let dead = cross && !c.may_brake && c.duty.abs() >= 30.0 && r.current_a < 0.3 * least;
+        // (Not while the drive falls, however gently: the rotor's inertia then carries it and
+        // the current drops to nothing or reverses.)
+        let falling = c.duty.abs() < self.last_duty_abs - 0.5;
+        self.last_duty_abs = c.duty.abs();
+        let dead = cross && !c.may_brake && !falling && c.duty.abs() >= 30.0 && r.current_a < 0.3 * least;
         self.dead_ms = if dead { self.dead_ms + c.dt_ms } else { 0.0 };
         let driven = c.duty.abs() >= 200.0 && cross;
         if self.dead_ms >= DEAD_MS {
             f |= sensor::CURRENT;
-        } else if self.frozen_ms >= FROZEN_MS {
-            f |= sensor::FINGER;
+        } else if self.expected_deg >= EXPECT_DEG {
+            // Driven hard with a no-load reading the finger is taken to lie; otherwise which
+            // one does cannot be told from these two alone, and the current is blamed, which
+            // leaves the patient the release.
+            let no_load_reading = must_turn > 0.25 * noload && r.current_a < c.i0 + 0.5;
+            f |= if no_load_reading { sensor::FINGER } else { sensor::CURRENT };
         }
         // A stalled motor (the finger still: within two counts for STILL_MS) draws d V / R,
         // R at most 25 % high. A reading at the no-load level instead says the motor runs
@@ -340,7 +360,29 @@ mod tests {
             }
         }
         assert_eq!(s.faults, sensor::FINGER);
-        assert!(at.unwrap() as f32 >= FROZEN_MS - 1.0);
+        // At 80 % the motor turns the finger 0.5 deg in about 3 ms: found within a few ticks.
+        assert!((2..10).contains(&at.unwrap()), "{at:?}");
+    }
+
+    #[test]
+    fn a_slow_drive_into_a_stall_with_a_no_load_reading_is_a_current_fault() {
+        // A 5 N approach at 9 %: the motor must turn 11 deg/s by its voltage and the current
+        // read; the finger stops at the contact, the current reads no more than before.
+        let mut s = Supervisor::default();
+        let mut r = Readings { current_a: 0.07, current_counts: 2, ..good() };
+        for _ in 0..40 {
+            r.finger_deg -= 0.014;
+            assert_eq!(s.check(&r, &ctx(91.0)), 0, "moving as the motor says");
+        }
+        let mut at = None;
+        for i in 0..100 {
+            if s.check(&r, &ctx(91.0)) != 0 {
+                at = Some(i);
+                break;
+            }
+        }
+        assert_eq!(s.faults, sensor::CURRENT);
+        assert!(at.unwrap() < 60, "{at:?} ms");
     }
 
     #[test]
