@@ -149,10 +149,16 @@ pub fn run(node: u8, out: &Path) -> anyhow::Result<()> {
 
     println!("\n== Squeezing harder in lateral: the glove and the grip force push the thumb out of its detent");
     println!("   (the paper's user saw it snap back to opposed); the hand detects it and stops");
+    // The prosthetist allows a stronger key grip (45 N): past about 27 N the detent gives.
+    use myohand_gateway::access::Sdo;
+    let lateral = myohand_od::by_name("grip.max-force.lateral").expect("entry");
+    t.c.unlock(myohand_od::table::FACTORY_KEY)?;
+    t.c.write(&lateral, 450)?;
     t.hand().plant.set_object(Some(Object::soft(12.0, 100.0))); // the key's metal, no head
     t.stream(command::CLOSE, 1000, 0, 1500);
     t.show()?;
     t.stream(command::RELEASE, 1000, 0, 1200);
+    t.c.write(&lateral, 300)?;
     t.hand().plant.set_object(None);
     t.hand().plant.move_thumb(0.0);
     t.idle(400);

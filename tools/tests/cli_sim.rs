@@ -59,7 +59,7 @@ fn a_wrong_unit_a_missing_unit_and_out_of_range_are_refused_before_sending() {
     assert!(err(&["set", "grip.max-force.opposed", "45mm"], Some("0x4D594F48")).contains("wrong unit"));
     assert!(err(&["set", "grip.max-force.opposed", "45"], Some("0x4D594F48")).contains("missing unit"));
     assert!(err(&["set", "grip.max-force.opposed", "450N"], Some("0x4D594F48"))
-        .contains("out of range: allowed 0 to 100 N"));
+        .contains("out of range: allowed 5 to 100 N"));
 }
 
 #[test]
