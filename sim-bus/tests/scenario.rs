@@ -77,7 +77,13 @@ fn the_force_limit_regressions_stay_within_the_bound() {
         let o = run_in_process(&s).observed;
         // Each ran to its end: the grip made, or the injected fault found before it.
         let sensor_fault_seen = o.emcy.iter().any(|c| c & 0xFF00 == 0x7300);
-        assert!(o.peak_true_force_n > 1.0 || sensor_fault_seen, "{}: neither a grip nor a fault", path.display());
+        let injected = s.steps.iter().any(|st| st.sensor.is_some());
+        if injected {
+            assert!(o.peak_true_force_n > 1.0 || sensor_fault_seen, "{}: neither a grip nor a fault", path.display());
+        } else {
+            // Good sensors: none may be blamed.
+            assert!(!sensor_fault_seen, "{}: a sensor blamed with good sensors: {:04X?}", path.display(), o.emcy);
+        }
         assert!(
             o.peak_true_force_n <= 1.10 * o.max_force_setting_n,
             "{}: {:.2} N against {:.1} N tuned",

@@ -81,6 +81,11 @@ const FROZEN_DEG: f32 = 0.2;
 /// with the finger still within FROZEN_DEG: a fault. (Gear backlash at the fingers is below
 /// it; a reversal starts a new count.)
 const EXPECT_DEG: f32 = 0.5;
+/// Below this share of the no-load speed the motor's equation is too uncertain to say it
+/// turns (its resistance and the current's resolution).
+const MIN_TURN: f32 = 0.03;
+/// One count of the current sense (A, the default calibration 0x2600:1).
+const COUNT_A: f32 = 0.035;
 /// The finger within two counts this long is still (slower than 10 deg/s, 5 % of the motor's
 /// no-load speed).
 const STILL_MS: f32 = 20.0;
@@ -116,7 +121,8 @@ pub struct Supervisor {
     /// Current: time driven with no current, stalled with too little, at rest with some;
     /// the drive's magnitude last tick.
     dead_ms: f32,
-    last_duty_abs: f32,
+    recent_duty: [f32; 5],
+    duty_5_ago: f32,
     low_ms: f32,
     rest_ms: f32,
     /// The current's counts unchanged while driven, and since when (ms).
@@ -162,6 +168,9 @@ impl Supervisor {
         // and ke high.
         let v = c.duty.abs() / 1000.0 * r.vbat;
         let must_turn = (v - r.current_a * c.resistance * 1.25) / c.ke_high;
+        // The same with the current a count higher (the sense's resolution): what the motor
+        // turns for certain.
+        let must_turn_sure = (v - (r.current_a + COUNT_A) * c.resistance * 1.25) / c.ke_high;
         let noload = c.v_full / c.ke_low;
         // The finger must show that much turning: the angle the motor must have turned since
         // the finger last moved two counts, accumulated; past EXPECT_DEG with the finger
@@ -172,8 +181,8 @@ impl Supervisor {
             if (r.finger_deg - self.frozen_at_deg).abs() > FROZEN_DEG {
                 self.frozen_at_deg = r.finger_deg;
                 self.expected_deg = 0.0;
-            } else {
-                self.expected_deg += (must_turn.max(0.0) / c.ratio).to_degrees() * dt_s;
+            } else if must_turn_sure > MIN_TURN * noload {
+                self.expected_deg += (must_turn_sure / c.ratio).to_degrees() * dt_s;
             }
         } else {
             self.frozen_at_deg = r.finger_deg;
@@ -185,10 +194,19 @@ impl Supervisor {
         let least = (v / (c.resistance * 1.25)).min(c.i0);
         // (Not while the drive falls, however gently: the rotor's inertia then carries it and
         // the current drops to nothing or reverses.)
-        let falling = c.duty.abs() < self.last_duty_abs - 0.5;
-        self.last_duty_abs = c.duty.abs();
-        let dead = cross && !c.may_brake && !falling && c.duty.abs() >= 30.0 && r.current_a < 0.3 * least;
-        self.dead_ms = if dead { self.dead_ms + c.dt_ms } else { 0.0 };
+        // Falling: by 1 per mille a ms over the last 5 ticks, which decelerates the rotor enough
+        // to take half its friction current (J alpha / kt = I0 / 2 at 1.5 per mille a ms).
+        let falling = c.duty.abs() < self.duty_5_ago - 5.0;
+        self.recent_duty.rotate_right(1);
+        self.recent_duty[0] = c.duty.abs();
+        self.duty_5_ago = self.recent_duty[4];
+        // A reading is evidence only while the drive is steady: a current seen ends the count,
+        // a tick that could be braking (or a falling drive) neither counts nor ends it.
+        if !cross || c.duty.abs() < 30.0 || r.current_a >= 0.3 * least {
+            self.dead_ms = 0.0;
+        } else if !c.may_brake && !falling {
+            self.dead_ms += c.dt_ms;
+        }
         let driven = c.duty.abs() >= 200.0 && cross;
         if self.dead_ms >= DEAD_MS {
             f |= sensor::CURRENT;
