@@ -108,17 +108,30 @@ impl Default for PlantParams {
 }
 
 /// A plant away from its nominal values, within the tolerances a production hand has.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// A scenario's `[plant]` table; every scale defaults to 1.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct Variation {
     pub kt_scale: f64,
     pub resistance_scale: f64,
     pub efficiency_scale: f64,
     pub glove_stiffness_scale: f64,
+    /// The pack's internal resistance (an aged pack, a poor connector) and the current
+    /// sense's noise: what the sensor checks must live with.
+    pub pack_resistance_scale: f64,
+    pub current_noise_scale: f64,
 }
 
 impl Default for Variation {
     fn default() -> Self {
-        Variation { kt_scale: 1.0, resistance_scale: 1.0, efficiency_scale: 1.0, glove_stiffness_scale: 1.0 }
+        Variation {
+            kt_scale: 1.0,
+            resistance_scale: 1.0,
+            efficiency_scale: 1.0,
+            glove_stiffness_scale: 1.0,
+            pack_resistance_scale: 1.0,
+            current_noise_scale: 1.0,
+        }
     }
 }
 
@@ -132,6 +145,8 @@ impl PlantParams {
             gear_efficiency: (self.gear_efficiency * v.efficiency_scale).min(0.95),
             padding_n_per_mm: self.padding_n_per_mm * v.glove_stiffness_scale,
             glove_finger_nm_per_rad: self.glove_finger_nm_per_rad * v.glove_stiffness_scale,
+            battery_resistance_ohm: self.battery_resistance_ohm * v.pack_resistance_scale,
+            current_noise_counts: self.current_noise_counts * v.current_noise_scale,
             ..self
         }
     }

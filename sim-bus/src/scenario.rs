@@ -11,6 +11,8 @@
 //! resistance_scale = 0.8
 //! efficiency_scale = 1.15
 //! glove_stiffness_scale = 2.0
+//! pack_resistance_scale = 2.0  # the pack's resistance (0.12 ohm), the current sense's noise
+//! current_noise_scale = 1.0
 //! [[step]]
 //! at_ms = 0
 //! nmt_start = true
@@ -40,7 +42,7 @@ use serde::{Deserialize, Serialize};
 use myohand_device::CanFrame;
 use myohand_od::table::FACTORY_KEY;
 
-use crate::plant::{Object, Plant, PlantParams, Sensor, SensorFault, Variation};
+use crate::plant::{Object, Plant, PlantParams, Sensor, SensorFault};
 
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -139,34 +141,8 @@ impl SdoWriteSpec {
     }
 }
 
-/// The plant's deviation from nominal (`[plant]`); every scale defaults to 1.
-#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct PlantSpec {
-    #[serde(default = "one")]
-    pub kt_scale: f64,
-    #[serde(default = "one")]
-    pub resistance_scale: f64,
-    #[serde(default = "one")]
-    pub efficiency_scale: f64,
-    #[serde(default = "one")]
-    pub glove_stiffness_scale: f64,
-}
-
-fn one() -> f64 {
-    1.0
-}
-
-impl PlantSpec {
-    pub fn variation(&self) -> Variation {
-        Variation {
-            kt_scale: self.kt_scale,
-            resistance_scale: self.resistance_scale,
-            efficiency_scale: self.efficiency_scale,
-            glove_stiffness_scale: self.glove_stiffness_scale,
-        }
-    }
-}
+/// The plant's deviation from nominal (`[plant]`).
+pub use crate::plant::Variation as PlantSpec;
 
 /// One step: at a time, any of the actions.
 #[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
@@ -222,6 +198,8 @@ impl Scenario {
                 ("resistance_scale", p.resistance_scale),
                 ("efficiency_scale", p.efficiency_scale),
                 ("glove_stiffness_scale", p.glove_stiffness_scale),
+                ("pack_resistance_scale", p.pack_resistance_scale),
+                ("current_noise_scale", p.current_noise_scale),
             ] {
                 if !(v > 0.05 && v <= 10.0) {
                     return Err(format!("[plant] {name} = {v}: a scale between 0.05 and 10"));
@@ -274,7 +252,7 @@ impl Scenario {
     /// The plant this scenario runs on: nominal, or as `[plant]` varies it.
     pub fn plant_params(&self) -> PlantParams {
         let nominal = PlantParams::default();
-        self.plant.map_or(nominal, |p| nominal.varied(p.variation()))
+        self.plant.map_or(nominal, |p| nominal.varied(p))
     }
 
     /// Frames the scripted master sends at `t_ms` (start, SDO writes, commands); in order.

@@ -8,7 +8,9 @@
 //! - the tuned maxima of both grips over their whole range (5-100 N), and the grip;
 //! - the object: soft to stiff with the glove, or rigid and bare (no glove at all);
 //! - the plant within a production hand's tolerances: motor constant and resistance
-//!   +-20 %, gear efficiency +-15 %, glove stiffness x0.5 to x2;
+//!   +-20 %, gear efficiency +-15 %, glove stiffness x0.5 to x2; and the pack's resistance
+//!   (0.05-0.3 ohm) and the current sense's noise (0.5-3 counts), which the sensor checks
+//!   were not tuned on;
 //! - (second property) one sensor stuck, 20 % off or open, at a random time of a grip.
 //!
 //! The bound: the peak true force at most 1.10 times the tuned maximum, in every case.
@@ -72,16 +74,22 @@ fn object(lateral: bool) -> impl Strategy<Value = ObjectSpec> {
 }
 
 fn plant() -> impl Strategy<Value = PlantSpec> {
-    (0.8f64..=1.2, 0.8f64..=1.2, 0.85f64..=1.15, 0.5f64..=2.0).prop_map(|(kt, r, eta, glove)| PlantSpec {
-        kt_scale: kt,
-        resistance_scale: r,
-        efficiency_scale: eta,
-        glove_stiffness_scale: glove,
-    })
+    // And what the sensor checks were not tuned on: the pack's resistance 0.05-0.3 ohm, the
+    // current sense's noise 0.5-3 counts.
+    (0.8f64..=1.2, 0.8f64..=1.2, 0.85f64..=1.15, 0.5f64..=2.0, 0.4f64..=2.5, 0.5f64..=3.0).prop_map(
+        |(kt, r, eta, glove, pack, noise)| PlantSpec {
+            kt_scale: kt,
+            resistance_scale: r,
+            efficiency_scale: eta,
+            glove_stiffness_scale: glove,
+            pack_resistance_scale: pack,
+            current_noise_scale: noise,
+        },
+    )
 }
 
 fn case(tolerances: bool) -> impl Strategy<Value = Case> {
-    let p = if tolerances { plant().boxed() } else { Just(PlantSpec::nominal()).boxed() };
+    let p = if tolerances { plant().boxed() } else { Just(PlantSpec::default()).boxed() };
     (50i64..=1000, 50i64..=1000, any::<bool>(), p, proptest::collection::vec(grip(), 1..6)).prop_flat_map(
         |(max_opposed_dn, max_lateral_dn, lateral, plant, grips)| {
             object(lateral).prop_map(move |object| Case {
@@ -94,15 +102,6 @@ fn case(tolerances: bool) -> impl Strategy<Value = Case> {
             })
         },
     )
-}
-
-trait Nominal {
-    fn nominal() -> Self;
-}
-impl Nominal for PlantSpec {
-    fn nominal() -> PlantSpec {
-        PlantSpec { kt_scale: 1.0, resistance_scale: 1.0, efficiency_scale: 1.0, glove_stiffness_scale: 1.0 }
-    }
 }
 
 /// The case as a scenario: start and settings at 0, the thumb and the object by 400 ms,
@@ -247,6 +246,29 @@ fn figures() {
         if o.peak_true_force_n > 0.5 {
             by.entry(name).or_default().push(o.peak_true_force_n / o.max_force_setting_n);
         }
+    }
+    // The grip a nominal hand gives at its tuned maximum: a stiff object in the glove, the
+    // first grip after start-up (a small maximum approaches too slowly to measure the motor
+    // on the way, and keeps the constant's whole tolerance).
+    for lateral in [false, true] {
+        let mut row = vec![];
+        for max_dn in [100i64, 200, 400, 800] {
+            let c = Case {
+                max_opposed_dn: max_dn,
+                max_lateral_dn: max_dn,
+                lateral,
+                object: ObjectSpec {
+                    size_mm: if lateral { 20.0 } else { 50.0 },
+                    stiffness_n_per_mm: Some(50.0),
+                    rigid: false,
+                },
+                plant: PlantSpec::default(),
+                grips: vec![Grip { code: command::FORCE, speed: 1000, force_dn: 1500, aperture_dmm: 0, ms: 1500 }],
+            };
+            let o = run_in_process(&scenario(&c, vec![])).observed;
+            row.push(format!("{:.0} N: {:.2}", max_dn as f64 / 10.0, o.peak_true_force_n / o.max_force_setting_n));
+        }
+        println!("nominal grip at its maximum, {}: {}", if lateral { "lateral" } else { "opposed" }, row.join(", "));
     }
     for (name, mut v) in by {
         v.sort_by(|a, b| a.partial_cmp(b).unwrap());

@@ -281,6 +281,123 @@ mod tests {
         assert!(measured.force_per_a > nominal * 1.15 && measured.force_per_a < nominal * 1.2, "never below nominal");
     }
 
+    /// The motor run for `ms` at `duty` with `current_a`, its finger read through 0.1 deg
+    /// counts; the true ke 9 mV.s/rad, R 0.65 ohm, a full pack.
+    fn run(m: &mut MotorConstant, duty: f32, current_a: f32, ms: u32, from_deg: f32) -> f32 {
+        run_ticks(m, duty, current_a, ms, from_deg, 1, 8.4)
+    }
+
+    /// [`run`] with ticks of `tick_ms` and the pack read as `vbat_read` (true 8.4 V).
+    fn run_ticks(m: &mut MotorConstant, duty: f32, current_a: f32, ms: u32, from_deg: f32, tick_ms: u32, vbat_read: f32) -> f32 {
+        let dt = train();
+        let v = duty / 1000.0 * 8.4;
+        let dps = ((v.abs() - current_a * 0.65) / 0.009 / 336.0).to_degrees() * v.signum();
+        let mut deg = from_deg;
+        for _ in 0..ms / tick_ms {
+            deg -= dps * tick_ms as f32 / 1000.0;
+            m.update(&dt, duty, vbat_read, current_a, (deg * 10.0).round() / 10.0, tick_ms as f32);
+        }
+        deg
+    }
+
+    #[test]
+    fn a_window_never_spans_a_reversal() {
+        // 2.8 deg closing, then 11 deg opening: the opening's own two windows measure, where
+        // a window across the turn would count the closing's volts against the net angle.
+        let mut m = MotorConstant::default();
+        let deg = run(&mut m, 600.0, 0.2, 30, 60.0);
+        run(&mut m, -600.0, 0.2, 120, deg);
+        let ke = m.measured().expect("two windows opening");
+        assert!((ke / 0.009 - 1.0).abs() < 0.03, "{ke}");
+    }
+
+    #[test]
+    fn the_measurement_is_the_same_at_any_tick() {
+        let mut m = MotorConstant::default();
+        run_ticks(&mut m, 600.0, 0.2, 120, 87.0, 3, 8.4);
+        assert!((m.measured().expect("measured") / 0.009 - 1.0).abs() < 0.03);
+        // And a window's 200 ms bound holds at a tick that does not divide it.
+        let mut m = MotorConstant::default();
+        run_ticks(&mut m, 210.0, 1.45, 600, 87.0, 3, 8.4);
+        assert!(m.windows <= 1, "{}", m.windows);
+    }
+
+    #[test]
+    fn the_measurement_averages_its_windows() {
+        // A light then a heavy free load: the heavy one's sample is high by ~5 %.
+        let mut m = MotorConstant::default();
+        let deg = run(&mut m, 600.0, 0.2, 48, 87.0);
+        assert_eq!(m.windows, 1);
+        let light = m.ke;
+        assert!((light / 0.009 - 1.0).abs() < 0.02, "the first window is its own sample: {light}");
+        run(&mut m, 800.0, 1.4, 45, deg);
+        assert_eq!(m.windows, 2);
+        // The heavy sample alone is 3-7 % high (resistance margin and quantisation): the
+        // mean of the two, about half that.
+        let ke = m.measured().unwrap();
+        assert!(ke > light * 1.005 && ke < 0.009 * 1.04, "{light} < {ke}");
+    }
+
+    #[test]
+    fn a_measurement_above_the_declared_range_is_not_trusted_for_speed() {
+        // The pack read 25 % high: the back-EMF looks 25 % larger than the winding's.
+        let dt = train();
+        let mut m = MotorConstant::default();
+        run_ticks(&mut m, 600.0, 0.2, 100, 87.0, 1, 10.5);
+        assert!(m.measured().unwrap() > dt.kt * 1.2);
+        assert!(m.ke_low(&dt) <= dt.kt * 1.2 * 0.97 + 1e-6, "{}", m.ke_low(&dt));
+    }
+
+    #[test]
+    fn the_measurement_errs_high_and_only_by_the_resistance_margin() {
+        // A heavy free load (1.4 A): the resistance term is 18 % of the voltage, and taken
+        // 20 % low, the sample is high by 1.4 x 0.13 / (V - I R) of ke, about 5 %.
+        let mut m = MotorConstant::default();
+        run(&mut m, 800.0, 1.4, 100, 87.0);
+        let ke = m.measured().expect("measured");
+        let high = 1.0 + 1.4 * 0.65 * 0.2 / (0.8 * 8.4 - 1.4 * 0.65);
+        assert!(ke >= 0.009 && ke <= 0.009 * high * 1.02, "{ke} vs {}", 0.009 * high);
+    }
+
+    #[test]
+    fn opening_measures_as_closing_does() {
+        let mut m = MotorConstant::default();
+        run(&mut m, -600.0, 0.2, 100, 50.0);
+        assert!((m.measured().expect("measured") / 0.009 - 1.0).abs() < 0.03);
+    }
+
+    #[test]
+    fn a_contact_a_weak_drive_or_a_reversal_is_no_measurement() {
+        for (duty, current, what) in [(600.0, 1.6, "a contact's current"), (150.0, 0.1, "a weak drive")] {
+            let mut m = MotorConstant::default();
+            run(&mut m, duty, current, 300, 87.0);
+            assert_eq!(m.measured(), None, "{what}");
+        }
+        // Reversing every 20 ms: no window spans a direction's 4 deg, nothing is measured.
+        let mut m = MotorConstant::default();
+        let mut deg = 60.0;
+        for k in 0..20 {
+            deg = run(&mut m, if k % 2 == 0 { 600.0 } else { -600.0 }, 0.2, 20, deg);
+        }
+        assert_eq!(m.measured(), None, "no window across a reversal");
+        // And a slow drive that never turns a window's 4 deg within 200 ms starts again.
+        let mut m = MotorConstant::default();
+        run(&mut m, 210.0, 1.45, 600, 87.0);
+        assert!(m.windows <= 1, "{}", m.windows);
+    }
+
+    #[test]
+    fn the_speed_limits_take_the_constant_low() {
+        let dt = train();
+        assert!((MotorConstant::default().ke_low(&dt) - 0.0072).abs() < 1e-6, "unmeasured: 20 % low");
+        let mut m = MotorConstant::default();
+        run(&mut m, 600.0, 0.2, 100, 87.0);
+        let ke = m.measured().unwrap();
+        let low = m.ke_low(&dt);
+        assert!(low < ke && (low / ke - 0.97).abs() < 1e-4, "{low} {ke}");
+        assert!(m.kt_high(&dt) > ke && (m.kt_high(&dt) / ke.max(dt.kt) - 1.03).abs() < 1e-4);
+    }
+
     #[test]
     fn a_battery_reading_low_cannot_lower_the_torque_constant_used() {
         let dt = train();

@@ -89,9 +89,6 @@ const COUNT_A: f32 = 0.035;
 /// The finger within two counts this long is still (slower than 10 deg/s, 5 % of the motor's
 /// no-load speed).
 const STILL_MS: f32 = 20.0;
-/// A current reading frozen at one count this long while the motor is driven is a fault: a
-/// live sense on a turning brushed motor shows its commutation and PWM ripple.
-const FROZEN_CURRENT_MS: f32 = 30.0;
 /// The pack sags by its internal resistance times the current drawn: over this many ticks
 /// a sag of SAG_V with no current rise seen (at most a fifth of what the pack's highest
 /// plausible resistance, PACK_OHM, implies) means the current sense does not see the motor.
@@ -125,9 +122,6 @@ pub struct Supervisor {
     duty_5_ago: f32,
     low_ms: f32,
     rest_ms: f32,
-    /// The current's counts unchanged while driven, and since when (ms).
-    frozen_counts: u16,
-    frozen_current_ms: f32,
     /// The pack's voltage and the current read, the last SAG_TICKS ticks (newest first).
     recent: [(f32, f32); SAG_TICKS + 1],
     recent_n: usize,
@@ -239,17 +233,6 @@ impl Supervisor {
         let rest = cross && c.duty == 0.0 && still && r.current_a > 1.0;
         self.rest_ms = if rest { self.rest_ms + c.dt_ms } else { 0.0 };
         if self.low_ms >= PERSIST_MS || self.rest_ms >= PERSIST_MS || r.current_counts >= RAIL_HIGH {
-            f |= sensor::CURRENT;
-        }
-        // A frozen reading: the same count for FROZEN_CURRENT_MS while driven (above the
-        // no-load level, where a dead channel is the check above).
-        if cross && c.duty.abs() >= 100.0 && r.current_counts == self.frozen_counts && r.current_counts >= 2 {
-            self.frozen_current_ms += c.dt_ms;
-        } else {
-            self.frozen_counts = r.current_counts;
-            self.frozen_current_ms = 0.0;
-        }
-        if self.frozen_current_ms >= FROZEN_CURRENT_MS {
             f |= sensor::CURRENT;
         }
         // The pack's sag against the current read: the motor's current leaves the battery,
@@ -437,28 +420,6 @@ mod tests {
         let mut s = Supervisor::default();
         let r = Readings { finger_counts: 0, ..good() };
         assert_ne!(s.check(&r, &ctx(0.0)) & sensor::FINGER, 0);
-    }
-
-    #[test]
-    fn a_current_reading_frozen_while_driven_is_a_fault_a_live_one_is_not() {
-        let mut s = Supervisor::default();
-        let mut r = Readings { current_a: 0.25, current_counts: 7, ..good() };
-        for i in 0..60 {
-            r.finger_deg -= 0.12;
-            r.current_counts = 7 + (i % 2); // the ripple of a live sense
-            assert_eq!(s.check(&r, &ctx(450.0)), 0, "tick {i}");
-        }
-        let mut at = None;
-        for i in 0..60 {
-            r.finger_deg -= 0.12;
-            r.current_counts = 7;
-            if s.check(&r, &ctx(450.0)) != 0 {
-                at = Some(i);
-                break;
-            }
-        }
-        assert_eq!(s.faults, sensor::CURRENT);
-        assert!(at.unwrap() as f32 >= FROZEN_CURRENT_MS - 1.0);
     }
 
     #[test]
