@@ -92,7 +92,12 @@ const STILL_MS: f32 = 20.0;
 /// The pack sags by its internal resistance times the current drawn: over this many ticks
 /// a sag of SAG_V with no current rise seen (at most a fifth of what the pack's highest
 /// plausible resistance, PACK_OHM, implies) means the current sense does not see the motor.
+/// Both ends are means of SAG_MEAN readings, and the sag must persist SAG_PERSIST ticks: a
+/// good sense's noise (3 counts peak, 0.1 A) on a 0.3 ohm pack sags 30 mV unseen, and one
+/// reading at each end can line up to look like a dead sense.
 const SAG_TICKS: usize = 10;
+const SAG_MEAN: usize = 3;
+const SAG_PERSIST: u8 = 3;
 const SAG_V: f32 = 0.06;
 /// A thumb turned by hand (deg/s): far quicker than anyone turns it.
 const THUMB_MAX_DPS: f32 = 2000.0;
@@ -123,8 +128,9 @@ pub struct Supervisor {
     low_ms: f32,
     rest_ms: f32,
     /// The pack's voltage and the current read, the last SAG_TICKS ticks (newest first).
-    recent: [(f32, f32); SAG_TICKS + 1],
+    recent: [(f32, f32); SAG_TICKS + SAG_MEAN],
     recent_n: usize,
+    sag_ticks: u8,
     emg_rail_ms: f32,
 }
 
@@ -239,14 +245,22 @@ impl Supervisor {
         // which the battery reading shows whatever the current sense says.
         self.recent.rotate_right(1);
         self.recent[0] = (r.vbat, r.current_a);
-        self.recent_n = (self.recent_n + 1).min(SAG_TICKS + 1);
+        self.recent_n = (self.recent_n + 1).min(self.recent.len());
         // (Braking returns current to the pack: its voltage rises, which never counts.)
-        if cross && self.recent_n > SAG_TICKS && c.duty.abs() >= 100.0 {
-            let (v_then, i_then) = self.recent[SAG_TICKS];
-            let sag = v_then - r.vbat;
-            if sag >= SAG_V && r.current_a - i_then < 0.2 * sag / PACK_OHM {
-                f |= sensor::CURRENT;
-            }
+        let mean = |from: usize| {
+            let (v, i) = self.recent[from..from + SAG_MEAN]
+                .iter()
+                .fold((0.0, 0.0), |(v, i), (rv, ri)| (v + rv, i + ri));
+            (v / SAG_MEAN as f32, i / SAG_MEAN as f32)
+        };
+        let unseen_sag = cross && self.recent_n == self.recent.len() && c.duty.abs() >= 100.0 && {
+            let ((v_then, i_then), (v_now, i_now)) = (mean(SAG_TICKS), mean(0));
+            let sag = v_then - v_now;
+            sag >= SAG_V && i_now - i_then < 0.2 * sag / PACK_OHM
+        };
+        self.sag_ticks = if unseen_sag { self.sag_ticks.saturating_add(1) } else { 0 };
+        if self.sag_ticks >= SAG_PERSIST {
+            f |= sensor::CURRENT;
         }
         // Battery: range.
         if r.vbat < c.v_min || r.vbat > 1.1 * c.v_full {
@@ -439,5 +453,29 @@ mod tests {
             dead.check(&stuck, &ctx(450.0));
         }
         assert_eq!(dead.faults, sensor::CURRENT);
+    }
+
+    #[test]
+    fn a_noisy_sense_on_a_worn_pack_is_no_sag_fault() {
+        // A good sense with 3 counts of noise (peak) on a 0.3 ohm pack, the stalled motor's
+        // current wandering 1.5-3.5 A with its drive over a long squeeze; the pack's reading
+        // quantised to 10 mV.
+        let mut s = Supervisor::default();
+        let mut r = good();
+        let mut seed: u32 = 12345;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(1_103_515_245).wrapping_add(12_345);
+            (seed >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0
+        };
+        for i in 0..20_000 {
+            let true_i = 2.5 + (i as f32 / 37.0).sin() * (i as f32 / 1300.0).cos();
+            r.finger_deg = 50.0 + 0.1 * ((i / 50) % 2) as f32;
+            let vbat = 8.3 - 0.3 * true_i;
+            r.vbat = (vbat * 100.0).round() / 100.0;
+            r.current_a = (true_i / COUNT_A + 3.0 * rnd()).floor().max(0.0) * COUNT_A;
+            r.current_counts = (r.current_a / COUNT_A) as u16;
+            let found = s.check(&r, &ctx(true_i * 0.65 / vbat * 1000.0));
+            assert_eq!(found & sensor::CURRENT, 0, "tick {i}");
+        }
     }
 }
