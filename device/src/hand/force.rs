@@ -413,6 +413,38 @@ mod tests {
     }
 
     #[test]
+    fn the_current_for_a_force_is_the_estimates_inverse() {
+        let dt = train();
+        let table = Mechanisms::new(1).opposed;
+        let est = Estimate::new(&dt, &MotorConstant::default(), &table, 60.0, 0.5);
+        for f in [5.0, 20.0, 80.0] {
+            let i = est.current_for(&dt, f);
+            assert!(i > dt.i0, "the friction current on top");
+            assert!((est.force_n(&dt, i, 0.0) - f).abs() < 1e-3 * f, "{f} N at {i} A");
+        }
+    }
+
+    #[test]
+    fn the_stroke_gear_is_the_tables_slope_and_its_mean_at_the_stops() {
+        let dt = train();
+        for table in [Mechanisms::new(1).opposed, Mechanisms::new(1).lateral] {
+            for share in [0.25, 0.5, 0.75] {
+                let deg = table.closed_deg + share * (table.open_deg - table.closed_deg);
+                // The slope by a finer difference than the function's own.
+                let slope = (table.aperture_mm(deg + 0.25) - table.aperture_mm(deg - 0.25)) / 0.5;
+                let want = dt.ratio * core::f32::consts::PI / 180.0 / slope;
+                let g = motor_rad_per_mm(&dt, &table, deg);
+                assert!((g / want - 1.0).abs() < 0.03, "{deg} deg: {g} vs {want} rad/mm");
+            }
+            // Past the closed stop the table is flat: the stroke's mean gear.
+            let stroke = table.aperture_mm(table.open_deg) - table.aperture_mm(table.closed_deg);
+            let mean = dt.ratio * core::f32::consts::PI / 180.0 / (stroke / (table.open_deg - table.closed_deg));
+            let g = motor_rad_per_mm(&dt, &table, table.closed_deg - 5.0);
+            assert!((g / mean - 1.0).abs() < 1e-3, "{g} vs {mean}");
+        }
+    }
+
+    #[test]
     fn a_stiffer_contact_or_a_smaller_budget_means_a_slower_approach() {
         let dt = train();
         let g = motor_rad_per_mm(&dt, &Mechanisms::new(1).opposed, 60.0);
