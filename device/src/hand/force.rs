@@ -288,7 +288,15 @@ mod tests {
     }
 
     /// [`run`] with ticks of `tick_ms` and the pack read as `vbat_read` (true 8.4 V).
-    fn run_ticks(m: &mut MotorConstant, duty: f32, current_a: f32, ms: u32, from_deg: f32, tick_ms: u32, vbat_read: f32) -> f32 {
+    fn run_ticks(
+        m: &mut MotorConstant,
+        duty: f32,
+        current_a: f32,
+        ms: u32,
+        from_deg: f32,
+        tick_ms: u32,
+        vbat_read: f32,
+    ) -> f32 {
         let dt = train();
         let v = duty / 1000.0 * 8.4;
         let dps = ((v.abs() - current_a * 0.65) / 0.009 / 336.0).to_degrees() * v.signum();

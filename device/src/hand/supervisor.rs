@@ -248,9 +248,8 @@ impl Supervisor {
         self.recent_n = (self.recent_n + 1).min(self.recent.len());
         // (Braking returns current to the pack: its voltage rises, which never counts.)
         let mean = |from: usize| {
-            let (v, i) = self.recent[from..from + SAG_MEAN]
-                .iter()
-                .fold((0.0, 0.0), |(v, i), (rv, ri)| (v + rv, i + ri));
+            let (v, i) =
+                self.recent[from..from + SAG_MEAN].iter().fold((0.0, 0.0), |(v, i), (rv, ri)| (v + rv, i + ri));
             (v / SAG_MEAN as f32, i / SAG_MEAN as f32)
         };
         let unseen_sag = cross && self.recent_n == self.recent.len() && c.duty.abs() >= 100.0 && {
