@@ -201,8 +201,12 @@ impl Supervisor {
         self.recent_duty[0] = c.duty.abs();
         self.duty_5_ago = self.recent_duty[4];
         // A reading is evidence only while the drive is steady: a current seen ends the count,
-        // a tick that could be braking (or a falling drive) neither counts nor ends it.
-        if !cross || c.duty.abs() < 30.0 || r.current_a >= 0.3 * least {
+        // a tick that could be braking (or a falling drive) neither counts nor ends it. Only
+        // while closing, where the force limit needs the sense: opening near the open stop,
+        // the glove's spring can carry the fingers with the motor drawing under a count (a
+        // plant at its tolerance edge read ten zeros there, gently slowing in the end zone),
+        // and a dead sense is then found within DEAD_MS of the next closing.
+        if !cross || c.duty < 30.0 || r.current_a >= 0.3 * least {
             self.dead_ms = 0.0;
         } else if !c.may_brake && !falling {
             self.dead_ms += c.dt_ms;
@@ -452,6 +456,30 @@ mod tests {
             dead.check(&stuck, &ctx(450.0));
         }
         assert_eq!(dead.faults, sensor::CURRENT);
+    }
+
+    #[test]
+    fn a_sense_reading_nothing_counts_while_closing_only() {
+        // Opening at a steady drive, the sense reads nothing: not evidence (the glove can carry
+        // the fingers open on less than a count). The same dead sense at the next closing is a
+        // fault within DEAD_MS and a few ticks.
+        let mut s = Supervisor::default();
+        let mut r = good();
+        r.finger_deg = 60.0;
+        for i in 0..200 {
+            r.finger_deg += 0.1;
+            assert_eq!(s.check(&r, &ctx(-450.0)), 0, "opening, tick {i}");
+        }
+        let mut at = None;
+        for i in 0..40 {
+            r.finger_deg -= 0.1;
+            if s.check(&r, &ctx(450.0)) & sensor::CURRENT != 0 {
+                at = Some(i);
+                break;
+            }
+        }
+        let at = at.expect("the dead sense found while closing");
+        assert!(at as f32 <= DEAD_MS + 2.0, "found after {at} ticks");
     }
 
     #[test]
