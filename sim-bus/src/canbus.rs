@@ -209,11 +209,48 @@ fn from_socketcan(f: socketcan::CanFrame) -> Option<BusEvent> {
 }
 
 /// A SocketCAN interface, blocking. Error frames are enabled and decoded.
+///
+/// The socket itself is non-blocking and waits go through `ppoll`, whose timeout is exact to
+/// the microsecond: `SO_RCVTIMEO` is rounded up to whole jiffies (4 ms at HZ=250, 8 ms in
+/// the test VM), which made every short wait a jiffy long and every answer late.
 pub struct SocketCan {
     iface: String,
     sock: socketcan::CanSocket,
     start: Instant,
-    timeout: Option<Duration>,
+}
+
+/// How long a send waits for room in a full transmit queue.
+const SEND_WAIT: Duration = Duration::from_millis(10);
+
+/// Waits until `fd` is ready for `events` or `timeout` has passed (µs-exact; no signal mask
+/// change). `Ok(false)` on the timeout.
+pub(crate) fn wait_ready(
+    fd: std::os::fd::BorrowedFd<'_>,
+    events: nix::poll::PollFlags,
+    timeout: Duration,
+) -> std::io::Result<bool> {
+    poll_for(&mut [nix::poll::PollFd::new(fd, events)], timeout)
+}
+
+fn poll_for(fds: &mut [nix::poll::PollFd<'_>], timeout: Duration) -> std::io::Result<bool> {
+    let ts = nix::sys::time::TimeSpec::from_duration(timeout);
+    match nix::poll::ppoll(fds, Some(ts), None) {
+        Ok(n) => Ok(n > 0),
+        Err(nix::errno::Errno::EINTR) => Ok(false),
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// Waits until one of `fds` is ready for `events` (or hung up) or `timeout` has passed, with
+/// `ppoll`: exact to the microsecond, where `SO_RCVTIMEO` and `poll`'s milliseconds are not.
+/// `Ok(false)` on the timeout or a signal.
+pub(crate) fn wait_any(
+    fds: &[std::os::fd::BorrowedFd<'_>],
+    events: nix::poll::PollFlags,
+    timeout: Duration,
+) -> std::io::Result<bool> {
+    let mut polled: Vec<nix::poll::PollFd<'_>> = fds.iter().map(|fd| nix::poll::PollFd::new(*fd, events)).collect();
+    poll_for(&mut polled, timeout)
 }
 
 impl SocketCan {
@@ -222,8 +259,8 @@ impl SocketCan {
         let sock = socketcan::CanSocket::open(iface).map_err(|e| map_io(iface, e))?;
         sock.set_error_filter_accept_all()?;
         large_receive_buffer(&sock);
-        sock.set_write_timeout(Duration::from_millis(10))?;
-        Ok(SocketCan { iface: iface.to_string(), sock, start: Instant::now(), timeout: None })
+        sock.set_nonblocking(true)?;
+        Ok(SocketCan { iface: iface.to_string(), sock, start: Instant::now() })
     }
 
     pub fn iface(&self) -> &str {
@@ -234,25 +271,38 @@ impl SocketCan {
 impl CanBus for SocketCan {
     fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
         use socketcan::Socket;
+        use std::os::fd::AsFd;
         let f: socketcan::CanFrame = frame.to_frame().ok_or(BusError::Closed)?;
-        self.sock.write_frame(&f).map_err(|e| map_io(&self.iface, e))
+        let deadline = Instant::now() + SEND_WAIT;
+        loop {
+            match self.sock.write_frame(&f) {
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                    let left = deadline.saturating_duration_since(Instant::now());
+                    if left.is_zero() || !wait_ready(self.sock.as_fd(), nix::poll::PollFlags::POLLOUT, left)? {
+                        return Err(BusError::QueueFull);
+                    }
+                }
+                r => return r.map_err(|e| map_io(&self.iface, e)),
+            }
+        }
     }
 
+    /// The next frame or error, waiting at most `timeout`; a zero timeout never sleeps.
     fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, BusError> {
         use socketcan::Socket;
-        let timeout = timeout.max(Duration::from_micros(1));
-        if self.timeout != Some(timeout) {
-            self.sock.set_read_timeout(timeout)?;
-            self.timeout = Some(timeout);
-        }
+        use std::os::fd::AsFd;
+        let deadline = Instant::now() + timeout;
         loop {
             match self.sock.read_frame() {
                 Ok(f) => match from_socketcan(f) {
                     Some(event) => return Ok(Some(Received { at_us: self.now_us(), event })),
                     None => continue,
                 },
-                Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
-                    return Ok(None)
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                    let left = deadline.saturating_duration_since(Instant::now());
+                    if left.is_zero() || !wait_ready(self.sock.as_fd(), nix::poll::PollFlags::POLLIN, left)? {
+                        return Ok(None);
+                    }
                 }
                 Err(e) => return Err(map_io(&self.iface, e)),
             }

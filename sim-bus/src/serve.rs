@@ -159,7 +159,21 @@ pub fn run<D: NvmDevice + 'static>(
         while let Some(f) = hand.poll_transmit() {
             bus.send(hand_ep, f);
         }
-        std::thread::sleep(Duration::from_micros(200));
+        // Sleep until a client writes or connects, the next frame on the virtual wire
+        // arrives, or the hand's next tick: a ppoll exact to the microsecond, at most a
+        // millisecond so that `stop` is seen.
+        let now = now_us();
+        let next = [hand.poll_timeout(), bus.next_event_ns().map(|ns| ns.div_ceil(1000))]
+            .into_iter()
+            .flatten()
+            .min()
+            .map_or(1000, |t| t.saturating_sub(now).min(1000));
+        if next > 0 {
+            use std::os::fd::AsFd;
+            let mut fds = vec![listener.as_fd()];
+            fds.extend(clients.iter().map(|c| c.stream.as_fd()));
+            crate::canbus::wait_any(&fds, nix::poll::PollFlags::POLLIN, Duration::from_micros(next))?;
+        }
     }
     Ok(Served { frames: bus.stats().frames, load: bus.load() })
 }
@@ -167,6 +181,37 @@ pub fn run<D: NvmDevice + 'static>(
 /// Where a listener ended up (for port 0).
 pub fn local_addr(l: &TcpListener) -> std::io::Result<SocketAddr> {
     l.local_addr()
+}
+
+/// Sends what the hand has to send, in order; a full transmit queue keeps the rest for the
+/// next round (up to 256 frames, the oldest dropped past that, as a controller's queue).
+fn flush<D: NvmDevice + 'static, B: CanBus>(
+    hand: &mut SimHand<D>,
+    bus: &mut B,
+    pending: &mut std::collections::VecDeque<myohand_device::CanFrame>,
+    served: &mut Served,
+) -> Result<(), BusError> {
+    while let Some(f) = hand.poll_transmit() {
+        pending.push_back(f);
+    }
+    while let Some(f) = pending.front() {
+        match bus.send(f) {
+            Ok(()) => {
+                served.frames += 1;
+                pending.pop_front();
+            }
+            Err(BusError::QueueFull) => break,
+            // Down or bus-off: the frame is lost, as a controller off the bus loses it.
+            Err(BusError::Down(_)) | Err(BusError::BusOff) => {
+                pending.pop_front();
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    if pending.len() > 256 {
+        pending.drain(..pending.len() - 256);
+    }
+    Ok(())
 }
 
 /// Runs the simulated hand in real time directly on a SocketCAN interface (vcan0, can0)
@@ -274,28 +319,12 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
             }
             wait = Duration::ZERO;
         }
+        // The answers to what arrived go out first, then the tick (which runs the plant) and
+        // what it sends: an SDO answer never waits for the physics.
+        flush(&mut hand, &mut bus, &mut pending, &mut served)?;
         let now = bus.now_us() - t0;
         hand.handle_timeout(now);
-        while let Some(f) = hand.poll_transmit() {
-            pending.push_back(f);
-        }
-        while let Some(f) = pending.front() {
-            match bus.send(f) {
-                Ok(()) => {
-                    served.frames += 1;
-                    pending.pop_front();
-                }
-                Err(BusError::QueueFull) => break,
-                // Down or bus-off: the frame is lost, as a controller off the bus loses it.
-                Err(BusError::Down(_)) | Err(BusError::BusOff) => {
-                    pending.pop_front();
-                }
-                Err(e) => return Err(e),
-            }
-        }
-        if pending.len() > 256 {
-            pending.drain(..pending.len() - 256);
-        }
+        flush(&mut hand, &mut bus, &mut pending, &mut served)?;
     }
     if errors > 0 {
         eprintln!("myohand-sim: {errors} error frames");

@@ -166,6 +166,7 @@ impl Client {
         expect(&mut stream, "< ok >")?;
         stream.write_all(b"< rawmode >")?;
         expect(&mut stream, "< ok >")?;
+        stream.set_nonblocking(true)?;
         Ok(Client { stream, buf: String::new(), start: std::time::Instant::now(), queue: Default::default() })
     }
 
@@ -191,7 +192,37 @@ impl crate::canbus::CanBus for Client {
         use std::io::Write;
         let bytes: Vec<String> = frame.data().iter().map(|b| format!("{b:x}")).collect();
         let text = format!("< send {:03X} {:X} {} >", frame.id(), frame.len(), bytes.join(" "));
-        self.stream.write_all(text.as_bytes()).map_err(crate::canbus::BusError::Io)
+        // Non-blocking stream: a full send buffer is waited out for up to 10 ms before the
+        // message is refused; once part of it is out, the rest must follow (a torn message
+        // would garble the next), for up to 2 s.
+        let mut rest = text.as_bytes();
+        let start = std::time::Instant::now();
+        while !rest.is_empty() {
+            match self.stream.write(rest) {
+                Ok(0) => return Err(crate::canbus::BusError::Closed),
+                Ok(n) => rest = &rest[n..],
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                    use std::os::fd::AsFd;
+                    let torn = rest.len() < text.len();
+                    let limit = std::time::Duration::from_millis(if torn { 2000 } else { 10 });
+                    let left = limit.saturating_sub(start.elapsed());
+                    if left.is_zero()
+                        || !crate::canbus::wait_ready(self.stream.as_fd(), nix::poll::PollFlags::POLLOUT, left)?
+                    {
+                        return Err(if torn {
+                            crate::canbus::BusError::Io(std::io::Error::new(
+                                std::io::ErrorKind::TimedOut,
+                                "socketcand stopped reading in the middle of a message",
+                            ))
+                        } else {
+                            crate::canbus::BusError::QueueFull
+                        });
+                    }
+                }
+                Err(e) => return Err(crate::canbus::BusError::Io(e)),
+            }
+        }
+        Ok(())
     }
 
     fn recv(
@@ -205,13 +236,6 @@ impl crate::canbus::CanBus for Client {
                 let at_us = self.start.elapsed().as_micros() as u64;
                 return Ok(Some(crate::canbus::Received { at_us, event: crate::canbus::BusEvent::Frame(f) }));
             }
-            let left = end.saturating_duration_since(std::time::Instant::now());
-            if left.is_zero() {
-                self.stream.set_nonblocking(true)?;
-            } else {
-                self.stream.set_nonblocking(false)?;
-                self.stream.set_read_timeout(Some(left))?;
-            }
             let mut b = [0u8; 4096];
             match self.stream.read(&mut b) {
                 Ok(0) => return Err(crate::canbus::BusError::Closed),
@@ -219,8 +243,15 @@ impl crate::canbus::CanBus for Client {
                     self.buf.push_str(&String::from_utf8_lossy(&b[..n]));
                     self.parse_buffer();
                 }
-                Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
-                    if self.queue.is_empty() {
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                    // The stream is non-blocking: wait with ppoll (µs-exact; SO_RCVTIMEO is
+                    // rounded up to whole jiffies). A zero timeout never sleeps.
+                    use std::os::fd::AsFd;
+                    let left = end.saturating_duration_since(std::time::Instant::now());
+                    if self.queue.is_empty()
+                        && (left.is_zero()
+                            || !crate::canbus::wait_ready(self.stream.as_fd(), nix::poll::PollFlags::POLLIN, left)?)
+                    {
                         return Ok(None);
                     }
                 }

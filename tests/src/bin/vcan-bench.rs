@@ -138,27 +138,150 @@ fn unix_requests(n: usize, body: &str, expect: &str) -> Duration {
 
 /// The stack's own SDO client (the CLI's, the gateway core's) directly on SocketCAN.
 fn direct_reads(n: usize) -> Duration {
-    use myohand_gateway::sdo_client::{SdoClient, Step};
-    let mut bus = SocketCan::open("vcan0").expect("vcan0");
-    let mut c = SdoClient::new(16);
-    let t = Instant::now();
-    for _ in 0..n {
-        let first = c.upload(bus.now_us(), 0x1018, 4);
-        bus.send(&CanFrame::full(0x610, first)).unwrap();
+    let mut r = Reader::open();
+    (0..n).map(|_| r.read(16)).sum()
+}
+
+/// One SDO client on its own socket, reading 0x1018:4 (the serial, 1) from a node.
+struct Reader {
+    bus: SocketCan,
+    sdo: myohand_gateway::sdo_client::SdoClient,
+}
+
+impl Reader {
+    fn open() -> Reader {
+        Reader { bus: SocketCan::open("vcan0").expect("vcan0"), sdo: myohand_gateway::sdo_client::SdoClient::new(16) }
+    }
+
+    /// One read of `node`'s 0x1018:4, timed from the request to the answer.
+    fn read(&mut self, node: u8) -> Duration {
+        use myohand_gateway::sdo_client::{SdoClient, Step};
+        let (req, resp) = (0x600 + node as u16, 0x580 + node as u16);
+        if self.sdo.request_id() != req {
+            self.sdo = SdoClient::new(node);
+        }
+        let t = Instant::now();
+        let first = self.sdo.upload(self.bus.now_us(), 0x1018, 4);
+        self.bus.send(&CanFrame::full(req, first)).unwrap();
         loop {
-            let r = bus.recv(Duration::from_secs(1)).unwrap().expect("an answer");
-            let Some(f) = r.frame().filter(|f| f.id() == 0x590) else { continue };
-            match c.handle_response(bus.now_us(), f.data()) {
+            let r = self.bus.recv(Duration::from_secs(1)).unwrap().expect("an answer");
+            let Some(f) = r.frame().filter(|f| f.id() == resp) else { continue };
+            match self.sdo.handle_response(self.bus.now_us(), f.data()) {
                 Step::Done(Ok(v), _) => {
                     assert_eq!(v, 1u32.to_le_bytes());
-                    break;
+                    return t.elapsed();
                 }
-                Step::Send(next) => bus.send(&CanFrame::full(0x610, next)).unwrap(),
+                Step::Send(next) => self.bus.send(&CanFrame::full(req, next)).unwrap(),
                 other => panic!("{other:?}"),
             }
         }
     }
-    t.elapsed()
+}
+
+/// The firmware's CANopen node alone (no plant, no hand application) on vcan0, in a thread:
+/// the bare node the simulated hand is compared with.
+fn spawn_bare_node(id: u8) {
+    std::thread::spawn(move || {
+        let mut bus = SocketCan::open("vcan0").unwrap();
+        let mut node = myohand_device::Node::new(id, myohand_device::RamNvm::default(), bus.now_us());
+        node.set_serial(1);
+        let mut hooks = ();
+        loop {
+            let wait = node.poll_timeout().map_or(1000, |t| t.saturating_sub(bus.now_us()).min(1000));
+            if let Ok(Some(r)) = bus.recv(Duration::from_micros(wait)) {
+                if let Some(f) = r.frame() {
+                    node.handle_frame(bus.now_us(), f, &mut hooks);
+                }
+            }
+            node.handle_timeout(bus.now_us());
+            while let Some(f) = node.poll_transmit() {
+                let _ = bus.send(&f);
+            }
+        }
+    });
+}
+
+/// The bound the vcan tier holds: the simulated hand's SDO round trip within this factor of
+/// the bare node's in the same run (issue 13), and its TPDO1 event timer's p99 jitter.
+const SIM_RTT_BOUND: f64 = 1.3;
+const TPDO_JITTER_BOUND_US: f64 = 1000.0;
+
+fn percentile(v: &mut [f64], p: f64) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+/// The simulated hand (`myohand-sim --bus vcan0`, node 18, plant and all) beside the bare
+/// node (16) in the same run: the SDO read round trip, reads interleaved so both see the
+/// same machine; then both nodes operational and the TPDO1 event timer (20 ms) timed from
+/// the frames that repeat unchanged (the timer's, not a change of data). Returns whether
+/// the bounds hold.
+fn sim_hand_latency(reads: usize, timer_s: u64) -> bool {
+    let mut r = Reader::open();
+    let _sim = Proc(
+        Command::new(env("MYOHAND_SIM", "target/debug/myohand-sim"))
+            .args(["--bus", "vcan0", "--node-id", "18", "--seconds", "300"])
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("myohand-sim"),
+    );
+    // The simulated hand's boot-up or first heartbeat.
+    let t = Instant::now();
+    loop {
+        assert!(t.elapsed() < Duration::from_secs(20), "the simulated hand did not boot on vcan0");
+        if let Ok(Some(got)) = r.bus.recv(Duration::from_millis(100)) {
+            if got.frame().is_some_and(|f| f.id() == 0x700 + 18) {
+                break;
+            }
+        }
+    }
+    for _ in 0..20 {
+        r.read(16);
+        r.read(18);
+    }
+    let (mut bare, mut sim) = (vec![], vec![]);
+    for _ in 0..reads {
+        bare.push(r.read(16).as_secs_f64() * 1e6);
+        sim.push(r.read(18).as_secs_f64() * 1e6);
+    }
+    let (bare_mean, sim_mean) = (bare.iter().sum::<f64>() / reads as f64, sim.iter().sum::<f64>() / reads as f64);
+    let ratio = sim_mean / bare_mean;
+    println!(
+        "| SDO read round trip, us: the simulated hand (plant and all, `myohand-sim --bus`) vs the bare node, {reads} reads each interleaved: mean (median, p99) | {sim_mean:.0} ({:.0}, {:.0}) | {bare_mean:.0} ({:.0}, {:.0}) | {ratio:.2}x (bound {SIM_RTT_BOUND}) |",
+        percentile(&mut sim, 0.5),
+        percentile(&mut sim, 0.99),
+        percentile(&mut bare, 0.5),
+        percentile(&mut bare, 0.99),
+    );
+    // Both operational; TPDO1 of each (0x190 + id).
+    r.bus.send(&CanFrame::new(0x000, &[0x01, 16]).unwrap()).unwrap();
+    r.bus.send(&CanFrame::new(0x000, &[0x01, 18]).unwrap()).unwrap();
+    let mut last: std::collections::HashMap<u16, (u64, Vec<u8>)> = Default::default();
+    let mut dev: std::collections::HashMap<u16, Vec<f64>> = Default::default();
+    let end = Instant::now() + Duration::from_secs(timer_s);
+    while Instant::now() < end {
+        let Ok(Some(got)) = r.bus.recv(Duration::from_millis(50)) else { continue };
+        let Some(f) = got.frame().filter(|f| f.id() == 0x190 || f.id() == 0x192) else { continue };
+        let data = f.data().to_vec();
+        if let Some((at, prev)) = last.insert(f.id(), (got.at_us, data.clone())) {
+            if prev == data {
+                dev.entry(f.id()).or_default().push((got.at_us as f64 - at as f64 - 20_000.0).abs());
+            }
+        }
+    }
+    let mut row = |id: u16| {
+        let v = dev.entry(id).or_default();
+        if v.is_empty() {
+            return (f64::INFINITY, 0);
+        }
+        (percentile(v, 0.99), v.len())
+    };
+    let (sim_j, sim_n) = row(0x192);
+    let (bare_j, bare_n) = row(0x190);
+    println!(
+        "| TPDO1 event timer (20 ms), p99 deviation from 20 ms, us: the simulated hand ({sim_n} periods) vs the bare node ({bare_n}) | {sim_j:.0} | {bare_j:.0} | bound {TPDO_JITTER_BOUND_US:.0} us |"
+    );
+    ratio <= SIM_RTT_BOUND && sim_j <= TPDO_JITTER_BOUND_US
 }
 
 fn http_get(path: &str) -> String {
@@ -171,6 +294,7 @@ fn http_get(path: &str) -> String {
 
 fn main() {
     // `vcan-bench sdo`: the SDO section alone (for profiling the gateway's path).
+    // `vcan-bench sim-hand [--check]`: the simulated hand beside the bare node.
     // `vcan-bench echo-tcp ADDR` / `echo-unix PATH`: the floor's echo process (spawned below).
     let args: Vec<String> = std::env::args().collect();
     match args.get(1).map(String::as_str) {
@@ -182,13 +306,30 @@ fn main() {
         }
         _ => {}
     }
-    let only_sdo = args.get(1).map(String::as_str) == Some("sdo");
+    let mode = args.get(1).map(String::as_str);
     println!("| figure (vcan0, in the VM) | ours | peer | ratio |");
     println!("|---|---|---|---|");
-    if !only_sdo {
+    if mode.is_none() {
         throughput_and_round_trip();
     }
-    sdo_and_load(only_sdo);
+    // The bare node every SDO figure reads from.
+    spawn_bare_node(16);
+    match mode {
+        // `vcan-bench sim-hand [--check]`: the simulated hand beside the bare node; with
+        // `--check` (the vcan tier) the exit code says whether the bounds hold.
+        Some("sim-hand") => {
+            let held = sim_hand_latency(200, 10);
+            if args.get(2).map(String::as_str) == Some("--check") && !held {
+                eprintln!("vcan-bench: the simulated hand is past its bound (SDO round trip within {SIM_RTT_BOUND}x of the bare node's, TPDO1 p99 jitter within {TPDO_JITTER_BOUND_US} us)");
+                std::process::exit(1);
+            }
+        }
+        Some("sdo") => sdo_and_load(true),
+        _ => {
+            sim_hand_latency(400, 20);
+            sdo_and_load(false);
+        }
+    }
 }
 
 fn throughput_and_round_trip() {
@@ -297,23 +438,6 @@ fn throughput_and_round_trip() {
 fn sdo_and_load(only_sdo: bool) {
     // 3. SDO round trip: the gateway vs python-canopen, same node, same bus. The node is the
     // firmware's CANopen node alone (no plant: under emulation the physics would dominate).
-    std::thread::spawn(|| {
-        let mut bus = SocketCan::open("vcan0").unwrap();
-        let mut node = myohand_device::Node::new(16, myohand_device::RamNvm::default(), bus.now_us());
-        node.set_serial(1);
-        let mut hooks = ();
-        loop {
-            if let Ok(Some(r)) = bus.recv(Duration::from_millis(1)) {
-                if let Some(f) = r.frame() {
-                    node.handle_frame(bus.now_us(), f, &mut hooks);
-                }
-            }
-            node.handle_timeout(bus.now_us());
-            while let Some(f) = node.poll_transmit() {
-                let _ = bus.send(&f);
-            }
-        }
-    });
     let gw = Proc(
         Command::new(env("MYOHAND_GATEWAY", "target/debug/myohand-gateway"))
             .args([
