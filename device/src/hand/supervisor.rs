@@ -378,8 +378,11 @@ mod tests {
             }
         }
         assert_eq!(s.faults, sensor::FINGER);
-        // At 80 % the motor turns the finger 0.5 deg in about 3 ms: found within a few ticks.
-        assert!((2..10).contains(&at.unwrap()), "{at:?}");
+        // At 80 % of 8.3 V with 0.15 A read, a count more and the winding 25 % hot, the motor
+        // turns at least (6.64 - 0.185 * 0.65 * 1.25) / 0.0108 = 601 rad/s: the finger
+        // 0.1025 deg a tick through the 336:1 gear. The first tick sets the direction, the
+        // next five make the 0.5 deg: found at the sixth.
+        assert_eq!(at, Some(5));
     }
 
     #[test]
@@ -456,6 +459,144 @@ mod tests {
             dead.check(&stuck, &ctx(450.0));
         }
         assert_eq!(dead.faults, sensor::CURRENT);
+    }
+
+    #[test]
+    fn each_sensor_has_its_own_bit_in_the_order_of_the_fault_flags() {
+        let bits = [sensor::FINGER, sensor::CURRENT, sensor::BATTERY, sensor::THUMB, sensor::TEMPERATURE, sensor::EMG];
+        for (i, b) in bits.iter().enumerate() {
+            assert_eq!(*b, 1 << i, "sensor {i}");
+        }
+    }
+
+    #[test]
+    fn the_rate_checks_trip_just_past_their_bounds() {
+        // At 10 ms ticks: the finger may move 2 x its no-load speed (199 deg/s) + 0.3 deg =
+        // 4.28 deg, the thumb 2000 deg/s + 1 deg = 21 deg, the pack 0.5 ohm x the current's
+        // change + 0.15 V (0.55 V for 0.8 A), the temperature 10 degC/s + 1 degC = 1.1 degC.
+        type Change = fn(&mut Readings, f32);
+        let cases: [(Change, f32, u8); 4] = [
+            (|r, d| r.finger_deg -= d, 4.278, sensor::FINGER),
+            (|r, d| r.thumb_deg += d, 21.0, sensor::THUMB),
+            (
+                |r, d| {
+                    r.current_a += 0.8;
+                    r.vbat -= d
+                },
+                0.55,
+                sensor::BATTERY,
+            ),
+            (|r, d| r.temperature_c += d, 1.1, sensor::TEMPERATURE),
+        ];
+        let c = Context { dt_ms: 10.0, ..ctx(0.0) };
+        for (change, bound, bit) in cases {
+            for (by, want) in [(bound - 0.03, 0), (bound + 0.03, bit)] {
+                let mut s = Supervisor::default();
+                assert_eq!(s.check(&good(), &c), 0);
+                let mut r = good();
+                change(&mut r, by);
+                assert_eq!(s.check(&r, &c), want, "a change of {by} (bound {bound}) for bit {bit}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_finger_range_trips_just_past_its_margins() {
+        // The stroke 42.6-87.3 deg and 15 deg either side (a sensor off its magnet).
+        for (deg, want) in [(27.65, 0), (27.55, sensor::FINGER), (102.25, 0), (102.35, sensor::FINGER)] {
+            let mut s = Supervisor::default();
+            assert_eq!(s.check(&Readings { finger_deg: deg, ..good() }, &ctx(0.0)), want, "{deg} deg");
+        }
+    }
+
+    #[test]
+    fn a_braking_rotor_is_not_expected_to_turn_the_finger() {
+        // Right after a cut the rotor may brake: no evidence about the finger either way.
+        let mut s = Supervisor::default();
+        let r = Readings { current_a: 0.15, ..good() };
+        for i in 0..100 {
+            assert_eq!(s.check(&r, &Context { may_brake: true, ..ctx(800.0) }), 0, "tick {i}");
+        }
+    }
+
+    #[test]
+    fn a_drive_too_weak_to_turn_the_motor_for_sure_expects_nothing_of_the_finger() {
+        // At 4 % with 0.2 A read the motor turns for certain only (0.332 - 0.235 * 0.8125) /
+        // 0.0108 = 13 rad/s, under 3 % of its no-load speed: not counted, however long.
+        let mut s = Supervisor::default();
+        let r = Readings { current_a: 0.2, current_counts: 6, ..good() };
+        for i in 0..600 {
+            assert_eq!(s.check(&r, &ctx(40.0)), 0, "tick {i}");
+        }
+    }
+
+    #[test]
+    fn the_least_current_of_a_high_resistance_motor_is_its_stalled_current() {
+        // A 5 ohm winding at 10 %: stalled it draws 0.83 V / 6.25 ohm = 0.133 A, under its
+        // 0.2 A friction current. A reading of 0.045 A (over 0.3 x 0.133) is a live sense; one
+        // of 0.035 A (under) is not, and is found after DEAD_MS.
+        let c = Context { resistance: 5.0, i0: 0.2, ..ctx(100.0) };
+        for (reading, dead) in [(0.045, false), (0.035, true)] {
+            let mut s = Supervisor::default();
+            let mut r = Readings { vbat: 8.3, ..good() };
+            let mut found = 0;
+            for _ in 0..40 {
+                r.finger_deg -= 0.01;
+                r.current_a = reading;
+                found |= s.check(&r, &c);
+            }
+            assert_eq!(found & sensor::CURRENT != 0, dead, "a reading of {reading} A");
+        }
+    }
+
+    #[test]
+    fn a_drive_falling_1_per_mille_a_ms_still_counts_and_a_faster_fall_pauses() {
+        for (per_ms, fault) in [(1.0, true), (1.5, false)] {
+            let mut s = Supervisor::default();
+            let mut r = good();
+            let mut at = None;
+            for i in 0..40 {
+                r.finger_deg -= 0.1;
+                if s.check(&r, &ctx(750.0 - per_ms * i as f32)) != 0 {
+                    at = Some(i);
+                    break;
+                }
+            }
+            assert_eq!(at.is_some(), fault, "falling {per_ms} per mille a ms: {at:?}");
+            if fault {
+                assert_eq!(s.faults, sensor::CURRENT);
+            }
+        }
+    }
+
+    #[test]
+    fn a_dead_sense_counts_from_a_30_per_mille_drive() {
+        let mut s = Supervisor::default();
+        let mut r = good();
+        let mut at = None;
+        for i in 0..40 {
+            r.finger_deg -= 0.01;
+            if s.check(&r, &ctx(30.0)) != 0 {
+                at = Some(i);
+                break;
+            }
+        }
+        assert_eq!(s.faults, sensor::CURRENT);
+        assert_eq!(at, Some(DEAD_MS as usize - 1));
+    }
+
+    #[test]
+    fn after_a_first_fault_the_other_sensors_are_judged_by_their_range_only() {
+        // The thumb jumps (its fault), then the motor is driven hard and blocked with a
+        // current reading half its stall current: no current fault is added.
+        let mut s = Supervisor::default();
+        s.check(&good(), &ctx(0.0));
+        assert_eq!(s.check(&Readings { thumb_deg: 60.0, ..good() }, &ctx(0.0)), sensor::THUMB);
+        let r = Readings { thumb_deg: 60.0, current_a: 3.0, current_counts: 86, ..good() };
+        for _ in 0..100 {
+            s.check(&r, &ctx(600.0));
+        }
+        assert_eq!(s.faults, sensor::THUMB);
     }
 
     #[test]
