@@ -471,31 +471,35 @@ mod tests {
 
     #[test]
     fn the_rate_checks_trip_just_past_their_bounds() {
-        // At 10 ms ticks: the finger may move 2 x its no-load speed (199 deg/s) + 0.3 deg =
-        // 4.28 deg, the thumb 2000 deg/s + 1 deg = 21 deg, the pack 0.5 ohm x the current's
-        // change + 0.15 V (0.55 V for 0.8 A), the temperature 10 degC/s + 1 degC = 1.1 degC.
+        // In a tick of dt seconds the finger may move 2 x its no-load speed (8.4 V / 0.0072
+        // V.s/rad / 336 = 198.9 deg/s) x dt + 0.3 deg, the thumb 2000 deg/s x dt + 1 deg, the
+        // pack 0.5 ohm x the current's change + 0.15 V (0.55 V for 0.8 A), the temperature
+        // 10 degC/s x dt + 1 degC. At 1 ms and 10 ms ticks.
         type Change = fn(&mut Readings, f32);
-        let cases: [(Change, f32, u8); 4] = [
-            (|r, d| r.finger_deg -= d, 4.278, sensor::FINGER),
-            (|r, d| r.thumb_deg += d, 21.0, sensor::THUMB),
-            (
-                |r, d| {
-                    r.current_a += 0.8;
-                    r.vbat -= d
-                },
-                0.55,
-                sensor::BATTERY,
-            ),
-            (|r, d| r.temperature_c += d, 1.1, sensor::TEMPERATURE),
-        ];
-        let c = Context { dt_ms: 10.0, ..ctx(0.0) };
-        for (change, bound, bit) in cases {
-            for (by, want) in [(bound - 0.03, 0), (bound + 0.03, bit)] {
-                let mut s = Supervisor::default();
-                assert_eq!(s.check(&good(), &c), 0);
-                let mut r = good();
-                change(&mut r, by);
-                assert_eq!(s.check(&r, &c), want, "a change of {by} (bound {bound}) for bit {bit}");
+        for dt_ms in [1.0f32, 10.0] {
+            let dt = dt_ms / 1000.0;
+            let cases: [(Change, f32, u8); 4] = [
+                (|r, d| r.finger_deg -= d, 2.0 * 198.94 * dt + 0.3, sensor::FINGER),
+                (|r, d| r.thumb_deg += d, 2000.0 * dt + 1.0, sensor::THUMB),
+                (
+                    |r, d| {
+                        r.current_a += 0.8;
+                        r.vbat -= d
+                    },
+                    0.55,
+                    sensor::BATTERY,
+                ),
+                (|r, d| r.temperature_c += d, 10.0 * dt + 1.0, sensor::TEMPERATURE),
+            ];
+            let c = Context { dt_ms, ..ctx(0.0) };
+            for (change, bound, bit) in cases {
+                for (by, want) in [(bound - 0.03, 0), (bound + 0.03, bit)] {
+                    let mut s = Supervisor::default();
+                    assert_eq!(s.check(&good(), &c), 0);
+                    let mut r = good();
+                    change(&mut r, by);
+                    assert_eq!(s.check(&r, &c), want, "{dt_ms} ms: a change of {by} (bound {bound}) for bit {bit}");
+                }
             }
         }
     }
