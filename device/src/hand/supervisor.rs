@@ -536,11 +536,11 @@ mod tests {
 
     #[test]
     fn the_least_current_of_a_high_resistance_motor_is_its_stalled_current() {
-        // A 5 ohm winding at 10 %: stalled it draws 0.83 V / 6.25 ohm = 0.133 A, under its
-        // 0.2 A friction current. A reading of 0.045 A (over 0.3 x 0.133) is a live sense; one
-        // of 0.035 A (under) is not, and is found after DEAD_MS.
-        let c = Context { resistance: 5.0, i0: 0.2, ..ctx(100.0) };
-        for (reading, dead) in [(0.045, false), (0.035, true)] {
+        // A 4 ohm winding at 10 %: stalled, and 25 % hot, it draws 0.83 V / 5 ohm = 0.166 A,
+        // under its 0.2 A friction current. A reading over 0.3 x 0.166 = 0.0498 A is a live
+        // sense; one under it is not, and is found after DEAD_MS.
+        let c = Context { resistance: 4.0, i0: 0.2, ..ctx(100.0) };
+        for (reading, dead) in [(0.052, false), (0.0485, true)] {
             let mut s = Supervisor::default();
             let mut r = Readings { vbat: 8.3, ..good() };
             let mut found = 0;
