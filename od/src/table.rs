@@ -371,7 +371,7 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(5, "Command timeout", "timeout", Unsigned16).unit(Unit::Millisecond, 1.0).range(0, 10000).default(300)
             .desc("Stop and hold when no command arrives for this long while moving; 0 = off."),
         Sub::new(6, "Acceleration limit", "accel", Unsigned16).unit(Unit::PerMillePer10Ms, 1.0).range(1, 1000).default(35)
-            .desc("Slew limit when the command magnitude grows."),
+            .desc("Slew limit when an EMG command's magnitude grows (it smooths the signal); a bus command reaches full speed within 100 ms."),
         Sub::new(7, "Deceleration limit", "decel", Unsigned16).unit(Unit::PerMillePer10Ms, 1.0).range(1, 1000).default(50)
             .desc("Slew limit when the command magnitude shrinks, also through zero on reversal."),
         Sub::new(8, "End-stop zone", "end-stop-zone", Unsigned16).unit(Unit::Degree, 0.01).range(0, 1000).default(300)

@@ -23,31 +23,48 @@ fn close_then_open_moves_through_the_whole_stroke() {
     assert_eq!(r.duty(), 0, "stopped at the open end stop");
 }
 
-#[test]
-fn the_dynamic_closing_time_is_under_0_4_s_without_slew_and_reported_with_it() {
-    // Kinematic closing at 150 deg/s is 0.298 s (myohand kinematics cable); the motor's
-    // acceleration and the prototype's slew limits add to it.
-    for (accel, bound_s) in [(1000u16, 0.4), (35, 0.6)] {
-        let mut r = Rig::new();
-        r.unlock();
-        r.sdo_write(0x2100, 6, &accel.to_le_bytes()).unwrap();
-        r.start();
-        let t0 = r.now_us();
-        r.command(cmd::CLOSE, 1000, 0, 0);
-        let mut t = 0.0;
-        for _ in 0..1000 {
-            r.run_ms(1);
-            if r.aperture_mm() < 1.0 {
-                t = (r.now_us() - t0) as f64 / 1e6;
-                break;
-            }
-            if (r.now_us() - t0) % 100_000 < 1000 {
-                r.command(cmd::CLOSE, 1000, 0, 0);
-            }
-        }
-        println!("closing 100 mm -> contact with accel {accel} permille/10ms: {t:.3} s");
-        assert!(t > 0.25 && t < bound_s, "{t}");
+/// From fully open to contact (aperture under 1 mm): by bus commands repeated every 100 ms,
+/// or by a full EMG contraction.
+fn closing_time_s(accel: u16, emg: bool) -> f64 {
+    let mut r = Rig::new();
+    r.unlock();
+    r.sdo_write(0x2100, 6, &accel.to_le_bytes()).unwrap();
+    if emg {
+        r.sdo_write(0x2200, 1, &[1]).unwrap();
     }
+    r.start();
+    let t0 = r.now_us();
+    if emg {
+        r.hand().plant.emg = (1000, 0);
+    } else {
+        r.command(cmd::CLOSE, 1000, 0, 0);
+    }
+    for _ in 0..1000 {
+        r.run_ms(1);
+        if r.aperture_mm() < 1.0 {
+            return (r.now_us() - t0) as f64 / 1e6;
+        }
+        if !emg && (r.now_us() - t0) % 100_000 < 1000 {
+            r.command(cmd::CLOSE, 1000, 0, 0);
+        }
+    }
+    panic!("did not close within 1 s");
+}
+
+#[test]
+fn a_bus_command_closes_within_the_papers_0_4_s_and_the_emg_slew_smooths_only_emg() {
+    // Kinematic closing at 150 deg/s is 0.298 s (myohand kinematics cable); the motor's
+    // acceleration (a bus command at full speed within 100 ms) and the end-stop zone add
+    // to it. The acceleration limit (0x2100:6) shapes EMG commands only.
+    let bus = closing_time_s(35, false);
+    println!("closing 100 mm -> contact by bus commands: {bus:.3} s");
+    assert!(bus > 0.298 && bus <= 0.40, "{bus}");
+    assert_eq!(closing_time_s(1, false), bus, "the EMG slew does not slow a bus command");
+    let emg = closing_time_s(35, true);
+    let emg_fast = closing_time_s(1000, true);
+    println!("by a full EMG contraction: {emg:.3} s at the default slew, {emg_fast:.3} s with none");
+    assert!(emg > bus + 0.05, "the default slew (0.29 s to full speed) smooths the EMG: {emg}");
+    assert!(emg_fast < emg - 0.1, "{emg_fast}");
 }
 
 #[test]

@@ -87,7 +87,7 @@ pub fn closing_time(c: &mut Client) -> anyhow::Result<serde_json::Value> {
         "from_aperture_mm": open_mm,
         "paper_target_s": 0.4,
         "meets_paper": t < 0.4,
-        "note": "includes the motor's acceleration and the tuned slew limits (grip.accel)",
+        "note": "from the command to contact: the motor's acceleration (a bus command reaches full speed within 100 ms; grip.accel shapes EMG commands only) and the end-stop zone",
     }))
 }
 

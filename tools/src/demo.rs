@@ -126,6 +126,15 @@ pub fn run(node: u8, out: &Path) -> anyhow::Result<()> {
     t.c.link()?.send(CanFrame::new(0, &[0x01, node]).expect("NMT"));
     t.idle(10);
 
+    println!("\n== Closing time: fully open, then close at full speed to contact (the paper: under 0.4 s)");
+    let ct = crate::bench::closing_time(&mut t.c)?;
+    println!(
+        "  {:.3} s from {:.0} mm (a bus command reaches full speed within 100 ms; grip.accel smooths EMG only)",
+        ct["closing_time_s"].as_f64().unwrap_or(f64::NAN),
+        ct["from_aperture_mm"].as_f64().unwrap_or(f64::NAN)
+    );
+    t.stream(command::OPEN, 1000, 0, 1200);
+
     println!("\n== Opposed (tripod) grip on a soft ball (70 mm, 3 N/mm) at a target force of 25 N");
     t.hand().plant.set_object(Some(Object::soft(70.0, 3.0)));
     t.stream(command::FORCE, 1000, 250, 1200);

@@ -150,6 +150,10 @@ const FINGER_WINDOW_DEG: f32 = 0.5;
 const BACKSTOP: f32 = 0.85;
 /// Held at the backstop's cap this long (ms) with the rotor still: a grip.
 const BACKSTOP_GRIP_MS: f32 = 20.0;
+/// A command from the bus reaches full speed from rest in this long (ms); the tuned
+/// acceleration limit (0x2100:6) shapes EMG commands only, and the drive climbing back to
+/// the backstop's cap. The rotor follows within a few mechanical time constants (1.3 ms).
+const BUS_RAMP_MS: f32 = 100.0;
 /// The drive off this long (ms) before the memory may be written: the rotor stopped.
 const IDLE_FOR_STORAGE_MS: f32 = 20.0;
 
@@ -191,6 +195,8 @@ pub struct Hand {
     motor: MotorConstant,
     /// Time the drive has been held at the backstop's cap with the rotor still (ms).
     backstop_ms: f32,
+    /// The backstop's cap has bound the drive since it last went off or reversed.
+    backstop_bound: bool,
     /// The voltage ramp of the duty (V/s), as the rotor follows it: its acceleration current
     /// rises with a step of the drive and dies with the mechanical time constant.
     ramp_v_per_s: f32,
@@ -246,6 +252,7 @@ impl Hand {
             supervisor: Supervisor::default(),
             motor: MotorConstant::default(),
             backstop_ms: 0.0,
+            backstop_bound: false,
             ramp_v_per_s: 0.0,
             stall: Stall::default(),
             stall_state: StallState::Running,
@@ -667,7 +674,14 @@ impl Hand {
         } else if squeeze_cut {
             self.duty = target; // braking down to the squeeze speed is immediate, not slewed
         } else {
-            self.duty = motion::slew(self.duty, target, u(v, ACCEL), u(v, DECEL), dt_ms);
+            // The tuned acceleration limit smooths EMG, whose commands are noisy; a command
+            // from the bus is deliberate and reaches speed within BUS_RAMP_MS, except once the
+            // backstop's cap has bound the drive: climbing back at once onto a cap that
+            // jitters with the finger's quantisation, it would sit at the cap's peaks (with
+            // the current sense stuck, the force-limit property measured 1.10 of the limit
+            // so, 1.00 this way, as with the slow ramp).
+            let accel = if can && !self.backstop_bound { 10_000.0 / BUS_RAMP_MS } else { u(v, ACCEL) };
+            self.duty = motion::slew(self.duty, target, accel, u(v, DECEL), dt_ms);
         }
         if self.duty > 0.0 {
             // The backstop, which does not rest on the current sense: the motor equation's
@@ -699,6 +713,7 @@ impl Hand {
             // the grip is made (rather than a stall ground out at the backstop's current).
             let held = cap < self.duty && omega < 0.05 * dt.v_full / ke_low;
             self.backstop_ms = if held { self.backstop_ms + dt_ms } else { 0.0 };
+            self.backstop_bound |= cap < self.duty;
             self.duty = self.duty.min(cap.max(0.0));
             if self.backstop_ms >= BACKSTOP_GRIP_MS {
                 self.duty = 0.0;
@@ -708,6 +723,7 @@ impl Hand {
             }
         } else {
             self.backstop_ms = 0.0;
+            self.backstop_bound = false;
         }
         // The rotor takes up a step of the drive over tau_m (a hot winding's, the longest):
         // its acceleration current follows the ramp through that lag, not the tick's step.
