@@ -367,8 +367,10 @@ mod tests {
 
     #[test]
     fn a_finger_that_stays_put_while_the_motor_turns_freely_is_a_finger_fault() {
+        // At rest first, then driven at 80 %: the first driven tick already counts.
         let mut s = Supervisor::default();
         let mut r = good();
+        assert_eq!(s.check(&r, &ctx(0.0)), 0);
         r.current_a = 0.15; // free running: the no-load current
         let mut at = None;
         for i in 0..60 {
@@ -380,9 +382,41 @@ mod tests {
         assert_eq!(s.faults, sensor::FINGER);
         // At 80 % of 8.3 V with 0.15 A read, a count more and the winding 25 % hot, the motor
         // turns at least (6.64 - 0.185 * 0.65 * 1.25) / 0.0108 = 601 rad/s: the finger
-        // 0.1025 deg a tick through the 336:1 gear. The first tick sets the direction, the
-        // next five make the 0.5 deg: found at the sixth.
-        assert_eq!(at, Some(5));
+        // 0.1025 deg a tick through the 336:1 gear; five ticks make the 0.5 deg.
+        assert_eq!(at, Some(4));
+        // From a standstill straight into the drive, the first tick sets the direction.
+        let mut s = Supervisor::default();
+        let found = (0..60).position(|_| s.check(&r, &ctx(800.0)) != 0);
+        assert_eq!(found, Some(5));
+    }
+
+    #[test]
+    fn a_finger_still_at_a_slow_drive_blames_the_current_at_the_tick_the_motor_equation_gives() {
+        // At 10 % with 0.15 A read the motor turns for certain (0.83 - 0.185 * 0.8125) /
+        // 0.0108 = 62.9 rad/s: 0.01073 deg a tick at the finger, 0.5 deg in 47 ticks. Far
+        // under a quarter of the no-load speed: the current, not the finger, is blamed.
+        let mut s = Supervisor::default();
+        let r = Readings { current_a: 0.15, current_counts: 4, ..good() };
+        assert_eq!(s.check(&r, &ctx(0.0)), 0);
+        let at = (0..100).position(|_| s.check(&r, &ctx(100.0)) != 0);
+        assert_eq!(at, Some(46));
+        assert_eq!(s.faults, sensor::CURRENT);
+    }
+
+    #[test]
+    fn the_finger_is_blamed_from_a_quarter_of_the_no_load_speed() {
+        // A quarter of the no-load speed is 0.25 x 8.4 / 0.0072 = 291.7 rad/s. With 0.15 A
+        // read, the motor turns (8.3 d - 0.15 x 0.8125) / 0.0108: 289.2 rad/s at 39.1 %
+        // (the current blamed), 296.1 at 40.0 % (the finger).
+        for (duty, blamed) in [(391.0, sensor::CURRENT), (400.0, sensor::FINGER)] {
+            let mut s = Supervisor::default();
+            let r = Readings { current_a: 0.15, current_counts: 4, ..good() };
+            s.check(&r, &ctx(0.0));
+            for _ in 0..100 {
+                s.check(&r, &ctx(duty));
+            }
+            assert_eq!(s.faults, blamed, "at {duty} per mille");
+        }
     }
 
     #[test]
@@ -494,9 +528,11 @@ mod tests {
             let c = Context { dt_ms, ..ctx(0.0) };
             for (change, bound, bit) in cases {
                 for (by, want) in [(bound - 0.03, 0), (bound + 0.03, bit)] {
+                    // From readings away from zero, so that a sum is not a difference.
+                    let base = Readings { thumb_deg: 40.0, current_a: 0.3, current_counts: 9, ..good() };
                     let mut s = Supervisor::default();
-                    assert_eq!(s.check(&good(), &c), 0);
-                    let mut r = good();
+                    assert_eq!(s.check(&base, &c), 0);
+                    let mut r = base;
                     change(&mut r, by);
                     assert_eq!(s.check(&r, &c), want, "{dt_ms} ms: a change of {by} (bound {bound}) for bit {bit}");
                 }
