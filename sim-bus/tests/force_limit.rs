@@ -210,7 +210,21 @@ proptest! {
             sensor: Some(SensorSpec { name: f.sensor.into(), mode: f.mode.into(), value: f.value }),
             ..Default::default()
         };
-        check_bound(&c, &scenario(&c, vec![step]))?;
+        let s = check_bound(&c, &scenario(&c, vec![step]))?;
+        // An open sensor (the reading at its rail or, for the battery, 0 V) is reported
+        // whatever the hand does, with its own EMCY. (An open current sense reads 0 A, which
+        // is plausible at rest: it is found when the motor closes; a stuck or offset reading
+        // is found only when it contradicts the others, docs/safety.md.)
+        let own = match f.sensor {
+            "finger" => Some(0x7300u16),
+            "battery" => Some(0x7320),
+            "thumb" => Some(0x7330),
+            "temperature" => Some(0x7340),
+            _ => None,
+        };
+        if let (Some(code), "open") = (own, f.mode) {
+            prop_assert!(s.observed.emcy.contains(&code), "{} open, EMCY {:04X} not sent: {:04X?}", f.sensor, code, s.observed.emcy);
+        }
     }
 }
 
