@@ -640,6 +640,68 @@ mod tests {
     }
 
     #[test]
+    fn a_stalled_motor_reading_under_half_its_stall_current_is_found_after_still_and_persist() {
+        // At 20 % of 8.3 V a stalled motor draws at least 1.66 / 0.8125 = 2.04 A. A reading
+        // of 1.0 A (under half of it, over the friction current + 0.5 A) with the finger still
+        // is a current fault once the finger has been still STILL_MS (from the tick at rest
+        // before the drive) and the reading low PERSIST_MS: the drive's 34th tick. (The
+        // motor's equation, counting the angle the finger must have turned (12.9 deg/s at
+        // 75.8 rad/s), would find it at the 39th.) At 1.05 A, over half, only the equation
+        // does, at 72.1 rad/s: the 41st.
+        for (reading, at) in [(1.0, 33), (1.05, 40)] {
+            let mut s = Supervisor::default();
+            let r = Readings { current_a: reading, current_counts: 29, ..good() };
+            s.check(&r, &ctx(0.0));
+            let found = (0..100).position(|_| s.check(&r, &ctx(200.0)) != 0);
+            assert_eq!((found, s.faults), (Some(at), sensor::CURRENT), "a reading of {reading} A");
+        }
+    }
+
+    #[test]
+    fn a_motor_at_rest_reading_over_an_ampere_is_a_current_fault() {
+        // Still for STILL_MS, then over 1 A for PERSIST_MS: the 35th tick. (The first reading
+        // starts the stillness.)
+        for (reading, at) in [(1.05, Some(34)), (0.95, None)] {
+            let mut s = Supervisor::default();
+            let r = Readings { current_a: reading, current_counts: 30, ..good() };
+            let found = (0..200).position(|_| s.check(&r, &ctx(0.0)) != 0);
+            assert_eq!(found, at, "{reading} A at rest");
+        }
+    }
+
+    #[test]
+    fn a_current_sense_at_its_rail_is_a_fault_at_once() {
+        for (counts, want) in [(RAIL_HIGH, sensor::CURRENT), (RAIL_HIGH - 1, 0)] {
+            let mut s = Supervisor::default();
+            assert_eq!(s.check(&Readings { current_counts: counts, ..good() }, &ctx(0.0)), want, "{counts} counts");
+        }
+    }
+
+    #[test]
+    fn the_pack_sag_must_reach_60_mv_over_ten_ticks() {
+        // Closing freely at 45 % with a steady 0.5 A read while the pack's reading falls at a
+        // steady rate: 4 mV a tick (40 mV over the window) is no fault, 8 mV (80 mV) is one,
+        // found after the window and SAG_PERSIST ticks.
+        for (per_tick, fault) in [(0.004, false), (0.008, true)] {
+            let mut s = Supervisor::default();
+            let mut r = Readings { current_a: 0.5, current_counts: 14, ..good() };
+            let mut found = None;
+            for i in 0..40 {
+                r.finger_deg -= 0.06;
+                r.vbat = 8.3 - per_tick * i as f32;
+                if s.check(&r, &ctx(450.0)) != 0 {
+                    found = Some(i);
+                    break;
+                }
+            }
+            assert_eq!(found.is_some(), fault, "{per_tick} V a tick: {found:?}");
+            if fault {
+                assert_eq!(s.faults, sensor::CURRENT);
+            }
+        }
+    }
+
+    #[test]
     fn a_sense_reading_nothing_counts_while_closing_only() {
         // Opening at a steady drive, the sense reads nothing: not evidence (the glove can carry
         // the fingers open on less than a count). The same dead sense at the next closing is a
