@@ -4,7 +4,7 @@
 use myohand_device::hand::{Drive, Hand, HandHooks};
 use myohand_device::{CanFrame, Event, Node, NvmDevice};
 
-use crate::plant::{Plant, PlantParams};
+use crate::plant::{Plant, PlantParams, SUBSTEPS};
 use crate::scenario::Observed;
 use crate::sim::Device;
 
@@ -39,6 +39,12 @@ pub struct SimHand<D: NvmDevice> {
     pub observed: Option<Observed>,
     next_tick_us: u64,
     hooks: HandHooks,
+    /// Run the physics of a tick in parts ([`SimHand::advance_physics`]) rather than at once:
+    /// a real-time shell then answers frames between the parts, as a microcontroller's
+    /// interrupts would, instead of after the whole of it.
+    pub defer_physics: bool,
+    /// The physics still to run for the last tick: its time, the drive, steps left.
+    physics: Option<(u64, i16, bool, u32)>,
 }
 
 impl<D: NvmDevice> SimHand<D> {
@@ -56,6 +62,8 @@ impl<D: NvmDevice> SimHand<D> {
             observed: None,
             next_tick_us: 0,
             hooks: HandHooks,
+            defer_physics: false,
+            physics: None,
         }
     }
 
@@ -63,6 +71,48 @@ impl<D: NvmDevice> SimHand<D> {
         while let Some(e) = self.node.poll_event() {
             self.hand.on_event(now_us, &e, &mut self.node);
             self.events.push((now_us, e));
+        }
+    }
+
+    /// Runs up to `steps` integration steps of the last tick's physics; whether some remain.
+    pub fn advance_physics(&mut self, steps: u32) -> bool {
+        let Some((t, duty, brake, left)) = self.physics else { return false };
+        let n = steps.min(left);
+        for _ in 0..n {
+            self.plant.substep(TICK_US as f64 * 1e-6 / SUBSTEPS as f64, duty, brake);
+        }
+        if n < left {
+            self.physics = Some((t, duty, brake, left - n));
+            return true;
+        }
+        self.physics = None;
+        self.plant.end_step(TICK_US as f64 * 1e-6);
+        self.after_physics(t);
+        false
+    }
+
+    /// The tick at `t` fully stepped: the observations and the trace.
+    fn after_physics(&mut self, t: u64) {
+        if let Some(o) = self.observed.as_mut() {
+            let (peak, lateral) = self.plant.take_peak_force_n();
+            if peak > o.peak_true_force_n || o.peak_true_force_n == 0.0 {
+                o.peak_true_force_n = peak;
+                let sub = if lateral { 2 } else { 1 };
+                o.max_force_setting_n = self.node.get(0x2100, sub) as f64 / 10.0;
+            }
+            o.peak_estimated_force_n = o.peak_estimated_force_n.max(self.node.get(0x2001, 4) as f64 / 10.0);
+        }
+        if let Some(tr) = self.trace.as_mut() {
+            tr.push(TracePoint {
+                t_us: t,
+                aperture_mm: self.plant.aperture_mm(),
+                force_n: self.plant.grip_force_n,
+                current_a: self.plant.current_a,
+                duty_permille: self.drive.duty_permille,
+                estimated_force_n: self.node.get(0x2001, 4) as f64 / 10.0,
+                state: self.node.get(0x2001, 1) as u8,
+                faults: self.node.get(0x2001, 9),
+            });
         }
     }
 
@@ -80,32 +130,16 @@ impl<D: NvmDevice + 'static> Device for SimHand<D> {
 
     fn handle_timeout(&mut self, now_us: u64) {
         while self.next_tick_us <= now_us {
+            // The last tick's physics first: the sensors read its end.
+            self.advance_physics(SUBSTEPS);
             let t = self.next_tick_us;
             self.node.handle_timeout(t);
             self.pump_events(t);
             let s = self.plant.sensors();
             self.drive = self.hand.tick(t, &s, &mut self.node);
-            self.plant.step(TICK_US as f64 * 1e-6, self.drive.duty_permille, self.drive.brake);
-            if let Some(o) = self.observed.as_mut() {
-                let (peak, lateral) = self.plant.take_peak_force_n();
-                if peak > o.peak_true_force_n || o.peak_true_force_n == 0.0 {
-                    o.peak_true_force_n = peak;
-                    let sub = if lateral { 2 } else { 1 };
-                    o.max_force_setting_n = self.node.get(0x2100, sub) as f64 / 10.0;
-                }
-                o.peak_estimated_force_n = o.peak_estimated_force_n.max(self.node.get(0x2001, 4) as f64 / 10.0);
-            }
-            if let Some(tr) = self.trace.as_mut() {
-                tr.push(TracePoint {
-                    t_us: t,
-                    aperture_mm: self.plant.aperture_mm(),
-                    force_n: self.plant.grip_force_n,
-                    current_a: self.plant.current_a,
-                    duty_permille: self.drive.duty_permille,
-                    estimated_force_n: self.node.get(0x2001, 4) as f64 / 10.0,
-                    state: self.node.get(0x2001, 1) as u8,
-                    faults: self.node.get(0x2001, 9),
-                });
+            self.physics = Some((t, self.drive.duty_permille, self.drive.brake, SUBSTEPS));
+            if !self.defer_physics {
+                self.advance_physics(SUBSTEPS);
             }
             self.next_tick_us += TICK_US;
         }

@@ -297,6 +297,11 @@ impl Stroke {
     }
 }
 
+/// Integration steps per control tick: 100 us steps, a tenth of the motor's 1.3 ms mechanical
+/// time constant, and of the period of the rotor's inertia on the stiffest contact (about
+/// 45 ms).
+pub const SUBSTEPS: u32 = 10;
+
 /// The plant's state.
 #[derive(Clone, Debug)]
 pub struct Plant {
@@ -462,14 +467,21 @@ impl Plant {
         }
     }
 
-    /// Advances `dt_s` with the H-bridge at `duty_permille` (brake when 0 and `brake`).
+    /// Advances `dt_s` with the H-bridge at `duty_permille` (brake when 0 and `brake`), in
+    /// SUBSTEPS integration steps.
     pub fn step(&mut self, dt_s: f64, duty_permille: i16, brake: bool) {
-        // 100 us steps: a tenth of the motor's 1.3 ms mechanical time constant, and of the
-        // period of the rotor's inertia on the stiffest contact (about 45 ms).
-        let sub = 10;
-        let h = dt_s / sub as f64;
+        let h = dt_s / SUBSTEPS as f64;
+        for _ in 0..SUBSTEPS {
+            self.substep(h, duty_permille, brake);
+        }
+        self.end_step(dt_s);
+    }
+
+    /// One integration step of `h` s (a tenth of a control tick): the motor, gear, fingers,
+    /// battery and heating. A tick's `step` is SUBSTEPS of them, then [`Plant::end_step`].
+    pub fn substep(&mut self, h: f64, duty_permille: i16, brake: bool) {
         let p = self.p;
-        for _ in 0..sub {
+        {
             let (lo, hi) = self.finger_range();
             let fin = self.clamped_finger();
             let s = self.stroke();
@@ -529,6 +541,11 @@ impl Plant {
             self.rotor_c += (power - r_s) / c_r * h;
             self.stator_c += (r_s - s_a) / c_s * h;
         }
+    }
+
+    /// The end of a tick's step of `dt_s`: the contact force at its end, the thumb.
+    pub fn end_step(&mut self, dt_s: f64) {
+        let p = self.p;
         let (fin, s) = (self.clamped_finger(), self.stroke());
         let force = self.contact_force_n(s.at(&s.aperture_mm, fin), s.at(&s.transmission_n_per_mm, fin));
         self.note_force(force);

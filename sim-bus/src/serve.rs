@@ -12,7 +12,7 @@ use myohand_device::NvmDevice;
 use crate::bus::{EndpointId, VirtualBus};
 use crate::canbus::{BusError, BusErrorKind, BusEvent, CanBus, Received, Reconnecting, SocketCan};
 use crate::hand::SimHand;
-use crate::plant::PlantParams;
+use crate::plant::{PlantParams, SUBSTEPS};
 use crate::sim::Device;
 use crate::socketcand::{frame_text, Action, Session};
 
@@ -183,6 +183,25 @@ pub fn local_addr(l: &TcpListener) -> std::io::Result<SocketAddr> {
     l.local_addr()
 }
 
+/// Integration steps of the plant between two looks at the bus (of SUBSTEPS a tick): every
+/// one (in the VM the look, a system call, costs less than a step of emulated floating point).
+const PHYSICS_PART: u32 = 1;
+
+/// A frame from the bus to the hand (and the injected glitch after it).
+fn deliver<D: NvmDevice + 'static>(
+    hand: &mut SimHand<D>,
+    glitch: &mut Glitch,
+    served: &mut Served,
+    t: u64,
+    f: &myohand_device::CanFrame,
+) {
+    served.frames += 1;
+    hand.handle_frame(t, f);
+    if let Some(reset) = glitch.after(f) {
+        hand.handle_frame(t, &reset);
+    }
+}
+
 /// Sends what the hand has to send, in order; a full transmit queue keeps the rest for the
 /// next round (up to 256 frames, the oldest dropped past that, as a controller's queue).
 fn flush<D: NvmDevice + 'static, B: CanBus>(
@@ -257,6 +276,7 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
     let mut next_ms = 0u64;
     let mut hand = SimHand::new(opts.node_id, nvm, opts.plant, opts.serial as u64);
     hand.node.set_serial(opts.serial);
+    hand.defer_physics = true;
     if master.is_some() {
         hand.observed = Some(Default::default());
     }
@@ -277,6 +297,7 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
                 for f in frames {
                     let _ = m.send(&f);
                 }
+                hand.advance_physics(SUBSTEPS); // the plant changes between ticks
                 scn.apply_plant(next_ms, &mut hand.plant);
                 next_ms += 1;
             }
@@ -294,12 +315,7 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
                     if std::mem::take(&mut down) {
                         eprintln!("myohand-sim: the bus is back");
                     }
-                    served.frames += 1;
-                    let t = at_us.saturating_sub(t0);
-                    hand.handle_frame(t, &f);
-                    if let Some(reset) = glitch.after(&f) {
-                        hand.handle_frame(t, &reset);
-                    }
+                    deliver(&mut hand, &mut glitch, &mut served, at_us.saturating_sub(t0), &f);
                 }
                 Ok(Some(Received { event: BusEvent::Error(kind), .. })) => {
                     errors += 1;
@@ -325,7 +341,21 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
         let now = bus.now_us() - t0;
         hand.handle_timeout(now);
         flush(&mut hand, &mut bus, &mut pending, &mut served)?;
+        // The tick's physics in parts, answering what arrived meanwhile between them (a
+        // microcontroller's receive interrupt does not wait for its control loop either).
+        while hand.advance_physics(PHYSICS_PART) {
+            match bus.recv(Duration::ZERO) {
+                Ok(Some(Received { event: BusEvent::Frame(f), at_us })) => {
+                    deliver(&mut hand, &mut glitch, &mut served, at_us.saturating_sub(t0), &f);
+                    flush(&mut hand, &mut bus, &mut pending, &mut served)?;
+                }
+                Ok(Some(Received { event: BusEvent::Error(_), .. })) => errors += 1,
+                // Down, bus-off or nothing: the main loop's wait deals with them.
+                _ => {}
+            }
+        }
     }
+    hand.advance_physics(SUBSTEPS);
     if errors > 0 {
         eprintln!("myohand-sim: {errors} error frames");
     }

@@ -75,11 +75,20 @@ fn acceleration_is_slew_limited_and_a_reversal_goes_through_zero() {
     r.stream(cmd::CLOSE, 1000, 0, 0, 200);
     r.stream(cmd::OPEN, 1000, 0, 0, 300);
     let tr = r.hand().trace.take().unwrap();
+    // A bus command: up to full speed in 100 ms (10 per mille a tick); down at the tuned
+    // deceleration (50 per mille per 10 ms: 5 a tick), through zero on the reversal.
+    let mut fastest_rise = 0;
     for w in tr.windows(2) {
         let (a, b) = (w[0].duty_permille as i32, w[1].duty_permille as i32);
-        assert!((b - a).abs() <= 5, "at most 50 permille per 10 ms: {a} -> {b}");
+        if b.abs() > a.abs() {
+            assert!(b.abs() - a.abs() <= 10, "rising at most 10 per mille a tick: {a} -> {b}");
+            fastest_rise = fastest_rise.max(b.abs() - a.abs());
+        } else {
+            assert!(a.abs() - b.abs() <= 5, "falling at most 5 per mille a tick: {a} -> {b}");
+        }
         assert!(!(a > 0 && b < 0), "never across zero in one tick");
     }
+    assert_eq!(fastest_rise, 10, "the bus ramp, not the EMG slew");
     assert!(tr.iter().any(|p| p.duty_permille < 0));
 }
 

@@ -58,6 +58,12 @@ run "myohand over SocketCAN: info, params, scan, monitor, test closing-time, pro
 kill "$simpid" 2>/dev/null
 wait "$simpid" 2>/dev/null
 simpid=
+# The bound of issue 13: the simulated hand (plant and all) answers an SDO within 1.3x of the
+# bare CANopen node on the same bus in the same run, and its TPDO1 event timer keeps its
+# 20 ms (goal: 1 ms at the 99th percentile, reported). (Only its own nodes on the bus: it runs node 16.)
+run "the simulated hand answers an SDO within 1.3x of the bare node (medians); its TPDO1 timer jitter beside the bare node's" \
+  "${MYOHAND_VCAN_BENCH:-target/debug/vcan-bench}" sim-hand --check
+grep '^|' /tmp/vcan-step.log
 scenario=tests/scenarios/grip_ball.toml
 run "the same scenario file gives the same outcome in process and on SocketCAN" sh -c \
   "\"$sim\" --scenario $scenario --in-process --json > /tmp/vcan-inproc.json && \
