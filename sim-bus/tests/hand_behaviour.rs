@@ -211,10 +211,14 @@ fn overheating_stops_closing_with_emcy_4210_and_release_still_opens() {
     r.stream(cmd::CLOSE, 1000, 0, 0, 3000);
     assert!(r.emcy_codes().contains(&emcy_code::TEMPERATURE), "{:x?}", r.emcy_codes());
     assert_ne!(r.faults() & fault::ROTOR_HOT, 0);
-    let before = r.aperture_mm();
-    r.stream(cmd::CLOSE, 1000, 0, 0, 300);
-    assert!((r.aperture_mm() - before).abs() < 0.2, "closing refused");
+    // The object taken away and the stall's hold undone by a short release (a reversal):
+    // nothing but the thermal fault stops the closing now.
     r.hand().plant.set_object(None);
+    r.stream(cmd::RELEASE, 300, 0, 0, 200);
+    let before = r.aperture_mm();
+    r.stream(cmd::CLOSE, 1000, 0, 0, 1000);
+    assert_ne!(r.faults() & fault::ROTOR_HOT, 0, "still hot");
+    assert!(r.aperture_mm() > before - 0.2, "closing refused: {before} -> {} mm", r.aperture_mm());
     r.stream(cmd::RELEASE, 1000, 0, 0, 1000);
     assert!(r.aperture_mm() > 99.0, "release works in a thermal fault");
 }
@@ -222,13 +226,20 @@ fn overheating_stops_closing_with_emcy_4210_and_release_still_opens() {
 #[test]
 fn undervoltage_stops_with_emcy_3100_after_the_filter() {
     let mut r = Rig::new();
-    r.hand().plant.charge_ah = 0.2; // about 6.8 V
+    // The pack drains to about 6.8 V, in steps a good battery reading can follow (a jump of
+    // 1.6 V in a tick is a battery sensor's fault, not the pack's).
+    let full = r.hand().plant.charge_ah;
+    for i in 1..=40 {
+        r.hand().plant.charge_ah = full + (0.2 - full) * i as f64 / 40.0;
+        r.run_ms(5);
+    }
     r.start();
     r.run_ms(30_000);
     assert_eq!(r.faults() & fault::UNDERVOLTAGE, 0, "the 30 s filter rides through");
     r.run_ms(90_000);
     assert_ne!(r.faults() & fault::UNDERVOLTAGE, 0);
     assert!(r.emcy_codes().contains(&emcy_code::UNDERVOLTAGE));
+    assert_eq!(r.faults() & fault::SENSOR_ANY, 0, "a low pack is no sensor fault");
     r.stream(cmd::CLOSE, 1000, 0, 0, 500);
     assert!(r.aperture_mm() > 99.0, "closing refused");
 }
