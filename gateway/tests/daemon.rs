@@ -66,7 +66,10 @@ async fn rig(token: Option<&str>) -> Rig {
     let hub = Hub::new(1_000_000);
     let h = hub.clone();
     let opts = Options { node_timeout_ms: 400, ..Options::default() };
-    let gw = Gateway::spawn(opts, move || Ok(h.async_port()));
+    // The gateway's endpoint is on the bus from here, before any hand boots: the gateway's
+    // task opening it later, under load, missed a boot-up.
+    let first = std::sync::Mutex::new(Some(hub.async_port()));
+    let gw = Gateway::spawn(opts, move || Ok(first.lock().expect("port").take().unwrap_or_else(|| h.async_port())));
     let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let ascii = l.local_addr().unwrap();
     tokio::spawn(ascii_server::serve_tcp(gw.clone(), l, token.map(String::from)));

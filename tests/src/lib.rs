@@ -71,6 +71,9 @@ impl ServedGateway {
             plant: PlantParams::default(),
             reset_after_downloads,
         };
+        // The gateway's endpoint is on the bus before the hand boots: it hears the boot-up
+        // (attached later, under load, it missed it and knew no state until a heartbeat).
+        let first_port = std::sync::Mutex::new(Some(hub.async_port()));
         let hand = std::thread::spawn(move || {
             serve::run_on_bus::<_, _, myohand_sim::canbus::Port>(&opts, RamNvm::default(), port, None, s)
                 .expect("the hand runs");
@@ -86,7 +89,7 @@ impl ServedGateway {
                 let h = hub.clone();
                 let gw =
                     myohand_gateway::shell::Gateway::spawn(myohand_gateway::shell::Options::default(), move || {
-                        Ok(h.async_port())
+                        Ok(first_port.lock().expect("port").take().unwrap_or_else(|| h.async_port()))
                     });
                 let l = tokio::net::TcpListener::from_std(listener).expect("tokio listener");
                 tokio::spawn(myohand_gateway::ascii_server::serve_tcp(gw, l, token));
