@@ -143,6 +143,17 @@ fn a_cob_id_cannot_change_while_the_pdo_is_enabled() {
 }
 
 #[test]
+fn the_sync_and_emcy_cob_ids_take_a_base_frame_id_and_refuse_an_extended_one() {
+    let mut b = Bench::new();
+    for (index, id) in [(0x1005u16, 0x81u32), (0x1014, 0x91)] {
+        assert_eq!(b.write_u32(index, 0, id), Ok(()), "{index:04X}");
+        assert_eq!(b.read_u32(index, 0), id);
+        assert_eq!(b.write_u32(index, 0, id | 0x2000_0000), Err(0x0609_0030), "{index:04X}: a 29-bit id");
+        assert_eq!(b.read_u32(index, 0), id, "unchanged");
+    }
+}
+
+#[test]
 fn stored_parameters_survive_a_reset_node() {
     let mut b = Bench::new();
     b.unlock();
