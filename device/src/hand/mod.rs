@@ -216,7 +216,6 @@ pub struct Hand {
     gripping: bool,
     /// A contact force appeared while closing: squeeze slowly up to the limit.
     squeezing: bool,
-    force_limit_n: f32,
     grip_mode_at_grip: u8,
     held_force_n: f32,
     faults: u32,
@@ -265,7 +264,6 @@ impl Hand {
             recent_finger_deg: [f32::NAN; 21],
             gripping: false,
             squeezing: false,
-            force_limit_n: 0.0,
             grip_mode_at_grip: grip_mode::UNKNOWN,
             held_force_n: 0.0,
             faults: 0,
@@ -276,11 +274,6 @@ impl Hand {
             stats_dirty: false,
             last_store_us: 0,
         }
-    }
-
-    /// The force limit applied in the last tick (N): the target, capped by the tuned maximum.
-    pub fn force_limit_n(&self) -> f32 {
-        self.force_limit_n
     }
 
     /// The motor constant measured from the back-EMF (V.s/rad), once measured.
@@ -577,7 +570,6 @@ impl Hand {
             }
             _ => (0.0, max_f),
         };
-        self.force_limit_n = limit_n;
 
         // ---- the force the hand can vouch for (force::Estimate: every tolerance high)
         let est = Estimate::new(&dt, &self.motor, &table, finger_deg, FINGER_WINDOW_DEG);
