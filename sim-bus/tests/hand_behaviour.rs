@@ -140,7 +140,9 @@ fn the_lateral_grip_has_its_own_maximum() {
     // first grip after power-up, before it has, keeps the constant's whole tolerance).
     r.stream(cmd::CLOSE, 1000, 0, 0, 600);
     r.stream(cmd::OPEN, 1000, 0, 0, 600);
-    assert!(r.hand().hand.measured_motor_constant().is_some());
+    let ke = r.hand().hand.measured_motor_constant().expect("measured") as f64;
+    let true_kt = r.hand().plant.p.kt_nm_per_a;
+    assert!((ke / true_kt - 1.0).abs() < 0.05, "measured {ke} V.s/rad, the plant's {true_kt}");
     r.hand().plant.set_object(object(20.0, 5.0));
     r.hand().trace = Some(vec![]);
     r.stream(cmd::CLOSE, 1000, 0, 0, 1000);

@@ -925,10 +925,30 @@ mod tests {
         let mut h = Hand::new(&node);
         h.duty = 500.0;
         assert!(h.last_drive_is_safe(), "closing with no fault");
-        for f in [fault::MASTER_LOST, fault::UNDERVOLTAGE, fault::CURRENT_SENSOR, fault::THUMB_SNAPPED] {
+        // Every fault that forbids closing (docs/safety.md, "The safe state"), one by one.
+        for f in [
+            fault::MASTER_LOST,
+            fault::COMMAND_TIMEOUT,
+            fault::ROTOR_HOT,
+            fault::STATOR_HOT,
+            fault::THERMAL_GRADIENT,
+            fault::UNDERVOLTAGE,
+            fault::THUMB_INVALID,
+            fault::THUMB_SNAPPED,
+            fault::RPDO_TIMEOUT,
+            fault::SENSOR,
+            fault::CURRENT_SENSOR,
+            fault::BATTERY_SENSOR,
+            fault::THUMB_SENSOR,
+            fault::TEMPERATURE_SENSOR,
+            fault::EMG_SENSOR,
+        ] {
             h.faults = f;
             assert!(!h.last_drive_is_safe(), "closing in fault {f:x}");
         }
+        // A stall does not forbid closing (a stronger command or a reversal restarts).
+        h.faults = fault::STALL;
+        assert!(h.last_drive_is_safe(), "closing after a stall");
         h.duty = -300.0;
         assert!(h.last_drive_is_safe(), "a release in a fault that forbids closing");
         h.sensor_fault = true;
