@@ -324,11 +324,6 @@ impl Hand {
         in_range && !(closing_forbidden && self.duty > 0.0) && !(self.sensor_fault && self.duty != 0.0)
     }
 
-    /// Rotor and stator temperatures of the model (degC).
-    pub fn temperatures_c(&self) -> (f32, f32) {
-        (self.thermal.rotor_c, self.thermal.stator_c)
-    }
-
     /// Handles one event of the node.
     pub fn on_event<D: NvmDevice>(&mut self, now_us: u64, ev: &Event, node: &mut Node<D>) {
         let master = ((node.values().slot(HB_MASTER) >> 16) & 0x7F) as u8;
