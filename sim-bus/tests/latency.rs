@@ -31,6 +31,16 @@ fn pinned(what: &str, got: u64, quoted: u64) {
     assert_eq!(got, quoted, "{what}: {got} us, BENCHMARKS.md quotes {quoted} us");
 }
 
+/// The motor stopped at `stopped`, not before `deadline` and within a tick of it; the
+/// reaction pinned at the `quoted` figure.
+fn within_a_tick_of(what: &str, stopped: u64, deadline: u64, quoted: u64) {
+    assert!(stopped >= deadline, "{what}: stopped at {stopped} us, before the deadline {deadline} us");
+    let after = stopped - deadline;
+    assert!(after <= TICK_US, "{what}: stopped {after} us after it");
+    pinned(&format!("{what} -> duty 0"), after, quoted);
+    println!("{what} -> duty 0: {after} us (bound {TICK_US} us)");
+}
+
 /// A rig with a probe on the bus: it sees every frame at the instant the hand does (the end
 /// of its transmission).
 fn rig_with_probe() -> (Rig, usize) {
@@ -125,12 +135,8 @@ fn the_master_lost_stops_the_motor_within_a_tick_of_the_deadline() {
     }
     let stopped = stopped.expect("the motor stops");
     let last_beat = *received(&mut r, probe, 0x701).last().expect("a heartbeat");
-    let deadline = last_beat + consumer_ms * 1000;
-    assert!(stopped >= deadline, "stopped {stopped} before the deadline {deadline}");
-    assert!(stopped - deadline <= TICK_US, "{} us after the heartbeat deadline", stopped - deadline);
     assert_ne!(r.faults() & fault::MASTER_LOST, 0);
-    pinned("heartbeat deadline -> duty 0", stopped - deadline, 942);
-    println!("master heartbeat deadline -> duty 0: {} us (bound {TICK_US} us)", stopped - deadline);
+    within_a_tick_of("master heartbeat deadline", stopped, last_beat + consumer_ms * 1000, 942);
 }
 
 #[test]
@@ -143,20 +149,16 @@ fn a_command_timeout_stops_the_motor_within_a_tick_of_the_deadline() {
     run_until(&mut r, 10_000, |r| r.duty() != 0).expect("moving");
     let last = *received(&mut r, probe, 0x210).last().unwrap();
     let stopped = run_until(&mut r, (timeout_ms + 50) * 1000, |r| r.duty() == 0).expect("the motor stops");
-    let deadline = last + timeout_ms * 1000;
-    assert!(stopped > deadline, "stopped at {stopped} us, before the deadline {deadline} us");
-    assert!(stopped - deadline <= TICK_US, "{} us after the command deadline", stopped - deadline);
     assert_ne!(r.faults() & fault::COMMAND_TIMEOUT, 0);
-    pinned("command deadline -> duty 0", stopped - deadline, 887);
-    println!("command timeout deadline -> duty 0: {} us (bound {TICK_US} us)", stopped - deadline);
+    within_a_tick_of("command timeout deadline", stopped, last + timeout_ms * 1000, 887);
 }
 
 #[test]
 fn a_stall_stops_the_motor_within_its_detection_time_and_a_tick() {
     // A force limit the motor cannot reach on a rigid object: the motor stalls against it.
-    // The condition, from the detector's specification (0x2300) on the plant's true current
-    // and voltage: the ratio 1000 R I / (duty V) and the current over their thresholds, held
-    // since then. The motor must be off by the detection time and one tick after it began.
+    // The condition, from the detector's specification (0x2300): the ratio 1000 R I / (duty
+    // V) and the current over their thresholds, held since then. The motor must be off by
+    // the detection time and one tick after it began.
     // The condition on the readings the firmware gets: the plant's ADCs (floor to a count),
     // their noise off so that the readings are a function of the true values.
     let mut r = Rig::with_params(PlantParams { current_noise_counts: 0.0, ..PlantParams::default() });
