@@ -400,3 +400,43 @@ fn a_finger_sensor_fault_stops_an_opening_drive_at_once() {
     assert_ne!(r.node.get(0x2001, 9) & fault::SENSOR, 0);
     assert_eq!(duty, 0, "stopped in the same tick");
 }
+
+/// The mechanism the hand is built with (0x2600:11) decides the tables the force estimate
+/// and the aperture come from: a write takes effect at once, not at the next reset. The
+/// oracle is the kinematics crate itself (the mechanism's own geometry), where they differ
+/// most inside both strokes.
+#[test]
+fn a_mechanism_written_over_sdo_takes_effect_at_once() {
+    use myohand_kinematics::{CableHand, FourBar, GripMode, Mechanism};
+    let aperture_at = |m: &dyn Mechanism, deg: f32| m.state((deg as f64).to_radians()).unwrap().aperture_mm;
+    let (cable, four_bar) = (CableHand::paper(GripMode::Opposed), FourBar::paper());
+    let lo = cable.finger_range().0.max(four_bar.finger_range().0).to_degrees();
+    let hi = cable.finger_range().1.min(four_bar.finger_range().1).to_degrees();
+    // Where the two differ most, on a count of the finger sensor.
+    let counts = ((lo - 40.0) / 0.1).ceil() as u16..((hi - 40.0) / 0.1) as u16;
+    let reading_at = |c: u16| 40.0 + c as f32 * 0.1;
+    let gap = |c: u16| (aperture_at(&cable, reading_at(c)) - aperture_at(&four_bar, reading_at(c))).abs();
+    let reading = reading_at(counts.max_by(|a, b| gap(*a).total_cmp(&gap(*b))).unwrap());
+    let step = Step {
+        code: command::STOP,
+        speed: 0,
+        force_dn: 0,
+        current_counts: 0,
+        battery_counts: 860,
+        finger_deg: reading,
+        thumb_counts: 500,
+        dt_ms: 1,
+    };
+    let mut r = Run::new();
+    r.tick(&step);
+    let reported = |r: &Run| r.node.get(0x2001, 3) as f64 / 10.0;
+    let (cable_mm, four_bar_mm) = (aperture_at(&cable, reading), aperture_at(&four_bar, reading));
+    assert!((cable_mm - four_bar_mm).abs() > 2.0, "the two mechanisms differ here: {cable_mm} {four_bar_mm}");
+    assert!((reported(&r) - cable_mm).abs() < 0.5, "cable hand: {} mm, not {cable_mm}", reported(&r));
+    r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
+    r.sdo_write(0x2600, 11, &[0]);
+    assert_eq!(r.node.get(0x2600, 11), 0, "the write was accepted");
+    r.heartbeat();
+    r.tick(&step);
+    assert!((reported(&r) - four_bar_mm).abs() < 0.5, "four-bar: {} mm, not {four_bar_mm}", reported(&r));
+}
