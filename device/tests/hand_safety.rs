@@ -108,6 +108,31 @@ impl Run {
         self.node.handle_frame(self.now_us, &frame, &mut HandHooks);
         self.pump();
     }
+    /// `ms` ticks of 1 ms with the master's heartbeat every 100 ms, the command `s` sent
+    /// every `every_ms` (none: the stream has stopped), and the finger free to move (as the
+    /// drive turns it with no load: 0.2 deg/ms at full duty, closing towards smaller angles)
+    /// or blocked; the drive of every tick, and the events.
+    fn run(&mut self, s: &mut Step, ms: u64, every_ms: Option<u64>, free: bool) -> (Vec<i16>, Vec<Event>) {
+        let (mut duties, mut events) = (vec![], vec![]);
+        for t in 0..ms {
+            if t % 100 == 0 {
+                self.heartbeat();
+            }
+            if every_ms.is_some_and(|e| t % e == 0) {
+                self.command(s);
+            }
+            let (d, evs) = self.tick(s);
+            if free {
+                s.finger_deg -= d as f32 / 1000.0 * 0.2;
+            }
+            duties.push(d);
+            events.extend(evs);
+        }
+        (duties, events)
+    }
+    fn faults(&self) -> u32 {
+        self.node.get(0x2001, 9)
+    }
     fn tick(&mut self, s: &Step) -> (i16, Vec<Event>) {
         self.now_us += s.dt_ms * 1000;
         self.node.handle_timeout(self.now_us);
@@ -439,4 +464,94 @@ fn a_mechanism_written_over_sdo_takes_effect_at_once() {
     r.heartbeat();
     r.tick(&step);
     assert!((reported(&r) - four_bar_mm).abs() < 0.5, "four-bar: {} mm, not {four_bar_mm}", reported(&r));
+}
+
+/// A closing drive from near the open stop, drawing a small current.
+fn closing() -> Step {
+    Step {
+        code: command::CLOSE,
+        speed: 1000,
+        force_dn: 0,
+        current_counts: 3,
+        battery_counts: 860,
+        finger_deg: 85.0,
+        thumb_counts: 50,
+        dt_ms: 1,
+    }
+}
+
+/// The RPDO's own event timer (0x1400:5, CiA 301) watches the command stream even with the
+/// hand's command timeout off: the drive stops within a tick of the timeout, with its fault,
+/// and the stream coming back lets the hand move again.
+#[test]
+fn an_rpdo_timeout_stops_the_hand_and_a_fresh_rpdo_lets_it_move_again() {
+    let mut r = Run::new();
+    r.set_command_timeout(0);
+    r.sdo_write(0x1400, 5, &50u16.to_le_bytes());
+    assert_eq!((r.node.get(0x2100, 5), r.node.get(0x1400, 5)), (0, 50), "set up");
+    let mut s = Step { speed: 300, ..closing() };
+    let (duties, _) = r.run(&mut s, 200, Some(20), true);
+    assert!(*duties.last().unwrap() > 0, "closing while the stream lasts: faults {:x} {duties:?}", r.faults());
+    // The stream stops (the last RPDO came 20 ms before); the master's heartbeat goes on.
+    let (duties, events) = r.run(&mut s, 100, None, true);
+    assert!(events.iter().any(|e| matches!(e, Event::RpdoTimeout { pdo: 1 })), "the RPDO timed out: {events:?}");
+    let first_stop = duties.iter().position(|&d| d == 0).expect("the drive stopped");
+    assert!(
+        (30..=32).contains(&first_stop),
+        "stopped {first_stop} ms after the stream did, timeout 50 ms: {} deg, faults {:x}, {duties:?}",
+        s.finger_deg,
+        r.faults()
+    );
+    assert!(duties[first_stop..].iter().all(|&d| d == 0), "and stays stopped: {duties:?}");
+    assert_ne!(r.faults() & fault::RPDO_TIMEOUT, 0, "faults {:x}", r.faults());
+    // The stream resumes: a fresh command moves the hand again.
+    let (duties, _) = r.run(&mut s, 200, Some(20), true);
+    assert!(*duties.last().unwrap() > 0, "closing again: {duties:?}");
+    assert_eq!(r.faults() & fault::RPDO_TIMEOUT, 0, "faults {:x}", r.faults());
+}
+
+/// Node 5 watched too (0x1016:2, with 0x1029:1 = 1: no state change on a loss): its loss
+/// is not the master's, the hand goes on; and its boot-up while the master is lost does not
+/// bring the master back.
+#[test]
+fn only_the_masters_heartbeat_decides_the_master_is_lost_or_back() {
+    let mut r = Run::new();
+    r.sdo_write(0x1029, 1, &[1]);
+    r.sdo_write(0x1016, 2, &((5u32 << 16) | 100).to_le_bytes());
+    assert_eq!((r.node.get(0x1029, 1), r.node.get(0x1016, 2)), (1, (5 << 16) | 100), "set up");
+    r.node.handle_frame(r.now_us, &CanFrame::new(0x705, &[0x05]).unwrap(), &mut HandHooks);
+    r.pump();
+    let mut s = closing();
+    let (duties, events) = r.run(&mut s, 300, Some(20), true);
+    assert!(events.contains(&Event::HeartbeatLost { node: 5 }), "node 5 was lost: {events:?}");
+    assert!(duties[150..].iter().all(|&d| d > 0), "the hand went on closing: {duties:?}");
+    assert_eq!(r.faults() & fault::MASTER_LOST, 0, "faults {:x}", r.faults());
+    // The master's heartbeat stops (commands stop too): the master is lost.
+    for _ in 0..700 {
+        r.tick(&s);
+    }
+    assert_ne!(r.faults() & fault::MASTER_LOST, 0, "faults {:x}", r.faults());
+    // Node 5 boots: not the master.
+    r.node.handle_frame(r.now_us, &CanFrame::new(0x705, &[0x00]).unwrap(), &mut HandHooks);
+    let events = r.pump();
+    assert!(events.contains(&Event::RemoteBoot { node: 5 }), "{events:?}");
+    r.tick(&s);
+    assert_ne!(r.faults() & fault::MASTER_LOST, 0, "still lost after node 5 booted: {:x}", r.faults());
+}
+
+/// A save (0x1010) also stores the usage statistics at once, rather than at the next
+/// statistics interval: they survive a power cut right after it.
+#[test]
+fn a_save_stores_the_usage_statistics_too() {
+    let mut r = Run::new();
+    let mut s = Step { code: command::STOP, speed: 0, ..closing() };
+    r.run(&mut s, 3_000, Some(50), false);
+    assert_eq!(r.node.get(0x2700, 3), 3, "three seconds powered");
+    r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
+    r.sdo_write(0x1010, 1, &0x6576_6173u32.to_le_bytes()); // "save"
+    r.run(&mut s, 500, Some(50), false); // the motor idle: the commit runs
+    assert_eq!(r.node.storage().pending(), 0, "committed");
+    let nvm = r.node.storage().device.clone();
+    let node = Node::new(ID, nvm, 0);
+    assert_eq!(node.get(0x2700, 3), 3, "the powered time survived the power cut");
 }

@@ -111,6 +111,32 @@ fn a_grip_at_target_force_stops_the_motor_and_holds_with_no_current() {
     assert!((r.hand().plant.grip_force_n - f).abs() < 0.1, "still held");
 }
 
+/// A grip made holds while the master repeats the same command (it streams every 50 ms):
+/// the plant's force stays where it was. A different command starts a new grip, which
+/// squeezes on towards its own limit.
+#[test]
+fn a_repeated_command_holds_the_grip_and_a_new_one_starts_another() {
+    let mut r = Rig::new();
+    r.start();
+    r.hand().plant.set_object(object(50.0, 5.0));
+    r.stream(cmd::FORCE, 1000, 0, 150, 1200);
+    assert_eq!(r.state(), state::GRIPPING);
+    let held = r.hand().plant.grip_force_n;
+    assert!(held > 10.0, "a grip at 15 N: {held} N");
+    for t in 0..1000 {
+        if t % 50 == 0 {
+            r.command(cmd::FORCE, 1000, 0, 150);
+        }
+        r.run_ms(1);
+        assert_eq!(r.duty(), 0, "the repeated command holds ({t} ms)");
+    }
+    assert!((r.hand().plant.grip_force_n - held).abs() < 0.1, "{held} N held");
+    r.stream(cmd::CLOSE, 1000, 0, 0, 1200);
+    let f = r.hand().plant.grip_force_n;
+    assert!(f > held + 10.0, "a close grips on to the tuned maximum (40 N): {f} N after {held} N");
+    assert_eq!(r.state(), state::GRIPPING);
+}
+
 #[test]
 fn the_force_never_exceeds_the_tuned_maximum_whatever_the_object() {
     for k in [1.0, 5.0, 50.0, 1000.0] {
