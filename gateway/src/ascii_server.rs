@@ -11,7 +11,7 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use crate::gateway_ascii::{self as ascii, Command, RequestError, MAX_LINE};
 use crate::shell::{Gateway, GatewayError};
 
-const HELP: &str = "Commands (CiA 309-3, cocomm syntax): [seq] NODE read INDEX SUB TYPE | [seq] NODE write INDEX SUB TYPE VALUE | [seq] NODE start|stop|preop|reset node|reset comm | [seq] set sdo_timeout MS | lss_switch_glob 0|1 | lss_set_node NODE | lss_store | lss_get_node | _lss_fastscan [MS] | _nodes (NODE:STATE of each node heard, `lost` when its heartbeat stopped) | help; TYPE: b i8 i16 i32 u8 u16 u32 vs";
+const HELP: &str = "Commands (CiA 309-3, cocomm syntax): [seq] NODE read INDEX SUB TYPE | [seq] NODE write INDEX SUB TYPE VALUE | [seq] NODE start|stop|preop|reset node|reset comm | [seq] set sdo_timeout MS | lss_switch_glob 0|1 | lss_set_node NODE | lss_store | lss_get_node | _lss_fastscan [MS] | _nodes (NODE:STATE of each node heard, `lost` when its heartbeat stopped, `held` while its approved configuration is not verified) | NODE _override (start a held node anyway; logged) | help; TYPE: b i8 i16 i32 u8 u16 u32 vs";
 
 /// How long a client may take to accept an answer before it is dropped.
 pub const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
@@ -36,6 +36,9 @@ fn gateway_error(seq: Option<u32>, e: GatewayError) -> String {
         GatewayError::Sdo(SdoError::Timeout(_)) => ascii::request_error(seq, RequestError::Timeout),
         GatewayError::Sdo(SdoError::Protocol(_)) => {
             ascii::abort_error(seq, myohand_device::AbortCode(0x0504_0001)) // invalid command specifier
+        }
+        e @ (GatewayError::Held(_) | GatewayError::NotHeld(_)) => {
+            ascii::request_error_because(seq, RequestError::State, &e.to_string())
         }
         GatewayError::Submit(_) | GatewayError::Stopped => ascii::request_error(seq, RequestError::State),
     }
@@ -84,8 +87,15 @@ pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> String {
         Command::Nodes => match gw.nodes().await {
             Ok(mut rows) => {
                 rows.sort_by_key(|r| r.node);
-                let list: Vec<String> =
-                    rows.iter().map(|r| format!("{}:{}", r.node, if r.alive { r.state } else { "lost" })).collect();
+                // A held node shows why, in one word: verifying, or failed (the reason is in
+                // /api/nodes and the config event).
+                let state = |r: &crate::shell::NodeRow| match (&r.held, r.alive) {
+                    (_, false) => "lost",
+                    (Some(h), _) if h.starts_with("verifying") => "held(verifying)",
+                    (Some(_), _) => "held(failed)",
+                    (None, _) => r.state,
+                };
+                let list: Vec<String> = rows.iter().map(|r| format!("{}:{}", r.node, state(r))).collect();
                 format!("{}{}", ascii::prefix(seq), list.join(" "))
             }
             Err(_) => ascii::request_error(seq, RequestError::NotSupported),
@@ -122,6 +132,10 @@ pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> String {
             Err(e) => gateway_error(seq, e),
         },
         Command::Nmt { node, cs } => match gw.nmt(cs, node).await {
+            Ok(()) => ascii::ok(seq),
+            Err(e) => gateway_error(seq, e),
+        },
+        Command::Override { node } => match gw.override_hold(node).await {
             Ok(()) => ascii::ok(seq),
             Err(e) => gateway_error(seq, e),
         },

@@ -50,6 +50,11 @@ pub enum Command {
     },
     /// `_nodes` (this gateway's own): the nodes heard on the bus and their states.
     Nodes,
+    /// `NODE _override` (this gateway's own): an operator starts a node held in
+    /// pre-operational (its approved configuration not verified); logged.
+    Override {
+        node: u8,
+    },
     Help,
 }
 
@@ -207,6 +212,7 @@ pub fn parse(line: &str) -> (Option<u32>, Result<Command, RequestError>) {
             ["preop" | "preoperational"] => Ok(Command::Nmt { node, cs: 0x80 }),
             ["reset", "node"] => Ok(Command::Nmt { node, cs: 0x81 }),
             ["reset", "comm" | "communication"] => Ok(Command::Nmt { node, cs: 0x82 }),
+            ["_override"] if node != 0 => Ok(Command::Override { node }),
             [] => Err(RequestError::Syntax),
             [cmd, ..] if ["read", "r", "write", "w", "start", "stop", "preop", "reset"].contains(cmd) => {
                 Err(RequestError::Syntax)
@@ -245,6 +251,11 @@ pub fn request_error(seq: Option<u32>, e: RequestError) -> String {
     format!("{}ERROR: {} #{}", prefix(seq), e.code(), e.text())
 }
 
+/// The same with the gateway's own reason as the comment.
+pub fn request_error_because(seq: Option<u32>, e: RequestError, why: &str) -> String {
+    format!("{}ERROR: {} #{}", prefix(seq), e.code(), why.replace(['\r', '\n'], " "))
+}
+
 /// `[seq] ERROR: 0x06090011 #Sub-index does not exist.`
 pub fn abort_error(seq: Option<u32>, code: AbortCode) -> String {
     format!("{}ERROR: 0x{:08X} #{}", prefix(seq), code.0, code.meaning())
@@ -275,6 +286,8 @@ mod tests {
         assert_eq!(parse("help").1, Ok(Command::Help));
         assert_eq!(parse("[3] _nodes").1, Ok(Command::Nodes));
         assert_eq!(parse("[3] _nodes 4").1, Err(RequestError::Syntax));
+        assert_eq!(parse("[3] 16 _override").1, Ok(Command::Override { node: 16 }));
+        assert_eq!(parse("[3] 0 _override").1, Err(RequestError::Range));
         assert_eq!(parse("[7] lss_switch_glob 1").1, Ok(Command::LssSwitchGlobal { configuration: true }));
         assert_eq!(parse("[8] lss_set_node 20").1, Ok(Command::LssSetNode { node: 20 }));
         assert_eq!(parse("[9] _lss_fastscan 50").1, Ok(Command::LssFastscan { timeout_ms: 50 }));

@@ -67,6 +67,9 @@ impl From<GatewayError> for ApiError {
                 ApiError(StatusCode::BAD_GATEWAY, json!({ "error": e.to_string() }))
             }
             e @ GatewayError::Submit(_) => ApiError(StatusCode::SERVICE_UNAVAILABLE, json!({ "error": e.to_string() })),
+            e @ (GatewayError::Held(_) | GatewayError::NotHeld(_)) => {
+                ApiError(StatusCode::CONFLICT, json!({ "error": e.to_string() }))
+            }
             GatewayError::Stopped => {
                 ApiError(StatusCode::SERVICE_UNAVAILABLE, json!({ "error": "the gateway is stopping" }))
             }
@@ -204,6 +207,16 @@ async fn nmt(State(s): State<AppState>, Path((node, cmd)): Path<(String, String)
     Ok(Json(json!({ "ok": true })))
 }
 
+/// An operator starts a node held in pre-operational (its approved configuration not
+/// verified): logged, and an event.
+async fn override_hold(State(s): State<AppState>, Path(node): Path<String>) -> Result<Json<Json_>, ApiError> {
+    let node = number(&node)
+        .filter(|n| (1..=127).contains(n))
+        .ok_or_else(|| bad(format!("node `{node}` is not 1-127")))? as u8;
+    s.gw.override_hold(node).await?;
+    Ok(Json(json!({ "ok": true })))
+}
+
 async fn events(State(s): State<AppState>) -> Sse<impl futures_util::Stream<Item = Result<SseEvent, Infallible>>> {
     let rx = tokio_stream::wrappers::BroadcastStream::new(s.gw.subscribe());
     let stream = rx.map(|r| {
@@ -245,6 +258,7 @@ pub fn router(gw: Gateway, token: Option<String>, hands: Vec<u8>) -> Router {
         .route("/api/events", get(events))
         .route("/api/nodes/{node}/sdo/{index}/{sub}", get(sdo_read).put(sdo_write))
         .route("/api/nodes/{node}/nmt/{cmd}", post(nmt))
+        .route("/api/nodes/{node}/override", post(override_hold))
         .layer(axum::middleware::from_fn_with_state(state.clone(), auth))
         .with_state(state)
 }

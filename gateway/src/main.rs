@@ -56,7 +56,8 @@ struct Args {
     /// MYOHAND_GATEWAY_TOKEN.
     #[arg(long, env = "MYOHAND_GATEWAY_TOKEN", hide_env_values = true)]
     token: Option<String>,
-    /// Approved configurations: DIR/node-NN.toml, restored to a node that differs.
+    /// Approved configurations: DIR/node-NN.toml (or .dcf). Such a node is held in
+    /// pre-operational at each boot until it matches, or is restored, stored and read back.
     #[arg(long, value_name = "DIR")]
     profiles: Option<PathBuf>,
     /// The hands' access key for restores (a file with the key); or MYOHAND_KEY.
@@ -172,6 +173,8 @@ async fn run(args: Args) -> anyhow::Result<()> {
         hands: args.hands.clone(),
         eds,
         sdo_timeout_ms: args.sdo_timeout_ms,
+        // Held from the first frame: no boot is started unverified before the manager runs.
+        verify: args.profiles.as_deref().map(config::profiled_nodes).unwrap_or_default(),
         ..shell::Options::default()
     };
     let stop = Arc::new(AtomicBool::new(false));
@@ -245,7 +248,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
             tracing::warn!("no access key given (--key-file, MYOHAND_KEY): restores use the factory key");
             myohand_od::table::FACTORY_KEY
         });
-        config::spawn(gw.clone(), dir.clone(), key);
+        config::spawn(gw.clone(), dir.clone(), key).await?;
         tracing::info!("approved configurations in {}", dir.display());
     }
 

@@ -10,7 +10,7 @@ use myohand_device::CanFrame;
 
 use crate::emcy::Emcy;
 use crate::lss::{Exchange, LssChannel};
-use crate::nmt_master::{MasterEvent, NmtMaster};
+use crate::nmt_master::{Held, MasterEvent, NmtMaster};
 use crate::pdo::{PdoDecoder, Signal};
 use crate::sdo_client::{SdoClient, SdoError, Step};
 
@@ -107,6 +107,7 @@ pub struct Core {
     pub max_events: usize,
     pub emcy_capacity: usize,
     sdo: BTreeMap<u8, NodeSdo>,
+    verify_pending: BTreeMap<u8, u32>,
     lss: LssChannel,
     emcy_log: VecDeque<(u64, Emcy)>,
     tx: VecDeque<CanFrame>,
@@ -126,6 +127,7 @@ impl Core {
             max_events: 16_384,
             emcy_capacity: 1000,
             sdo: BTreeMap::new(),
+            verify_pending: BTreeMap::new(),
             lss: LssChannel::default(),
             emcy_log: VecDeque::new(),
             tx: VecDeque::new(),
@@ -221,9 +223,16 @@ impl Core {
     }
 
     /// An NMT command (0x01 start, 0x02 stop, 0x80 pre-operational, 0x81 reset node, 0x82
-    /// reset communication) to a node or to all (0).
-    pub fn nmt_command(&mut self, cs: u8, node: u8) {
-        self.nmt.command(cs, node);
+    /// reset communication) to a node or to all (0); a start of a held node is refused.
+    pub fn nmt_command(&mut self, cs: u8, node: u8) -> Result<(), Held> {
+        self.nmt.command(cs, node)
+    }
+
+    /// The next check the configuration manager has to run: a node and its boot. At most one
+    /// per node waits (the latest boot), so none is ever dropped and the queue never grows
+    /// past the node count.
+    pub fn poll_verify_request(&mut self) -> Option<(u8, u32)> {
+        self.verify_pending.pop_first()
     }
 
     /// Queues an LSS exchange (the bus has one LSS channel: they run one at a time).
@@ -296,6 +305,9 @@ impl Core {
 
     fn collect_nmt(&mut self) {
         while let Some(e) = self.nmt.poll_event() {
+            if let MasterEvent::VerifyNeeded { node, boot } = e {
+                self.verify_pending.insert(node, boot);
+            }
             self.event(Event::Nmt(e));
         }
     }

@@ -25,6 +25,10 @@ pub enum GatewayError {
     Sdo(#[from] SdoError),
     #[error(transparent)]
     Submit(#[from] SubmitError),
+    #[error(transparent)]
+    Held(#[from] crate::nmt_master::Held),
+    #[error("node {0} is not held")]
+    NotHeld(u8),
     #[error("the gateway is shutting down")]
     Stopped,
 }
@@ -37,6 +41,9 @@ pub struct NodeRow {
     pub alive: bool,
     pub boots: u32,
     pub last_seen_ms: u64,
+    /// Why the node is held in pre-operational (verified before operational), if it is.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub held: Option<String>,
 }
 
 /// A node found by [`Gateway::scan`].
@@ -65,14 +72,44 @@ pub struct EmcyRow {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(tag = "event", rename_all = "kebab-case")]
 pub enum GwEvent {
-    NodeUp { node: u8 },
-    NodeDown { node: u8 },
-    StateChanged { node: u8, from: &'static str, to: &'static str },
-    Rebooted { node: u8 },
+    NodeUp {
+        node: u8,
+    },
+    NodeDown {
+        node: u8,
+    },
+    StateChanged {
+        node: u8,
+        from: &'static str,
+        to: &'static str,
+    },
+    Rebooted {
+        node: u8,
+    },
     Emcy(EmcyRow),
-    Pdo { at_ms: f64, node: u8, pdo: u8, signals: Vec<Signal> },
-    Bus { condition: String },
-    Config { node: u8, outcome: String },
+    Pdo {
+        at_ms: f64,
+        node: u8,
+        pdo: u8,
+        signals: Vec<Signal>,
+    },
+    Bus {
+        condition: String,
+    },
+    Config {
+        node: u8,
+        outcome: String,
+    },
+    /// A node with an approved configuration booted: held in pre-operational until checked.
+    Held {
+        node: u8,
+        boot: u32,
+    },
+    /// An operator started a held node anyway (what was overridden).
+    Override {
+        node: u8,
+        overridden: String,
+    },
 }
 
 pub fn state_name(s: State) -> &'static str {
@@ -96,15 +133,47 @@ pub struct GwStats {
 }
 
 enum Cmd {
-    Sdo { node: u8, req: SdoRequest, timeout_ms: Option<u64>, reply: oneshot::Sender<Result<Vec<u8>, GatewayError>> },
-    Nmt { cs: u8, node: u8 },
+    Sdo {
+        node: u8,
+        req: SdoRequest,
+        timeout_ms: Option<u64>,
+        reply: oneshot::Sender<Result<Vec<u8>, GatewayError>>,
+    },
+    Nmt {
+        cs: u8,
+        node: u8,
+        reply: oneshot::Sender<Result<(), crate::nmt_master::Held>>,
+    },
+    /// The configuration manager: where checks are asked for, which nodes have an approved
+    /// configuration, and each check's outcome.
+    Verifier {
+        tx: mpsc::UnboundedSender<(u8, u32)>,
+        nodes: Vec<u8>,
+        reply: oneshot::Sender<()>,
+    },
+    RequireVerification {
+        node: u8,
+        on: bool,
+    },
+    Verified {
+        node: u8,
+        boot: u32,
+        result: Result<(), String>,
+    },
+    Override {
+        node: u8,
+        reply: oneshot::Sender<Option<String>>,
+    },
     Raw(CanFrame),
     Nodes(oneshot::Sender<Vec<NodeRow>>),
     Emcy(oneshot::Sender<Vec<EmcyRow>>),
     Stats(oneshot::Sender<GwStats>),
     SdoTimeout(u64),
     Publish(GwEvent),
-    Lss { ex: crate::lss::Exchange, reply: oneshot::Sender<Option<[u8; 8]>> },
+    Lss {
+        ex: crate::lss::Exchange,
+        reply: oneshot::Sender<Option<[u8; 8]>>,
+    },
 }
 
 /// A handle on a running gateway (cheap to clone).
@@ -124,6 +193,10 @@ pub struct Options {
     pub sdo_timeout_ms: u64,
     /// A node silent this long is down.
     pub node_timeout_ms: u64,
+    /// Nodes with an approved configuration, held in pre-operational at each boot until it
+    /// is verified (`config::spawn`): known from the first frame, so no boot is started
+    /// unverified before the configuration manager is up.
+    pub verify: Vec<u8>,
 }
 
 impl Default for Options {
@@ -135,6 +208,7 @@ impl Default for Options {
             eds: vec![],
             sdo_timeout_ms: 1000,
             node_timeout_ms: 3000,
+            verify: vec![],
         }
     }
 }
@@ -191,8 +265,40 @@ impl Gateway {
         rx.blocking_recv().map_err(|_| GatewayError::Stopped)?
     }
 
+    /// An NMT command; a start of a node held in pre-operational is refused ([`Self::override_hold`]).
     pub async fn nmt(&self, cs: u8, node: u8) -> Result<(), GatewayError> {
-        self.cmd.send(Cmd::Nmt { cs, node }).await.map_err(|_| GatewayError::Stopped)
+        Ok(self.ask(|reply| Cmd::Nmt { cs, node, reply }).await??)
+    }
+
+    /// An operator's override: starts a node held in pre-operational whatever its check
+    /// says; logged, and an event.
+    pub async fn override_hold(&self, node: u8) -> Result<(), GatewayError> {
+        let was = self.ask(|reply| Cmd::Override { node, reply }).await?.ok_or(GatewayError::NotHeld(node))?;
+        tracing::warn!(node, "operator override: node started while {was}");
+        Ok(())
+    }
+
+    /// Registers the configuration manager: the checks it has to run arrive on the returned
+    /// channel, a node and its boot, each boot of a node with an approved configuration
+    /// (those that booted before are kept for it); `nodes` are the nodes that have one.
+    /// Returns once the core has taken them: a boot it processes after is held.
+    pub async fn verifier(&self, nodes: &[u8]) -> Result<mpsc::UnboundedReceiver<(u8, u32)>, GatewayError> {
+        let (tx, rx) = mpsc::unbounded_channel();
+        let nodes = nodes.to_vec();
+        self.ask(|reply| Cmd::Verifier { tx, nodes, reply }).await?;
+        Ok(rx)
+    }
+
+    /// Whether `node` has an approved configuration (verified at each boot); taking it away
+    /// releases a hold on it.
+    pub async fn require_verification(&self, node: u8, on: bool) -> Result<(), GatewayError> {
+        self.cmd.send(Cmd::RequireVerification { node, on }).await.map_err(|_| GatewayError::Stopped)
+    }
+
+    /// A check's outcome (from the configuration manager's thread): passed, the node is
+    /// started; failed, it stays held with the reason.
+    pub fn blocking_verified(&self, node: u8, boot: u32, result: Result<(), String>) -> Result<(), GatewayError> {
+        self.cmd.blocking_send(Cmd::Verified { node, boot, result }).map_err(|_| GatewayError::Stopped)
     }
 
     pub async fn send_raw(&self, frame: CanFrame) -> Result<(), GatewayError> {
@@ -319,6 +425,7 @@ fn flatten(r: Result<Vec<u8>, GatewayError>) -> Result<Vec<u8>, SdoError> {
         GatewayError::Sdo(s) => s,
         GatewayError::Submit(_) => SdoError::Protocol("the gateway's queue for this node is full"),
         GatewayError::Stopped => SdoError::Protocol("the gateway stopped"),
+        GatewayError::Held(_) | GatewayError::NotHeld(_) => SdoError::Protocol("an NMT answer to an SDO request"),
     })
 }
 
@@ -394,6 +501,9 @@ async fn core_task<B, F>(
     for &h in &opts.hands {
         core.pdo.add_hand(h);
     }
+    for &n in &opts.verify {
+        core.nmt.require_verification(n, true);
+    }
     for (node, eds) in &opts.eds {
         core.pdo.add_eds(*node, eds);
     }
@@ -414,6 +524,7 @@ async fn core_task<B, F>(
     let mut window = Instant::now();
     let mut pending: HashMap<RequestId, oneshot::Sender<Result<Vec<u8>, GatewayError>>> = HashMap::new();
     let mut lss_pending: HashMap<RequestId, oneshot::Sender<Option<[u8; 8]>>> = HashMap::new();
+    let mut verifier: Option<mpsc::UnboundedSender<(u8, u32)>> = None;
     let publish = |e: GwEvent| {
         tracing::debug!(target: "myohand_gateway::events", event = ?e);
         let _ = events.send(Arc::new(e));
@@ -490,7 +601,26 @@ async fn core_task<B, F>(
                         Err(e) => { let _ = reply.send(Err(e.into())); }
                     }
                 }
-                Some(Cmd::Nmt { cs, node }) => core.nmt_command(cs, node),
+                Some(Cmd::Nmt { cs, node, reply }) => { let _ = reply.send(core.nmt_command(cs, node)); }
+                Some(Cmd::Verifier { tx, nodes, reply }) => {
+                    for n in nodes {
+                        core.nmt.require_verification(n, true);
+                    }
+                    verifier = Some(tx);
+                    let _ = reply.send(());
+                }
+                Some(Cmd::RequireVerification { node, on }) => core.nmt.require_verification(node, on),
+                Some(Cmd::Verified { node, boot, result }) => match result {
+                    Ok(()) => { core.nmt.verified(node, boot); }
+                    Err(reason) => core.nmt.verification_failed(node, boot, reason),
+                },
+                Some(Cmd::Override { node, reply }) => {
+                    let was = core.nmt.override_hold(node).map(|h| h.to_string());
+                    if let Some(w) = &was {
+                        publish(GwEvent::Override { node, overridden: w.clone() });
+                    }
+                    let _ = reply.send(was);
+                }
                 Some(Cmd::Raw(f)) => core.send_raw(f),
                 Some(Cmd::SdoTimeout(ms)) => core.sdo_timeout_ms = ms,
                 Some(Cmd::Publish(e)) => publish(e),
@@ -506,6 +636,7 @@ async fn core_task<B, F>(
                         alive: n.alive,
                         boots: n.boots,
                         last_seen_ms: now.saturating_sub(n.last_seen_us) / 1000,
+                        held: core.nmt.hold(node).map(|h| h.to_string()),
                     }).collect();
                     let _ = r.send(rows);
                 }
@@ -539,6 +670,11 @@ async fn core_task<B, F>(
                 stats.tx_dropped += 1;
             }
         }
+        if let Some(v) = &verifier {
+            while let Some(r) = core.poll_verify_request() {
+                let _ = v.send(r);
+            }
+        }
         while let Some(e) = core.poll_event() {
             match e {
                 Event::SdoDone { id, result, .. } => {
@@ -553,6 +689,7 @@ async fn core_task<B, F>(
                         GwEvent::StateChanged { node, from: state_name(from), to: state_name(to) }
                     }
                     MasterEvent::Rebooted { node } => GwEvent::Rebooted { node },
+                    MasterEvent::VerifyNeeded { node, boot } => GwEvent::Held { node, boot },
                 }),
                 Event::Emcy { at_us, emcy } => publish(GwEvent::Emcy(emcy_row(at_us, &emcy))),
                 Event::LssDone { id, answer } => {

@@ -28,6 +28,11 @@ impl SimHand {
     }
 
     fn with_id(hub: &Hub, serial: u32, node_id: u8) -> SimHand {
+        SimHand::with_glitch(hub, serial, node_id, None)
+    }
+
+    /// With an NMT reset of the hand right after its `reset_after`-th SDO download.
+    fn with_glitch(hub: &Hub, serial: u32, node_id: u8, reset_after: Option<u32>) -> SimHand {
         let port = Faulty::new(hub.port(), Faults::default());
         let faults = port.control();
         let stop = Arc::new(AtomicBool::new(false));
@@ -37,7 +42,7 @@ impl SimHand {
             serial,
             bitrate: 1_000_000,
             plant: PlantParams::default(),
-            reset_after_downloads: None,
+            reset_after_downloads: reset_after,
         };
         let thread = std::thread::spawn(move || {
             run_on_bus::<_, _, Port>(&opts, RamNvm::default(), port, None, s).expect("the hand runs");
@@ -53,6 +58,101 @@ impl Drop for SimHand {
             let _ = t.join();
         }
     }
+}
+
+/// Every frame on the bus, from a port of its own: an oracle independent of the gateway.
+struct Sniffer {
+    frames: Arc<std::sync::Mutex<Vec<CanFrame>>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Sniffer {
+    fn start(hub: &Hub) -> Sniffer {
+        let mut port = hub.port();
+        let (frames, stop) = (Arc::new(std::sync::Mutex::new(vec![])), Arc::new(AtomicBool::new(false)));
+        let (f, s) = (frames.clone(), stop.clone());
+        let thread = std::thread::spawn(move || {
+            while !s.load(Ordering::SeqCst) {
+                if let Ok(Some(r)) = port.recv(Duration::from_millis(20)) {
+                    if let Some(frame) = r.frame() {
+                        f.lock().unwrap().push(*frame);
+                    }
+                }
+            }
+        });
+        Sniffer { frames, stop, thread: Some(thread) }
+    }
+    fn frames(&self) -> Vec<CanFrame> {
+        self.frames.lock().unwrap().clone()
+    }
+    /// The frames once the hand's heartbeat has said operational (the gateway may see it
+    /// before this port's thread has logged it).
+    fn frames_once_operational(&self) -> Vec<CanFrame> {
+        let end = std::time::Instant::now() + Duration::from_secs(3);
+        loop {
+            let f = self.frames();
+            if f.iter().any(|f| f.id() == 0x710 && f.data()[0] & 0x7F == 0x05) || std::time::Instant::now() > end {
+                return f;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for Sniffer {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The frames of the hand (node 16) from its last boot-up on: checks that it was never
+/// operational before the NMT start, and that the start came only after the approved force
+/// (0x2100:1) was written, stored (0x1010) and read back after that boot. Returns how many
+/// boot-ups the hand sent.
+fn started_only_after_the_restore(frames: &[CanFrame]) -> usize {
+    let boot_up = |f: &CanFrame| f.id() == 0x710 && f.data() == [0x00];
+    let boots = frames.iter().filter(|f| boot_up(f)).count();
+    let last_boot = frames.iter().rposition(boot_up).expect("the hand booted");
+    let after = &frames[last_boot..];
+    let find = |what: &str, p: &dyn Fn(&CanFrame) -> bool| {
+        after.iter().position(p).unwrap_or_else(|| panic!("no {what} after the last boot-up"))
+    };
+    let sdo_to = |f: &CanFrame, ccs: u8, index: u16, sub: Option<u8>| {
+        f.id() == 0x610
+            && f.data()[0] >> 5 == ccs
+            && f.data()[1..3] == [index as u8, (index >> 8) as u8]
+            && sub.is_none_or(|s| f.data()[3] == s)
+    };
+    // The start, and before it the last store, the last write of the force before that
+    // store, and a read back between the store and the start.
+    let start = find("NMT start", &|f| f.id() == 0 && (f.data() == [0x01, 16] || f.data() == [0x01, 0]));
+    let store = after[..start].iter().rposition(|f| sdo_to(f, 1, 0x1010, None)).unwrap_or_else(|| {
+        let shown: Vec<String> = after[..=start]
+            .iter()
+            .filter(|f| f.id() != 0x94)
+            .map(|f| format!("{:03X}:{:02X?}", f.id(), f.data()))
+            .collect();
+        panic!("no store before the start: {shown:?}")
+    });
+    let write = after[..store].iter().rposition(|f| sdo_to(f, 1, 0x2100, Some(1)));
+    assert!(write.is_some(), "the approved force written before the store");
+    assert!(
+        after[store..start].iter().any(|f| sdo_to(f, 2, 0x2100, Some(1))),
+        "read back between the store and the start"
+    );
+    let operational = after.iter().position(|f| f.id() == 0x710 && f.data()[0] & 0x7F == 0x05);
+    assert!(operational.is_some_and(|o| o > start), "operational only after the start: {operational:?} vs {start}");
+    // And between an earlier boot-up and this one, nothing started it either.
+    let first_boot = frames.iter().position(boot_up).unwrap();
+    assert!(
+        !frames[first_boot..last_boot].iter().any(|f| f.id() == 0 && f.data() == [0x01, 16]),
+        "a start during an interrupted restore"
+    );
+    boots
 }
 
 struct Rig {
@@ -319,12 +419,11 @@ async fn the_approved_configuration_can_be_a_dcf() {
     replacement_hand_restored("dcf").await;
 }
 
-async fn replacement_hand_restored(format: &str) {
-    let dir = std::env::temp_dir().join(format!("myohand-gw-profiles-{}-{format}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let r = rig(None).await;
+/// The fitted hand (serial 1, node 16) gets a force of 45 N, exported as its approved
+/// profile in `dir` (`format`: toml or dcf); then it goes for repair (dropped).
+async fn approve_a_fitted_hand(r: &Rig, dir: &std::path::Path, format: &str) -> std::path::PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
     let mut ev = r.gw.subscribe();
-    // The fitted hand (serial 1): its profile is exported with a changed force.
     let first = SimHand::start(&r.hub, 1);
     hand_started(&mut ev).await;
     let gw = r.gw.clone();
@@ -340,21 +439,151 @@ async fn replacement_hand_restored(format: &str) {
     })
     .await
     .unwrap();
-    assert_eq!(config::profile_path(&dir, 16), path);
-    config::spawn(r.gw.clone(), dir.clone(), myohand_od::table::FACTORY_KEY);
-
-    // The hand goes for repair; a replacement (serial 2, factory settings) is fitted.
+    assert_eq!(config::profile_path(dir, 16), path);
     drop(first);
-    let _second = SimHand::start(&r.hub, 2);
-    let e = wait_for(&mut ev, 10_000, |e| matches!(e, GwEvent::Config { node: 16, .. })).await;
+    path
+}
+
+fn profiles_dir(name: &str) -> std::path::PathBuf {
+    std::env::temp_dir().join(format!("myohand-gw-{name}-{}", std::process::id()))
+}
+
+async fn force_n(gw: &Gateway) -> f64 {
+    let force = gw.upload(16, 0x2100, 1).await.unwrap();
+    u16::from_le_bytes([force[0], force[1]]) as f64 / 10.0
+}
+
+/// A hand swap under an approved profile: the fitted hand's profile approved in a fresh
+/// directory (`format`), the manager started with `key`, a sniffer on the bus, then the
+/// replacement (serial 2; reset after its `glitch`-th SDO download) fitted.
+struct Swap {
+    r: Rig,
+    dir: std::path::PathBuf,
+    path: std::path::PathBuf,
+    ev: tokio::sync::broadcast::Receiver<Arc<GwEvent>>,
+    sniffer: Sniffer,
+    _hand: SimHand,
+}
+
+async fn swap(name: &str, format: &str, key: u32, glitch: Option<u32>) -> Swap {
+    let dir = profiles_dir(name);
+    let r = rig(None).await;
+    let path = approve_a_fitted_hand(&r, &dir, format).await;
+    let ev = r.gw.subscribe();
+    config::spawn(r.gw.clone(), dir.clone(), key).await.unwrap();
+    let sniffer = Sniffer::start(&r.hub);
+    let hand = SimHand::with_glitch(&r.hub, 2, 16, glitch);
+    Swap { r, dir, path, ev, sniffer, _hand: hand }
+}
+
+impl Drop for Swap {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+async fn replacement_hand_restored(format: &str) {
+    // A replacement (serial 2, factory settings) is fitted.
+    let Swap { r, dir, path, ev, sniffer, .. } =
+        &mut swap(&format!("profiles-{format}"), format, myohand_od::table::FACTORY_KEY, None).await;
+    let e = wait_for(ev, 10_000, |e| matches!(e, GwEvent::Config { node: 16, .. })).await;
     let GwEvent::Config { outcome, .. } = e else { unreachable!() };
     assert!(outcome.starts_with("restored: replacement node (serial 2"), "{outcome}");
-    let force = r.gw.upload(16, 0x2100, 1).await.unwrap();
-    assert_eq!(u16::from_le_bytes([force[0], force[1]]), 450, "the approved force is back");
-    let p = myohand_gateway::profile::load(&path).unwrap();
+    hand_started(ev).await;
+    started_only_after_the_restore(&sniffer.frames_once_operational());
+    assert_eq!(node_state(&r.gw, 16).await, Some(("operational", true)));
+    assert_eq!(force_n(&r.gw).await, 45.0, "the approved force is back");
+    let p = myohand_gateway::profile::load(path).unwrap();
     assert_eq!(p.profile.serial, 2, "the file follows the new hand");
     assert_eq!(p.profile.comment, "patient A");
-    assert!(std::fs::read_dir(&dir).unwrap().all(|f| !f.unwrap().file_name().to_string_lossy().contains(".tmp")));
+    assert!(std::fs::read_dir(dir).unwrap().all(|f| !f.unwrap().file_name().to_string_lossy().contains(".tmp")));
+}
+
+/// The replacement resets right after the restore's second SDO download (the key, then the
+/// force: written, not stored): the check of that boot is void, the new boot is restored
+/// again, and only then started.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_reboot_in_the_middle_of_a_restore_is_restored_again_before_the_start() {
+    let Swap { r, ev, sniffer, .. } = &mut swap("glitch", "toml", myohand_od::table::FACTORY_KEY, Some(2)).await;
+    wait_for(ev, 15_000, |e| matches!(e, GwEvent::Config { node: 16, outcome } if outcome.starts_with("restored")))
+        .await;
+    hand_started(ev).await;
+    let boots = started_only_after_the_restore(&sniffer.frames_once_operational());
+    assert_eq!(boots, 2, "the glitch rebooted the hand once, during the restore");
+    assert_eq!(force_n(&r.gw).await, 45.0);
+}
+
+/// The gateway holds a wrong access key: the replacement refuses the restore. It stays in
+/// pre-operational, `_nodes` and /api/nodes say why, a start is refused, and an operator's
+/// override starts it (logged, an event).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_hand_that_refuses_the_restore_stays_held_and_says_why_until_an_override() {
+    let Swap { r, ev, sniffer, .. } = &mut swap("refused", "toml", 0x1234_5678, None).await;
+    let e = wait_for(ev, 10_000, |e| matches!(e, GwEvent::Config { node: 16, .. })).await;
+    let GwEvent::Config { outcome, .. } = e else { unreachable!() };
+    assert!(outcome.starts_with("failed"), "{outcome}");
+    tokio::time::sleep(Duration::from_millis(1300)).await; // a heartbeat period and more
+    let frames = sniffer.frames();
+    let boot = frames.iter().rposition(|f| f.id() == 0x710 && f.data() == [0x00]).expect("booted");
+    assert!(!frames[boot..].iter().any(|f| f.id() == 0 && f.data()[0] == 0x01), "never started");
+    let states: Vec<u8> = frames[boot + 1..].iter().filter(|f| f.id() == 0x710).map(|f| f.data()[0] & 0x7F).collect();
+    assert!(!states.is_empty() && states.iter().all(|&s| s == 0x7F), "pre-operational throughout: {states:?}");
+    let a = session(r.ascii, &["[1] _nodes", "[2] 16 start", "[3] 0 start"]).await;
+    assert!(a[0].contains("16:held(failed)"), "{}", a[0]);
+    assert!(a[1].starts_with("[2] ERROR: 102 #node 16 is held") && a[1].contains("failed"), "{}", a[1]);
+    assert!(a[2].starts_with("[3] ERROR: 102"), "a broadcast start is refused too: {}", a[2]);
+    let (st, b) = request(r.http, "GET", "/api/nodes", "", "").await;
+    assert!(st == 200 && b.contains("\"held\":\"its approved configuration failed"), "{b}");
+    let (st, _) = request(r.http, "POST", "/api/nodes/16/nmt/start", "", "").await;
+    assert_eq!(st, 409);
+    assert_eq!(force_n(&r.gw).await, 40.0, "nothing restored: the factory force");
+    // The operator decides to run it as it is.
+    let a = session(r.ascii, &["[4] 16 _override", "[5] 16 _override"]).await;
+    assert_eq!(a[0], "[4] OK");
+    assert!(a[1].starts_with("[5] ERROR: 102 #node 16 is not held"), "{}", a[1]);
+    wait_for(ev, 2000, |e| matches!(e, GwEvent::Override { node: 16, .. })).await;
+    hand_started(ev).await;
+}
+
+/// 6,000 EMCYs of another node (2,500 a second) flood the event stream while the
+/// replacement boots, past the stream's 4,096, and a subscriber never
+/// reads: the check does not ride on that stream, the hand is restored before it starts.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_boot_under_an_event_flood_is_still_verified_before_the_start() {
+    let dir = profiles_dir("flood");
+    let r = rig(None).await;
+    approve_a_fitted_hand(&r, &dir, "toml").await;
+    let _lagging = r.gw.subscribe();
+    config::spawn(r.gw.clone(), dir.clone(), myohand_od::table::FACTORY_KEY).await.unwrap();
+    let sniffer = Sniffer::start(&r.hub);
+    let mut flood_port = r.hub.port();
+    let flood = std::thread::spawn(move || {
+        let t0 = std::time::Instant::now();
+        for i in 0..6_000u32 {
+            let b = i.to_le_bytes();
+            let f = CanFrame::new(0x80 + 20, &[0x00, 0x10, 0x01, b[0], b[1], 0, 0, 0]).unwrap();
+            while flood_port.send(&f).is_err() {
+                std::thread::yield_now();
+            }
+            let due = t0 + Duration::from_micros(400 * i as u64);
+            std::thread::sleep(due.saturating_duration_since(std::time::Instant::now()));
+        }
+    });
+    let _second = SimHand::start(&r.hub, 2);
+    let end = tokio::time::Instant::now() + Duration::from_secs(15);
+    loop {
+        let row = r.gw.nodes().await.unwrap().into_iter().find(|n| n.node == 16);
+        if row.as_ref().is_some_and(|n| n.state == "operational" && n.held.is_none() && n.boots >= 1) {
+            break;
+        }
+        assert!(tokio::time::Instant::now() < end, "not started within 15 s: {row:?}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    flood.join().unwrap();
+    started_only_after_the_restore(&sniffer.frames_once_operational());
+    assert_eq!(force_n(&r.gw).await, 45.0);
+    let stats = r.gw.stats().await.unwrap();
+    assert!(stats.core.emcys >= 4096, "the flood went through the gateway: {stats:?}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -527,7 +756,7 @@ async fn a_corrupt_or_foreign_profile_is_refused_and_nothing_is_written() {
     std::fs::write(config::profile_path(&dir, 20), foreign).unwrap();
     let r = rig(None).await;
     let mut ev = r.gw.subscribe();
-    config::spawn(r.gw.clone(), dir.clone(), myohand_od::table::FACTORY_KEY);
+    config::spawn(r.gw.clone(), dir.clone(), myohand_od::table::FACTORY_KEY).await.unwrap();
     let _a = SimHand::start(&r.hub, 1);
     let _b = SimHand::with_id(&r.hub, 2, 20);
     let mut outcomes = std::collections::BTreeMap::new();

@@ -56,7 +56,7 @@ fn the_master_starts_a_booting_hand_watches_it_and_restarts_it_after_a_reboot() 
 
     // Back on the bus; then reset (a reboot): the master sees it and starts it again.
     sim.bus.set_bus_off(hand_ep, false);
-    sim.get::<MasterDevice>(master).unwrap().m.command(0x81, 16);
+    sim.get::<MasterDevice>(master).unwrap().m.command(0x81, 16).expect("a reset is never refused");
     sim.run_until(8_000_000);
     let m = sim.get::<MasterDevice>(master).unwrap();
     assert!(m.events.iter().any(|(_, e)| *e == MasterEvent::Rebooted { node: 16 }), "{:?}", m.events);

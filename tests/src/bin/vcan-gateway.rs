@@ -240,7 +240,9 @@ fn main() {
             sh(&format!("{tool} --bus vcan0 set grip.max-force.opposed 45N > /dev/null"))?;
             sh(&format!("{tool} --bus vcan0 profile export {PROFILES}/node-16.toml > /dev/null"))?;
             h = None;
-            std::thread::sleep(Duration::from_millis(300));
+            // The gateway reads its profile directory every 0.25 s: a profile counts from the
+            // node's next boot after that (the hand goes for repair meanwhile).
+            std::thread::sleep(Duration::from_millis(1000));
             h = Some(hand(2));
             within(15, || {
                 let a = ascii(&["[1] 16 read 0x2100 1 u16"])?;
