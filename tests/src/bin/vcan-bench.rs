@@ -13,6 +13,7 @@
 //!
 //! Prints a table; absolute figures under TCG emulation are slow, the ratios are the point.
 
+use std::collections::HashMap;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::process::{Command, Stdio};
@@ -123,6 +124,147 @@ fn echo_floor(n: usize, tcp: bool) -> Duration {
     }
 }
 
+/// `vcan-bench line-to-frame ADDR` (`http-to-frame`): the floor of a command through any
+/// gateway. For each line (each HTTP request, up to its blank line) from one TCP client it
+/// sends one CAN frame, NMT start node 17, and answers; no parsing, no runtime. Clients are
+/// served one after another.
+fn line_to_frame(addr: &str, http: bool) {
+    let mut bus = SocketCan::open("vcan0").expect("vcan0");
+    for s in std::net::TcpListener::bind(addr).expect("bind").incoming() {
+        let s = s.expect("a client");
+        s.set_nodelay(true).unwrap();
+        let mut r = BufReader::new(s);
+        let mut line = Vec::new();
+        while r.read_until(b'\n', &mut line).map(|n| n > 0).unwrap_or(false) {
+            if http && line != b"\r\n" {
+                line.clear();
+                continue;
+            }
+            bus.send(&CanFrame::new(0x000, &[0x01, 17]).unwrap()).unwrap();
+            let answer: &[u8] =
+                if http { b"HTTP/1.1 200 OK\r\ncontent-length: 11\r\n\r\n{\"ok\":true}" } else { b"OK\n" };
+            if r.get_mut().write_all(answer).is_err() {
+                break;
+            }
+            line.clear();
+        }
+    }
+}
+
+/// A socket on vcan0 whose frames carry the kernel's arrival stamp: on vcan a frame arrives
+/// within its sender's send call, so the stamp is when the sender put it on the bus.
+struct Stamped(socketcan::CanSocket);
+
+impl Stamped {
+    fn open() -> Stamped {
+        use socketcan::{Socket, SocketOptions};
+        let sock = socketcan::CanSocket::open("vcan0").expect("vcan0");
+        sock.set_recv_timestamp(true).expect("SO_TIMESTAMP");
+        sock.set_read_timeout(Duration::from_secs(2)).unwrap();
+        Stamped(sock)
+    }
+
+    /// When the next NMT start of node 17 went on the bus.
+    fn nmt_start_17(&self) -> std::time::SystemTime {
+        use socketcan::{EmbeddedFrame, Frame, Socket};
+        loop {
+            let (f, at) = self.0.read_frame_with_timestamp().expect("the command's frame");
+            if f.raw_id() == 0 && !f.is_error_frame() && f.data() == [0x01, 17] {
+                return at;
+            }
+        }
+    }
+}
+
+/// `n` commands, each sent by `send` and answered through `answer`: from the send to the
+/// command's frame on the bus (us).
+fn command_to_frame(n: usize, mut send: impl FnMut(usize), mut answer: impl FnMut()) -> Vec<f64> {
+    let bus = Stamped::open();
+    (0..n)
+        .map(|i| {
+            let t = std::time::SystemTime::now();
+            send(i);
+            let at = bus.nmt_start_17();
+            answer();
+            at.duration_since(t).map_or(0.0, |d| d.as_secs_f64() * 1e6)
+        })
+        .collect()
+}
+
+/// One HTTP/1.1 answer on a kept-alive connection, read to its content length.
+fn http_answer(r: &mut BufReader<TcpStream>) {
+    let (mut line, mut length) = (String::new(), 0usize);
+    loop {
+        line.clear();
+        r.read_line(&mut line).unwrap();
+        if let Some(v) = line.to_ascii_lowercase().strip_prefix("content-length:") {
+            length = v.trim().parse().unwrap();
+        }
+        if line == "\r\n" {
+            break;
+        }
+    }
+    let mut body = vec![0u8; length];
+    r.read_exact(&mut body).unwrap();
+    assert!(String::from_utf8_lossy(&body).contains("\"ok\":true"), "{}", String::from_utf8_lossy(&body));
+}
+
+/// NMT start of node 17 sent `n` times over 309-3/TCP and over HTTP, to the gateway (TCP
+/// 60200, HTTP 18200) and to the floor processes: the latency to the frame on the bus.
+fn commands_to_frames(n: usize) {
+    let over_309 = |addr: &str| {
+        let s = TcpStream::connect(addr).expect("309-3");
+        s.set_nodelay(true).unwrap();
+        let (mut tx, mut r, mut line) = (s.try_clone().unwrap(), BufReader::new(s), String::new());
+        command_to_frame(
+            n,
+            |i| tx.write_all(format!("[{i}] 17 start\n").as_bytes()).unwrap(),
+            || {
+                line.clear();
+                r.read_line(&mut line).unwrap();
+                assert!(line.contains("OK"), "{line}");
+            },
+        )
+    };
+    let over_http = |addr: &str| {
+        let s = TcpStream::connect(addr).expect("HTTP");
+        s.set_nodelay(true).unwrap();
+        let mut r = BufReader::new(s.try_clone().unwrap());
+        let req = "POST /api/nodes/17/nmt/start HTTP/1.1\r\nHost: b\r\ncontent-length: 0\r\n\r\n";
+        let mut tx = s.try_clone().unwrap();
+        command_to_frame(n, |_| tx.write_all(req.as_bytes()).unwrap(), || http_answer(&mut r))
+    };
+    let floor = |mode: &str, addr: &str, http: bool| {
+        let me = std::env::current_exe().unwrap();
+        let _p = Proc(Command::new(me).args([mode, addr]).spawn().expect("the floor process"));
+        let t = Instant::now();
+        while TcpStream::connect(addr).is_err() {
+            std::thread::sleep(Duration::from_millis(50));
+            assert!(t.elapsed() < Duration::from_secs(10), "the floor process did not listen");
+        }
+        if http {
+            over_http(addr)
+        } else {
+            over_309(addr)
+        }
+    };
+    let rows = [
+        ("309-3 over TCP", over_309("127.0.0.1:60200"), floor("line-to-frame", "127.0.0.1:60203", false)),
+        ("HTTP (POST .../nmt/start)", over_http("127.0.0.1:18200"), floor("http-to-frame", "127.0.0.1:60204", true)),
+    ];
+    for (path, mut ours, mut theirs) in rows {
+        let (m, f) = (percentile(&mut ours, 0.5), percentile(&mut theirs, 0.5));
+        println!(
+            "| **a command over {path} to its frame on the bus (NMT start, {n}), us: median / p90 / p99, the gateway vs the floor (a do-nothing process that sends a frame per request)** | {m:.0} / {:.0} / {:.0} | {f:.0} / {:.0} / {:.0} | {:.2}x the floor |",
+            percentile(&mut ours, 0.9),
+            percentile(&mut ours, 0.99),
+            percentile(&mut theirs, 0.9),
+            percentile(&mut theirs, 0.99),
+            m / f
+        );
+    }
+}
+
 /// Over TCP to the gateway.
 fn tcp_requests(n: usize, body: &str, expect: &str) -> Duration {
     let s = TcpStream::connect("127.0.0.1:60200").expect("the gateway");
@@ -224,6 +366,39 @@ fn bare_node(id: u8) {
 const SIM_RTT_BOUND: f64 = 1.3;
 const TPDO_JITTER_BOUND_US: f64 = 1000.0;
 
+/// The deviations from 20 ms of the TPDO periods of `ids` (frames that repeat unchanged: the
+/// timer's, not a change of data) for `secs`: as the kernel stamped each frame's arrival on
+/// this socket (SO_TIMESTAMP), and as this process read it. On vcan a frame arrives within
+/// its sender's own send call, so the stamps are the senders' send times, free of this
+/// process's wake-ups, which the second figure includes.
+fn tpdo_deviations(ids: &[u16], secs: u64) -> (HashMap<u16, Vec<f64>>, HashMap<u16, Vec<f64>>) {
+    use socketcan::{EmbeddedFrame, Frame, Socket, SocketOptions};
+    let sock = socketcan::CanSocket::open("vcan0").expect("vcan0");
+    sock.set_recv_timestamp(true).expect("SO_TIMESTAMP");
+    // Only the end of the run waits on this (jiffy-rounded) timeout, never a figure.
+    sock.set_read_timeout(Duration::from_millis(50)).unwrap();
+    let mut last: HashMap<u16, (f64, f64, Vec<u8>)> = HashMap::new();
+    let (mut stamped, mut woken): (HashMap<u16, Vec<f64>>, HashMap<u16, Vec<f64>>) = Default::default();
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(secs) {
+        let Ok((f, at)) = sock.read_frame_with_timestamp() else { continue };
+        let seen = t0.elapsed().as_secs_f64() * 1e6;
+        let id = f.raw_id() as u16;
+        if f.is_remote_frame() || f.is_error_frame() || !ids.contains(&id) {
+            continue;
+        }
+        let at = at.duration_since(std::time::UNIX_EPOCH).unwrap().as_secs_f64() * 1e6;
+        let data = f.data().to_vec();
+        if let Some((at0, seen0, prev)) = last.insert(id, (at, seen, data.clone())) {
+            if prev == data {
+                stamped.entry(id).or_default().push((at - at0 - 20_000.0).abs());
+                woken.entry(id).or_default().push((seen - seen0 - 20_000.0).abs());
+            }
+        }
+    }
+    (stamped, woken)
+}
+
 fn percentile(v: &mut [f64], p: f64) -> f64 {
     v.sort_by(|a, b| a.partial_cmp(b).unwrap());
     v[((v.len() - 1) as f64 * p).round() as usize]
@@ -284,34 +459,23 @@ fn sim_hand_latency(bare_pid: u32, reads: usize, timer_s: u64) -> bool {
     // Both operational; TPDO1 of each (0x190 + id).
     r.bus.send(&CanFrame::new(0x000, &[0x01, 16]).unwrap()).unwrap();
     r.bus.send(&CanFrame::new(0x000, &[0x01, 18]).unwrap()).unwrap();
-    let mut last: std::collections::HashMap<u16, (u64, Vec<u8>)> = Default::default();
-    let mut dev: std::collections::HashMap<u16, Vec<f64>> = Default::default();
-    let end = Instant::now() + Duration::from_secs(timer_s);
-    while Instant::now() < end {
-        let Ok(Some(got)) = r.bus.recv(Duration::from_millis(50)) else { continue };
-        let Some(f) = got.frame().filter(|f| f.id() == 0x190 || f.id() == 0x192) else { continue };
-        let data = f.data().to_vec();
-        if let Some((at, prev)) = last.insert(f.id(), (got.at_us, data.clone())) {
-            if prev == data {
-                dev.entry(f.id()).or_default().push((got.at_us as f64 - at as f64 - 20_000.0).abs());
-            }
-        }
-    }
-    let mut row = |id: u16| {
-        let v = dev.entry(id).or_default();
+    let (stamped, woken) = tpdo_deviations(&[0x190, 0x192], timer_s);
+    let row = |m: &std::collections::HashMap<u16, Vec<f64>>, id: u16| {
+        let mut v = m.get(&id).cloned().unwrap_or_default();
         if v.is_empty() {
             return (f64::INFINITY, 0);
         }
-        (percentile(v, 0.99), v.len())
+        (percentile(&mut v, 0.99), v.len())
     };
-    let (sim_j, sim_n) = row(0x192);
-    let (bare_j, bare_n) = row(0x190);
+    let ((sim_j, sim_n), (bare_j, _)) = (row(&stamped, 0x192), row(&stamped, 0x190));
+    let ((sim_w, _), (bare_w, bare_n)) = (row(&woken, 0x192), row(&woken, 0x190));
     println!(
-        "| TPDO1 event timer (20 ms), p99 deviation from 20 ms, us: the simulated hand ({sim_n} periods) vs the bare node ({bare_n}) | {sim_j:.0} | {bare_j:.0} | bound {TPDO_JITTER_BOUND_US:.0} us |"
+        "| **TPDO1 event timer (20 ms), p99 deviation from 20 ms, us, as the kernel stamped each frame's arrival: the simulated hand ({sim_n} periods) vs the bare node ({bare_n})** | {sim_j:.0} | {bare_j:.0} | goal {TPDO_JITTER_BOUND_US:.0} us: {} |",
+        if sim_j <= TPDO_JITTER_BOUND_US { "met" } else { "not met" }
     );
-    if sim_j > TPDO_JITTER_BOUND_US {
-        println!("(the TPDO1 jitter is over its goal of {TPDO_JITTER_BOUND_US:.0} us; the bare node's beside it says how much is the machine's)");
-    }
+    println!(
+        "| the same periods as this process saw them once woken (its own scheduling added) | {sim_w:.0} | {bare_w:.0} | |"
+    );
     ratio <= SIM_RTT_BOUND
 }
 
@@ -331,6 +495,8 @@ fn main() {
     match args.get(1).map(String::as_str) {
         Some("bare-node") => return bare_node(args[2].parse().expect("a node id")),
         Some("echo-tcp") => return echo(std::net::TcpListener::bind(&args[2]).expect("bind").accept().unwrap().0),
+        Some("line-to-frame") => return line_to_frame(&args[2], false),
+        Some("http-to-frame") => return line_to_frame(&args[2], true),
         Some("echo-unix") => {
             let _ = std::fs::remove_file(&args[2]);
             let l = std::os::unix::net::UnixListener::bind(&args[2]).expect("bind");
@@ -527,6 +693,7 @@ fn sdo_and_load(only_sdo: bool) {
     let fu = floor_unix + direct;
     println!("| floor over TCP, us: a line echoed by a do-nothing process ({floor_tcp:.0}) + the direct SDO read, vs the gateway over TCP | {ours:.0} | {ft:.0} | {:.2}x the floor |", ours / ft);
     println!("| floor over a Unix socket, us: the same ({floor_unix:.0} + direct), vs the gateway's Unix socket | {unix:.0} | {fu:.0} | {:.2}x the floor |", unix / fu);
+    commands_to_frames(reads);
     println!("| python-canopen's read / 5 (the goal), us, beside the TCP floor and the Unix floor | {:.0} | {ft:.0} / {fu:.0} | goal {} the TCP floor |", theirs / 5.0, if theirs / 5.0 < ft { "below" } else { "above" });
     // The latency distribution with 1, 8 and 64 clients at once, each its own TCP session
     // reading one after another (the reads share the one bus and the one node).
