@@ -127,4 +127,38 @@ mod tests {
         let deg = m.opposed.angle_for_aperture(target);
         assert!((m.opposed.aperture_mm(deg) - target).abs() < 0.3);
     }
+
+    #[test]
+    fn between_samples_the_tables_follow_the_kinematics_closely() {
+        // Midway between two samples, where interpolation is least exact: never under the
+        // force per N.m the cable solve gives (the estimate would then read low), and within
+        // 1 % of it (a sample step is several times that), except in the first interval,
+        // next to the contact, where the force per N.m climbs steeply and the table reads high
+        // (the stop then comes earlier).
+        let m = Mechanisms::new(1);
+        let h = CableHand::paper(GripMode::Opposed);
+        let t = &m.opposed;
+        let step = (t.open_deg - t.closed_deg) / (SAMPLES - 1) as f32;
+        for i in 0..SAMPLES - 1 {
+            let deg = t.closed_deg + step * (i as f32 + 0.5);
+            let exact =
+                h.state((deg as f64).to_radians()).unwrap().grip_force_n(1.0).min(MAX_FORCE_PER_NM as f64) as f32;
+            let got = t.force_per_nm(deg);
+            assert!(got >= 0.999 * exact, "at {deg} deg: {got} N/N.m, under the kinematics' {exact}");
+            assert!(i == 0 || got <= 1.01 * exact, "at {deg} deg: {got} N/N.m, the kinematics {exact}");
+        }
+    }
+
+    #[test]
+    fn the_angle_for_an_aperture_is_the_inverse_of_the_aperture() {
+        let m = Mechanisms::new(1);
+        for t in [&m.opposed, &m.lateral] {
+            for k in 1..100 {
+                let target = t.aperture_mm(t.closed_deg)
+                    + k as f32 * 0.01 * (t.aperture_mm(t.open_deg) - t.aperture_mm(t.closed_deg));
+                let back = t.aperture_mm(t.angle_for_aperture(target));
+                assert!((back - target).abs() < 0.01, "{target} mm -> {back} mm");
+            }
+        }
+    }
 }

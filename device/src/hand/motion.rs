@@ -70,4 +70,22 @@ mod tests {
         assert!((end_stop_factor(1.5, 3.0, 0.2) - 0.6).abs() < 1e-6);
         assert_eq!(end_stop_factor(0.0, 3.0, 0.2), 0.0);
     }
+
+    #[test]
+    fn a_ramp_lands_on_its_target_neither_past_nor_short() {
+        // Steps that do not divide the distance: the last one is cut to the target.
+        assert_eq!(slew(995.0, 1000.0, 100.0, 50.0, 1.0), 1000.0, "rising");
+        assert_eq!(slew(-995.0, -1000.0, 100.0, 50.0, 1.0), -1000.0, "rising, opening");
+        assert_eq!(slew(502.0, 500.0, 100.0, 50.0, 1.0), 500.0, "falling");
+        assert_eq!(slew(-502.0, -500.0, 100.0, 50.0, 1.0), -500.0, "falling, opening");
+        assert_eq!(slew(3.0, -500.0, 100.0, 50.0, 1.0), 0.0, "a reversal stops at zero first");
+    }
+
+    #[test]
+    fn the_limits_scale_with_the_tick() {
+        assert_eq!(slew(0.0, 1000.0, 35.0, 50.0, 10.0), 35.0, "35 per mille in one 10 ms tick");
+        assert_eq!(slew(0.0, 1000.0, 35.0, 50.0, 2.0), 7.0);
+        assert_eq!(slew(500.0, 0.0, 35.0, 50.0, 10.0), 450.0, "50 per mille down in 10 ms");
+        assert_eq!(slew(500.0, 0.0, 35.0, 50.0, 2.0), 490.0);
+    }
 }

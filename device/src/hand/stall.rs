@@ -73,10 +73,6 @@ impl Stall {
         }
         (StallState::Running, false)
     }
-
-    pub fn reset(&mut self) {
-        *self = Stall::default();
-    }
 }
 
 #[cfg(test)]
@@ -152,5 +148,18 @@ mod tests {
             assert_ne!(s.update(&T, 600.0, 0.0, 8.0, 1.0).0, StallState::Running);
         }
         assert_eq!(s.update(&T, 600.0, 0.0, 8.0, 1.0).0, StallState::Running);
+    }
+
+    #[test]
+    fn below_the_minimum_command_or_with_no_battery_reading_nothing_counts() {
+        // The prototype's rule: under 12.5 % the ratio is not judged, whatever the current
+        // (a creeping grip's current says nothing of a block).
+        let mut s = Stall::default();
+        for _ in 0..200 {
+            assert_eq!(s.update(&T, 100.0, 5.0, 8.0, 1.0), (StallState::Running, false));
+        }
+        for _ in 0..200 {
+            assert_eq!(s.update(&T, 800.0, blocked(800.0), 0.05, 1.0), (StallState::Running, false));
+        }
     }
 }

@@ -156,4 +156,35 @@ mod tests {
             assert!(b.update(7.1, 30.0, 0.1, 7.0, 0.3), "7.1 V is within the hysteresis");
         }
     }
+
+    #[test]
+    fn any_one_limit_is_over() {
+        for o in [
+            Over { rotor: true, ..Over::default() },
+            Over { stator: true, ..Over::default() },
+            Over { difference: true, ..Over::default() },
+        ] {
+            assert!(o.any(), "{o:?}");
+        }
+        assert!(!Over::default().any());
+    }
+
+    #[test]
+    fn the_heat_capacities_set_how_fast_each_body_warms() {
+        // tau / R: the rotor 1.5 J/K, the stator 107 J/K. At first nearly all the power
+        // warms the rotor: 2 W for 1 s is 1.33 K at most, less what already flows on to the
+        // stator (at most its 1.33 K over 6 K/W: 0.22 W).
+        let mut th = Thermal::new(21.0);
+        for _ in 0..100 {
+            th.update(&T, 2.0, 0.01);
+        }
+        let rise = th.rotor_c - 21.0;
+        assert!((2.0 - 0.23) / 1.5 <= rise && rise <= 2.0 / 1.5, "rotor {rise} K after 1 s");
+        // The stator over 60 s can take at most all of it: 2 W x 60 s / 107 J/K = 1.12 K.
+        for _ in 0..5900 {
+            th.update(&T, 2.0, 0.01);
+        }
+        let rise = th.stator_c - 21.0;
+        assert!(rise > 0.3 && rise <= 2.0 * 60.0 / (750.0 / 7.0), "stator {rise} K after 60 s");
+    }
 }
