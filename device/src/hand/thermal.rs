@@ -179,7 +179,7 @@ mod tests {
             th.update(&T, 2.0, 0.01);
         }
         let rise = th.rotor_c - 21.0;
-        assert!((2.0 - 0.23) / 1.5 <= rise && rise <= 2.0 / 1.5, "rotor {rise} K after 1 s");
+        assert!(((2.0 - 0.23) / 1.5..=2.0 / 1.5).contains(&rise), "rotor {rise} K after 1 s");
         // The stator over 60 s can take at most all of it: 2 W x 60 s / 107 J/K = 1.12 K.
         for _ in 0..5900 {
             th.update(&T, 2.0, 0.01);
