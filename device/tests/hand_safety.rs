@@ -54,6 +54,8 @@ struct Run {
     node: Node<RamNvm>,
     hand: Hand,
     now_us: u64,
+    /// The temperature sensor's reading (43 counts: 21 degC at the default gain).
+    temperature_counts: u16,
 }
 
 impl Run {
@@ -62,7 +64,7 @@ impl Run {
         let hand = Hand::new(&node);
         node.handle_frame(0, &CanFrame::new(0, &[0x01, ID]).unwrap(), &mut HandHooks);
         node.handle_frame(0, &CanFrame::new(0x701, &[0x05]).unwrap(), &mut HandHooks);
-        let mut r = Run { node, hand, now_us: 0 };
+        let mut r = Run { node, hand, now_us: 0, temperature_counts: 43 };
         r.pump();
         r
     }
@@ -142,7 +144,7 @@ impl Run {
             battery_counts: s.battery_counts,
             finger_counts: counts_finger(s.finger_deg),
             thumb_counts: s.thumb_counts,
-            temperature_counts: 43,
+            temperature_counts: self.temperature_counts,
             emg_close: 0,
             emg_open: 0,
         };
@@ -554,4 +556,93 @@ fn a_save_stores_the_usage_statistics_too() {
     let nvm = r.node.storage().device.clone();
     let node = Node::new(ID, nvm, 0);
     assert_eq!(node.get(0x2700, 3), 3, "the powered time survived the power cut");
+}
+
+/// While the master is lost, commands still arriving do not count as fresh: once its
+/// heartbeat is back the hand waits for a command sent after that. (0x1029:1 = 1: the node
+/// stays operational on the loss, so the RPDOs go on arriving and only the hand's rule
+/// stops it.)
+#[test]
+fn a_command_received_while_the_master_is_lost_does_not_restart_the_hand() {
+    let mut r = Run::new();
+    r.sdo_write(0x1029, 1, &[1]);
+    assert_eq!(r.node.get(0x1029, 1), 1);
+    let mut s = Step { speed: 300, ..closing() };
+    r.run(&mut s, 200, Some(20), true);
+    // No heartbeat for 600 ms (the consumer time is 500 ms), commands still streaming.
+    for t in 0..600 {
+        if t % 20 == 0 {
+            r.command(&s);
+        }
+        let (d, _) = r.tick(&s);
+        s.finger_deg -= d as f32 / 1000.0 * 0.2;
+    }
+    assert_ne!(r.faults() & fault::MASTER_LOST, 0, "faults {:x}", r.faults());
+    // The heartbeat is back; no command for 100 ms: nothing moves.
+    let (duties, _) = r.run(&mut s, 100, None, true);
+    assert_eq!(r.faults() & fault::MASTER_LOST, 0, "the master is back");
+    assert!(duties.iter().all(|&d| d == 0), "no fresh command yet: {duties:?}");
+    // A command after the return moves it.
+    let (duties, _) = r.run(&mut s, 100, Some(20), true);
+    assert!(*duties.last().unwrap() > 0, "{duties:?}");
+}
+
+/// A watchdog restart stays an active error (0x1001) in pre-operational, for the master to
+/// see, and is cleared when the master starts the hand again.
+#[test]
+fn a_watchdog_restart_stays_reported_until_the_master_starts_the_hand() {
+    use myohand_device::hand::{emcy_code, ResetCause};
+    let mut node = Node::new(ID, RamNvm::default(), 0);
+    let mut hand = Hand::new(&node);
+    hand.report_boot(ResetCause::Watchdog, &mut node);
+    let mut nmt = |node: &mut Node<RamNvm>, hand: &mut Hand, cs: u8| {
+        node.handle_frame(0, &CanFrame::new(0, &[cs, ID]).unwrap(), &mut HandHooks);
+        while let Some(e) = node.poll_event() {
+            hand.on_event(0, &e, node);
+        }
+    };
+    nmt(&mut node, &mut hand, 0x80); // pre-operational
+    node.handle_timeout(1000);
+    assert!(node.error_active(emcy_code::WATCHDOG_RESET), "still an active error");
+    assert_eq!(node.get(0x1001, 0) & 1, 1, "in the error register");
+    nmt(&mut node, &mut hand, 0x01);
+    node.handle_timeout(2000);
+    assert!(!node.error_active(emcy_code::WATCHDOG_RESET), "cleared once started");
+    assert_eq!(node.get(0x1001, 0), 0);
+}
+
+/// A room warmer than the tuned ambient (the temperature sensor) is taken into account: the
+/// idle motor's model settles at the room's temperature, not the tuned 21 degC.
+#[test]
+fn a_warm_room_read_by_the_temperature_sensor_warms_the_motor_model() {
+    let mut r = Run::new();
+    r.temperature_counts = (45.0 / 0.488) as u16; // 45 degC at the default gain
+    let room = r.temperature_counts as f64 * 0.488;
+    let mut s = Step { code: command::STOP, speed: 0, dt_ms: 20, ..closing() };
+    for t in 0..200_000u64 {
+        if t % 5 == 0 {
+            r.heartbeat();
+        }
+        r.tick(&s);
+    }
+    s.dt_ms = 1;
+    r.tick(&s);
+    let stator = r.node.get(0x2001, 11) as i16 as f64 / 10.0;
+    assert!((stator - room).abs() < 1.0, "4,000 s: the stator model at {stator} degC in a {room:.1} degC room");
+}
+
+/// The current sense's offset calibration (0x2600:2, counts) is taken off every reading.
+#[test]
+fn the_current_offset_calibration_is_taken_off_the_reading() {
+    let mut r = Run::new();
+    let mut s = Step { code: command::STOP, speed: 0, current_counts: 30, ..closing() };
+    r.run(&mut s, 10, Some(50), false);
+    let gain_ua = r.node.get(0x2600, 1) as f64;
+    let reported = |r: &Run| r.node.get(0x2001, 7) as i16 as f64;
+    assert!((reported(&r) - 30.0 * gain_ua / 1000.0).abs() <= 1.0, "{} mA", reported(&r));
+    r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
+    r.sdo_write(0x2600, 2, &10i16.to_le_bytes());
+    assert_eq!(r.node.get(0x2600, 2), 10, "the offset was accepted");
+    r.run(&mut s, 10, Some(50), false);
+    assert!((reported(&r) - 20.0 * gain_ua / 1000.0).abs() <= 1.0, "{} mA after a 10-count offset", reported(&r));
 }
