@@ -595,7 +595,7 @@ fn a_watchdog_restart_stays_reported_until_the_master_starts_the_hand() {
     let mut node = Node::new(ID, RamNvm::default(), 0);
     let mut hand = Hand::new(&node);
     hand.report_boot(ResetCause::Watchdog, &mut node);
-    let mut nmt = |node: &mut Node<RamNvm>, hand: &mut Hand, cs: u8| {
+    let nmt = |node: &mut Node<RamNvm>, hand: &mut Hand, cs: u8| {
         node.handle_frame(0, &CanFrame::new(0, &[cs, ID]).unwrap(), &mut HandHooks);
         while let Some(e) = node.poll_event() {
             hand.on_event(0, &e, node);
