@@ -646,3 +646,29 @@ fn the_current_offset_calibration_is_taken_off_the_reading() {
     r.run(&mut s, 10, Some(50), false);
     assert!((reported(&r) - 20.0 * gain_ua / 1000.0).abs() <= 1.0, "{} mA after a 10-count offset", reported(&r));
 }
+
+/// Undervoltage (0x2500: 7.0 V, 30 s filter, 0.3 V hysteresis) sets, holds within the
+/// hysteresis and clears above it, on a pack that sags and recovers slowly (the readings'
+/// own checks see nothing wrong).
+#[test]
+fn undervoltage_clears_only_above_its_hysteresis() {
+    let mut r = Run::new();
+    let mut s = Step { code: command::STOP, speed: 0, dt_ms: 20, ..closing() };
+    let counts = |v: f64| (v / 9775e-6).round() as u16; // the default gain, uV a count
+    let hold = |r: &mut Run, s: &mut Step, to_v: f64, seconds: u64| {
+        let target = counts(to_v);
+        for t in 0..seconds * 50 {
+            if t % 5 == 0 {
+                r.heartbeat();
+            }
+            if s.battery_counts != target && t % 5 == 0 {
+                s.battery_counts = if s.battery_counts < target { s.battery_counts + 1 } else { s.battery_counts - 1 };
+            }
+            r.tick(s);
+        }
+        r.faults() & (fault::UNDERVOLTAGE | fault::BATTERY_SENSOR)
+    };
+    assert_eq!(hold(&mut r, &mut s, 6.8, 120), fault::UNDERVOLTAGE, "under 7.0 V");
+    assert_eq!(hold(&mut r, &mut s, 7.15, 120), fault::UNDERVOLTAGE, "7.15 V is within the hysteresis");
+    assert_eq!(hold(&mut r, &mut s, 7.5, 120), 0, "cleared above 7.3 V");
+}
