@@ -611,13 +611,14 @@ fn a_watchdog_restart_stays_reported_until_the_master_starts_the_hand() {
     assert_eq!(node.get(0x1001, 0), 0);
 }
 
-/// A room warmer than the tuned ambient (the temperature sensor) is taken into account: the
-/// idle motor's model settles at the room's temperature, not the tuned 21 degC.
-#[test]
-fn a_warm_room_read_by_the_temperature_sensor_warms_the_motor_model() {
+/// The hand idle for 4,000 s in a room at `room_c` (the temperature sensor's reading),
+/// with the stator's limit at `stator_limit_c`.
+fn idle_in_a_room(room_c: f64, stator_limit_c: i16) -> Run {
     let mut r = Run::new();
-    r.temperature_counts = (45.0 / 0.488) as u16; // 45 degC at the default gain
-    let room = r.temperature_counts as f64 * 0.488;
+    r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
+    r.sdo_write(0x2400, 6, &(stator_limit_c * 10).to_le_bytes());
+    assert_eq!(r.node.get(0x2400, 6) as i16, stator_limit_c * 10, "the limit was accepted");
+    r.temperature_counts = (room_c / 0.488).round() as u16; // the default gain, mdegC a count
     let mut s = Step { code: command::STOP, speed: 0, dt_ms: 20, ..closing() };
     for t in 0..200_000u64 {
         if t % 5 == 0 {
@@ -627,8 +628,32 @@ fn a_warm_room_read_by_the_temperature_sensor_warms_the_motor_model() {
     }
     s.dt_ms = 1;
     r.tick(&s);
+    r
+}
+
+/// A room warmer than the tuned ambient (the temperature sensor) is taken into account: the
+/// idle motor's model settles at the room's temperature, not the tuned 21 degC.
+#[test]
+fn a_warm_room_read_by_the_temperature_sensor_warms_the_motor_model() {
+    let r = idle_in_a_room(45.0, 70);
+    let room = r.temperature_counts as f64 * 0.488;
     let stator = r.node.get(0x2001, 11) as i16 as f64 / 10.0;
     assert!((stator - room).abs() < 1.0, "4,000 s: the stator model at {stator} degC in a {room:.1} degC room");
+    assert_eq!(r.faults() & (fault::STATOR_HOT | fault::ROTOR_HOT), 0);
+}
+
+/// In a room above the stator's limit (tuned to 40 degC) the stator is over it, alone: the
+/// rotor's limit (90) and the difference's are not reached by an idle motor.
+#[test]
+fn a_stator_over_its_limit_alone_is_a_fault() {
+    let r = idle_in_a_room(45.0, 40);
+    let stator = r.node.get(0x2001, 11) as i16 as f64 / 10.0;
+    assert_eq!(
+        r.faults() & (fault::STATOR_HOT | fault::ROTOR_HOT | fault::THERMAL_GRADIENT),
+        fault::STATOR_HOT,
+        "faults {:x}, stator {stator} degC",
+        r.faults()
+    );
 }
 
 /// The current sense's offset calibration (0x2600:2, counts) is taken off every reading.
