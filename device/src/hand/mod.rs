@@ -134,6 +134,22 @@ fn u(v: &Values, slot: usize) -> f32 {
     v.slot(slot) as f32
 }
 
+/// The thermal model's tuning (0x2400) in its units.
+fn thermal_tuning(v: &Values) -> ThermalTuning {
+    let i16t = myohand_od::DataType::Integer16;
+    ThermalTuning {
+        rotor_k_per_w: u(v, T_RR) * 0.01,
+        rotor_tau_s: u(v, T_RTAU) * 0.1,
+        stator_k_per_w: u(v, T_SR) * 0.01,
+        stator_tau_s: u(v, T_STAU) * 0.1,
+        ambient_c: signed(v, T_AMB, i16t) * 0.1,
+        stator_limit_c: signed(v, T_SLIM, i16t) * 0.1,
+        rotor_limit_c: signed(v, T_RLIM, i16t) * 0.1,
+        difference_limit_c: signed(v, T_DLIM, i16t) * 0.1,
+        hysteresis_c: signed(v, T_HYST, i16t) * 0.1,
+    }
+}
+
 /// Position margin at the end stops (deg): three counts of the finger sensor.
 const END_MARGIN_DEG: f32 = 0.3;
 /// The force estimate takes the kinematics' highest force per N.m this close to the finger
@@ -470,17 +486,7 @@ impl Hand {
         // ---- battery and motor temperatures
         let under =
             self.battery.update(vbat, u(v, B_TAU) * 0.1, dt_ms / 1000.0, u(v, B_UNDER) * 1e-3, u(v, B_HYST) * 1e-3);
-        let mut tt = ThermalTuning {
-            rotor_k_per_w: u(v, T_RR) * 0.01,
-            rotor_tau_s: u(v, T_RTAU) * 0.1,
-            stator_k_per_w: u(v, T_SR) * 0.01,
-            stator_tau_s: u(v, T_STAU) * 0.1,
-            ambient_c: signed(v, T_AMB, i16t) * 0.1,
-            stator_limit_c: signed(v, T_SLIM, i16t) * 0.1,
-            rotor_limit_c: signed(v, T_RLIM, i16t) * 0.1,
-            difference_limit_c: signed(v, T_DLIM, i16t) * 0.1,
-            hysteresis_c: signed(v, T_HYST, i16t) * 0.1,
-        };
+        let mut tt = thermal_tuning(v);
         if sensor_faults & sensor::TEMPERATURE == 0 {
             // A warmer room than tuned is taken into account; a colder one is not trusted.
             tt.ambient_c = tt.ambient_c.max(r.temperature_c);
@@ -913,6 +919,39 @@ impl Hooks for HandHooks {
 mod tests {
     use super::*;
     use crate::RamNvm;
+
+    #[test]
+    fn the_thermal_tuning_is_in_the_units_the_dictionary_declares() {
+        // Each entry of 0x2400 set to a value of its own, then read back in the unit and
+        // scale od/ declares for it (the oracle: the dictionary, not these literals).
+        let mut node = Node::new(16, RamNvm::default(), 0);
+        let raws: [(u8, u32); 9] =
+            [(1, 612), (2, 93), (3, 705), (4, 7321), (5, 233), (6, 654), (7, 876), (8, 345), (9, 47)];
+        for (sub, raw) in raws {
+            node.set_slot(ordinal(0x2400, sub), raw);
+        }
+        let t = thermal_tuning(node.values());
+        let got = [
+            t.rotor_k_per_w,
+            t.rotor_tau_s,
+            t.stator_k_per_w,
+            t.stator_tau_s,
+            t.ambient_c,
+            t.stator_limit_c,
+            t.rotor_limit_c,
+            t.difference_limit_c,
+            t.hysteresis_c,
+        ];
+        for ((sub, raw), got) in raws.iter().zip(got) {
+            let e = myohand_od::entry(0x2400, *sub).unwrap();
+            let want = *raw as f64 * e.sub.scale;
+            assert!(
+                (got as f64 - want).abs() < 1e-3 * want.abs().max(1.0),
+                "0x2400:{sub} ({}): {got}, not {want}",
+                e.sub.name
+            );
+        }
+    }
 
     #[test]
     fn the_watchdog_monitor_refuses_a_drive_that_breaks_a_fault_rule() {
