@@ -353,6 +353,37 @@ fn a_sensor_fault_stops_everything_even_release() {
     assert_eq!(r.state(), state::FAULT);
 }
 
+/// By EMG, a grip holds while the patient keeps contracting; relaxing and contracting again
+/// starts a new grip (the drive runs again), as a new bus command does.
+#[test]
+fn an_emg_grip_holds_and_a_new_contraction_grips_again() {
+    let mut r = Rig::new();
+    r.unlock();
+    r.sdo_write(0x2200, 1, &[1]).unwrap();
+    r.start();
+    r.hand().plant.set_object(object(50.0, 5.0));
+    r.hand().plant.emg = (600, 0);
+    r.run_ms(1500);
+    assert_eq!(r.state(), state::GRIPPING);
+    let held = r.hand().plant.grip_force_n;
+    let mut duties = vec![];
+    for _ in 0..500 {
+        r.run_ms(1);
+        duties.push(r.duty());
+    }
+    assert!(duties.iter().all(|&d| d == 0), "the contraction held on: the grip holds");
+    r.hand().plant.emg = (0, 0);
+    r.run_ms(200);
+    r.hand().plant.emg = (600, 0);
+    let mut again = false;
+    for _ in 0..300 {
+        r.run_ms(1);
+        again |= r.duty() > 0;
+    }
+    assert!(again, "a new contraction drives again");
+    assert!(r.hand().plant.grip_force_n >= held - 0.1, "{} N after {held} N", r.hand().plant.grip_force_n);
+}
+
 #[test]
 fn two_site_emg_closes_and_opens() {
     let mut r = Rig::new();
