@@ -199,6 +199,26 @@ fn closing_with_the_thumb_between_positions_is_refused_with_an_emcy() {
     assert!(r.emcy_codes().contains(&emcy_code::THUMB_INVALID));
 }
 
+/// With the thumb between its positions, a "go to aperture" that closes is a closing and is
+/// refused; one that opens, and a stop, are not closings and raise no fault.
+#[test]
+fn with_the_thumb_between_positions_an_aperture_command_may_open_but_not_close() {
+    let mut r = Rig::new();
+    r.start();
+    r.stream(cmd::APERTURE, 1000, 500, 0, 1000);
+    assert!((r.aperture_mm() - 50.0).abs() < 1.5, "{}", r.aperture_mm());
+    r.hand().plant.move_thumb(45.0);
+    r.stream(cmd::STOP, 0, 0, 0, 300);
+    assert_eq!(r.hand().status(2) as u8, grip_mode::UNKNOWN);
+    assert_eq!(r.faults() & fault::THUMB_INVALID, 0, "a stop is no closing");
+    r.stream(cmd::APERTURE, 1000, 300, 0, 500);
+    assert!(r.aperture_mm() > 49.0, "did not close to 30 mm: {}", r.aperture_mm());
+    assert_ne!(r.faults() & fault::THUMB_INVALID, 0);
+    r.stream(cmd::APERTURE, 1000, 800, 0, 1000);
+    assert!((r.aperture_mm() - 80.0).abs() < 1.5, "opened to 80 mm: {}", r.aperture_mm());
+    assert_eq!(r.faults() & fault::THUMB_INVALID, 0, "an opening is no closing");
+}
+
 #[test]
 fn a_thumb_snapping_back_from_lateral_while_gripping_is_detected() {
     // A weak detent (a worn spring blade): the glove and the grip force push the thumb out.

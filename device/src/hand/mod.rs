@@ -545,13 +545,13 @@ impl Hand {
         let protective = over.any() || under || self.thumb_invalid || self.thumb_snapped || sensor_faults != 0;
         let release = code == command::RELEASE || code == command::OPEN;
         let release_allowed = release && (self.release_ok || !halted);
-        if self.sensor_fault || halted && !release_allowed || protective && !release {
-            code = command::STOP;
-        }
         // A stop forced by a fault is immediate (no deceleration ramp). A release allowed in a
         // fault state only ever opens: a closing drive still running stops at once rather than
         // ramping down through the fault.
         let forced = self.sensor_fault || halted && !release_allowed || protective && !release;
+        if forced {
+            code = command::STOP;
+        }
         let immediate_stop = forced || (halted || protective) && self.duty > 0.0;
 
         // ---- the target speed, and the force limit
