@@ -176,6 +176,27 @@ fn the_lateral_grip_has_its_own_maximum() {
     assert!(peak <= 30.0 && peak > 0.78 * 30.0, "lateral maximum 30 N: {peak}");
 }
 
+/// The tuned maximum closing speed (0x2100:3, here half the opening one) bounds every
+/// closing command at full speed: close, grip at force and go to aperture.
+#[test]
+fn the_tuned_closing_speed_bounds_every_closing_command() {
+    for (code, aperture_dmm, force_dn) in [(cmd::CLOSE, 0, 0), (cmd::FORCE, 0, 250), (cmd::APERTURE, 200, 0)] {
+        let mut r = Rig::new();
+        r.unlock();
+        r.sdo_write(0x2100, 3, &500u16.to_le_bytes()).unwrap();
+        r.start();
+        let mut top = 0;
+        for t in 0..250 {
+            if t % 50 == 0 {
+                r.command(code, 1000, aperture_dmm, force_dn);
+            }
+            r.run_ms(1);
+            top = top.max(r.duty());
+        }
+        assert!((450..=500).contains(&top), "command {code}: the drive reached {top} per mille, the limit is 500");
+    }
+}
+
 #[test]
 fn go_to_aperture_reaches_the_target() {
     let mut r = Rig::new();
