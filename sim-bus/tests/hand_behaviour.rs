@@ -177,10 +177,18 @@ fn the_lateral_grip_has_its_own_maximum() {
 }
 
 /// The tuned maximum closing speed (0x2100:3, here half the opening one) bounds every
-/// closing command at full speed: close, grip at force and go to aperture.
+/// closing command: close, grip at force and go to aperture, at full speed and at 30 %
+/// (the commanded speed is a fraction of the tuned maximum).
 #[test]
 fn the_tuned_closing_speed_bounds_every_closing_command() {
-    for (code, aperture_dmm, force_dn) in [(cmd::CLOSE, 0, 0), (cmd::FORCE, 0, 250), (cmd::APERTURE, 200, 0)] {
+    for (code, speed, aperture_dmm, force_dn) in [
+        (cmd::CLOSE, 1000, 0, 0),
+        (cmd::FORCE, 1000, 0, 250),
+        (cmd::APERTURE, 1000, 200, 0),
+        (cmd::CLOSE, 300, 0, 0),
+        (cmd::APERTURE, 300, 200, 0),
+    ] {
+        let limit = (500 * speed as u32 / 1000) as i16;
         let mut r = Rig::new();
         r.unlock();
         r.sdo_write(0x2100, 3, &500u16.to_le_bytes()).unwrap();
@@ -188,12 +196,15 @@ fn the_tuned_closing_speed_bounds_every_closing_command() {
         let mut top = 0;
         for t in 0..250 {
             if t % 50 == 0 {
-                r.command(code, 1000, aperture_dmm, force_dn);
+                r.command(code, speed, aperture_dmm, force_dn);
             }
             r.run_ms(1);
             top = top.max(r.duty());
         }
-        assert!((450..=500).contains(&top), "command {code}: the drive reached {top} per mille, the limit is 500");
+        assert!(
+            (limit * 9 / 10..=limit).contains(&top),
+            "command {code} at {speed}: the drive reached {top} per mille, the limit is {limit}"
+        );
     }
 }
 
