@@ -61,6 +61,8 @@ fn grip() -> impl Strategy<Value = Grip> {
 struct Case {
     max_opposed_dn: i64,
     max_lateral_dn: i64,
+    /// The squeeze speed (0x2100:9, per mille, 10-1000), the prosthetist's to tune too.
+    squeeze_permille: i64,
     lateral: bool,
     object: ObjectSpec,
     plant: PlantSpec,
@@ -90,11 +92,13 @@ fn plant() -> impl Strategy<Value = PlantSpec> {
 
 fn case(tolerances: bool) -> impl Strategy<Value = Case> {
     let p = if tolerances { plant().boxed() } else { Just(PlantSpec::default()).boxed() };
-    (50i64..=1000, 50i64..=1000, any::<bool>(), p, proptest::collection::vec(grip(), 1..6)).prop_flat_map(
-        |(max_opposed_dn, max_lateral_dn, lateral, plant, grips)| {
+    let squeeze = prop_oneof![2 => Just(150i64), 1 => 10i64..=1000, 1 => Just(1000i64)];
+    (50i64..=1000, 50i64..=1000, squeeze, any::<bool>(), p, proptest::collection::vec(grip(), 1..6)).prop_flat_map(
+        |(max_opposed_dn, max_lateral_dn, squeeze_permille, lateral, plant, grips)| {
             object(lateral).prop_map(move |object| Case {
                 max_opposed_dn,
                 max_lateral_dn,
+                squeeze_permille,
                 lateral,
                 object,
                 plant,
@@ -111,6 +115,7 @@ fn scenario(c: &Case, extra: Vec<Step>) -> Scenario {
     let mut steps = vec![
         Step { at_ms: 0, nmt_start: true, sdo_write: Some(write(1, c.max_opposed_dn)), ..Default::default() },
         Step { at_ms: 10, sdo_write: Some(write(2, c.max_lateral_dn)), ..Default::default() },
+        Step { at_ms: 15, sdo_write: Some(write(9, c.squeeze_permille)), ..Default::default() },
         Step { at_ms: 20, thumb_deg: Some(if c.lateral { 90.0 } else { 0.0 }), ..Default::default() },
         Step { at_ms: 400, object: Some(c.object.clone()), ..Default::default() },
     ];
@@ -270,6 +275,7 @@ fn figures() {
             let c = Case {
                 max_opposed_dn: max_dn,
                 max_lateral_dn: max_dn,
+                squeeze_permille: 150,
                 lateral,
                 object: ObjectSpec {
                     size_mm: if lateral { 20.0 } else { 50.0 },

@@ -137,6 +137,36 @@ fn a_repeated_command_holds_the_grip_and_a_new_one_starts_another() {
     assert_eq!(r.state(), state::GRIPPING);
 }
 
+/// The squeeze speed (0x2100:9) sets how fast the hand squeezes after the contact: the
+/// slowest takes far longer from the contact to the grip than the default; the fastest no
+/// longer (above the default the impact bound of the force limit caps the speed here).
+#[test]
+fn the_squeeze_speed_sets_how_fast_a_grip_tightens() {
+    let squeeze_ms = |permille: u16| {
+        let mut r = Rig::new();
+        r.unlock();
+        r.sdo_write(0x2100, 9, &permille.to_le_bytes()).unwrap();
+        r.start();
+        r.hand().plant.set_object(object(50.0, 2.0));
+        let (mut contact, mut t) = (None, 0u64);
+        while r.state() != state::GRIPPING {
+            if t % 50 == 0 {
+                r.command(cmd::FORCE, 1000, 0, 300);
+            }
+            r.run_ms(1);
+            t += 1;
+            if contact.is_none() && r.hand().plant.grip_force_n > 0.5 {
+                contact = Some(t);
+            }
+            assert!(t < 5000, "no grip at {permille} per mille");
+        }
+        t - contact.expect("a contact")
+    };
+    let (slow, default, fast) = (squeeze_ms(10), squeeze_ms(150), squeeze_ms(1000));
+    println!("contact to grip: {slow} ms at 10 per mille, {default} ms at 150, {fast} ms at 1000");
+    assert!(slow > 2 * default && default >= fast, "{slow} {default} {fast}");
+}
+
 #[test]
 fn the_force_never_exceeds_the_tuned_maximum_whatever_the_object() {
     for k in [1.0, 5.0, 50.0, 1000.0] {
