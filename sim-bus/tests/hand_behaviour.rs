@@ -167,6 +167,40 @@ fn the_squeeze_speed_sets_how_fast_a_grip_tightens() {
     assert!(slow > 2 * default && default >= fast, "{slow} {default} {fast}");
 }
 
+/// A stop commanded just before the contact: the drive's deceleration ramp would carry the
+/// fingers on into the object; at the contact the drive stops at once instead, so the object
+/// gets the contact's force, not the grip's.
+#[test]
+fn a_contact_during_a_commanded_stop_stops_the_drive_at_once() {
+    let peak = |stop_before_mm: f64| {
+        let mut r = Rig::new();
+        r.start();
+        r.hand().plant.set_object(object(50.0, 5.0));
+        let mut t = 0u64;
+        while r.aperture_mm() > 50.0 + stop_before_mm {
+            if t % 50 == 0 {
+                r.command(cmd::CLOSE, 1000, 0, 0);
+            }
+            r.run_ms(1);
+            t += 1;
+            assert!(t < 2000);
+        }
+        let mut peak = 0.0f64;
+        for t in 0..600 {
+            if t % 50 == 0 {
+                r.command(cmd::STOP, 0, 0, 0);
+            }
+            r.run_ms(1);
+            peak = peak.max(r.hand().plant.grip_force_n);
+        }
+        peak
+    };
+    let touched = peak(8.0);
+    println!("a stop 8 mm before a 50 mm object: {touched:.1} N (the tuned maximum is 40 N)");
+    assert!(touched > 0.5, "the ramp carried the fingers to the object: {touched} N");
+    assert!(touched < 0.3 * 40.0, "stopped at the contact: {touched} N");
+}
+
 #[test]
 fn the_force_never_exceeds_the_tuned_maximum_whatever_the_object() {
     for k in [1.0, 5.0, 50.0, 1000.0] {
