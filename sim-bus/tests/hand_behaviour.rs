@@ -67,6 +67,34 @@ fn a_bus_command_closes_within_the_papers_0_4_s_and_the_emg_slew_smooths_only_em
     assert!(emg_fast < emg - 0.1, "{emg_fast}");
 }
 
+/// At both ends of the stroke the drive stops at the end-stop margin (0.3 deg short of the
+/// end: at full speed the deceleration limit leaves the drive near full until then) rather
+/// than driving into the hard stop: holding, no stall, no grip of nothing.
+#[test]
+fn the_drive_stops_at_both_end_stops_without_a_stall() {
+    let mut r = Rig::new();
+    r.start();
+    for (code, end) in [(cmd::CLOSE, 0.0), (cmd::OPEN, 100.0)] {
+        let mut stopped_at = None;
+        for t in 0..900 {
+            if t % 50 == 0 {
+                r.command(code, 1000, 0, 0);
+            }
+            r.run_ms(1);
+            if stopped_at.is_none() && (r.aperture_mm() - end).abs() < 2.0 && r.duty() == 0 {
+                stopped_at = Some(t);
+            }
+            if stopped_at.is_some() {
+                assert_eq!(r.duty(), 0, "command {code}: driven again at the end ({t} ms)");
+            }
+        }
+        assert!(stopped_at.is_some(), "command {code}: stopped at the end ({} mm)", r.aperture_mm());
+        assert_eq!(r.state(), state::HOLDING, "command {code}: stopped, not a grip of nothing");
+        assert_eq!(r.faults() & fault::STALL, 0, "no stall at the end: {:x}", r.faults());
+        assert_eq!(r.hand().status(12), 0, "stall state");
+    }
+}
+
 #[test]
 fn acceleration_is_slew_limited_and_a_reversal_goes_through_zero() {
     let mut r = Rig::new();

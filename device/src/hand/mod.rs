@@ -134,6 +134,20 @@ fn u(v: &Values, slot: usize) -> f32 {
     v.slot(slot) as f32
 }
 
+/// The stall detection's tuning (0x2300) in its units, with the motor's resistance.
+fn stall_tuning(v: &Values, resistance_ohm: f32) -> StallTuning {
+    StallTuning {
+        ratio_permille: u(v, S_RATIO),
+        current_a: u(v, S_CURRENT) * 1e-3,
+        detect_ms: u(v, S_DETECT),
+        short_ms: u(v, S_SHORT),
+        long_ms: u(v, S_LONG),
+        restart_factor: u(v, S_RESTART) * 1e-3,
+        min_command_permille: u(v, S_MIN),
+        resistance_ohm,
+    }
+}
+
 /// The thermal model's tuning (0x2400) in its units.
 fn thermal_tuning(v: &Values) -> ThermalTuning {
     let i16t = myohand_od::DataType::Integer16;
@@ -640,16 +654,7 @@ impl Hand {
         let arrived = end_factor == 0.0; // at an end stop: stop now, not on the ramp
 
         // ---- stall (on the drive actually applied)
-        let st = StallTuning {
-            ratio_permille: u(v, S_RATIO),
-            current_a: u(v, S_CURRENT) * 1e-3,
-            detect_ms: u(v, S_DETECT),
-            short_ms: u(v, S_SHORT),
-            long_ms: u(v, S_LONG),
-            restart_factor: u(v, S_RESTART) * 1e-3,
-            min_command_permille: u(v, S_MIN),
-            resistance_ohm: dt.resistance,
-        };
+        let st = stall_tuning(v, dt.resistance);
         let (stall_state, stalled_now) =
             self.stall.update(&st, if self.duty != 0.0 { self.duty } else { target }, current_a, vbat, dt_ms);
         self.stall_state = stall_state;
@@ -919,6 +924,49 @@ impl Hooks for HandHooks {
 mod tests {
     use super::*;
     use crate::RamNvm;
+
+    #[test]
+    fn the_stall_tuning_is_in_the_units_the_dictionary_declares() {
+        use myohand_od::Unit;
+        let mut node = Node::new(16, RamNvm::default(), 0);
+        let raws: [(u8, u32); 7] = [(1, 812), (2, 2345), (3, 61), (4, 432), (5, 1789), (6, 1234), (7, 97)];
+        for (sub, raw) in raws {
+            node.set_slot(ordinal(0x2300, sub), raw);
+        }
+        let t = stall_tuning(node.values(), 0.7);
+        let got = [
+            t.ratio_permille,
+            t.current_a,
+            t.detect_ms,
+            t.short_ms,
+            t.long_ms,
+            t.restart_factor,
+            t.min_command_permille,
+        ];
+        // What each field holds, in the dictionary's unit: per mille as such, milliamperes as
+        // amperes, milliseconds as such, and the restart factor (per mille) as a ratio.
+        let as_field = [1.0, 1e-3, 1.0, 1.0, 1.0, 1e-3, 1.0];
+        let units = [
+            Unit::PerMille,
+            Unit::MilliAmpere,
+            Unit::Millisecond,
+            Unit::Millisecond,
+            Unit::Millisecond,
+            Unit::PerMille,
+            Unit::PerMille,
+        ];
+        for (i, ((sub, raw), got)) in raws.iter().zip(got).enumerate() {
+            let e = myohand_od::entry(0x2300, *sub).unwrap();
+            assert_eq!(e.sub.unit, units[i], "0x2300:{sub}");
+            let want = *raw as f64 * e.sub.scale * as_field[i];
+            assert!(
+                (got as f64 - want).abs() < 1e-6 * want.abs().max(1.0),
+                "0x2300:{sub} ({}): {got}, not {want}",
+                e.sub.name
+            );
+        }
+        assert_eq!(t.resistance_ohm, 0.7);
+    }
 
     #[test]
     fn the_thermal_tuning_is_in_the_units_the_dictionary_declares() {
