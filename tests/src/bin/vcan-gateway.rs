@@ -187,7 +187,7 @@ fn main() {
     check(
         "a second node type from its EDS (python-canopen wrist rotator): started, SDO, PDO signals by name",
         (|| {
-            within(15, || node_is(32, "operational", true))?;
+            within(40, || node_is(32, "operational", true))?; // python-canopen starting under TCG: up to ~20 s on a loaded host
             let a = ascii(&["[1] 32 read 0x1018 4 u32"])?;
             expect(&a[0], "[1] 901")?;
             let mut s = TcpStream::connect(HTTP).map_err(|e| e.to_string())?;
