@@ -16,9 +16,13 @@ fn close_then_open_moves_through_the_whole_stroke() {
     let mut r = Rig::new();
     r.start();
     assert!((r.aperture_mm() - 100.0).abs() < 0.5);
-    r.stream(cmd::CLOSE, 1000, 0, 0, 800);
+    r.stream(cmd::CLOSE, 1000, 0, 0, 150);
+    assert_eq!(r.state(), state::CLOSING, "the state says which way it moves");
+    r.stream(cmd::CLOSE, 1000, 0, 0, 650);
     assert!(r.aperture_mm() < 1.0, "closed: {}", r.aperture_mm());
-    r.stream(cmd::OPEN, 1000, 0, 0, 800);
+    r.stream(cmd::OPEN, 1000, 0, 0, 150);
+    assert_eq!(r.state(), state::OPENING);
+    r.stream(cmd::OPEN, 1000, 0, 0, 650);
     assert!(r.aperture_mm() > 99.0, "open: {}", r.aperture_mm());
     assert_eq!(r.duty(), 0, "stopped at the open end stop");
 }
