@@ -372,6 +372,7 @@ fn a_stall_at_an_end_stop_turns_the_motor_off_with_an_emcy() {
     r.stream(cmd::CLOSE, 1000, 0, 0, 900);
     assert!(r.emcy_codes().contains(&emcy_code::STALL), "{:x?}", r.emcy_codes());
     assert_eq!(r.duty(), 0);
+    assert_eq!(r.state(), state::STALLED, "a stall is shown as one, not as a fault");
     assert!(r.hand().node.get(0x2700, 4) >= 1, "stall counted");
 }
 
