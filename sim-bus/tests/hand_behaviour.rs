@@ -16,6 +16,9 @@ fn close_then_open_moves_through_the_whole_stroke() {
     let mut r = Rig::new();
     r.start();
     assert!((r.aperture_mm() - 100.0).abs() < 0.5);
+    let pack_mv = r.hand().plant.battery_v * 1000.0;
+    let shown_mv = r.hand().status(8) as f64;
+    assert!((shown_mv - pack_mv).abs() < 0.02 * pack_mv, "battery shown {shown_mv} mV, the pack {pack_mv:.0} mV");
     r.stream(cmd::CLOSE, 1000, 0, 0, 150);
     assert_eq!(r.state(), state::CLOSING, "the state says which way it moves");
     r.stream(cmd::CLOSE, 1000, 0, 0, 650);
