@@ -16,6 +16,20 @@ fn close_then_open_moves_through_the_whole_stroke() {
     let mut r = Rig::new();
     r.start();
     assert!((r.aperture_mm() - 100.0).abs() < 0.5);
+    // The status in the dictionary's units: the angles in 0.01 deg (the plant's own, within
+    // the sensors' counts and calibration), the pack in mV.
+    let (finger, thumb) = (r.hand().plant.finger_rad.to_degrees(), r.hand().plant.thumb_rad.to_degrees());
+    let shown = |v: u32| v as u16 as i16 as f64 / 100.0;
+    let (shown_finger, shown_thumb) = (shown(r.hand().status(5)), shown(r.hand().status(6)));
+    assert!((shown_finger - finger).abs() < 0.5, "finger shown {shown_finger} deg, the plant's {finger:.2}");
+    assert!((shown_thumb - thumb).abs() < 1.0, "thumb shown {shown_thumb} deg, the plant's {thumb:.2}");
+    r.hand().plant.move_thumb(45.0);
+    r.run_ms(300);
+    let thumb = r.hand().plant.thumb_rad.to_degrees();
+    let shown_thumb = shown(r.hand().status(6));
+    assert!((shown_thumb - thumb).abs() < 1.0 && thumb > 40.0, "thumb shown {shown_thumb} deg, the plant's {thumb:.2}");
+    r.hand().plant.move_thumb(0.0);
+    r.run_ms(300);
     let pack_mv = r.hand().plant.battery_v * 1000.0;
     let shown_mv = r.hand().status(8) as f64;
     assert!((shown_mv - pack_mv).abs() < 0.02 * pack_mv, "battery shown {shown_mv} mV, the pack {pack_mv:.0} mV");
