@@ -65,6 +65,28 @@ fn a_scenario_sets_the_plant_the_sensors_and_the_settings_and_reports_the_true_p
     assert!(open.observed.emcy.contains(&myohand_device::hand::emcy_code::SENSOR), "{:?}", open.observed.emcy);
 }
 
+/// Counterexamples found and not yet fixed (tests/scenarios/open): each still over the bound.
+/// Ignored so that the test command stays deterministic; run it with `--ignored`. Its
+/// failing is the open defect (issue 12's note); once the bound holds, the file moves to
+/// tests/scenarios/regressions and this test has nothing left to run.
+#[test]
+#[ignore = "an open defect: the force bound does not hold in these cases yet"]
+fn the_open_force_limit_cases_stay_within_the_bound() {
+    let dir = root().join("tests/scenarios/open");
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        let s = Scenario::parse(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let o = run_in_process(&s).observed;
+        assert!(
+            o.peak_true_force_n <= 1.10 * o.max_force_setting_n,
+            "{}: {:.2} N against {:.1} N tuned",
+            path.display(),
+            o.peak_true_force_n,
+            o.max_force_setting_n
+        );
+    }
+}
+
 /// The counterexamples the force-limit properties found, kept as scenario files: each one's
 /// true peak stays within 1.10 x the tuned maximum of the grip it happened in.
 #[test]
