@@ -536,6 +536,12 @@ async fn a_hand_that_refuses_the_restore_stays_held_and_says_why_until_an_overri
     assert!(st == 200 && b.contains("\"held\":\"its approved configuration failed"), "{b}");
     let (st, _) = request(r.http, "POST", "/api/nodes/16/nmt/start", "", "").await;
     assert_eq!(st, 409);
+    for bad in ["/api/nodes/0/override", "/api/nodes/300/override", "/api/nodes/x/override"] {
+        let (st, b) = request(r.http, "POST", bad, "", "").await;
+        assert!(st == 400 && b.contains("is not 1-127"), "{bad}: {st} {b}");
+    }
+    let (st, b) = request(r.http, "POST", "/api/nodes/17/override", "", "").await;
+    assert!(st == 409 && b.contains("not held"), "a node not held: {st} {b}");
     assert_eq!(force_n(&r.gw).await, 40.0, "nothing restored: the factory force");
     // The operator decides to run it as it is.
     let a = session(r.ascii, &["[4] 16 _override", "[5] 16 _override"]).await;

@@ -72,31 +72,40 @@ fn a_scenario_sets_the_plant_the_sensors_and_the_settings_and_reports_the_true_p
 #[test]
 #[ignore = "an open defect: the force bound does not hold in these cases yet"]
 fn the_open_force_limit_cases_stay_within_the_bound() {
-    let dir = root().join("tests/scenarios/open");
-    for entry in std::fs::read_dir(&dir).unwrap() {
+    for (path, _, o) in run_scenarios_in("tests/scenarios/open") {
+        assert_within_the_bound(&path, &o);
+    }
+}
+
+/// Every scenario file of `dir` (from the repository's root), run in process.
+fn run_scenarios_in(dir: &str) -> Vec<(std::path::PathBuf, Scenario, myohand_sim::scenario::Observed)> {
+    let mut runs = vec![];
+    for entry in std::fs::read_dir(root().join(dir)).unwrap() {
         let path = entry.unwrap().path();
         let s = Scenario::parse(&std::fs::read_to_string(&path).unwrap()).unwrap();
         let o = run_in_process(&s).observed;
-        assert!(
-            o.peak_true_force_n <= 1.10 * o.max_force_setting_n,
-            "{}: {:.2} N against {:.1} N tuned",
-            path.display(),
-            o.peak_true_force_n,
-            o.max_force_setting_n
-        );
+        runs.push((path, s, o));
     }
+    runs
+}
+
+/// The plant's true peak within 1.10 x the tuned maximum at that peak.
+fn assert_within_the_bound(path: &std::path::Path, o: &myohand_sim::scenario::Observed) {
+    assert!(
+        o.peak_true_force_n <= 1.10 * o.max_force_setting_n,
+        "{}: {:.2} N against {:.1} N tuned",
+        path.display(),
+        o.peak_true_force_n,
+        o.max_force_setting_n
+    );
 }
 
 /// The counterexamples the force-limit properties found, kept as scenario files: each one's
 /// true peak stays within 1.10 x the tuned maximum of the grip it happened in.
 #[test]
 fn the_force_limit_regressions_stay_within_the_bound() {
-    let dir = root().join("tests/scenarios/regressions");
     let mut n = 0;
-    for entry in std::fs::read_dir(&dir).unwrap() {
-        let path = entry.unwrap().path();
-        let s = Scenario::parse(&std::fs::read_to_string(&path).unwrap()).unwrap();
-        let o = run_in_process(&s).observed;
+    for (path, s, o) in run_scenarios_in("tests/scenarios/regressions") {
         // Each ran to its end: the grip made, or the injected fault found before it.
         let sensor_fault_seen = o.emcy.iter().any(|c| c & 0xFF00 == 0x7300);
         let injected = s.steps.iter().any(|st| st.sensor.is_some());
@@ -106,13 +115,7 @@ fn the_force_limit_regressions_stay_within_the_bound() {
             // Good sensors: none may be blamed.
             assert!(!sensor_fault_seen, "{}: a sensor blamed with good sensors: {:04X?}", path.display(), o.emcy);
         }
-        assert!(
-            o.peak_true_force_n <= 1.10 * o.max_force_setting_n,
-            "{}: {:.2} N against {:.1} N tuned",
-            path.display(),
-            o.peak_true_force_n,
-            o.max_force_setting_n
-        );
+        assert_within_the_bound(&path, &o);
         n += 1;
     }
     assert!(n >= 4, "the regressions are there: {n}");
