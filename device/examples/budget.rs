@@ -80,6 +80,7 @@ fn main() {
                     temperature_counts: 43,
                     emg_close: 0,
                     emg_open: 0,
+                    tripped: false,
                 };
                 let d = hand.tick(now, &s, &mut node);
                 sink += d.duty_permille as usize;

@@ -11,7 +11,7 @@
 //! The force limit itself is checked where the patient feels it, on the plant's true force:
 //! `sim-bus/tests/force_limit.rs`.
 
-use myohand_device::hand::{Hand, HandHooks, Sensors};
+use myohand_device::hand::{Drive, Hand, HandHooks, Sensors};
 use myohand_device::{CanFrame, Event, Node, RamNvm};
 use myohand_od::table::{command, fault, state};
 use proptest::prelude::*;
@@ -56,6 +56,9 @@ struct Run {
     now_us: u64,
     /// The temperature sensor's reading (43 counts: 21 degC at the default gain).
     temperature_counts: u16,
+    /// The over-current trip's flag the next tick reads, and the last drive.
+    tripped: bool,
+    last_drive: Drive,
 }
 
 impl Run {
@@ -64,7 +67,7 @@ impl Run {
         let hand = Hand::new(&node);
         node.handle_frame(0, &CanFrame::new(0, &[0x01, ID]).unwrap(), &mut HandHooks);
         node.handle_frame(0, &CanFrame::new(0x701, &[0x05]).unwrap(), &mut HandHooks);
-        let mut r = Run { node, hand, now_us: 0, temperature_counts: 43 };
+        let mut r = Run { node, hand, now_us: 0, temperature_counts: 43, tripped: false, last_drive: Drive::default() };
         r.pump();
         r
     }
@@ -147,8 +150,10 @@ impl Run {
             temperature_counts: self.temperature_counts,
             emg_close: 0,
             emg_open: 0,
+            tripped: self.tripped,
         };
         let d = self.hand.tick(self.now_us, &sensors, &mut self.node);
+        self.last_drive = d;
         (d.duty_permille, evs)
     }
 }
@@ -696,4 +701,35 @@ fn undervoltage_clears_only_above_its_hysteresis() {
     assert_eq!(hold(&mut r, &mut s, 6.8, 120), fault::UNDERVOLTAGE, "under 7.0 V");
     assert_eq!(hold(&mut r, &mut s, 7.15, 120), fault::UNDERVOLTAGE, "7.15 V is within the hysteresis");
     assert_eq!(hold(&mut r, &mut s, 7.5, 120), 0, "cleared above 7.3 V");
+}
+
+/// The over-current trip on the bridge's own shunt (Drive::trip_ma) is armed only while
+/// closing. A trip while approaching is a contact: the drive off for a tick (which re-arms
+/// it), then a slower squeeze under the stop's higher threshold; a trip while squeezing ends
+/// the grip. Whatever the current reading says: here 3 counts, a freely turning motor's.
+#[test]
+fn the_over_current_trip_turns_an_approach_into_a_squeeze_and_a_squeeze_into_a_grip() {
+    let mut r = Run::new();
+    assert_eq!(r.last_drive.trip_ma, Drive::NO_TRIP, "at rest");
+    let mut s = closing();
+    let (duties, _) = r.run(&mut s, 150, Some(50), true);
+    let approach = *duties.last().unwrap();
+    let at_contact = r.last_drive.trip_ma;
+    assert!(approach > 0 && at_contact != Drive::NO_TRIP, "closing, armed: {approach} {at_contact}");
+    r.tripped = true;
+    assert_eq!(r.tick(&s).0, 0, "the drive off the tick after the trip");
+    assert_eq!(r.last_drive.trip_ma, Drive::NO_TRIP);
+    r.tripped = false;
+    let (duties, _) = r.run(&mut s, 20, Some(50), true);
+    let squeeze = *duties.last().unwrap();
+    assert!(squeeze > 0 && squeeze < approach / 2, "squeezing slowly: {squeeze} against {approach}");
+    assert!(r.last_drive.trip_ma > at_contact, "at the stop's current: {} against {at_contact}", r.last_drive.trip_ma);
+    r.tripped = true;
+    assert_eq!(r.tick(&s).0, 0);
+    r.tripped = false;
+    let (duties, _) = r.run(&mut s, 200, Some(50), true);
+    assert!(duties.iter().all(|&d| d == 0), "the grip holds under the repeated command: {duties:?}");
+    assert_eq!(r.node.get(0x2001, 1), state::GRIPPING as u32);
+    assert_eq!(r.faults(), 0, "a trip is no fault");
+    assert_eq!(r.last_drive.trip_ma, Drive::NO_TRIP, "held: no trip");
 }

@@ -105,6 +105,7 @@ impl Hw {
             temperature_counts: 43,
             emg_close: 0,
             emg_open: 0,
+            tripped: false,
         };
         let duty = self.hand.tick(b.now_us, &sensors, &mut b.node).duty_permille;
         self.finger_deg = (self.finger_deg - duty as f32 / 1000.0 * 0.16).clamp(43.0, 87.3);

@@ -137,6 +137,9 @@ impl<D: NvmDevice + 'static> Device for SimHand<D> {
             self.pump_events(t);
             let s = self.plant.sensors();
             self.drive = self.hand.tick(t, &s, &mut self.node);
+            let trip_a =
+                if self.drive.trip_ma == Drive::NO_TRIP { f64::INFINITY } else { self.drive.trip_ma as f64 / 1000.0 };
+            self.plant.set_trip(self.drive.duty_permille, trip_a);
             self.physics = Some((t, self.drive.duty_permille, self.drive.brake, SUBSTEPS));
             if !self.defer_physics {
                 self.advance_physics(SUBSTEPS);

@@ -194,10 +194,13 @@ pub enum Sensor {
     Temperature,
     EmgClose,
     EmgOpen,
+    /// The over-current trip's comparator on the bridge's shunt (its own chain, apart from
+    /// the current reading): stuck or offset, it sees that value; open, it never trips.
+    Trip,
 }
 
 impl Sensor {
-    pub const ALL: [Sensor; 7] = [
+    pub const ALL: [Sensor; 8] = [
         Sensor::Battery,
         Sensor::Current,
         Sensor::Finger,
@@ -205,6 +208,7 @@ impl Sensor {
         Sensor::Temperature,
         Sensor::EmgClose,
         Sensor::EmgOpen,
+        Sensor::Trip,
     ];
 
     pub fn name(self) -> &'static str {
@@ -216,6 +220,7 @@ impl Sensor {
             Sensor::Temperature => "temperature",
             Sensor::EmgClose => "emg-close",
             Sensor::EmgOpen => "emg-open",
+            Sensor::Trip => "trip",
         }
     }
 
@@ -227,7 +232,7 @@ impl Sensor {
     pub fn unit(self) -> &'static str {
         match self {
             Sensor::Battery => "V",
-            Sensor::Current => "A",
+            Sensor::Current | Sensor::Trip => "A",
             Sensor::Finger | Sensor::Thumb => "deg",
             Sensor::Temperature => "degC",
             Sensor::EmgClose | Sensor::EmgOpen => "counts",
@@ -330,7 +335,11 @@ pub struct Plant {
     pub finger_sensor_broken: bool,
     /// The two EMG electrodes (close, open), ADC counts.
     pub emg: (u16, u16),
-    faults: [Option<SensorFault>; 7],
+    faults: [Option<SensorFault>; 8],
+    /// The over-current trip's threshold (A) for this tick, and whether it has fired (latched
+    /// until the drive is off).
+    pub trip_a: f64,
+    pub tripped: bool,
     rng: u64,
 }
 
@@ -371,7 +380,9 @@ impl Plant {
             peak_in_lateral: false,
             finger_sensor_broken: false,
             emg: (0, 0),
-            faults: [None; 7],
+            faults: [None; 8],
+            trip_a: f64::INFINITY,
+            tripped: false,
             rng: seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407),
         }
     }
@@ -477,10 +488,21 @@ impl Plant {
         self.end_step(dt_s);
     }
 
+    /// The over-current trip for the next tick's drive: its threshold (A), re-armed when the
+    /// drive is off or opening (TIM1's break is cleared then).
+    pub fn set_trip(&mut self, duty_permille: i16, trip_a: f64) {
+        self.trip_a = trip_a;
+        if duty_permille <= 0 {
+            self.tripped = false;
+        }
+    }
+
     /// One integration step of `h` s (a tenth of a control tick): the motor, gear, fingers,
     /// battery and heating. A tick's `step` is SUBSTEPS of them, then [`Plant::end_step`].
     pub fn substep(&mut self, h: f64, duty_permille: i16, brake: bool) {
         let p = self.p;
+        // The trip's break holds the bridge braked.
+        let (duty_permille, brake) = if self.tripped { (0, true) } else { (duty_permille, brake) };
         {
             let (lo, hi) = self.finger_range();
             let fin = self.clamped_finger();
@@ -496,6 +518,13 @@ impl Plant {
             let open_circuit = duty_permille == 0 && !brake;
             self.current_a = if open_circuit { 0.0 } else { (v - p.kt_nm_per_a * self.motor_rad_s) / p.resistance_ohm };
             let drive = p.kt_nm_per_a * self.current_a;
+            if duty_permille > 0 {
+                let seen = match self.faults[Sensor::Trip as usize] {
+                    None => Some(self.current_a),
+                    Some(f) => f.apply(self.current_a),
+                };
+                self.tripped = seen.is_some_and(|i| i > self.trip_a);
+            }
             // Coulomb friction opposes motion; at rest it holds (up to its level) and pushes nothing.
             let friction = if self.motor_rad_s == 0.0 {
                 0.0
@@ -528,12 +557,15 @@ impl Plant {
                 self.finger_rad = self.finger_rad.clamp(lo, hi);
                 self.motor_rad_s = 0.0;
             }
-            // Battery and motor heating.
+            // Battery and motor heating. A braked bridge (both low sides on, after a stop or a
+            // trip) shorts the motor through itself: its current heats the winding but is
+            // drawn from no battery.
             let i = self.current_a.abs();
-            self.charge_ah = (self.charge_ah - i * h / 3600.0).max(0.0);
+            let i_pack = if duty_permille == 0 { 0.0 } else { i };
+            self.charge_ah = (self.charge_ah - i_pack * h / 3600.0).max(0.0);
             let soc = self.charge_ah / p.battery_capacity_ah;
             let ocv = p.battery_empty_v + (p.battery_full_v - p.battery_empty_v) * soc;
-            self.battery_v = ocv - p.battery_resistance_ohm * i;
+            self.battery_v = ocv - p.battery_resistance_ohm * i_pack;
             let power = p.resistance_ohm * i * i;
             let (c_r, c_s) = (9.0 / 6.0, 750.0 / 7.0);
             let r_s = (self.rotor_c - self.stator_c) / 6.0;
@@ -591,7 +623,16 @@ impl Plant {
         let temperature_counts = self.reading(Sensor::Temperature, self.p.ambient_c, |c| c / 0.488);
         let emg_close = self.reading(Sensor::EmgClose, self.emg.0 as f64, |c| c);
         let emg_open = self.reading(Sensor::EmgOpen, self.emg.1 as f64, |c| c);
-        Sensors { current_counts, battery_counts, finger_counts, thumb_counts, temperature_counts, emg_close, emg_open }
+        Sensors {
+            current_counts,
+            battery_counts,
+            finger_counts,
+            thumb_counts,
+            temperature_counts,
+            emg_close,
+            emg_open,
+            tripped: self.tripped,
+        }
     }
 }
 
@@ -652,5 +693,33 @@ mod tests {
         }
         let (peak, lateral) = plant.take_peak_force_n();
         assert!(peak >= plant.grip_force_n && peak > 0.0 && !lateral, "{peak}");
+    }
+
+    #[test]
+    fn the_trip_brakes_above_its_threshold_and_holds_until_the_drive_is_off() {
+        let mut plant = Plant::new(PlantParams::default(), 1, 1);
+        // From rest at 30 % the current starts at V / R (3.9 A): over a 1 A threshold.
+        plant.set_trip(300, 1.0);
+        plant.step(1e-3, 300, false);
+        assert!(plant.tripped && plant.sensors().tripped);
+        let w = plant.motor_rad_s;
+        for _ in 0..5 {
+            plant.set_trip(300, 1.0);
+            plant.step(1e-3, 300, false);
+        }
+        assert!(plant.tripped && plant.motor_rad_s < w.max(0.1) && plant.current_a <= 0.0, "braked: {plant:?}");
+        // The drive off re-arms it; under a threshold the motor runs.
+        plant.set_trip(0, f64::INFINITY);
+        assert!(!plant.tripped);
+        plant.set_trip(300, 10.0);
+        for _ in 0..50 {
+            plant.step(1e-3, 300, false);
+        }
+        assert!(!plant.tripped && plant.motor_rad_s > 100.0, "{}", plant.motor_rad_s);
+        // An open comparator never trips.
+        plant.set_sensor_fault(Sensor::Trip, Some(SensorFault::Open));
+        plant.set_trip(300, 0.0);
+        plant.step(1e-3, 300, false);
+        assert!(!plant.tripped);
     }
 }

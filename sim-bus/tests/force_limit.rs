@@ -90,13 +90,11 @@ fn plant() -> impl Strategy<Value = PlantSpec> {
     )
 }
 
-/// A case: the plant within its tolerances or nominal. The squeeze speed is the default 150:
-/// drawing it 10-1000 too (as a prosthetist may tune it) moves the deterministic draw onto
-/// the open case of tests/scenarios/open (1.104 x the limit, not fixed yet), and the release
-/// run at volume with it was not made this session; the next session draws it.
+/// A case: the plant within its tolerances or nominal, and the squeeze speed as a
+/// prosthetist may tune it (its default 150 half the time, its top a quarter).
 fn case(tolerances: bool) -> impl Strategy<Value = Case> {
     let p = if tolerances { plant().boxed() } else { Just(PlantSpec::default()).boxed() };
-    let squeeze = Just(150i64);
+    let squeeze = prop_oneof![2 => Just(150i64), 1 => 10i64..=1000, 1 => Just(1000i64)];
     (50i64..=1000, 50i64..=1000, squeeze, any::<bool>(), p, proptest::collection::vec(grip(), 1..6)).prop_flat_map(
         |(max_opposed_dn, max_lateral_dn, squeeze_permille, lateral, plant, grips)| {
             object(lateral).prop_map(move |object| Case {
@@ -188,14 +186,19 @@ struct Fault {
 }
 
 fn fault() -> impl Strategy<Value = Fault> {
-    let sensor = prop_oneof![Just("battery"), Just("current"), Just("finger"), Just("thumb"), Just("temperature")];
-    (sensor, 0u8..3, 0.0f64..1.0, 0.0f64..1.0).prop_map(|(sensor, m, x, at)| {
+    // The over-current trip's comparator too (sim-bus plant::Sensor::Trip): open, it never
+    // trips and the current reading alone holds the limit.
+    let sensor =
+        prop_oneof![Just("battery"), Just("current"), Just("finger"), Just("thumb"), Just("temperature"), Just("trip")];
+    (sensor, 0u8..3, 0.0f64..1.0, 0.0f64..1.0, any::<bool>()).prop_map(|(sensor, m, x, at, low)| {
         let (mode, value) = match m {
             0 => {
-                // Stuck anywhere in the sensor's span.
+                // Stuck anywhere in the sensor's span; a current half the time at what a
+                // freely closing motor draws (0-0.4 A), the reading that hides a contact best.
                 let span = match sensor {
                     "battery" => 10.0,
-                    "current" => 15.0,
+                    "current" | "trip" if low => 0.4,
+                    "current" | "trip" => 15.0,
                     "finger" | "thumb" => 100.0,
                     _ => 60.0,
                 };

@@ -65,18 +65,6 @@ fn a_scenario_sets_the_plant_the_sensors_and_the_settings_and_reports_the_true_p
     assert!(open.observed.emcy.contains(&myohand_device::hand::emcy_code::SENSOR), "{:?}", open.observed.emcy);
 }
 
-/// Counterexamples found and not yet fixed (tests/scenarios/open): each still over the bound.
-/// Ignored so that the test command stays deterministic; run it with `--ignored`. Its
-/// failing is the open defect (issue 12's note); once the bound holds, the file moves to
-/// tests/scenarios/regressions and this test has nothing left to run.
-#[test]
-#[ignore = "an open defect: the force bound does not hold in these cases yet"]
-fn the_open_force_limit_cases_stay_within_the_bound() {
-    for (path, _, o) in run_scenarios_in("tests/scenarios/open") {
-        assert_within_the_bound(&path, &o);
-    }
-}
-
 /// Every scenario file of `dir` (from the repository's root), run in process.
 fn run_scenarios_in(dir: &str) -> Vec<(std::path::PathBuf, Scenario, myohand_sim::scenario::Observed)> {
     let mut runs = vec![];

@@ -27,6 +27,30 @@ pub const fn to_10_bit(sample_12: u16) -> u16 {
     sample_12 >> 2
 }
 
+/// The over-current trip's shunt, in the bridge's ground return (mohm): its voltage goes to
+/// COMP4's + input (PB0) against DAC3 channel 2, whose output breaks TIM1 (the PWM low, the
+/// VNH5019 braking to ground) within the PWM period. 50 mohm: 1 A is 50 mV, a DAC step
+/// (3.3 V / 4096) is 16 mA.
+pub const TRIP_SHUNT_MOHM: u32 = 50;
+/// The DAC's reference (mV) and its full scale (12 bit).
+pub const DAC_REF_MV: u32 = 3300;
+pub const DAC_FULL: u16 = 4095;
+
+/// The DAC3 code for a trip threshold (mA, `Drive::trip_ma`): the shunt's voltage at that
+/// current, rounded down (a trip a step early, never late); none (`Drive::NO_TRIP`) and
+/// anything past the DAC's range at its full scale, which the shunt never reaches.
+pub const fn trip_dac_code(trip_ma: u16) -> u16 {
+    if trip_ma == myohand_device::hand::Drive::NO_TRIP {
+        return DAC_FULL;
+    }
+    let code = trip_ma as u64 * TRIP_SHUNT_MOHM as u64 * DAC_FULL as u64 / (1000 * DAC_REF_MV as u64);
+    if code > DAC_FULL as u64 {
+        DAC_FULL
+    } else {
+        code as u16
+    }
+}
+
 /// One register operation of the safe state.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum RegOp {
@@ -112,6 +136,21 @@ mod tests {
         assert_eq!(r.0[&(TIM1 + CCR1)], 0);
         // The other pins of port A keep their modes.
         assert_eq!(r.0[&(GPIOA + MODER)] & !(0b11 << 16), 0xABFF_FFFF & !(0b11 << 16));
+    }
+
+    #[test]
+    fn the_trip_threshold_is_the_shunts_voltage_in_dac_steps_never_above_it() {
+        use myohand_device::hand::Drive;
+        // 1 A through 50 mohm is 50 mV: 62.05 steps of 3.3 V / 4095, rounded down.
+        assert_eq!(trip_dac_code(1000), 62);
+        assert_eq!(trip_dac_code(0), 0);
+        for ma in [1u16, 123, 2500, 40_000] {
+            let mv = trip_dac_code(ma) as f64 * DAC_REF_MV as f64 / DAC_FULL as f64;
+            let shunt_mv = ma as f64 * TRIP_SHUNT_MOHM as f64 / 1000.0;
+            assert!(mv <= shunt_mv && shunt_mv - mv < 0.81, "{ma} mA: {mv} mV against {shunt_mv} mV");
+        }
+        // No trip: the full scale, which the shunt never reaches (66 A).
+        assert_eq!(trip_dac_code(Drive::NO_TRIP), DAC_FULL);
     }
 
     #[test]

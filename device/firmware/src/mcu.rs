@@ -13,12 +13,15 @@ use fdcan::id::{Id, StandardId};
 use hal::adc::config::{AdcConfig, SampleTime};
 use hal::adc::{AdcClaim, AdcCommonExt};
 use hal::can::CanExt;
+use hal::comparator::{self, ComparatorExt, ComparatorSplit};
+use hal::dac::{Dac3IntSig2, DacExt, DacOut};
 use hal::flash::{FlashExt, FlashSize, FlashWriter, Parts};
 use hal::gpio::GpioExt;
 use hal::independent_watchdog::IndependentWatchdog;
 use hal::prelude::*;
 use hal::pwr::PwrExt;
 use hal::rcc::{Config, RccExt};
+use hal::stasis::Freeze;
 use hal::stm32::Peripherals;
 use hal::time::RateExtU32;
 use myohand_device::bit_timing::{BitTiming, FDCAN};
@@ -45,6 +48,40 @@ fn safe_state() {
                 }
             }
         }
+    }
+}
+
+/// TIM1's break from COMP4 (the over-current trip): enabled, active high, outputs to their
+/// idle level when it fires, no automatic re-enable.
+#[allow(unsafe_code)] // TIM1's AF1 and BDTR, which the HAL's PWM driver does not configure
+fn trip_arm() {
+    // SAFETY: TIM1 is owned by the PWM driver, which never writes AF1 or BDTR's break bits;
+    // this runs once, before the loop drives the bridge.
+    let tim1 = unsafe { &*hal::stm32::TIM1::ptr() };
+    tim1.af1().modify(|_, w| w.bkcmp4e().set_bit());
+    tim1.cr2().modify(|_, w| w.ois1().clear_bit());
+    tim1.bdtr().modify(|_, w| w.bke().set_bit().bkp().set_bit().ossi().set_bit().aoe().clear_bit());
+    tim1.sr().modify(|_, w| w.bif().clear_bit());
+    tim1.bdtr().modify(|_, w| w.moe().set_bit());
+}
+
+/// The trip fired since it was last re-armed (TIM1's break flag).
+#[allow(unsafe_code)] // a read of TIM1's status register
+fn trip_fired() -> bool {
+    // SAFETY: a read of a status register.
+    let tim1 = unsafe { &*hal::stm32::TIM1::ptr() };
+    tim1.sr().read().bif().bit_is_set()
+}
+
+/// With the drive off: the break flag cleared and the outputs enabled again (a break still
+/// active keeps them off).
+#[allow(unsafe_code)] // TIM1's SR and BDTR.MOE
+fn trip_rearm() {
+    // SAFETY: as trip_arm; the drive is off, so enabling the outputs drives nothing.
+    let tim1 = unsafe { &*hal::stm32::TIM1::ptr() };
+    if tim1.sr().read().bif().bit_is_set() {
+        tim1.sr().modify(|_, w| w.bif().clear_bit());
+        tim1.bdtr().modify(|_, w| w.moe().set_bit());
     }
 }
 
@@ -210,11 +247,24 @@ fn main() -> ! {
     let (pa0, pa1, pa2, pa3) =
         (gpioa.pa0.into_analog(), gpioa.pa1.into_analog(), gpioa.pa2.into_analog(), gpioa.pa3.into_analog());
     let (pa6, pa7, pb1) = (gpioa.pa6.into_analog(), gpioa.pa7.into_analog(), gpiob.pb1.into_analog());
+    // The over-current trip, a chain apart from the current reading: the shunt (PB0) into
+    // COMP4 against DAC3 channel 2 (internal), set every tick to the hand's threshold.
+    // (The HAL's note: its DAC works only once the buffer is calibrated, even internally.)
+    let trip_dac = dp.DAC3.constrain(Dac3IntSig2, &mut rcc).calibrate_buffer(&mut delay).enable(&mut rcc);
+    let (mut trip_dac, [trip_level]) = trip_dac.freeze();
+    trip_dac.set_value(board::DAC_FULL);
+    let (_, _, _, comp4) = dp.COMP.split(&mut rcc);
+    let _trip =
+        comp4.comparator(gpiob.pb0.into_analog(), trip_level, comparator::Config::default(), &rcc.clocks).enable();
     let mut syst = delay.free();
 
     // H-bridge: PWM on TIM1 CH1 (PA8), direction INA PB4, INB PB5 (both low: brake).
     let mut pwm = dp.TIM1.pwm(gpioa.pa8.into_alternate(), board::PWM_HZ.Hz(), &mut rcc);
     pwm.enable();
+    // COMP4 into TIM1's break (AF1.BKCMP4E), active high: the outputs off at once, to their
+    // idle level (OSSI, OIS1 = 0: the PWM low, the VNH5019 braking to ground), latched
+    // (AOE = 0) until the loop re-arms it with the drive off (RM0440 28.3.19).
+    trip_arm();
     let mut ina = gpiob.pb4.into_push_pull_output();
     let mut inb = gpiob.pb5.into_push_pull_output();
 
@@ -275,6 +325,7 @@ fn main() -> ! {
                 temperature_counts: board::to_10_bit(adc2.convert(&pa6, SampleTime::Cycles_24_5)),
                 emg_close: board::to_10_bit(adc2.convert(&pa7, SampleTime::Cycles_24_5)),
                 emg_open: board::to_10_bit(adc1.convert(&pb1, SampleTime::Cycles_24_5)),
+                tripped: trip_fired(),
             };
             let d = hand.tick(now_us, &s, &mut node);
             if !hand.last_drive_is_safe() {
@@ -284,6 +335,10 @@ fn main() -> ! {
                 continue;
             }
             watchdog.feed();
+            trip_dac.set_value(board::trip_dac_code(d.trip_ma));
+            if d.duty_permille <= 0 {
+                trip_rearm();
+            }
             let magnitude = d.duty_permille.unsigned_abs().min(1000) as u32;
             let _ = pwm.set_duty_cycle_fraction(magnitude as u16, 1000);
             match (d.duty_permille.signum(), d.brake) {

@@ -89,15 +89,37 @@ pub struct Sensors {
     pub temperature_counts: u16,
     pub emg_close: u16,
     pub emg_open: u16,
+    /// The over-current trip fired during the last tick: a comparator on the bridge's own
+    /// shunt, independent of the current reading above, broke the drive (TIM1's break, latched
+    /// until the drive is next off). See [`Drive::trip_ma`].
+    pub tripped: bool,
 }
 
 /// The motor drive for this tick.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Drive {
     /// Per mille of the battery voltage; > 0 closes, < 0 opens.
     pub duty_permille: i16,
     /// Short the motor (stop fast) rather than let it coast.
     pub brake: bool,
+    /// The over-current trip's threshold (mA) for this tick: above it the hardware brakes the
+    /// motor within the PWM period and holds it so until the drive is off. While closing, the
+    /// current at which the force estimate reaches the limit (its acceleration current on
+    /// top), so that the limit holds on the shunt's own comparator when the current reading
+    /// fails; otherwise [`Drive::NO_TRIP`].
+    pub trip_ma: u16,
+}
+
+impl Drive {
+    /// No trip: opening, or at rest.
+    pub const NO_TRIP: u16 = u16::MAX;
+}
+
+impl Default for Drive {
+    /// Off and braked, no trip.
+    fn default() -> Drive {
+        Drive { duty_permille: 0, brake: true, trip_ma: Drive::NO_TRIP }
+    }
 }
 
 macro_rules! slots {
@@ -227,6 +249,8 @@ pub struct Hand {
     backstop_ms: f32,
     /// The backstop's cap has bound the drive since it last went off or reversed.
     backstop_bound: bool,
+    /// The trip was last armed at the stop's current (squeezing), else at the contact's.
+    trip_at_stop: bool,
     /// The voltage ramp of the duty (V/s), as the rotor follows it: its acceleration current
     /// rises with a step of the drive and dies with the mechanical time constant.
     ramp_v_per_s: f32,
@@ -282,6 +306,7 @@ impl Hand {
             motor: MotorConstant::default(),
             backstop_ms: 0.0,
             backstop_bound: false,
+            trip_at_stop: false,
             ramp_v_per_s: 0.0,
             stall: Stall::default(),
             stall_state: StallState::Running,
@@ -469,8 +494,15 @@ impl Hand {
             self.emf_upper_v = 0.0;
             self.emf_sign = self.duty.signum();
         }
-        self.emf_upper_v = v_applied.max(v_applied + (self.emf_upper_v - v_applied) * decay);
-        let braking_a = (self.emf_upper_v - v_applied) / (0.8 * dt.resistance);
+        // A trip braked the bridge some time in the tick: the rotor's back-EMF is what it was,
+        // and the whole reading may be its braking current.
+        let braking_a = if s.tripped {
+            self.emf_upper_v = self.emf_upper_v.max(v_applied);
+            current_a
+        } else {
+            self.emf_upper_v = v_applied.max(v_applied + (self.emf_upper_v - v_applied) * decay);
+            (self.emf_upper_v - v_applied) / (0.8 * dt.resistance)
+        };
 
         // ---- the sensors' plausibility, and the motor constant measured while they hold
         let ke_low = self.motor.ke_low(&dt);
@@ -589,12 +621,20 @@ impl Hand {
         // ---- the force the hand can vouch for (force::Estimate: every tolerance high)
         let est = Estimate::new(&dt, &self.motor, &table, finger_deg, FINGER_WINDOW_DEG);
         let accel_a = dt.inertia * self.ramp_v_per_s / (dt.kt * dt.kt);
-        let force_n = if self.duty > 0.0 { est.force_n(&dt, current_a - braking_a, accel_a) } else { 0.0 };
+        // Squeezing, the fingers are on the object: a step of the drive raises the current
+        // against it, which is load, not a rotor taking up speed (the squeeze's duty steps took
+        // 1.10 x off a plant at its tolerance edge so, the estimate low by what it took off).
+        let accel_taken = if self.squeezing { 0.0 } else { accel_a };
+        let force_n = if self.duty > 0.0 { est.force_n(&dt, current_a - braking_a, accel_taken) } else { 0.0 };
         if target > 0.0 && self.gripping {
             target = 0.0; // the grip holds; a new command starts a new one
         }
+        // The over-current trip broke a closing drive (Drive::trip_ma): at the contact's current
+        // while approaching, at the stop's while squeezing, whatever the current reading says.
+        let tripped = s.tripped && self.duty > 0.0;
+        let tripped_at_contact = tripped && !self.trip_at_stop;
         // Contact: the rotor's momentum would squeeze past the limit, so slow down at once.
-        if self.duty > 0.0 && force_n > force::contact_n(limit_n) && !self.squeezing {
+        if self.duty > 0.0 && (force_n > force::contact_n(limit_n) || tripped_at_contact) && !self.squeezing {
             self.squeezing = true;
             self.grip_mode_at_grip = mode;
         }
@@ -628,11 +668,13 @@ impl Hand {
         // A contact while the drive still closes but the command no longer does (a stop or a
         // release ramping the closing down): stop now rather than ramp on into the object.
         let contact_unwanted = self.duty > 0.0 && target <= 0.0 && force_n > force::contact_n(limit_n);
-        if self.duty > 0.0 && force_n >= force::STOP_FRACTION * limit_n || contact_unwanted {
+        let tripped_at_stop = tripped && !tripped_at_contact;
+        if self.duty > 0.0 && force_n >= force::STOP_FRACTION * limit_n || contact_unwanted || tripped_at_stop {
             force_stop = true;
             self.gripping = true;
             self.grip_mode_at_grip = mode;
-            self.held_force_n = est.likely_n(force_n.min(limit_n));
+            let at = if tripped_at_stop { force::STOP_FRACTION * limit_n } else { force_n.min(limit_n) };
+            self.held_force_n = est.likely_n(at);
             target = 0.0;
         }
         if target < 0.0 {
@@ -667,7 +709,8 @@ impl Hand {
 
         // ---- the duty: slew-limited, safety stops at once, current-limited when closing
         let applied = self.duty; // what the current measured this tick flowed under
-        if immediate_stop || force_stop || arrived || stall_state != StallState::Running {
+                                 // (After a trip the drive is off for a tick, which re-arms it.)
+        if immediate_stop || force_stop || arrived || tripped || stall_state != StallState::Running {
             self.duty = 0.0;
         } else if squeeze_cut {
             self.duty = target; // braking down to the squeeze speed is immediate, not slewed
@@ -794,7 +837,23 @@ impl Hand {
                 StallState::Long => 2,
             },
         );
-        Drive { duty_permille: libm::roundf(self.duty) as i16, brake: self.duty == 0.0 }
+        // The trip: where the estimate, its acceleration current taken off, shows a contact
+        // while approaching, and the stop while squeezing. The comparator sees the current
+        // itself, not a tick's sample: a step up of the drive adds its step over the winding
+        // (a cold one, 20 % under the declared resistance) at once, which dies as the rotor
+        // takes it up (tau_m, about a tick); the acceleration current is the larger of this
+        // tick's and the next's (it dies through the tick, from where it is at its start).
+        let trip_ma = if self.duty > 0.0 {
+            let accel_next = dt.inertia * self.ramp_v_per_s / (dt.kt * dt.kt);
+            let step_a = (self.duty - applied).max(0.0) / 1000.0 * vbat / (0.8 * dt.resistance);
+            self.trip_at_stop = self.squeezing;
+            let at_n = if self.squeezing { force::STOP_FRACTION * limit_n } else { force::contact_n(limit_n) };
+            let trip_a = est.current_for(&dt, at_n) + accel_a.max(accel_next) + step_a;
+            (trip_a * 1000.0).clamp(0.0, (Drive::NO_TRIP - 1) as f32) as u16
+        } else {
+            Drive::NO_TRIP
+        };
+        Drive { duty_permille: libm::roundf(self.duty) as i16, brake: self.duty == 0.0, trip_ma }
     }
 
     fn emcys<D: NvmDevice>(&mut self, node: &mut Node<D>, faults: u32) {

@@ -131,6 +131,10 @@ pub struct Supervisor {
     recent: [(f32, f32); SAG_TICKS + SAG_MEAN],
     recent_n: usize,
     sag_ticks: u8,
+    /// Ticks since the rotor last may have braked: its current, which the reading's magnitude
+    /// shows, circulates in the bridge and leaves the pack alone, so no window holding such a
+    /// tick says anything about the sag.
+    since_brake: u8,
     emg_rail_ms: f32,
 }
 
@@ -157,7 +161,12 @@ impl Supervisor {
             if (r.thumb_deg - p.thumb_deg).abs() > THUMB_MAX_DPS * dt_s + 1.0 {
                 f |= sensor::THUMB;
             }
-            if (r.vbat - p.vbat).abs() > PACK_OHM * (r.current_a - p.current_a).abs() + 0.15 {
+            // (Not across a tick where the rotor may brake: the pack then recovers with no
+            // current drawn, while the reading shows the braking current.)
+            if self.since_brake >= 1
+                && !c.may_brake
+                && (r.vbat - p.vbat).abs() > PACK_OHM * (r.current_a - p.current_a).abs() + 0.15
+            {
                 f |= sensor::BATTERY;
             }
             if (r.temperature_c - p.temperature_c).abs() > TEMPERATURE_MAX_C_PER_S * dt_s + 1.0 {
@@ -256,11 +265,16 @@ impl Supervisor {
                 self.recent[from..from + SAG_MEAN].iter().fold((0.0, 0.0), |(v, i), (rv, ri)| (v + rv, i + ri));
             (v / SAG_MEAN as f32, i / SAG_MEAN as f32)
         };
-        let unseen_sag = cross && self.recent_n == self.recent.len() && c.duty.abs() >= 100.0 && {
-            let ((v_then, i_then), (v_now, i_now)) = (mean(SAG_TICKS), mean(0));
-            let sag = v_then - v_now;
-            sag >= SAG_V && i_now - i_then < 0.2 * sag / PACK_OHM
-        };
+        self.since_brake = if c.may_brake { 0 } else { self.since_brake.saturating_add(1) };
+        let unseen_sag = cross
+            && self.recent_n == self.recent.len()
+            && self.since_brake as usize >= self.recent.len()
+            && c.duty.abs() >= 100.0
+            && {
+                let ((v_then, i_then), (v_now, i_now)) = (mean(SAG_TICKS), mean(0));
+                let sag = v_then - v_now;
+                sag >= SAG_V && i_now - i_then < 0.2 * sag / PACK_OHM
+            };
         self.sag_ticks = if unseen_sag { self.sag_ticks.saturating_add(1) } else { 0 };
         if self.sag_ticks >= SAG_PERSIST {
             f |= sensor::CURRENT;
