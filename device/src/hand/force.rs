@@ -68,6 +68,12 @@ impl DriveTrain {
         self.inertia * self.resistance / (self.kt * self.kt)
     }
 
+    /// The current (A) that accelerates the free rotor under a drive ramping at `ramp_v_per_s`
+    /// (`J alpha / kt`, alpha = ramp / ke), with the declared constants.
+    pub fn accel_current_a(&self, ramp_v_per_s: f32) -> f32 {
+        self.inertia * ramp_v_per_s / (self.kt * self.kt)
+    }
+
     /// Grip force per ampere of load current at a force-per-N.m, with these constants.
     fn force_per_a(&self, kt: f32, eta_gear: f32, force_per_nm: f32) -> f32 {
         kt * self.ratio * eta_gear * self.eta_trans * force_per_nm

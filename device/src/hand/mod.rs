@@ -104,9 +104,10 @@ pub struct Drive {
     pub brake: bool,
     /// The over-current trip's threshold (mA) for this tick: above it the hardware brakes the
     /// motor within the PWM period and holds it so until the drive is off. While closing, the
-    /// current at which the force estimate reaches the limit (its acceleration current on
-    /// top), so that the limit holds on the shunt's own comparator when the current reading
-    /// fails; otherwise [`Drive::NO_TRIP`].
+    /// current at which the force estimate shows a contact (approaching) or its stop
+    /// (squeezing), the rotor's acceleration current and a drive step on top, so that the
+    /// limit holds on the shunt's own comparator when the current reading fails; otherwise
+    /// [`Drive::NO_TRIP`].
     pub trip_ma: u16,
 }
 
@@ -620,7 +621,7 @@ impl Hand {
 
         // ---- the force the hand can vouch for (force::Estimate: every tolerance high)
         let est = Estimate::new(&dt, &self.motor, &table, finger_deg, FINGER_WINDOW_DEG);
-        let accel_a = dt.inertia * self.ramp_v_per_s / (dt.kt * dt.kt);
+        let accel_a = dt.accel_current_a(self.ramp_v_per_s);
         // Squeezing, the fingers are on the object: a step of the drive raises the current
         // against it, which is load, not a rotor taking up speed (the squeeze's duty steps took
         // 1.10 x off a plant at its tolerance edge so, the estimate low by what it took off).
@@ -708,8 +709,8 @@ impl Hand {
         }
 
         // ---- the duty: slew-limited, safety stops at once, current-limited when closing
+        // (After a trip the drive is off for a tick, which re-arms it.)
         let applied = self.duty; // what the current measured this tick flowed under
-                                 // (After a trip the drive is off for a tick, which re-arms it.)
         if immediate_stop || force_stop || arrived || tripped || stall_state != StallState::Running {
             self.duty = 0.0;
         } else if squeeze_cut {
@@ -844,7 +845,7 @@ impl Hand {
         // takes it up (tau_m, about a tick); the acceleration current is the larger of this
         // tick's and the next's (it dies through the tick, from where it is at its start).
         let trip_ma = if self.duty > 0.0 {
-            let accel_next = dt.inertia * self.ramp_v_per_s / (dt.kt * dt.kt);
+            let accel_next = dt.accel_current_a(self.ramp_v_per_s);
             let step_a = (self.duty - applied).max(0.0) / 1000.0 * vbat / (0.8 * dt.resistance);
             self.trip_at_stop = self.squeezing;
             let at_n = if self.squeezing { force::STOP_FRACTION * limit_n } else { force::contact_n(limit_n) };
