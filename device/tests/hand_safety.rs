@@ -733,3 +733,28 @@ fn the_over_current_trip_turns_an_approach_into_a_squeeze_and_a_squeeze_into_a_g
     assert_eq!(r.faults(), 0, "a trip is no fault");
     assert_eq!(r.last_drive.trip_ma, Drive::NO_TRIP, "held: no trip");
 }
+
+/// The trip's threshold saturates at the top of its range, never at the value that means
+/// "no trip": with the drive train's efficiencies at the bottom of their declared ranges
+/// and the largest maximum force, the current a contact needs is above 65 A, and the trip
+/// stays armed through the whole closing.
+#[test]
+fn the_trip_stays_armed_when_its_threshold_is_beyond_its_range() {
+    let mut r = Run::new();
+    r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
+    r.sdo_write(0x2800, 4, &50u16.to_le_bytes());
+    r.sdo_write(0x2800, 5, &50u16.to_le_bytes());
+    r.sdo_write(0x2100, 1, &1000u16.to_le_bytes());
+    assert_eq!((r.node.get(0x2800, 4), r.node.get(0x2800, 5), r.node.get(0x2100, 1)), (50, 50, 1000), "accepted");
+    let mut s = closing();
+    s.force_dn = 1000;
+    let mut saturated = 0;
+    for _ in 0..300 {
+        let (d, _) = r.run(&mut s, 1, Some(50), true);
+        if d[0] > 0 {
+            assert_ne!(r.last_drive.trip_ma, Drive::NO_TRIP, "armed while closing");
+            saturated += (r.last_drive.trip_ma == Drive::NO_TRIP - 1) as u32;
+        }
+    }
+    assert!(saturated > 0, "the threshold reached the top of its range");
+}

@@ -4,7 +4,7 @@
 mod rig;
 use myohand_device::hand::emcy_code;
 use myohand_od::table::{command as cmd, fault, grip_mode, state};
-use myohand_sim::plant::{Object, PlantParams};
+use myohand_sim::plant::{Object, PlantParams, Sensor, SensorFault};
 use rig::*;
 
 fn object(size_mm: f64, k: f64) -> Option<Object> {
@@ -33,12 +33,24 @@ fn close_then_open_moves_through_the_whole_stroke() {
     let pack_mv = r.hand().plant.battery_v * 1000.0;
     let shown_mv = r.hand().status(8) as f64;
     assert!((shown_mv - pack_mv).abs() < 0.02 * pack_mv, "battery shown {shown_mv} mV, the pack {pack_mv:.0} mV");
+    // The motor current in mA, signed by the direction of the drive: the plant's own,
+    // within the sense's noise and a tick's lag.
+    let shown_current = |r: &mut Rig| {
+        let (shown, true_ma) = (r.hand().status(7) as u16 as i16 as f64, r.hand().plant.current_a * 1000.0);
+        assert!(
+            (shown - true_ma).abs() < 0.15 * true_ma.abs() + 20.0,
+            "current shown {shown} mA, the plant's {true_ma:.0}"
+        );
+        shown
+    };
     r.stream(cmd::CLOSE, 1000, 0, 0, 150);
     assert_eq!(r.state(), state::CLOSING, "the state says which way it moves");
+    assert!(shown_current(&mut r) > 40.0, "closing draws current");
     r.stream(cmd::CLOSE, 1000, 0, 0, 650);
     assert!(r.aperture_mm() < 1.0, "closed: {}", r.aperture_mm());
     r.stream(cmd::OPEN, 1000, 0, 0, 150);
     assert_eq!(r.state(), state::OPENING);
+    assert!(shown_current(&mut r) < -20.0, "opening shows a negative current");
     r.stream(cmd::OPEN, 1000, 0, 0, 650);
     assert!(r.aperture_mm() > 99.0, "open: {}", r.aperture_mm());
     assert_eq!(r.duty(), 0, "stopped at the open end stop");
@@ -62,6 +74,8 @@ fn closing_time_s(accel: u16, emg: bool) -> f64 {
     }
     for _ in 0..1000 {
         r.run_ms(1);
+        // The over-current trip allows for the rotor's acceleration: free, it never fires.
+        assert!(!r.hand().plant.tripped, "a free closing tripped at {:.1} mm", r.aperture_mm());
         if r.aperture_mm() < 1.0 {
             return (r.now_us() - t0) as f64 / 1e6;
         }
@@ -268,6 +282,35 @@ fn the_force_never_exceeds_the_tuned_maximum_whatever_the_object() {
     }
 }
 
+/// With the current reading 20 % low, the squeeze would go on to 1.2 times the limit by the
+/// reading: the over-current trip, on the shunt's own chain, ends it where a sound reading
+/// would have (both aim at the stop's fraction of the estimate's top). The plant's force
+/// within 4 % of the limit of the sound hand's grip, and the trip seen to fire.
+#[test]
+fn the_trip_ends_a_squeeze_where_a_sound_current_reading_would() {
+    let grip = |fault: Option<SensorFault>| {
+        let mut r = Rig::new();
+        r.start();
+        r.hand().plant.set_object(Some(Object::rigid(40.0)));
+        r.hand().plant.set_sensor_fault(Sensor::Current, fault);
+        let mut tripped = false;
+        for t in 0..1500 {
+            if t % 50 == 0 {
+                r.command(cmd::FORCE, 1000, 0, 150);
+            }
+            r.run_ms(1);
+            tripped |= r.hand().plant.tripped;
+        }
+        assert_eq!((r.state(), r.faults()), (state::GRIPPING, 0), "a grip, no fault seen");
+        (r.hand().plant.peak_force_n, tripped)
+    };
+    let (sound, _) = grip(None);
+    let (low, tripped) = grip(Some(SensorFault::Offset(-0.2)));
+    println!("a 15 N grip on a rigid object: {sound:.2} N with a sound reading, {low:.2} N with it 20 % low");
+    assert!(tripped, "the trip ended the squeeze");
+    assert!((low - sound).abs() < 0.04 * 15.0, "{low:.2} N against {sound:.2} N");
+}
+
 #[test]
 fn the_lateral_grip_has_its_own_maximum() {
     let mut r = Rig::new();
@@ -407,6 +450,14 @@ fn overheating_stops_closing_with_emcy_4210_and_release_still_opens() {
     r.stream(cmd::CLOSE, 1000, 0, 0, 3000);
     assert!(r.emcy_codes().contains(&emcy_code::TEMPERATURE), "{:x?}", r.emcy_codes());
     assert_ne!(r.faults() & fault::ROTOR_HOT, 0);
+    // The status shows the model's rotor temperature in 0.1 degC: the plant's own, within
+    // the model's error.
+    let (shown, rotor) = (r.hand().status(10) as u16 as i16 as f64 / 10.0, r.hand().plant.rotor_c);
+    let ambient = r.hand().plant.p.ambient_c;
+    assert!(
+        rotor > ambient + 0.2 && (shown - rotor).abs() < 0.5,
+        "rotor shown at {shown} degC, the plant's {rotor:.2}"
+    );
     // The object taken away and the stall's hold undone by a short release (a reversal):
     // nothing but the thermal fault stops the closing now.
     r.hand().plant.set_object(None);
@@ -450,8 +501,7 @@ fn master_heartbeat_loss_stops_within_one_tick_and_needs_a_fresh_command() {
     assert!(r.duty() > 0);
     // The master goes silent; the hand watches it at 500 ms.
     r.master().heartbeat_us = None;
-    let mut stopped_at = None;
-    let mut lost_at = None;
+    let (mut stopped_at, mut lost_at, mut speed_at_stop, mut speed_after_stop) = (None, None, None, None);
     for _ in 0..800 {
         r.run_ms(1);
         let lost = r.hand().events.iter().find(|(_, e)| matches!(e, myohand_device::Event::HeartbeatLost { .. }));
@@ -460,10 +510,17 @@ fn master_heartbeat_loss_stops_within_one_tick_and_needs_a_fresh_command() {
         }
         if stopped_at.is_none() && r.duty() == 0 {
             stopped_at = Some(r.now_us());
+            speed_at_stop = Some(r.hand().plant.motor_rad_s);
+        }
+        if stopped_at.is_some_and(|t| r.now_us() == t + 10_000) {
+            speed_after_stop = Some(r.hand().plant.motor_rad_s);
         }
     }
     let (lost, stop) = (lost_at.expect("loss detected"), stopped_at.expect("stopped"));
     assert!(stop >= lost && stop - lost <= 1000, "stop {stop} within one tick of the loss {lost}");
+    let (w_at_stop, w_after) = (speed_at_stop.expect("stopped"), speed_after_stop.expect("10 ms after"));
+    // The bridge brakes the rotor (a coasting one would lose only its friction's speed).
+    assert!(w_at_stop > 100.0 && w_after < 0.05 * w_at_stop, "rotor {w_at_stop:.0} rad/s, 10 ms after {w_after:.1}");
     assert!(r.emcy_codes().contains(&0x8130));
     assert_ne!(r.faults() & fault::MASTER_LOST, 0);
     // The master comes back: nothing moves until it sends a fresh command.

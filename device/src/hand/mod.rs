@@ -840,21 +840,24 @@ impl Hand {
         );
         // The trip: where the estimate, its acceleration current taken off, shows a contact
         // while approaching, and the stop while squeezing. The comparator sees the current
-        // itself, not a tick's sample: a step up of the drive adds its step over the winding
-        // (a cold one, 20 % under the declared resistance) at once, which dies as the rotor
-        // takes it up (tau_m, about a tick); the acceleration current is the larger of this
-        // tick's and the next's (it dies through the tick, from where it is at its start).
+        // itself, not a tick's sample. On top of the earlier ramps' acceleration current (at
+        // its largest at the tick's start), a step up of the drive adds its step over the
+        // winding (a cold one, 20 % under the declared resistance) at once, which only dies
+        // from there as the rotor takes it up: at no instant of the tick is the step's own
+        // acceleration current above that. (An allowance for the next tick's ramp current,
+        // added here before, counted the same step twice.)
         let trip_ma = if self.duty > 0.0 {
-            let accel_next = dt.accel_current_a(self.ramp_v_per_s);
             let step_a = (self.duty - applied).max(0.0) / 1000.0 * vbat / (0.8 * dt.resistance);
             self.trip_at_stop = self.squeezing;
             let at_n = if self.squeezing { force::STOP_FRACTION * limit_n } else { force::contact_n(limit_n) };
-            let trip_a = est.current_for(&dt, at_n) + accel_a.max(accel_next) + step_a;
+            let trip_a = est.current_for(&dt, at_n) + accel_a + step_a;
             (trip_a * 1000.0).clamp(0.0, (Drive::NO_TRIP - 1) as f32) as u16
         } else {
             Drive::NO_TRIP
         };
-        Drive { duty_permille: libm::roundf(self.duty) as i16, brake: self.duty == 0.0, trip_ma }
+        // Braked whenever the bridge is not driven, a drive under half a per mille included.
+        let duty_permille = libm::roundf(self.duty) as i16;
+        Drive { duty_permille, brake: duty_permille == 0, trip_ma }
     }
 
     fn emcys<D: NvmDevice>(&mut self, node: &mut Node<D>, faults: u32) {
