@@ -59,6 +59,10 @@ struct Run {
     /// The over-current trip's flag the next tick reads, and the last drive.
     tripped: bool,
     last_drive: Drive,
+    /// The trip's comparator fired on the last drive: a sound one, for a drive from rest (the
+    /// rotor still, the current the duty over the winding) above its threshold, as the trip's
+    /// test pulse is.
+    fired: bool,
 }
 
 impl Run {
@@ -67,7 +71,15 @@ impl Run {
         let hand = Hand::new(&node);
         node.handle_frame(0, &CanFrame::new(0, &[0x01, ID]).unwrap(), &mut HandHooks);
         node.handle_frame(0, &CanFrame::new(0x701, &[0x05]).unwrap(), &mut HandHooks);
-        let mut r = Run { node, hand, now_us: 0, temperature_counts: 43, tripped: false, last_drive: Drive::default() };
+        let mut r = Run {
+            node,
+            hand,
+            now_us: 0,
+            temperature_counts: 43,
+            tripped: false,
+            last_drive: Drive::default(),
+            fired: false,
+        };
         r.pump();
         r
     }
@@ -150,9 +162,12 @@ impl Run {
             temperature_counts: self.temperature_counts,
             emg_close: 0,
             emg_open: 0,
-            tripped: self.tripped,
+            tripped: self.tripped || self.fired,
         };
         let d = self.hand.tick(self.now_us, &sensors, &mut self.node);
+        let from_rest_ma = d.duty_permille as f32 / 1000.0 * s.battery_counts as f32 * 9.775e-3 / 0.65 * 1000.0;
+        self.fired =
+            self.last_drive.duty_permille == 0 && d.trip_ma != Drive::NO_TRIP && from_rest_ma > d.trip_ma as f32;
         self.last_drive = d;
         (d.duty_permille, evs)
     }

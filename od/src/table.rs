@@ -77,11 +77,13 @@ pub mod fault {
     pub const THUMB_SENSOR: u32 = 1 << 13;
     pub const TEMPERATURE_SENSOR: u32 = 1 << 14;
     pub const EMG_SENSOR: u32 = 1 << 15;
+    /// The over-current trip did not fire on its test pulse (before a closing from rest).
+    pub const TRIP_TEST: u32 = 1 << 16;
     /// Every sensor fault bit.
     pub const SENSOR_ANY: u32 =
         SENSOR | CURRENT_SENSOR | BATTERY_SENSOR | THUMB_SENSOR | TEMPERATURE_SENSOR | EMG_SENSOR;
     /// Names in bit order, for tools and docs.
-    pub const NAMES: [&str; 16] = [
+    pub const NAMES: [&str; 17] = [
         "master lost",
         "command timeout",
         "stall",
@@ -98,6 +100,7 @@ pub mod fault {
         "thumb sensor fault",
         "temperature sensor fault",
         "EMG electrode off",
+        "over-current trip failed its test",
     ];
 }
 
@@ -352,7 +355,7 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(8, "Battery voltage", "battery", Unsigned16).ro().pdo().unit(Unit::MilliVolt, 1.0)
             .desc("Low-pass filtered battery voltage."),
         Sub::new(9, "Fault flags", "faults", Unsigned32).ro().pdo()
-            .desc("Bit 0 master lost, 1 command timeout, 2 stall, 3 rotor hot, 4 stator hot, 5 undervoltage, 6 thumb position invalid, 7 finger sensor fault, 8 thumb left lateral while gripping, 9 RPDO timeout, 10 rotor-stator difference, 11 current sensor, 12 battery sensor, 13 thumb sensor, 14 temperature sensor fault, 15 an EMG electrode off."),
+            .desc("Bit 0 master lost, 1 command timeout, 2 stall, 3 rotor hot, 4 stator hot, 5 undervoltage, 6 thumb position invalid, 7 finger sensor fault, 8 thumb left lateral while gripping, 9 RPDO timeout, 10 rotor-stator difference, 11 current sensor, 12 battery sensor, 13 thumb sensor, 14 temperature sensor fault, 15 an EMG electrode off, 16 the over-current trip failed its test (closing refused until a reset)."),
         Sub::new(10, "Rotor temperature", "rotor-temperature", Integer16).ro().pdo().unit(Unit::DegreeCelsius, 0.1)
             .desc("Estimated by the two-node thermal model."),
         Sub::new(11, "Stator temperature", "stator-temperature", Integer16).ro().pdo().unit(Unit::DegreeCelsius, 0.1),

@@ -3,6 +3,7 @@
 
 mod rig;
 use myohand_device::hand::emcy_code;
+use myohand_device::hand::trip_test::{threshold_ma, PULSE_PERMILLE};
 use myohand_od::table::{command as cmd, fault, grip_mode, state};
 use myohand_sim::plant::{Object, PlantParams, Sensor, SensorFault};
 use rig::*;
@@ -67,6 +68,7 @@ fn closing_time_s(accel: u16, emg: bool) -> f64 {
     }
     r.start();
     let t0 = r.now_us();
+    let (mut pulses, mut prev_duty) = (0, 0);
     if emg {
         r.hand().plant.emg = (1000, 0);
     } else {
@@ -74,9 +76,19 @@ fn closing_time_s(accel: u16, emg: bool) -> f64 {
     }
     for _ in 0..1000 {
         r.run_ms(1);
-        // The over-current trip allows for the rotor's acceleration: free, it never fires.
-        assert!(!r.hand().plant.tripped, "a free closing tripped at {:.1} mm", r.aperture_mm());
+        // The over-current trip allows for the rotor's acceleration: free, it never fires
+        // but on its test pulse (which must fire it, or the hand would refuse to close).
+        let (tripped, drive) = (r.hand().plant.tripped, r.hand().drive);
+        // (Its threshold at the default undervoltage, 7.0 V, and resistance, 0.65 ohm.)
+        let pulse = drive.duty_permille == PULSE_PERMILLE && prev_duty == 0 && drive.trip_ma == threshold_ma(7.0, 0.65);
+        prev_duty = drive.duty_permille;
+        assert!(!tripped || pulse, "a free closing tripped at {:.1} mm: {drive:?}", r.aperture_mm());
+        pulses += pulse as u32;
+        if pulse {
+            assert!(tripped, "the pulse fired the trip: {drive:?} {accel} {emg}");
+        }
         if r.aperture_mm() < 1.0 {
+            assert_eq!(pulses, 1, "one test, at the start");
             return (r.now_us() - t0) as f64 / 1e6;
         }
         if !emg && (r.now_us() - t0) % 100_000 < 1000 {
@@ -137,12 +149,19 @@ fn acceleration_is_slew_limited_and_a_reversal_goes_through_zero() {
     r.hand().trace = Some(vec![]);
     r.stream(cmd::CLOSE, 1000, 0, 0, 200);
     r.stream(cmd::OPEN, 1000, 0, 0, 300);
-    let tr = r.hand().trace.take().unwrap();
+    let mut duty: Vec<i32> = r.hand().trace.take().unwrap().iter().map(|p| p.duty_permille as i32).collect();
+    // The closing from rest starts with the trip's test pulse, a tick alone.
+    let pulses: Vec<usize> = (0..duty.len() - 1)
+        .filter(|&i| duty[i] == PULSE_PERMILLE as i32 && (i == 0 || duty[i - 1] == 0) && duty[i + 1] == 0)
+        .collect();
+    assert_eq!(pulses.len(), 1, "one closing from rest, one test: {pulses:?}");
+    assert!(duty[..pulses[0]].iter().all(|&d| d == 0), "the pulse comes before any drive");
+    duty[pulses[0]] = 0;
     // A bus command: up to full speed in 100 ms (10 per mille a tick); down at the tuned
     // deceleration (50 per mille per 10 ms: 5 a tick), through zero on the reversal.
     let mut fastest_rise = 0;
-    for w in tr.windows(2) {
-        let (a, b) = (w[0].duty_permille as i32, w[1].duty_permille as i32);
+    for w in duty.windows(2) {
+        let (a, b) = (w[0], w[1]);
         if b.abs() > a.abs() {
             assert!(b.abs() - a.abs() <= 10, "rising at most 10 per mille a tick: {a} -> {b}");
             fastest_rise = fastest_rise.max(b.abs() - a.abs());
@@ -152,7 +171,7 @@ fn acceleration_is_slew_limited_and_a_reversal_goes_through_zero() {
         assert!(!(a > 0 && b < 0), "never across zero in one tick");
     }
     assert_eq!(fastest_rise, 10, "the bus ramp, not the EMG slew");
-    assert!(tr.iter().any(|p| p.duty_permille < 0));
+    assert!(duty.iter().any(|&d| d < 0));
 }
 
 #[test]
@@ -309,6 +328,41 @@ fn the_trip_ends_a_squeeze_where_a_sound_current_reading_would() {
     println!("a 15 N grip on a rigid object: {sound:.2} N with a sound reading, {low:.2} N with it 20 % low");
     assert!(tripped, "the trip ended the squeeze");
     assert!((low - sound).abs() < 0.04 * 15.0, "{low:.2} N against {sound:.2} N");
+}
+
+/// A trip that can no longer fire (here its comparator's input open) would stay hidden
+/// until the current reading failed too. The test pulse before a closing from rest finds
+/// it: EMCY 0x5010, the fault, and no closing (the plant's fingers do not move) until a
+/// reset; opening still works. Repaired, the reset lets the hand close again.
+#[test]
+fn a_trip_that_cannot_fire_is_found_by_its_test_and_closing_is_refused() {
+    let mut r = Rig::new();
+    r.start();
+    // Half closed with a sound trip, and at rest.
+    r.stream(cmd::CLOSE, 1000, 0, 0, 200);
+    r.stream(cmd::STOP, 0, 0, 0, 300);
+    assert_eq!(r.faults(), 0);
+    r.hand().plant.set_sensor_fault(Sensor::Trip, Some(SensorFault::Open));
+    let before = r.aperture_mm();
+    assert!(before < 90.0, "{before} mm");
+    r.stream(cmd::CLOSE, 1000, 0, 0, 500);
+    assert!(r.emcy_codes().contains(&emcy_code::TRIP_TEST), "{:x?}", r.emcy_codes());
+    assert_ne!(r.faults() & fault::TRIP_TEST, 0);
+    assert_eq!(r.state(), state::FAULT);
+    assert!((r.aperture_mm() - before).abs() < 0.2, "no closing: {before} -> {} mm", r.aperture_mm());
+    r.stream(cmd::OPEN, 1000, 0, 0, 100);
+    let opened = r.aperture_mm();
+    assert!(opened > before + 2.0, "opening allowed: {before} -> {opened} mm");
+    r.stream(cmd::CLOSE, 1000, 0, 0, 300);
+    assert!(r.aperture_mm() > opened - 0.2, "still refused: {opened} -> {} mm", r.aperture_mm());
+    // Repaired, and the node reset: the test passes at the next closing.
+    r.hand().plant.set_sensor_fault(Sensor::Trip, None);
+    r.send(0, &[0x81, HAND]);
+    r.run_ms(50);
+    r.start();
+    r.stream(cmd::CLOSE, 1000, 0, 0, 300);
+    assert_eq!(r.faults() & fault::TRIP_TEST, 0, "{:x}", r.faults());
+    assert!(r.aperture_mm() < opened - 20.0, "closing: {} mm", r.aperture_mm());
 }
 
 #[test]

@@ -146,7 +146,8 @@ fn a_command_timeout_stops_the_motor_within_a_tick_of_the_deadline() {
     assert!(timeout_ms > 0, "the command timeout is on by default");
     // One command, then none: the hand moves, then stops at the timeout.
     r.command(cmd::CLOSE, 200, 0, 0);
-    run_until(&mut r, 10_000, |r| r.duty() != 0).expect("moving");
+    // (The rotor turning: the trip's test pulse before the closing barely moves it.)
+    run_until(&mut r, 10_000, |r| r.hand().plant.motor_rad_s > 10.0).expect("moving");
     let last = *received(&mut r, probe, 0x210).last().unwrap();
     let stopped = run_until(&mut r, (timeout_ms + 50) * 1000, |r| r.duty() == 0).expect("the motor stops");
     assert_ne!(r.faults() & fault::COMMAND_TIMEOUT, 0);

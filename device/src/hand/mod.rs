@@ -18,6 +18,7 @@ pub mod motion;
 pub mod stall;
 pub mod supervisor;
 pub mod thermal;
+pub mod trip_test;
 
 use myohand_od::ordinal;
 use myohand_od::table::{command, fault, grip_mode, state};
@@ -54,6 +55,8 @@ pub mod emcy_code {
     pub const TEMPERATURE_SENSOR: u16 = 0x7340;
     /// Sensor: an EMG electrode off the skin (its channel saturated).
     pub const EMG_SENSOR: u16 = 0x7350;
+    /// Device hardware: the over-current trip did not fire on its test pulse (`trip_test`).
+    pub const TRIP_TEST: u16 = 0x5010;
     /// Manufacturer: no command within the command timeout while moving.
     pub const COMMAND_TIMEOUT: u16 = 0xFF01;
     /// Manufacturer: closing refused, the thumb is between its positions.
@@ -252,6 +255,8 @@ pub struct Hand {
     backstop_bound: bool,
     /// The trip was last armed at the stop's current (squeezing), else at the contact's.
     trip_at_stop: bool,
+    /// The trip's test before each closing from rest.
+    trip_test: trip_test::TripTest,
     /// The voltage ramp of the duty (V/s), as the rotor follows it: its acceleration current
     /// rises with a step of the drive and dies with the mechanical time constant.
     ramp_v_per_s: f32,
@@ -308,6 +313,7 @@ impl Hand {
             backstop_ms: 0.0,
             backstop_bound: false,
             trip_at_stop: false,
+            trip_test: trip_test::TripTest::default(),
             ramp_v_per_s: 0.0,
             stall: Stall::default(),
             stall_state: StallState::Running,
@@ -374,6 +380,7 @@ impl Hand {
                 | fault::THUMB_INVALID
                 | fault::THUMB_SNAPPED
                 | fault::RPDO_TIMEOUT
+                | fault::TRIP_TEST
                 | fault::SENSOR_ANY)
             != 0;
         let in_range = self.duty.is_finite() && self.duty.abs() <= 1000.0;
@@ -589,7 +596,12 @@ impl Hand {
         let halted = can
             && (self.need_fresh || self.master_lost || self.rpdo_timeout || self.command_timeout || self.nmt_stopped);
         // Any sensor fault forbids closing; the finger's forbids everything (below).
-        let protective = over.any() || under || self.thumb_invalid || self.thumb_snapped || sensor_faults != 0;
+        let protective = over.any()
+            || under
+            || self.thumb_invalid
+            || self.thumb_snapped
+            || sensor_faults != 0
+            || self.trip_test.failed();
         let release = code == command::RELEASE || code == command::OPEN;
         let release_allowed = release && (self.release_ok || !halted);
         // A stop forced by a fault is immediate (no deceleration ramp). A release allowed in a
@@ -767,13 +779,22 @@ impl Hand {
             self.backstop_ms = 0.0;
             self.backstop_bound = false;
         }
+        // The trip's test: a closing from rest starts with its pulse, then a tick off.
+        let starting = applied == 0.0 && self.duty > 0.0 && self.idle_ms >= IDLE_FOR_STORAGE_MS;
+        let test_ma = trip_test::threshold_ma(u(v, B_UNDER) * 1e-3, dt.resistance);
+        let (test_action, _) = self.trip_test.tick(starting, s.tripped, test_ma);
+        if test_action != trip_test::Action::Drive {
+            self.duty = 0.0;
+        }
         // The rotor takes up a step of the drive over tau_m (a hot winding's, the longest):
         // its acceleration current follows the ramp through that lag, not the tick's step.
         let step_ramp = (self.duty - applied).max(0.0) / 1000.0 * vbat / (dt_ms.max(0.1) / 1000.0);
         let lag = 1.0 - libm::expf(-dt_ms / 1000.0 / (force::HOT_WINDING * dt.tau_m_s()));
         self.ramp_v_per_s = if step_ramp > self.ramp_v_per_s { step_ramp } else { self.ramp_v_per_s * (1.0 - lag) };
         // Storage waits for the rotor to have stopped (a few mechanical time constants).
-        self.idle_ms = if self.duty == 0.0 { self.idle_ms + dt_ms } else { 0.0 };
+        // (A test pulse counts as a drive.)
+        let driven = self.duty != 0.0 || test_action != trip_test::Action::Drive;
+        self.idle_ms = if driven { 0.0 } else { self.idle_ms + dt_ms };
         node.set_motor_busy(self.idle_ms < IDLE_FOR_STORAGE_MS);
 
         // ---- faults, EMCYs, statistics, status
@@ -799,6 +820,7 @@ impl Hand {
         set(sensor_faults & sensor::EMG != 0, fault::EMG_SENSOR, &mut faults);
         set(self.thumb_snapped, fault::THUMB_SNAPPED, &mut faults);
         set(self.rpdo_timeout, fault::RPDO_TIMEOUT, &mut faults);
+        set(self.trip_test.failed(), fault::TRIP_TEST, &mut faults);
         self.emcys(node, faults);
         self.statistics(now_us, node, faults, dt_ms);
         self.faults = faults;
@@ -855,6 +877,9 @@ impl Hand {
         } else {
             Drive::NO_TRIP
         };
+        if let trip_test::Action::Pulse { duty_permille, trip_ma } = test_action {
+            return Drive { duty_permille, brake: false, trip_ma };
+        }
         // Braked whenever the bridge is not driven, a drive under half a per mille included.
         let duty_permille = libm::roundf(self.duty) as i16;
         Drive { duty_permille, brake: duty_permille == 0, trip_ma }
@@ -863,7 +888,7 @@ impl Hand {
     fn emcys<D: NvmDevice>(&mut self, node: &mut Node<D>, faults: u32) {
         let rose = faults & !self.faults;
         let fell = self.faults & !faults;
-        let table: [(u32, u16, u8); 12] = [
+        let table: [(u32, u16, u8); 13] = [
             (fault::COMMAND_TIMEOUT, emcy_code::COMMAND_TIMEOUT, register::COMMUNICATION),
             (fault::STALL, emcy_code::STALL, register::CURRENT),
             (fault::UNDERVOLTAGE, emcy_code::UNDERVOLTAGE, register::VOLTAGE),
@@ -875,6 +900,7 @@ impl Hand {
             (fault::TEMPERATURE_SENSOR, emcy_code::TEMPERATURE_SENSOR, register::TEMPERATURE),
             (fault::EMG_SENSOR, emcy_code::EMG_SENSOR, register::GENERIC),
             (fault::THUMB_SNAPPED, emcy_code::THUMB_SNAPPED, register::MANUFACTURER),
+            (fault::TRIP_TEST, emcy_code::TRIP_TEST, register::CURRENT),
             (
                 fault::ROTOR_HOT | fault::STATOR_HOT | fault::THERMAL_GRADIENT,
                 emcy_code::TEMPERATURE,
@@ -1087,6 +1113,7 @@ mod tests {
             fault::THUMB_SENSOR,
             fault::TEMPERATURE_SENSOR,
             fault::EMG_SENSOR,
+            fault::TRIP_TEST,
         ] {
             h.faults = f;
             assert!(!h.last_drive_is_safe(), "closing in fault {f:x}");
