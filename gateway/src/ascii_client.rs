@@ -179,7 +179,7 @@ impl crate::access::Sdo for AsciiClient {
             e => e,
         })?;
         match ty.size_bytes() {
-            None => Ok(v.as_bytes().to_vec()),
+            None => Ok(crate::gateway_ascii::unquote_vs(v).into_bytes()),
             Some(n) => {
                 // Decimal (ours), or hex as other 309-3 gateways may answer.
                 let t = v.trim();

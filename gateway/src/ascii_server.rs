@@ -1,6 +1,6 @@
 //! The CiA 309-3 ASCII gateway over TCP and a Unix socket, as CANopenLinux's `canopend`
 //! offers it to `cocomm`: one request per line, answers `[seq] ...\r\n`. Lines longer than
-//! [`MAX_LINE`] are refused (and discarded up to their end), a client that does not read its
+//! [`MAX_LINE`](crate::gateway_ascii::MAX_LINE) are refused (and discarded up to their end), a client that does not read its
 //! answers is dropped after a timeout, and with a token (non-loopback listeners) a session
 //! must begin with `auth TOKEN`.
 
@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 
-use crate::gateway_ascii::{self as ascii, Command, RequestError, MAX_LINE};
+use crate::gateway_ascii::{self as ascii, Command, RequestError};
 use crate::shell::{Gateway, GatewayError};
 
 const HELP: &str = "Commands (CiA 309-3, cocomm syntax): [seq] NODE read INDEX SUB TYPE | [seq] NODE write INDEX SUB TYPE VALUE | [seq] NODE start|stop|preop|reset node|reset comm | [seq] set sdo_timeout MS | lss_switch_glob 0|1 | lss_set_node NODE | lss_store | lss_get_node | _lss_fastscan [MS] | _nodes (NODE:STATE of each node heard, `lost` when its heartbeat stopped, `held` while its approved configuration is not verified) | NODE _override (start a held node anyway; logged) | help; TYPE: b i8 i16 i32 u8 u16 u32 vs";
@@ -159,8 +159,7 @@ pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> String {
 /// Serves one connection until it closes (or stops reading its answers).
 pub async fn serve_connection<S: AsyncRead + AsyncWrite + Unpin>(gw: Gateway, mut stream: S, token: Option<String>) {
     let mut session = Session::new(token);
-    let mut buf: Vec<u8> = Vec::with_capacity(MAX_LINE + 2);
-    let mut discarding = false;
+    let mut framer = ascii::Framer::default();
     let mut chunk = [0u8; 1024];
     loop {
         let n = match stream.read(&mut chunk).await {
@@ -168,42 +167,28 @@ pub async fn serve_connection<S: AsyncRead + AsyncWrite + Unpin>(gw: Gateway, mu
             Ok(n) => n,
         };
         for &b in &chunk[..n] {
-            if b == b'\n' {
-                let reply = if discarding {
-                    discarding = false;
-                    Some(ascii::request_error(None, RequestError::Syntax))
-                } else {
-                    let line = String::from_utf8_lossy(&buf).to_string();
-                    if line.trim().is_empty() {
-                        None
-                    } else {
-                        Some(answer(&gw, &mut session, &line).await)
-                    }
-                };
-                buf.clear();
-                if let Some(mut r) = reply {
-                    r.push_str("\r\n");
-                    // Most answers go out at once; only what the socket does not take now
-                    // waits, under the timeout (no timer armed for the common case).
-                    let bytes = r.as_bytes();
-                    let sent = match futures_util::FutureExt::now_or_never(stream.write(bytes)) {
-                        Some(Ok(n)) => n,
-                        Some(Err(_)) => return,
-                        None => 0,
-                    };
-                    if sent < bytes.len() {
-                        match tokio::time::timeout(WRITE_TIMEOUT, stream.write_all(&bytes[sent..])).await {
-                            Ok(Ok(())) => {}
-                            _ => return, // a vanished or stuck client
-                        }
-                    }
-                }
-            } else if !discarding {
-                if buf.len() >= MAX_LINE {
-                    discarding = true; // an oversized line: refused once its end comes
-                    buf.clear();
-                } else {
-                    buf.push(b);
+            // Every line gets exactly one answer: a blank or comment line an empty one, an
+            // oversized one its error with the sequence number its start carried.
+            let reply = match framer.push(b) {
+                None => None,
+                Some(ascii::Frame::Oversized { seq }) => Some(ascii::request_error(seq, RequestError::Syntax)),
+                Some(ascii::Frame::Line(line)) if ascii::is_blank_or_comment(&line) => Some(String::new()),
+                Some(ascii::Frame::Line(line)) => Some(answer(&gw, &mut session, &line).await),
+            };
+            let Some(mut r) = reply else { continue };
+            r.push_str("\r\n");
+            // Most answers go out at once; only what the socket does not take now waits,
+            // under the timeout (no timer armed for the common case).
+            let bytes = r.as_bytes();
+            let sent = match futures_util::FutureExt::now_or_never(stream.write(bytes)) {
+                Some(Ok(n)) => n,
+                Some(Err(_)) => return,
+                None => 0,
+            };
+            if sent < bytes.len() {
+                match tokio::time::timeout(WRITE_TIMEOUT, stream.write_all(&bytes[sent..])).await {
+                    Ok(Ok(())) => {}
+                    _ => return, // a vanished or stuck client
                 }
             }
         }

@@ -105,10 +105,7 @@ pub fn number(s: &str) -> Option<u64> {
 fn value(ty: Type, s: &str) -> Result<Vec<u8>, RequestError> {
     let Some(size) = ty.size_bytes() else {
         // Text as is, or quoted (`"..."`, a quote inside doubled): the way to write "" too.
-        return Ok(match s.strip_prefix('"').and_then(|t| t.strip_suffix('"')) {
-            Some(inner) if s.len() >= 2 => inner.replace("\"\"", "\"").into_bytes(),
-            _ => s.as_bytes().to_vec(),
-        });
+        return Ok(unquote_vs(s).into_bytes());
     };
     let v: i64 = if let Some(h) = s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
         i64::from_str_radix(h, 16).map_err(|_| RequestError::Syntax)?
@@ -126,7 +123,7 @@ fn value(ty: Type, s: &str) -> Result<Vec<u8>, RequestError> {
 /// answer) and the command or why it is refused.
 pub fn parse(line: &str) -> (Option<u32>, Result<Command, RequestError>) {
     if line.len() > MAX_LINE {
-        return (None, Err(RequestError::Syntax));
+        return (sequence(line.as_bytes()), Err(RequestError::Syntax));
     }
     let mut words = line.split_whitespace().peekable();
     let seq = match words.peek().and_then(|w| w.strip_prefix('[')).and_then(|w| w.strip_suffix(']')) {
@@ -223,6 +220,100 @@ pub fn parse(line: &str) -> (Option<u32>, Result<Command, RequestError>) {
     (seq, r)
 }
 
+/// The sequence number a line starts with (`[seq]`, after any blanks), if it has one that
+/// can be read: what an error answer carries even when the rest of the line is refused.
+pub fn sequence(line: &[u8]) -> Option<u32> {
+    let start = line.iter().position(|b| !b.is_ascii_whitespace())?;
+    let rest = line[start..].strip_prefix(b"[")?;
+    let end = rest.iter().position(|&b| b == b']')?;
+    std::str::from_utf8(&rest[..end]).ok()?.parse().ok()
+}
+
+/// A line that gets an empty answer, as CANopenNode's gateway gives: blank, or a comment
+/// (`#` first).
+pub fn is_blank_or_comment(line: &str) -> bool {
+    let t = line.trim();
+    t.is_empty() || t.starts_with('#')
+}
+
+/// What the framer found in the byte stream.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Frame {
+    /// A request line, its end of line taken off (a CR before the LF too).
+    Line(String),
+    /// A line longer than [`MAX_LINE`], discarded up to its end; the sequence number its
+    /// start carried, if any.
+    Oversized { seq: Option<u32> },
+}
+
+/// Splits a client's byte stream into request lines, within [`MAX_LINE`]: memory bounded
+/// whatever the client sends, one [`Frame`] per line ended by LF.
+#[derive(Debug, Default)]
+pub struct Framer {
+    buf: Vec<u8>,
+    /// Discarding an oversized line: the sequence number of its start.
+    discarding: Option<Option<u32>>,
+}
+
+impl Framer {
+    /// One byte in; a frame out when it ends a line.
+    pub fn push(&mut self, b: u8) -> Option<Frame> {
+        if b == b'\n' {
+            if let Some(seq) = self.discarding.take() {
+                return Some(Frame::Oversized { seq });
+            }
+            if self.buf.last() == Some(&b'\r') {
+                self.buf.pop();
+            }
+            let line = String::from_utf8_lossy(&self.buf).into_owned();
+            self.buf.clear();
+            return Some(Frame::Line(line));
+        }
+        if self.discarding.is_none() {
+            if self.buf.len() >= MAX_LINE {
+                self.discarding = Some(sequence(&self.buf));
+                self.buf.clear();
+            } else {
+                self.buf.push(b);
+            }
+        }
+        None
+    }
+
+    /// Bytes held for the line in progress (never more than [`MAX_LINE`]).
+    pub fn pending(&self) -> usize {
+        self.buf.len()
+    }
+}
+
+/// A visible string as a 309-3 value: in double quotes, a quote inside doubled, as
+/// CANopenNode's gateway writes it. A NUL or a CR (which it drops too) is left out and a LF
+/// becomes a space: no byte of a device's text may end or split the answer's line.
+pub fn quote_vs(bytes: &[u8]) -> String {
+    let text = String::from_utf8_lossy(bytes);
+    let mut out = String::with_capacity(text.len() + 2);
+    out.push('"');
+    for c in text.chars() {
+        match c {
+            '\0' | '\r' => {}
+            '\n' => out.push(' '),
+            '"' => out.push_str("\"\""),
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
+}
+
+/// A visible string's value from an answer or a request: quoted (`quote_vs`), or as is from
+/// a gateway or a client that does not quote.
+pub fn unquote_vs(s: &str) -> String {
+    match s.strip_prefix('"').and_then(|t| t.strip_suffix('"')) {
+        Some(inner) if s.len() >= 2 => inner.replace("\"\"", "\""),
+        _ => s.to_string(),
+    }
+}
+
 /// The answer's `[seq] ` (nothing without a sequence number).
 pub fn prefix(seq: Option<u32>) -> String {
     seq.map(|s| format!("[{s}] ")).unwrap_or_default()
@@ -233,10 +324,10 @@ pub fn ok(seq: Option<u32>) -> String {
     format!("{}OK", prefix(seq))
 }
 
-/// A read's answer: the value in decimal (text as is).
+/// A read's answer: the value in decimal, text quoted (`quote_vs`).
 pub fn value_answer(seq: Option<u32>, ty: Type, bytes: &[u8]) -> String {
     let text = if ty == Type::VisibleString {
-        String::from_utf8_lossy(bytes).to_string()
+        quote_vs(bytes)
     } else {
         let mut b = [0u8; 4];
         let n = bytes.len().min(4);
@@ -332,6 +423,46 @@ mod tests {
             assert_eq!(r.map_err(|e| e.code()), Err(code), "{line}");
         }
         assert_eq!(parse(&"x".repeat(MAX_LINE + 1)).1, Err(RequestError::Syntax));
+        assert_eq!(parse(&format!("[77] 16 read {}", "x".repeat(MAX_LINE))), (Some(77), Err(RequestError::Syntax)));
+    }
+
+    #[test]
+    fn the_sequence_number_is_read_from_the_start_of_any_line() {
+        assert_eq!(sequence(b"[12] 16 read 0x1017 0 u16"), Some(12));
+        assert_eq!(sequence(b"  [3]16 start"), Some(3));
+        assert_eq!(sequence(b"16 start"), None);
+        assert_eq!(sequence(b"[x] 16 start"), None);
+        assert_eq!(sequence(b"[99999999999] 16 start"), None, "not a u32");
+        assert_eq!(sequence(b"[12"), None);
+    }
+
+    #[test]
+    fn the_framer_gives_one_frame_per_line_and_holds_at_most_a_line() {
+        let mut f = Framer::default();
+        let feed = |bytes: &[u8], f: &mut Framer| bytes.iter().filter_map(|&b| f.push(b)).collect::<Vec<_>>();
+        assert_eq!(
+            feed(b"[1] 16 start\r\n\n# note\n", &mut f),
+            vec![Frame::Line("[1] 16 start".into()), Frame::Line("".into()), Frame::Line("# note".into())]
+        );
+        let long = format!("[42] 16 write 0x2F01 0 vs {}\n[43] help\n", "y".repeat(3 * MAX_LINE));
+        let frames = feed(long.as_bytes(), &mut f);
+        assert_eq!(frames, vec![Frame::Oversized { seq: Some(42) }, Frame::Line("[43] help".into())]);
+        let mut big = vec![b'z'; 10 * MAX_LINE];
+        big.push(b'\n');
+        assert_eq!(feed(&big, &mut f), vec![Frame::Oversized { seq: None }]);
+        assert!(is_blank_or_comment("   ") && is_blank_or_comment(" # x") && !is_blank_or_comment("[1] help"));
+    }
+
+    #[test]
+    fn text_answers_are_quoted_and_no_byte_of_them_ends_the_line() {
+        assert_eq!(value_answer(Some(1), Type::VisibleString, b"myohand"), "[1] \"myohand\"");
+        assert_eq!(quote_vs(br#"say "hi""#), r#""say ""hi""""#);
+        let forged = quote_vs(b"x\r\n[2] OK\0");
+        assert!(!forged.contains(['\r', '\n', '\0']), "{forged:?}");
+        assert_eq!(forged, "\"x [2] OK\"");
+        assert_eq!(unquote_vs(&quote_vs(br#"a "b" c"#)), r#"a "b" c"#);
+        assert_eq!(unquote_vs("plain"), "plain", "another gateway's unquoted text");
+        assert_eq!(unquote_vs("\"\""), "");
     }
 
     #[test]
@@ -347,6 +478,20 @@ mod tests {
         #[test]
         fn any_line_parses_or_errs_without_panic(s in "\\PC{0,80}") {
             let _ = parse(&s);
+        }
+
+        /// Any bytes: one frame per LF, never more held than a line, and any text quoted
+        /// and read back the same (less what cannot be on a line).
+        #[test]
+        fn the_framer_is_bounded_and_quoting_round_trips(bytes in proptest::collection::vec(any::<u8>(), 0..3000)) {
+            let mut f = Framer::default();
+            let frames = bytes.iter().filter_map(|&b| f.push(b)).count();
+            prop_assert_eq!(frames, bytes.iter().filter(|&&b| b == b'\n').count());
+            prop_assert!(f.pending() <= MAX_LINE);
+            let text = String::from_utf8_lossy(&bytes).replace(['\0', '\r'], "").replace('\n', " ");
+            let q = quote_vs(&bytes);
+            prop_assert!(!q.contains(['\r', '\n']));
+            prop_assert_eq!(unquote_vs(&q), text);
         }
     }
 }

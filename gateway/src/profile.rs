@@ -95,19 +95,24 @@ pub fn read(c: &mut dyn Sdo, comment: &str) -> anyhow::Result<Profile> {
     })
 }
 
-/// Writes a file atomically: a temporary file beside it, synced, then renamed over it.
+/// Writes a file atomically: a temporary file beside it (a unique name, created exclusively,
+/// removed on any failure), synced, renamed over it, then the directory synced so that the
+/// rename itself survives a power cut. The old file stays whole until the rename.
 pub fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let tmp = dir.join(format!(
-        ".{}.tmp{}",
-        path.file_name().and_then(|n| n.to_str()).unwrap_or("profile"),
-        std::process::id()
-    ));
-    let mut f = std::fs::File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
-    f.write_all(text.as_bytes())?;
-    f.sync_all()?;
-    drop(f);
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot replace {}", path.display()))?;
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("profile");
+    let mut tmp = tempfile::Builder::new()
+        .prefix(&format!(".{name}."))
+        .suffix(".tmp")
+        .tempfile_in(dir)
+        .with_context(|| format!("cannot write a temporary file in {}", dir.display()))?;
+    tmp.write_all(text.as_bytes()).with_context(|| format!("cannot write {}", tmp.path().display()))?;
+    tmp.as_file().sync_all().with_context(|| format!("cannot sync {}", tmp.path().display()))?;
+    // On failure the temporary file is deleted (tempfile's drop), never left behind.
+    tmp.persist(path).map_err(|e| e.error).with_context(|| format!("cannot replace {}", path.display()))?;
+    std::fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .with_context(|| format!("cannot sync the directory {}", dir.display()))?;
     Ok(())
 }
 
@@ -504,5 +509,30 @@ mod tests {
             to_dcf(&p, 16, "x.dcf").unwrap() + "\n[6000]\nParameterName=x\nDataType=0x0005\nParameterValue=1\n";
         let err = format!("{:#}", from_dcf(&foreign).unwrap_err());
         assert!(err.contains("0x6000:0: not in the hand's dictionary"), "{err}");
+    }
+
+    #[test]
+    fn an_atomic_write_replaces_the_file_whole_and_leaves_nothing_behind() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("node-16.toml");
+        write_atomic(&path, "first").unwrap();
+        write_atomic(&path, "second").unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "second");
+        let names = |d: &Path| std::fs::read_dir(d).unwrap().map(|e| e.unwrap().file_name()).collect::<Vec<_>>();
+        assert_eq!(names(dir.path()), vec![std::ffi::OsString::from("node-16.toml")], "no temporary file left");
+        // The rename fails (a directory where the file should go): an error naming the
+        // path, the directory as it was, and no temporary file left behind.
+        let blocked = dir.path().join("blocked.toml");
+        std::fs::create_dir(&blocked).unwrap();
+        std::fs::write(blocked.join("inside"), "kept").unwrap();
+        let err = format!("{:#}", write_atomic(&blocked, "new").unwrap_err());
+        assert!(err.contains("cannot replace") && err.contains("blocked.toml"), "{err}");
+        assert_eq!(std::fs::read_to_string(blocked.join("inside")).unwrap(), "kept");
+        let mut left = names(dir.path());
+        left.sort();
+        assert_eq!(left, vec![std::ffi::OsString::from("blocked.toml"), "node-16.toml".into()]);
+        // A directory that cannot be written: a clear error, nothing changed.
+        let err = format!("{:#}", write_atomic(&dir.path().join("missing/x.toml"), "x").unwrap_err());
+        assert!(err.contains("cannot write a temporary file in"), "{err}");
     }
 }

@@ -292,10 +292,30 @@ async fn a_hand_boots_is_started_and_answers_309_3_sessions() {
     assert_eq!(a[13], "[14] 16:operational", "the nodes heard and their states");
     assert_eq!(a[14], "[15] ERROR: 101 #Syntax error.");
 
-    // An oversized line is refused and the session goes on.
+    // Every line gets exactly one answer, as CANopenNode's gateway gives them: an oversized
+    // one its error with the sequence number it started with (and the session goes on), a
+    // blank or comment line an empty one; text is quoted, a quote inside doubled.
     let long = format!("[1] 16 read {}", "0".repeat(2000));
-    let a = session(r.ascii, &[&long, "[2] 16 read 0x1017 0 u16"]).await;
-    assert_eq!(a, vec!["ERROR: 101 #Syntax error.".to_string(), "[2] 200".to_string()]);
+    let unlock = format!("[9] 16 write 0x2F00 1 u32 {}", myohand_od::table::FACTORY_KEY);
+    let a = session(
+        r.ascii,
+        &[
+            &long,
+            &unlock,
+            "[2] 16 read 0x1017 0 u16",
+            "",
+            "   ",
+            "# a comment",
+            "[3] 16 write 0x2F01 0 vs \"fit \"\"B\"\"\"",
+            "[4] 16 read 0x2F01 0 vs",
+            "[5] 16 read 0x1008 0 vs",
+        ],
+    )
+    .await;
+    assert_eq!(&a[..6], ["[1] ERROR: 101 #Syntax error.", "[9] OK", "[2] 200", "", "", ""]);
+    assert_eq!(a[6], "[3] OK");
+    assert_eq!(a[7], "[4] \"fit \"\"B\"\"\"", "the text read back as written");
+    assert!(a[8].starts_with("[5] \"") && a[8].ends_with('"'), "the device name quoted: {}", a[8]);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
