@@ -4,10 +4,13 @@
 //! answers is dropped after a timeout, and with a token (non-loopback listeners) a session
 //! must begin with `auth TOKEN`.
 
-use std::time::Duration;
+use std::net::IpAddr;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 
+use crate::auth::{Auth, Verdict};
 use crate::gateway_ascii::{self as ascii, Command, RequestError};
 use crate::shell::{Gateway, GatewayError};
 
@@ -20,12 +23,14 @@ pub const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
 pub struct Session {
     pub sdo_timeout_ms: Option<u64>,
     authenticated: bool,
-    token: Option<String>,
+    auth: Arc<Auth>,
+    peer: IpAddr,
 }
 
 impl Session {
-    pub fn new(token: Option<String>) -> Session {
-        Session { sdo_timeout_ms: None, authenticated: token.is_none(), token }
+    /// A session from `peer` (a Unix socket's: unspecified), under the gateway's access control.
+    pub fn new(auth: Arc<Auth>, peer: IpAddr) -> Session {
+        Session { sdo_timeout_ms: None, authenticated: !auth.required(), auth, peer }
     }
 }
 
@@ -71,11 +76,22 @@ pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> String {
             Some(s) => (s.parse().ok(), w.next()),
             None => (None, first),
         };
-        if cmd == Some("auth") && w.next() == session.token.as_deref() && w.next().is_none() {
-            session.authenticated = true;
-            return ascii::ok(seq);
+        if cmd != Some("auth") {
+            return format!("{}ERROR: 102 #Authentication required: send `auth TOKEN` first.", ascii::prefix(seq));
         }
-        return format!("{}ERROR: 102 #Authentication required: send `auth TOKEN` first.", ascii::prefix(seq));
+        let given = w.next().filter(|_| w.next().is_none());
+        return match session.auth.check(session.peer, given, Instant::now()) {
+            Verdict::Allowed => {
+                session.authenticated = true;
+                ascii::ok(seq)
+            }
+            Verdict::Refused => format!("{}ERROR: 102 #Authentication failed.", ascii::prefix(seq)),
+            Verdict::Throttled(d) => format!(
+                "{}ERROR: 102 #Too many failed attempts from this address: try again in {} s.",
+                ascii::prefix(seq),
+                d.as_secs_f32().ceil() as u64
+            ),
+        };
     }
     let (seq, cmd) = ascii::parse(trimmed);
     let cmd = match cmd {
@@ -157,8 +173,7 @@ pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> String {
 }
 
 /// Serves one connection until it closes (or stops reading its answers).
-pub async fn serve_connection<S: AsyncRead + AsyncWrite + Unpin>(gw: Gateway, mut stream: S, token: Option<String>) {
-    let mut session = Session::new(token);
+pub async fn serve_connection<S: AsyncRead + AsyncWrite + Unpin>(gw: Gateway, mut stream: S, mut session: Session) {
     let mut framer = ascii::Framer::default();
     let mut chunk = [0u8; 1024];
     loop {
@@ -196,12 +211,12 @@ pub async fn serve_connection<S: AsyncRead + AsyncWrite + Unpin>(gw: Gateway, mu
 }
 
 /// Accepts TCP clients forever.
-pub async fn serve_tcp(gw: Gateway, listener: tokio::net::TcpListener, token: Option<String>) {
+pub async fn serve_tcp(gw: Gateway, listener: tokio::net::TcpListener, auth: Arc<Auth>) {
     loop {
         if let Ok((s, peer)) = listener.accept().await {
             let _ = s.set_nodelay(true);
             tracing::info!("309-3 client {peer}");
-            tokio::spawn(serve_connection(gw.clone(), s, token.clone()));
+            tokio::spawn(serve_connection(gw.clone(), s, Session::new(auth.clone(), peer.ip())));
         }
     }
 }
@@ -210,7 +225,8 @@ pub async fn serve_tcp(gw: Gateway, listener: tokio::net::TcpListener, token: Op
 pub async fn serve_unix(gw: Gateway, listener: tokio::net::UnixListener) {
     loop {
         if let Ok((s, _)) = listener.accept().await {
-            tokio::spawn(serve_connection(gw.clone(), s, None));
+            let open = Arc::new(Auth::open());
+            tokio::spawn(serve_connection(gw.clone(), s, Session::new(open, IpAddr::from([0, 0, 0, 0]))));
         }
     }
 }

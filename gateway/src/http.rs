@@ -12,13 +12,20 @@
 //! - `GET  /api/emcy`, `GET /api/stats`;
 //! - `GET  /api/events`: SSE, one JSON event per message (`node-up`, `emcy`, `pdo`, ...).
 //!
+//! - `POST /api/tickets`: a single-use ticket for `GET /api/events?ticket=T` within 30 s
+//!   (a browser's EventSource cannot send a header, and a token in a URL ends up in logs).
+//!
 //! With a token (required on a non-loopback address), every request needs
-//! `Authorization: Bearer TOKEN` (or `?token=TOKEN` for browsers' EventSource).
+//! `Authorization: Bearer TOKEN` (the event stream a ticket instead); a peer that fails too
+//! often is answered 429 with `Retry-After` (`auth`).
 
 use std::collections::HashMap;
 use std::convert::Infallible;
+use std::net::{IpAddr, SocketAddr};
+use std::sync::Arc;
+use std::time::Instant;
 
-use axum::extract::{Path, Query, Request, State};
+use axum::extract::{ConnectInfo, Path, Query, Request, State};
 use axum::http::StatusCode;
 use axum::middleware::Next;
 use axum::response::sse::{Event as SseEvent, KeepAlive, Sse};
@@ -28,6 +35,7 @@ use axum::{Json, Router};
 use futures_util::StreamExt;
 use serde_json::{json, Value as Json_};
 
+use crate::auth::{Auth, Verdict};
 use crate::gateway_ascii::number;
 use crate::sdo_client::SdoError;
 use crate::shell::{Gateway, GatewayError};
@@ -35,7 +43,7 @@ use crate::shell::{Gateway, GatewayError};
 #[derive(Clone)]
 struct AppState {
     gw: Gateway,
-    token: Option<String>,
+    auth: Arc<Auth>,
     hands: Vec<u8>,
 }
 
@@ -231,39 +239,67 @@ async fn events(State(s): State<AppState>) -> Sse<impl futures_util::Stream<Item
     Sse::new(stream).keep_alive(KeepAlive::default())
 }
 
-async fn auth(State(s): State<AppState>, req: Request, next: Next) -> Response {
-    if let Some(t) = &s.token {
-        let bearer =
-            req.headers().get("authorization").and_then(|h| h.to_str().ok()).and_then(|h| h.strip_prefix("Bearer "));
-        let query = req.uri().query().unwrap_or("").split('&').find_map(|kv| kv.strip_prefix("token="));
-        if bearer != Some(t.as_str()) && query != Some(t.as_str()) {
-            return ApiError(
-                StatusCode::UNAUTHORIZED,
-                json!({ "error": "a token is required (Authorization: Bearer TOKEN)" }),
+async fn require_auth(State(s): State<AppState>, req: Request, next: Next) -> Response {
+    if !s.auth.required() {
+        return next.run(req).await;
+    }
+    let peer =
+        req.extensions().get::<ConnectInfo<SocketAddr>>().map(|c| c.0.ip()).unwrap_or(IpAddr::from([0, 0, 0, 0]));
+    let now = Instant::now();
+    let bearer =
+        req.headers().get("authorization").and_then(|h| h.to_str().ok()).and_then(|h| h.strip_prefix("Bearer "));
+    let ticket = (req.uri().path() == "/api/events" && bearer.is_none())
+        .then(|| req.uri().query().unwrap_or("").split('&').find_map(|kv| kv.strip_prefix("ticket=")))
+        .flatten();
+    let verdict = match ticket {
+        Some(t) => s.auth.check_ticket(peer, t, now),
+        None => s.auth.check(peer, bearer, now),
+    };
+    match verdict {
+        Verdict::Allowed => next.run(req).await,
+        Verdict::Refused => ApiError(
+            StatusCode::UNAUTHORIZED,
+            json!({ "error": "a token is required (Authorization: Bearer TOKEN; the event stream: ?ticket= from POST /api/tickets)" }),
+        )
+        .into_response(),
+        Verdict::Throttled(d) => {
+            let secs = d.as_secs_f32().ceil() as u64;
+            let mut r = ApiError(
+                StatusCode::TOO_MANY_REQUESTS,
+                json!({ "error": format!("too many failed attempts from this address: try again in {secs} s") }),
             )
             .into_response();
+            r.headers_mut().insert("retry-after", axum::http::HeaderValue::from(secs));
+            r
         }
     }
-    next.run(req).await
+}
+
+async fn ticket(State(s): State<AppState>) -> Result<Json<Json_>, ApiError> {
+    match s.auth.issue_ticket(Instant::now()) {
+        Some(t) => Ok(Json(json!({ "ticket": t, "expires_in_s": crate::auth::TICKET_LIFETIME.as_secs() }))),
+        None => Err(ApiError(StatusCode::SERVICE_UNAVAILABLE, json!({ "error": "too many tickets outstanding" }))),
+    }
 }
 
 /// The API's routes.
-pub fn router(gw: Gateway, token: Option<String>, hands: Vec<u8>) -> Router {
-    let state = AppState { gw, token, hands };
+pub fn router(gw: Gateway, auth: Arc<Auth>, hands: Vec<u8>) -> Router {
+    let state = AppState { gw, auth, hands };
     Router::new()
         .route("/api/nodes", get(nodes))
         .route("/api/emcy", get(emcy))
         .route("/api/stats", get(stats))
         .route("/api/scan", post(scan))
         .route("/api/events", get(events))
+        .route("/api/tickets", post(ticket))
         .route("/api/nodes/{node}/sdo/{index}/{sub}", get(sdo_read).put(sdo_write))
         .route("/api/nodes/{node}/nmt/{cmd}", post(nmt))
         .route("/api/nodes/{node}/override", post(override_hold))
-        .layer(axum::middleware::from_fn_with_state(state.clone(), auth))
+        .layer(axum::middleware::from_fn_with_state(state.clone(), require_auth))
         .with_state(state)
 }
 
 /// Serves the API on a bound listener.
 pub async fn serve(listener: tokio::net::TcpListener, app: Router) -> std::io::Result<()> {
-    axum::serve(listener, app).await
+    axum::serve(listener, app.into_make_service_with_connect_info::<SocketAddr>()).await
 }

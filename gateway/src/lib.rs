@@ -11,10 +11,13 @@
 //!   all-or-nothing import), shared by the CLI and the gateway's configuration manager.
 //! - [`lss`]: LSS master (one channel, Fastscan that fails cleanly).
 //! - [`master`]: all of them behind one core (per-node SDO queues, EMCY log, events).
+//! - [`auth`]: the token, the per-peer throttle of failed attempts, the event stream's
+//!   tickets, shared by the servers.
 
 pub mod access;
 pub mod ascii_client;
 pub mod ascii_server;
+pub mod auth;
 pub mod config;
 pub mod eds;
 pub mod emcy;

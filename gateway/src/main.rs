@@ -12,6 +12,7 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context};
 use clap::Parser;
+use myohand_gateway::auth::{Auth, Token};
 use myohand_gateway::{ascii_server, config, eds::Eds, http, shell};
 use myohand_sim::canbus::{AsyncSocketCan, Hub};
 use myohand_sim::record::{Recorded, Recording, RotatingLog};
@@ -52,10 +53,18 @@ struct Args {
     /// JSON API and event stream over HTTP.
     #[arg(long, value_name = "ADDR")]
     http: Option<SocketAddr>,
-    /// Token required of clients (required when listening beyond loopback); or
-    /// MYOHAND_GATEWAY_TOKEN.
-    #[arg(long, env = "MYOHAND_GATEWAY_TOKEN", hide_env_values = true)]
+    /// Token required of clients (required when listening beyond loopback; at least 8
+    /// characters, no spaces); or MYOHAND_GATEWAY_TOKEN. Prefer --token-file: a token in the
+    /// arguments shows in the process list.
+    #[arg(long, env = "MYOHAND_GATEWAY_TOKEN", hide_env_values = true, conflicts_with = "token_file")]
     token: Option<String>,
+    /// The token from a file (its first line).
+    #[arg(long, value_name = "FILE")]
+    token_file: Option<PathBuf>,
+    /// The Unix socket's group (a name or a number): its members may use the gateway. The
+    /// socket is created with mode 0660.
+    #[arg(long, value_name = "GROUP", requires = "unix")]
+    unix_group: Option<String>,
     /// Approved configurations: DIR/node-NN.toml (or .dcf). Such a node is held in
     /// pre-operational at each boot until it matches, or is restored, stored and read back.
     #[arg(long, value_name = "DIR")]
@@ -136,10 +145,69 @@ async fn event_log(mut rx: tokio::sync::broadcast::Receiver<Arc<shell::GwEvent>>
     }
 }
 
+/// The access control from --token, --token-file or the environment: a token that is empty
+/// or too weak is refused at start, never taken as "no token".
+fn auth(args: &Args) -> anyhow::Result<Auth> {
+    let text = match (&args.token, &args.token_file) {
+        (Some(t), _) => Some(t.clone()),
+        (None, Some(f)) => Some(
+            std::fs::read_to_string(f)
+                .with_context(|| format!("cannot read the token file {}", f.display()))?
+                .lines()
+                .next()
+                .unwrap_or("")
+                .to_string(),
+        ),
+        (None, None) => None,
+    };
+    Ok(match text {
+        Some(t) => Auth::with_token(Token::new(&t).context("--token")?),
+        None => Auth::open(),
+    })
+}
+
+/// Listens on a Unix socket: a stale socket at the path is replaced, anything else there is
+/// an error (never removed); the socket gets mode 0660 and the group asked for.
+fn unix_listener(path: &std::path::Path, group: Option<&str>) -> anyhow::Result<tokio::net::UnixListener> {
+    use std::os::unix::fs::{FileTypeExt, PermissionsExt};
+    match std::fs::symlink_metadata(path) {
+        Ok(m) if m.file_type().is_socket() => {
+            std::fs::remove_file(path).with_context(|| format!("cannot replace the socket {}", path.display()))?
+        }
+        Ok(_) => bail!("{} exists and is not a socket: not removed; give another --unix path", path.display()),
+        Err(_) => {}
+    }
+    let l = tokio::net::UnixListener::bind(path).with_context(|| format!("cannot listen on {}", path.display()))?;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o660))
+        .with_context(|| format!("cannot set the mode of {}", path.display()))?;
+    if let Some(g) = group {
+        let gid = match g.parse::<u32>() {
+            Ok(n) => n,
+            Err(_) => nix::unistd::Group::from_name(g)
+                .with_context(|| format!("cannot look up the group {g}"))?
+                .with_context(|| format!("no group named {g}"))?
+                .gid
+                .as_raw(),
+        };
+        std::os::unix::fs::chown(path, None, Some(gid))
+            .with_context(|| format!("cannot give {} to the group {g}", path.display()))?;
+    }
+    Ok(l)
+}
+
+/// Removes the Unix socket at the end, if it is still a socket.
+fn remove_socket(path: &std::path::Path) {
+    use std::os::unix::fs::FileTypeExt;
+    if std::fs::symlink_metadata(path).is_ok_and(|m| m.file_type().is_socket()) {
+        let _ = std::fs::remove_file(path);
+    }
+}
+
 async fn run(args: Args) -> anyhow::Result<()> {
+    let auth = Arc::new(auth(&args)?);
     let needs_token = |a: &SocketAddr| !a.ip().is_loopback();
-    if (needs_token(&args.listen) || args.http.as_ref().is_some_and(needs_token)) && args.token.is_none() {
-        bail!("listening beyond loopback needs a token: --token or MYOHAND_GATEWAY_TOKEN");
+    if (needs_token(&args.listen) || args.http.as_ref().is_some_and(needs_token)) && !auth.required() {
+        bail!("listening beyond loopback needs a token: --token-file, --token or MYOHAND_GATEWAY_TOKEN");
     }
     let mut eds = Vec::new();
     for spec in &args.eds {
@@ -221,17 +289,16 @@ async fn run(args: Args) -> anyhow::Result<()> {
         .await
         .with_context(|| format!("cannot listen on {}", args.listen))?;
     tracing::info!("CiA 309-3 gateway on {}", tcp.local_addr()?);
-    tokio::spawn(ascii_server::serve_tcp(gw.clone(), tcp, args.token.clone()));
+    tokio::spawn(ascii_server::serve_tcp(gw.clone(), tcp, auth.clone()));
     if let Some(path) = &args.unix {
-        let _ = std::fs::remove_file(path);
-        let l = tokio::net::UnixListener::bind(path).with_context(|| format!("cannot listen on {}", path.display()))?;
+        let l = unix_listener(path, args.unix_group.as_deref())?;
         tracing::info!("CiA 309-3 gateway on {}", path.display());
         tokio::spawn(ascii_server::serve_unix(gw.clone(), l));
     }
     if let Some(addr) = args.http {
         let l = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("cannot listen on {addr}"))?;
         tracing::info!("HTTP API on http://{}", l.local_addr()?);
-        let app = http::router(gw.clone(), args.token.clone(), args.hands.clone());
+        let app = http::router(gw.clone(), auth.clone(), args.hands.clone());
         tokio::spawn(async move { http::serve(l, app).await });
     }
     if let Some(path) = &args.event_log {
@@ -267,7 +334,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
     }
     recording.flush()?;
     if let Some(path) = &args.unix {
-        let _ = std::fs::remove_file(path);
+        remove_socket(path);
     }
     Ok(())
 }

@@ -30,7 +30,20 @@ fn bad_arguments_are_clear_errors() {
     let garbage_key = std::env::temp_dir().join(format!("myohand-gw-key-{}", std::process::id()));
     std::fs::write(&garbage_key, "not a key\n").unwrap();
     let key = garbage_key.to_str().unwrap();
-    let cases: [(&[&str], &str); 7] = [
+    // A path that is not a socket is never removed, and a weak token never means none.
+    let not_a_socket = std::env::temp_dir().join(format!("myohand-gw-notsock-{}", std::process::id()));
+    std::fs::write(&not_a_socket, "a patient's notes\n").unwrap();
+    let sock = not_a_socket.to_str().unwrap();
+    let empty_token = std::env::temp_dir().join(format!("myohand-gw-token-{}", std::process::id()));
+    std::fs::write(&empty_token, "\n").unwrap();
+    let token_file = empty_token.to_str().unwrap();
+    let port = format!("127.0.0.1:{}", free_port());
+    let cases: [(&[&str], &str); 12] = [
+        (&["--sim", "--listen", &port, "--unix", sock], "exists and is not a socket: not removed"),
+        (&["--sim", "--token", ""], "the token is empty"),
+        (&["--sim", "--token", "short"], "shorter than 8"),
+        (&["--sim", "--token-file", token_file], "the token is empty"),
+        (&["--sim", "--token-file", "/nonexistent/token"], "cannot read the token file /nonexistent/token"),
         (&["--sim", "--key-file", key], "the access key must be a number"),
         (&["--sim", "--key-file", "/nonexistent/key"], "cannot read /nonexistent/key"),
         (&["--sim", "--record", "/nonexistent/dir/bus.log"], "cannot record to /nonexistent/dir/bus.log"),
@@ -50,11 +63,16 @@ fn bad_arguments_are_clear_errors() {
     let o = gateway().output().unwrap();
     assert_eq!(o.status.code(), Some(2), "neither --bus nor --sim: a usage error");
     std::fs::remove_file(garbage_key).unwrap();
+    assert_eq!(std::fs::read_to_string(&not_a_socket).unwrap(), "a patient's notes\n", "left as it was");
+    std::fs::remove_file(not_a_socket).unwrap();
+    std::fs::remove_file(empty_token).unwrap();
 }
 
 #[test]
 fn the_simulated_bus_and_hand_answer_on_309_3_and_http() {
     let (a, h) = (free_port(), free_port());
+    let sock = std::env::temp_dir().join(format!("myohand-gw-{}.sock", std::process::id()));
+    let gid = std::fs::metadata(std::env::temp_dir()).map(|m| std::os::unix::fs::MetadataExt::gid(&m)).unwrap();
     let mut child = gateway()
         .args([
             "--sim",
@@ -64,6 +82,10 @@ fn the_simulated_bus_and_hand_answer_on_309_3_and_http() {
             &format!("127.0.0.1:{a}"),
             "--http",
             &format!("127.0.0.1:{h}"),
+            "--unix",
+            sock.to_str().unwrap(),
+            "--unix-group",
+            &gid.to_string(),
         ])
         .args(["--seconds", "20"])
         .stderr(Stdio::piped())
@@ -96,6 +118,18 @@ fn the_simulated_bus_and_hand_answer_on_309_3_and_http() {
         std::thread::sleep(Duration::from_millis(100));
     };
     assert!(body.contains("\"node\":16") && body.contains("\"state\":\"operational\""), "{body}");
+    // The Unix socket: a socket, mode 0660, the group asked for; it answers too.
+    use std::os::unix::fs::{FileTypeExt, MetadataExt};
+    let m = std::fs::symlink_metadata(&sock).unwrap();
+    assert!(m.file_type().is_socket());
+    assert_eq!(m.mode() & 0o777, 0o660, "mode {:o}", m.mode() & 0o777);
+    assert_eq!(m.gid(), gid);
+    let mut u = std::os::unix::net::UnixStream::connect(&sock).unwrap();
+    u.write_all(b"[2] 16 read 0x1018 4 u32\n").unwrap();
+    let mut answer = String::new();
+    BufReader::new(u).read_line(&mut answer).unwrap();
+    assert_eq!(answer, "[2] 77\r\n");
     child.kill().unwrap();
     child.wait().unwrap();
+    let _ = std::fs::remove_file(&sock);
 }

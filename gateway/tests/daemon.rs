@@ -8,6 +8,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use myohand_device::{CanFrame, RamNvm};
+use myohand_gateway::auth::{Auth, Token};
 use myohand_gateway::shell::{Gateway, GwEvent, Options};
 use myohand_gateway::{ascii_server, config, http};
 use myohand_sim::canbus::{CanBus, Hub, Port};
@@ -172,10 +173,14 @@ async fn rig(token: Option<&str>) -> Rig {
     let gw = Gateway::spawn(opts, move || Ok(first.lock().expect("port").take().unwrap_or_else(|| h.async_port())));
     let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let ascii = l.local_addr().unwrap();
-    tokio::spawn(ascii_server::serve_tcp(gw.clone(), l, token.map(String::from)));
+    let auth = std::sync::Arc::new(match token {
+        Some(t) => Auth::with_token(Token::new(t).unwrap()),
+        None => Auth::open(),
+    });
+    tokio::spawn(ascii_server::serve_tcp(gw.clone(), l, auth.clone()));
     let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let http_addr = l.local_addr().unwrap();
-    tokio::spawn(http::serve(l, http::router(gw.clone(), token.map(String::from), vec![16])));
+    tokio::spawn(http::serve(l, http::router(gw.clone(), auth, vec![16])));
     Rig { hub, gw, ascii, http: http_addr }
 }
 
@@ -413,20 +418,56 @@ async fn the_http_api_reads_writes_streams_and_refuses_bad_requests() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn with_a_token_requests_without_it_are_refused() {
-    let r = rig(Some("s3cret")).await;
+    let r = rig(Some("s3cret-token")).await;
     let (st, _) = request(r.http, "GET", "/api/nodes", "", "").await;
     assert_eq!(st, 401);
     let (st, _) = request(r.http, "GET", "/api/nodes", "Authorization: Bearer nope\r\n", "").await;
     assert_eq!(st, 401);
-    let (st, _) = request(r.http, "GET", "/api/nodes", "Authorization: Bearer s3cret\r\n", "").await;
-    assert_eq!(st, 200);
-    let a =
-        session(r.ascii, &["[1] 16 read 0x1017 0 u16", "[2] auth wrong", "[3] auth s3cret", "[4] set sdo_timeout 50"])
-            .await;
-    assert!(a[0].starts_with("[1] ERROR: 102"), "{}", a[0]);
-    assert!(a[1].starts_with("[2] ERROR: 102"), "{}", a[1]);
+    let (st, _) = request(r.http, "GET", "/api/nodes", "Authorization: Bearer s3cret-token\r\n", "").await;
+    assert_eq!(st, 200, "a success clears the failures");
+    let a = session(
+        r.ascii,
+        &["[1] 16 read 0x1017 0 u16", "[2] auth wrong", "[3] auth s3cret-token", "[4] set sdo_timeout 50"],
+    )
+    .await;
+    assert!(a[0].starts_with("[1] ERROR: 102 #Authentication required"), "{}", a[0]);
+    assert_eq!(a[1], "[2] ERROR: 102 #Authentication failed.");
     assert_eq!(a[2], "[3] OK");
     assert_eq!(a[3], "[4] OK");
+
+    // The event stream: never the token in the URL; a ticket, once.
+    let bearer = "Authorization: Bearer s3cret-token\r\n";
+    let (st, _) = request(r.http, "GET", "/api/events?token=s3cret-token", "", "").await;
+    assert_eq!(st, 401, "a token in the URL is not taken");
+    let (st, b) = request(r.http, "POST", "/api/tickets", bearer, "").await;
+    assert_eq!(st, 200, "{b}");
+    let ticket = serde_json::from_str::<serde_json::Value>(&b).unwrap()["ticket"].as_str().unwrap().to_string();
+    let mut s = tokio::net::TcpStream::connect(r.http).await.unwrap();
+    s.write_all(format!("GET /api/events?ticket={ticket} HTTP/1.1\r\nHost: t\r\n\r\n").as_bytes()).await.unwrap();
+    let mut head = [0u8; 512];
+    let n = tokio::time::timeout(Duration::from_secs(3), s.read(&mut head)).await.unwrap().unwrap();
+    let head = String::from_utf8_lossy(&head[..n]);
+    assert!(head.starts_with("HTTP/1.1 200") && head.contains("text/event-stream"), "{head}");
+    drop(s);
+    let (st, _) = request(r.http, "GET", &format!("/api/events?ticket={ticket}"), "", "").await;
+    assert_eq!(st, 401, "a ticket opens the stream once");
+    let (st, _) = request(r.http, "POST", "/api/tickets", "", "").await;
+    assert_eq!(st, 401, "a ticket needs the token");
+
+    // Failed attempts from one address: after five, it waits, whichever server it tries
+    // (the right token too), and is told for how long.
+    for _ in 0..3 {
+        let (st, _) = request(r.http, "GET", "/api/nodes", "Authorization: Bearer guess\r\n", "").await;
+        assert_eq!(st, 401);
+    }
+    let (st, b) = request(r.http, "GET", "/api/nodes", bearer, "").await;
+    assert_eq!(st, 429, "{b}");
+    assert!(b.contains("try again in 1 s"), "{b}");
+    let a = session(r.ascii, &["[5] auth s3cret-token"]).await;
+    assert!(a[0].starts_with("[5] ERROR: 102 #Too many failed attempts"), "{}", a[0]);
+    tokio::time::sleep(Duration::from_millis(1100)).await;
+    let a = session(r.ascii, &["[6] auth s3cret-token"]).await;
+    assert_eq!(a[0], "[6] OK", "after the wait");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

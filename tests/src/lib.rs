@@ -81,7 +81,12 @@ impl ServedGateway {
         let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("a free loopback port");
         let port = listener.local_addr().expect("bound").port();
         listener.set_nonblocking(true).expect("nonblocking");
-        let token = token.map(String::from);
+        let auth = std::sync::Arc::new(match token {
+            Some(t) => {
+                myohand_gateway::auth::Auth::with_token(myohand_gateway::auth::Token::new(t).expect("a valid token"))
+            }
+            None => myohand_gateway::auth::Auth::open(),
+        });
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
         let shell = std::thread::spawn(move || {
             let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("a runtime");
@@ -92,7 +97,7 @@ impl ServedGateway {
                         Ok(first_port.lock().expect("port").take().unwrap_or_else(|| h.async_port()))
                     });
                 let l = tokio::net::TcpListener::from_std(listener).expect("tokio listener");
-                tokio::spawn(myohand_gateway::ascii_server::serve_tcp(gw, l, token));
+                tokio::spawn(myohand_gateway::ascii_server::serve_tcp(gw, l, auth));
                 let _ = rx.await;
             });
         });

@@ -122,19 +122,19 @@ fn profiles_round_trip_through_the_gateway_and_an_interrupted_import_changes_not
 
 #[test]
 fn bus_only_commands_an_unreachable_gateway_and_the_token_are_clear_errors() {
-    let gw = ServedGateway::start(Some("t0ken"), None);
+    let gw = ServedGateway::start(Some("t0ken-cli-test"), None);
     let (code, _, err) = myohand(&gw, &["info"], &[]);
     assert_ne!(code, 0);
     assert!(err.contains("Authentication required") || err.contains("refused"), "{err}");
     let (code, _, err) = myohand(&gw, &["info"], &[("MYOHAND_GATEWAY_TOKEN", "wrong")]);
     assert_ne!(code, 0);
     assert!(err.contains("token"), "{err}");
-    let (code, out, err) = myohand(&gw, &["info", "--json"], &[("MYOHAND_GATEWAY_TOKEN", "t0ken")]);
+    let (code, out, err) = myohand(&gw, &["info", "--json"], &[("MYOHAND_GATEWAY_TOKEN", "t0ken-cli-test")]);
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("\"serial\": 7"));
 
     for args in [&["test", "closing-time"][..], &["log", "record", "/tmp/x.log", "--duration", "100ms"][..]] {
-        let (code, _, err) = myohand(&gw, args, &[("MYOHAND_GATEWAY_TOKEN", "t0ken")]);
+        let (code, _, err) = myohand(&gw, args, &[("MYOHAND_GATEWAY_TOKEN", "t0ken-cli-test")]);
         assert_ne!(code, 0, "{args:?}");
         assert!(err.contains("needs the bus"), "{args:?}: {err}");
     }
