@@ -19,6 +19,24 @@ const HELP: &str = "Commands (CiA 309-3, cocomm syntax): [seq] NODE read INDEX S
 /// How long a client may take to accept an answer before it is dropped.
 pub const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
 
+/// The bounds of the 309-3 servers (`--max-connections`, `--idle-timeout-s`,
+/// `--auth-timeout-s`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Limits {
+    /// Sessions at once per listener; one more is told so and closed.
+    pub max_connections: usize,
+    /// A session that sends no line for this long is closed.
+    pub idle_timeout: Duration,
+    /// A session that must authenticate and has not within this long is closed.
+    pub auth_timeout: Duration,
+}
+
+impl Default for Limits {
+    fn default() -> Limits {
+        Limits { max_connections: 64, idle_timeout: Duration::from_secs(300), auth_timeout: Duration::from_secs(10) }
+    }
+}
+
 /// Per-connection state.
 pub struct Session {
     pub sdo_timeout_ms: Option<u64>,
@@ -173,13 +191,38 @@ pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> String {
 }
 
 /// Serves one connection until it closes (or stops reading its answers).
-pub async fn serve_connection<S: AsyncRead + AsyncWrite + Unpin>(gw: Gateway, mut stream: S, mut session: Session) {
+pub async fn serve_connection<S: AsyncRead + AsyncWrite + Unpin>(
+    gw: Gateway,
+    mut stream: S,
+    mut session: Session,
+    limits: Limits,
+) {
     let mut framer = ascii::Framer::default();
     let mut chunk = [0u8; 1024];
+    // One timer for the session, moved on at each line (not one armed per read): the
+    // authentication's deadline until the session has authenticated, then the idle time.
+    let auth_deadline = tokio::time::Instant::now() + limits.auth_timeout;
+    let deadline = |s: &Session| {
+        if s.authenticated {
+            tokio::time::Instant::now() + limits.idle_timeout
+        } else {
+            auth_deadline
+        }
+    };
+    let timer = tokio::time::sleep_until(deadline(&session));
+    tokio::pin!(timer);
     loop {
-        let n = match stream.read(&mut chunk).await {
-            Ok(0) | Err(_) => return,
-            Ok(n) => n,
+        let n = tokio::select! {
+            r = stream.read(&mut chunk) => match r {
+                Ok(0) | Err(_) => return,
+                Ok(n) => n,
+            },
+            _ = &mut timer => {
+                let why = if session.authenticated { "Idle for too long" } else { "Authentication timed out" };
+                let line = format!("ERROR: 102 #{why}: the session is closed.\r\n");
+                let _ = tokio::time::timeout(WRITE_TIMEOUT, stream.write_all(line.as_bytes())).await;
+                return;
+            }
         };
         for &b in &chunk[..n] {
             // Every line gets exactly one answer: a blank or comment line an empty one, an
@@ -190,6 +233,9 @@ pub async fn serve_connection<S: AsyncRead + AsyncWrite + Unpin>(gw: Gateway, mu
                 Some(ascii::Frame::Line(line)) if ascii::is_blank_or_comment(&line) => Some(String::new()),
                 Some(ascii::Frame::Line(line)) => Some(answer(&gw, &mut session, &line).await),
             };
+            if reply.is_some() {
+                timer.as_mut().reset(deadline(&session));
+            }
             let Some(mut r) = reply else { continue };
             r.push_str("\r\n");
             // Most answers go out at once; only what the socket does not take now waits,
@@ -211,22 +257,69 @@ pub async fn serve_connection<S: AsyncRead + AsyncWrite + Unpin>(gw: Gateway, mu
 }
 
 /// Accepts TCP clients forever.
-pub async fn serve_tcp(gw: Gateway, listener: tokio::net::TcpListener, auth: Arc<Auth>) {
+pub async fn serve_tcp(gw: Gateway, listener: tokio::net::TcpListener, auth: Arc<Auth>, limits: Limits) {
+    let mut admit = Admission::new(limits);
     loop {
-        if let Ok((s, peer)) = listener.accept().await {
-            let _ = s.set_nodelay(true);
-            tracing::info!("309-3 client {peer}");
-            tokio::spawn(serve_connection(gw.clone(), s, Session::new(auth.clone(), peer.ip())));
-        }
+        let Some((s, peer)) = admit.accepted(listener.accept().await).await else { continue };
+        let _ = s.set_nodelay(true);
+        tracing::info!("309-3 client {peer}");
+        admit.spawn(gw.clone(), s, Session::new(auth.clone(), peer.ip())).await;
     }
 }
 
 /// Accepts Unix-socket clients forever (file permissions are the access control).
-pub async fn serve_unix(gw: Gateway, listener: tokio::net::UnixListener) {
+pub async fn serve_unix(gw: Gateway, listener: tokio::net::UnixListener, limits: Limits) {
+    let open = Arc::new(Auth::open());
+    let mut admit = Admission::new(limits);
     loop {
-        if let Ok((s, _)) = listener.accept().await {
-            let open = Arc::new(Auth::open());
-            tokio::spawn(serve_connection(gw.clone(), s, Session::new(open, IpAddr::from([0, 0, 0, 0]))));
+        let Some((s, _)) = admit.accepted(listener.accept().await).await else { continue };
+        admit.spawn(gw.clone(), s, Session::new(open.clone(), IpAddr::from([0, 0, 0, 0]))).await;
+    }
+}
+
+/// A listener's admission of sessions: the cap on sessions at once, and the wait after a
+/// failed accept (out of file descriptors, say), doubling from 10 ms to 1 s, so that a
+/// listener that cannot accept does not spin.
+struct Admission {
+    limits: Limits,
+    sessions: Arc<tokio::sync::Semaphore>,
+    backoff: Duration,
+}
+
+impl Admission {
+    fn new(limits: Limits) -> Admission {
+        let sessions = Arc::new(tokio::sync::Semaphore::new(limits.max_connections));
+        Admission { limits, sessions, backoff: Duration::from_millis(10) }
+    }
+
+    /// The accepted connection, or none after the wait for a failed accept.
+    async fn accepted<T>(&mut self, r: std::io::Result<T>) -> Option<T> {
+        match r {
+            Ok(t) => {
+                self.backoff = Duration::from_millis(10);
+                Some(t)
+            }
+            Err(e) => {
+                tracing::warn!("309-3: accept failed ({e}); again in {} ms", self.backoff.as_millis());
+                tokio::time::sleep(self.backoff).await;
+                self.backoff = (self.backoff * 2).min(Duration::from_secs(1));
+                None
+            }
         }
+    }
+
+    /// Serves the session, or over the cap tells it so and closes it.
+    async fn spawn<S: AsyncRead + AsyncWrite + Unpin + Send + 'static>(&self, gw: Gateway, mut s: S, session: Session) {
+        let Ok(permit) = self.sessions.clone().try_acquire_owned() else {
+            tracing::warn!("309-3: a session refused, the connection cap is reached");
+            let line = b"ERROR: 102 #Too many sessions at once: try again later.\r\n";
+            let _ = tokio::time::timeout(WRITE_TIMEOUT, s.write_all(line)).await;
+            return;
+        };
+        let limits = self.limits;
+        tokio::spawn(async move {
+            serve_connection(gw, s, session, limits).await;
+            drop(permit);
+        });
     }
 }

@@ -244,7 +244,7 @@ async fn require_auth(State(s): State<AppState>, req: Request, next: Next) -> Re
         return next.run(req).await;
     }
     let peer =
-        req.extensions().get::<ConnectInfo<SocketAddr>>().map(|c| c.0.ip()).unwrap_or(IpAddr::from([0, 0, 0, 0]));
+        req.extensions().get::<ConnectInfo<PeerAddr>>().map(|c| c.0 .0.ip()).unwrap_or(IpAddr::from([0, 0, 0, 0]));
     let now = Instant::now();
     let bearer =
         req.headers().get("authorization").and_then(|h| h.to_str().ok()).and_then(|h| h.strip_prefix("Bearer "));
@@ -296,10 +296,104 @@ pub fn router(gw: Gateway, auth: Arc<Auth>, hands: Vec<u8>) -> Router {
         .route("/api/nodes/{node}/nmt/{cmd}", post(nmt))
         .route("/api/nodes/{node}/override", post(override_hold))
         .layer(axum::middleware::from_fn_with_state(state.clone(), require_auth))
+        .layer(tower_http::timeout::TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, REQUEST_TIMEOUT))
+        .layer(tower_http::limit::RequestBodyLimitLayer::new(MAX_BODY))
         .with_state(state)
 }
 
-/// Serves the API on a bound listener.
+/// Serves the API on a bound listener, with the default cap on connections (64).
 pub async fn serve(listener: tokio::net::TcpListener, app: Router) -> std::io::Result<()> {
-    axum::serve(listener, app.into_make_service_with_connect_info::<SocketAddr>()).await
+    serve_capped(listener, app, 64).await
+}
+/// Largest request body accepted (a write's JSON is a few hundred bytes).
+pub const MAX_BODY: usize = 64 * 1024;
+/// Longest a request may take to be answered (a scan of 127 ids at its longest timeout is
+/// 13 s); the event stream's answer is its start, the stream itself is not bounded.
+pub const REQUEST_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// A listener that holds at most `max` connections at once: past the cap, new ones wait in
+/// the kernel's backlog until one closes (the permit goes with the connection).
+pub struct CappedListener {
+    inner: tokio::net::TcpListener,
+    permits: Arc<tokio::sync::Semaphore>,
+}
+
+impl CappedListener {
+    pub fn new(inner: tokio::net::TcpListener, max: usize) -> CappedListener {
+        CappedListener { inner, permits: Arc::new(tokio::sync::Semaphore::new(max)) }
+    }
+}
+
+/// A connection and its place under the cap.
+pub struct CappedStream {
+    stream: tokio::net::TcpStream,
+    _permit: tokio::sync::OwnedSemaphorePermit,
+}
+
+impl tokio::io::AsyncRead for CappedStream {
+    fn poll_read(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &mut tokio::io::ReadBuf<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.stream).poll_read(cx, buf)
+    }
+}
+
+impl tokio::io::AsyncWrite for CappedStream {
+    fn poll_write(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &[u8],
+    ) -> std::task::Poll<std::io::Result<usize>> {
+        std::pin::Pin::new(&mut self.stream).poll_write(cx, buf)
+    }
+    fn poll_flush(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.stream).poll_flush(cx)
+    }
+    fn poll_shutdown(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.stream).poll_shutdown(cx)
+    }
+}
+
+impl axum::serve::Listener for CappedListener {
+    type Io = CappedStream;
+    type Addr = SocketAddr;
+
+    async fn accept(&mut self) -> (CappedStream, SocketAddr) {
+        let permit = self.permits.clone().acquire_owned().await.expect("the semaphore is never closed");
+        // axum's own listener: a failed accept is retried after a pause, never in a spin.
+        let (stream, addr) = axum::serve::Listener::accept(&mut self.inner).await;
+        (CappedStream { stream, _permit: permit }, addr)
+    }
+
+    fn local_addr(&self) -> std::io::Result<SocketAddr> {
+        self.inner.local_addr()
+    }
+}
+
+/// The peer's address, for the throttle of failed attempts.
+#[derive(Clone, Copy, Debug)]
+pub struct PeerAddr(pub SocketAddr);
+
+impl axum::extract::connect_info::Connected<axum::serve::IncomingStream<'_, CappedListener>> for PeerAddr {
+    fn connect_info(s: axum::serve::IncomingStream<'_, CappedListener>) -> PeerAddr {
+        PeerAddr(*s.remote_addr())
+    }
+}
+
+/// Serves the API on a bound listener, at most `max_connections` at once.
+pub async fn serve_capped(
+    listener: tokio::net::TcpListener,
+    app: Router,
+    max_connections: usize,
+) -> std::io::Result<()> {
+    axum::serve(CappedListener::new(listener, max_connections), app.into_make_service_with_connect_info::<PeerAddr>())
+        .await
 }

@@ -58,6 +58,16 @@ struct Args {
     /// arguments shows in the process list.
     #[arg(long, env = "MYOHAND_GATEWAY_TOKEN", hide_env_values = true, conflicts_with = "token_file")]
     token: Option<String>,
+    /// 309-3 sessions at once, per listener (one more is told so and closed); HTTP
+    /// connections at once.
+    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u16).range(1..=4096))]
+    max_connections: u16,
+    /// A 309-3 session with no request for this long is closed (s).
+    #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u64).range(1..=86_400))]
+    idle_timeout_s: u64,
+    /// A 309-3 session that must authenticate and has not within this long is closed (s).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=600))]
+    auth_timeout_s: u64,
     /// The token from a file (its first line).
     #[arg(long, value_name = "FILE")]
     token_file: Option<PathBuf>,
@@ -289,17 +299,23 @@ async fn run(args: Args) -> anyhow::Result<()> {
         .await
         .with_context(|| format!("cannot listen on {}", args.listen))?;
     tracing::info!("CiA 309-3 gateway on {}", tcp.local_addr()?);
-    tokio::spawn(ascii_server::serve_tcp(gw.clone(), tcp, auth.clone()));
+    let limits = ascii_server::Limits {
+        max_connections: args.max_connections as usize,
+        idle_timeout: std::time::Duration::from_secs(args.idle_timeout_s),
+        auth_timeout: std::time::Duration::from_secs(args.auth_timeout_s),
+    };
+    tokio::spawn(ascii_server::serve_tcp(gw.clone(), tcp, auth.clone(), limits));
     if let Some(path) = &args.unix {
         let l = unix_listener(path, args.unix_group.as_deref())?;
         tracing::info!("CiA 309-3 gateway on {}", path.display());
-        tokio::spawn(ascii_server::serve_unix(gw.clone(), l));
+        tokio::spawn(ascii_server::serve_unix(gw.clone(), l, limits));
     }
     if let Some(addr) = args.http {
         let l = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("cannot listen on {addr}"))?;
         tracing::info!("HTTP API on http://{}", l.local_addr()?);
         let app = http::router(gw.clone(), auth.clone(), args.hands.clone());
-        tokio::spawn(async move { http::serve(l, app).await });
+        let max = args.max_connections as usize;
+        tokio::spawn(async move { http::serve_capped(l, app, max).await });
     }
     if let Some(path) = &args.event_log {
         let file = std::fs::OpenOptions::new()

@@ -68,11 +68,18 @@ enum State {
     },
 }
 
+/// The most an upload may bring by default (bytes): what a misbehaving or hostile server can
+/// make the client hold. The hand's largest entry is 32 bytes; a DCF's whole is far less.
+pub const MAX_UPLOAD: usize = 64 * 1024;
+
 /// The client for one node.
 #[derive(Clone, Debug)]
 pub struct SdoClient {
     pub node_id: u8,
     pub timeout_ms: u64,
+    /// Uploads larger than this (announced or received) are aborted with 0x05040005
+    /// ("out of memory"), never held.
+    pub max_upload: usize,
     /// Segments per block the client asks for in block uploads (1-127).
     pub blksize: u8,
     state: State,
@@ -81,6 +88,9 @@ pub struct SdoClient {
     buf: Vec<u8>,
     deadline_us: u64,
 }
+
+/// CiA 301's abort for a transfer the receiver cannot hold.
+const OUT_OF_MEMORY: AbortCode = AbortCode(0x0504_0005);
 
 fn frame(cmd: u8, index: u16, sub: u8, data: [u8; 4]) -> [u8; 8] {
     let i = index.to_le_bytes();
@@ -97,6 +107,7 @@ impl SdoClient {
         SdoClient {
             node_id,
             timeout_ms: 1000,
+            max_upload: MAX_UPLOAD,
             blksize: 127,
             state: State::Idle,
             index: 0,
@@ -185,6 +196,11 @@ impl SdoClient {
         Step::Done(r, send)
     }
 
+    /// An upload past the cap, announced or received.
+    fn too_large(&self, size: Option<usize>) -> bool {
+        size.is_some_and(|s| s > self.max_upload) || self.buf.len() > self.max_upload
+    }
+
     fn protocol(&mut self, why: &'static str, code: AbortCode) -> Step {
         let f = abort(self.index, self.sub, code);
         self.finish(Err(SdoError::Protocol(why)), Some(f))
@@ -270,6 +286,9 @@ impl SdoClient {
                     return self.protocol("the response is for another object", AbortCode::GENERAL);
                 }
                 let size = (r[0] & 0x02 != 0).then(|| u32::from_le_bytes([r[4], r[5], r[6], r[7]]) as usize);
+                if self.too_large(size) {
+                    return self.protocol("an upload larger than the client's cap", OUT_OF_MEMORY);
+                }
                 self.state = State::BlockUploading { size, crc: r[0] & 0x04 != 0, expect: 1, last: false };
                 Step::Send([0xA3, 0, 0, 0, 0, 0, 0, 0])
             }
@@ -283,6 +302,9 @@ impl SdoClient {
                     last = r[0] & 0x80 != 0;
                     if size.is_some_and(|s| self.buf.len() > s + 6) {
                         return self.protocol("more data than the server announced", AbortCode::TOO_LONG);
+                    }
+                    if self.too_large(None) {
+                        return self.protocol("an upload larger than the client's cap", OUT_OF_MEMORY);
                     }
                 }
                 // Acknowledge at the end of a block or of the data (an out-of-order segment
@@ -327,6 +349,9 @@ impl SdoClient {
                     return self.finish(Ok(r[4..4 + n].to_vec()), None);
                 }
                 let size = sized.then(|| u32::from_le_bytes([r[4], r[5], r[6], r[7]]) as usize);
+                if self.too_large(size) {
+                    return self.protocol("an upload larger than the client's cap", OUT_OF_MEMORY);
+                }
                 self.state = State::Uploading { toggle: 0, size };
                 Step::Send([0x60, 0, 0, 0, 0, 0, 0, 0])
             }
@@ -342,6 +367,9 @@ impl SdoClient {
                 if size.is_some_and(|s| self.buf.len() > s) {
                     // canopen-rs accepted 7 bytes after the server declared 2.
                     return self.protocol("more data than the server announced", AbortCode::TOO_LONG);
+                }
+                if self.too_large(None) {
+                    return self.protocol("an upload larger than the client's cap", OUT_OF_MEMORY);
                 }
                 if r[0] & 1 != 0 {
                     if size.is_some_and(|s| self.buf.len() != s) {

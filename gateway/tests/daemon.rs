@@ -177,7 +177,7 @@ async fn rig(token: Option<&str>) -> Rig {
         Some(t) => Auth::with_token(Token::new(t).unwrap()),
         None => Auth::open(),
     });
-    tokio::spawn(ascii_server::serve_tcp(gw.clone(), l, auth.clone()));
+    tokio::spawn(ascii_server::serve_tcp(gw.clone(), l, auth.clone(), ascii_server::Limits::default()));
     let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let http_addr = l.local_addr().unwrap();
     tokio::spawn(http::serve(l, http::router(gw.clone(), auth, vec![16])));
@@ -701,7 +701,7 @@ async fn a_unix_socket_session_and_a_client_that_never_reads_do_not_hold_up_othe
     let path = std::env::temp_dir().join(format!("myohand-gw-{}.sock", std::process::id()));
     let _ = std::fs::remove_file(&path);
     let l = tokio::net::UnixListener::bind(&path).unwrap();
-    tokio::spawn(ascii_server::serve_unix(r.gw.clone(), l));
+    tokio::spawn(ascii_server::serve_unix(r.gw.clone(), l, ascii_server::Limits::default()));
     let mut s = tokio::net::UnixStream::connect(&path).await.unwrap();
     s.write_all(b"[1] 16 read 0x1018 4 u32\n").await.unwrap();
     let mut b = [0u8; 64];
@@ -845,4 +845,65 @@ async fn a_corrupt_or_foreign_profile_is_refused_and_nothing_is_written() {
         "the file is left as it was"
     );
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Every interface bounded: 309-3 sessions at their cap told so and closed (a place freed
+/// lets the next in), an unauthenticated session closed at its deadline, an idle one at its
+/// own; HTTP connections past their cap wait, a body over 64 KiB is 413.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_interface_is_bounded() {
+    let r = rig(None).await;
+    let limits = ascii_server::Limits {
+        max_connections: 2,
+        idle_timeout: Duration::from_millis(400),
+        auth_timeout: Duration::from_millis(200),
+    };
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let capped = l.local_addr().unwrap();
+    tokio::spawn(ascii_server::serve_tcp(r.gw.clone(), l, Arc::new(Auth::open()), limits));
+    let read_line = |mut s: tokio::net::TcpStream| async move {
+        let mut out = Vec::new();
+        let _ = tokio::time::timeout(Duration::from_secs(3), s.read_to_end(&mut out)).await;
+        String::from_utf8_lossy(&out).to_string()
+    };
+    let a = tokio::net::TcpStream::connect(capped).await.unwrap();
+    let b = tokio::net::TcpStream::connect(capped).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let c = tokio::net::TcpStream::connect(capped).await.unwrap();
+    assert_eq!(read_line(c).await, "ERROR: 102 #Too many sessions at once: try again later.\r\n");
+    // The idle ones are closed at their idle time, with the reason; their places free.
+    let t = std::time::Instant::now();
+    assert_eq!(read_line(a).await, "ERROR: 102 #Idle for too long: the session is closed.\r\n");
+    assert!(t.elapsed() < Duration::from_millis(1500), "{:?}", t.elapsed());
+    drop(b);
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert_eq!(session(capped, &["[1] help"]).await[0].get(..4), Some("[1] "), "a place again");
+
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let locked = l.local_addr().unwrap();
+    let auth = Arc::new(Auth::with_token(Token::new("s3cret-token").unwrap()));
+    tokio::spawn(ascii_server::serve_tcp(r.gw.clone(), l, auth, limits));
+    let mut s = tokio::net::TcpStream::connect(locked).await.unwrap();
+    s.write_all(b"[1] help\n").await.unwrap();
+    let out = read_line(s).await;
+    assert!(out.starts_with("[1] ERROR: 102 #Authentication required"), "{out}");
+    assert!(out.ends_with("ERROR: 102 #Authentication timed out: the session is closed.\r\n"), "{out}");
+
+    // HTTP: a body over the limit, and connections past the cap waiting.
+    let big = format!("{{\"type\": \"vs\", \"value\": \"{}\"}}", "x".repeat(70_000));
+    let (st, _) = request(r.http, "PUT", "/api/nodes/16/sdo/0x2F01/0", "", &big).await;
+    assert_eq!(st, 413, "over 64 KiB");
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let http_capped = l.local_addr().unwrap();
+    tokio::spawn(http::serve_capped(l, http::router(r.gw.clone(), Arc::new(Auth::open()), vec![16]), 2));
+    let hold1 = tokio::net::TcpStream::connect(http_capped).await.unwrap();
+    let hold2 = tokio::net::TcpStream::connect(http_capped).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let waiting = tokio::time::timeout(Duration::from_millis(500), request(http_capped, "GET", "/api/stats", "", ""));
+    assert!(waiting.await.is_err(), "a third connection waits while two are held");
+    drop((hold1, hold2));
+    let (st, _) = tokio::time::timeout(Duration::from_secs(3), request(http_capped, "GET", "/api/stats", "", ""))
+        .await
+        .expect("served once a place is free");
+    assert_eq!(st, 200);
 }

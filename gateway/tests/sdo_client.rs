@@ -222,3 +222,43 @@ fn a_lost_segment_of_a_block_upload_is_acknowledged_short_and_received_again() {
         matches!(c.handle_response(0, &[0xC1 | (4 << 2), 0, 0, 0, 0, 0, 0, 0]), Step::Done(Err(SdoError::Protocol(_)), Some(a)) if a[0] == 0x80)
     );
 }
+
+/// A server that announces or streams more than the client's cap is aborted with
+/// 0x05040005 at the cap, never held: segmented without a size, a size announced over the
+/// cap, and a block upload that never ends.
+#[test]
+fn an_upload_past_the_clients_cap_is_aborted_not_held() {
+    let abort_code = |s: Step| match s {
+        Step::Done(Err(SdoError::Protocol(_)), Some(a)) => u32::from_le_bytes(a[4..8].try_into().unwrap()),
+        s => panic!("{s:?}"),
+    };
+    // Segmented, no size: the segments go on past the cap.
+    let mut c = SdoClient::new(16);
+    c.max_upload = 70;
+    c.upload(0, 0x1008, 0);
+    assert_eq!(c.handle_response(0, &[0x40, 0x08, 0x10, 0x00, 0, 0, 0, 0]), Step::Send([0x60, 0, 0, 0, 0, 0, 0, 0]));
+    // Segments until the client ends the transfer: its last step.
+    let stream = |c: &mut SdoClient, segment: &dyn Fn(usize) -> u8| {
+        (0..1000)
+            .map(|i| c.handle_response(0, &[segment(i), 1, 2, 3, 4, 5, 6, 7]))
+            .find(|s| matches!(s, Step::Done(..)))
+    };
+    let last = stream(&mut c, &|i| ((i % 2) as u8) << 4).expect("ended");
+    assert_eq!(abort_code(last), 0x0504_0005, "past 70 bytes");
+    assert!(!c.busy());
+    // A size announced over the cap: refused at once.
+    let mut c = SdoClient::new(16);
+    c.upload(0, 0x1008, 0);
+    let big = (myohand_gateway::sdo_client::MAX_UPLOAD as u32 + 1).to_le_bytes();
+    assert_eq!(
+        abort_code(c.handle_response(0, &[0x41, 0x08, 0x10, 0x00, big[0], big[1], big[2], big[3]])),
+        0x0504_0005
+    );
+    // A block upload with no size that streams on.
+    let mut c = SdoClient::new(16);
+    c.max_upload = 100;
+    c.upload_block(0, 0x1008, 0);
+    assert_eq!(c.handle_response(0, &[0xC0, 0x08, 0x10, 0x00, 0, 0, 0, 0]), Step::Send([0xA3, 0, 0, 0, 0, 0, 0, 0]));
+    let last = stream(&mut c, &|i| (i % 127) as u8 + 1).expect("ended");
+    assert_eq!(abort_code(last), 0x0504_0005);
+}

@@ -55,6 +55,9 @@ fn close_then_open_moves_through_the_whole_stroke() {
     r.stream(cmd::OPEN, 1000, 0, 0, 650);
     assert!(r.aperture_mm() > 99.0, "open: {}", r.aperture_mm());
     assert_eq!(r.duty(), 0, "stopped at the open end stop");
+    // A sound hand through a whole stroke reports nothing: no EMCY, no error register.
+    assert_eq!(r.emcy_codes(), Vec::<u16>::new());
+    assert_eq!(r.hand().node.get(0x1001, 0), 0);
 }
 
 /// From fully open to contact (aperture under 1 mm): by bus commands repeated every 100 ms,
@@ -345,7 +348,18 @@ fn a_trip_that_cannot_fire_is_found_by_its_test_and_closing_is_refused() {
     r.hand().plant.set_sensor_fault(Sensor::Trip, Some(SensorFault::Open));
     let before = r.aperture_mm();
     assert!(before < 90.0, "{before} mm");
+    r.hand().trace = Some(vec![]);
     r.stream(cmd::CLOSE, 1000, 0, 0, 500);
+    // The EMCY goes out in the tick the fault is found, not a tick later.
+    let found = r.hand().trace.take().unwrap().iter().find(|p| p.faults & fault::TRIP_TEST != 0).map(|p| p.t_us);
+    let found = found.expect("the fault is found");
+    let sent = r
+        .master()
+        .frames_from(0x090)
+        .find(|(_, f)| f.data()[..2] == emcy_code::TRIP_TEST.to_le_bytes())
+        .map(|(t, _)| *t);
+    let sent = sent.expect("its EMCY");
+    assert!(sent >= found && sent < found + 1000, "EMCY at {sent} us, the fault at {found} us");
     assert!(r.emcy_codes().contains(&emcy_code::TRIP_TEST), "{:x?}", r.emcy_codes());
     assert_ne!(r.faults() & fault::TRIP_TEST, 0);
     assert_eq!(r.state(), state::FAULT);

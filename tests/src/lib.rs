@@ -97,7 +97,12 @@ impl ServedGateway {
                         Ok(first_port.lock().expect("port").take().unwrap_or_else(|| h.async_port()))
                     });
                 let l = tokio::net::TcpListener::from_std(listener).expect("tokio listener");
-                tokio::spawn(myohand_gateway::ascii_server::serve_tcp(gw, l, auth));
+                tokio::spawn(myohand_gateway::ascii_server::serve_tcp(
+                    gw,
+                    l,
+                    auth,
+                    myohand_gateway::ascii_server::Limits::default(),
+                ));
                 let _ = rx.await;
             });
         });
