@@ -11,7 +11,7 @@
 //! The force limit itself is checked where the patient feels it, on the plant's true force:
 //! `sim-bus/tests/force_limit.rs`.
 
-use myohand_device::hand::{Drive, Hand, HandHooks, Sensors};
+use myohand_device::hand::{emcy_code, Drive, Hand, HandHooks, Sensors};
 use myohand_device::{CanFrame, Event, Node, RamNvm};
 use myohand_od::table::{command, fault, state};
 use proptest::prelude::*;
@@ -674,6 +674,7 @@ fn a_stator_over_its_limit_alone_is_a_fault() {
         "faults {:x}, stator {stator} degC",
         r.faults()
     );
+    assert!(r.node.error_active(emcy_code::TEMPERATURE), "reported: EMCY 0x4210");
 }
 
 /// The current sense's offset calibration (0x2600:2, counts) is taken off every reading.
@@ -714,8 +715,13 @@ fn undervoltage_clears_only_above_its_hysteresis() {
         r.faults() & (fault::UNDERVOLTAGE | fault::BATTERY_SENSOR)
     };
     assert_eq!(hold(&mut r, &mut s, 6.8, 120), fault::UNDERVOLTAGE, "under 7.0 V");
+    assert!(r.node.error_active(emcy_code::UNDERVOLTAGE), "reported: EMCY 0x3100");
+    assert_ne!(r.node.get(0x1001, 0), 0, "the error register shows it");
     assert_eq!(hold(&mut r, &mut s, 7.15, 120), fault::UNDERVOLTAGE, "7.15 V is within the hysteresis");
+    assert!(r.node.error_active(emcy_code::UNDERVOLTAGE));
     assert_eq!(hold(&mut r, &mut s, 7.5, 120), 0, "cleared above 7.3 V");
+    assert!(!r.node.error_active(emcy_code::UNDERVOLTAGE), "its error cleared with it");
+    assert_eq!(r.node.get(0x1001, 0), 0, "the error register empty again");
 }
 
 /// The over-current trip on the bridge's own shunt (Drive::trip_ma) is armed only while

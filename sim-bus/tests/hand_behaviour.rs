@@ -521,6 +521,14 @@ fn overheating_stops_closing_with_emcy_4210_and_release_still_opens() {
     // The status shows the model's rotor temperature in 0.1 degC: the plant's own, within
     // the model's error.
     let (shown, rotor) = (r.hand().status(10) as u16 as i16 as f64 / 10.0, r.hand().plant.rotor_c);
+    // The temperature EMCY carries the rotor's and the stator's temperatures (degC, i16).
+    let info = r.master().frames_from(0x090).find(|(_, f)| f.data()[..2] == emcy_code::TEMPERATURE.to_le_bytes());
+    let info = info
+        .map(|(_, f)| [i16::from_le_bytes([f.data()[3], f.data()[4]]), i16::from_le_bytes([f.data()[5], f.data()[6]])]);
+    let [rotor_info, stator_info] = info.expect("EMCY 0x4210");
+    let stator = r.hand().plant.stator_c;
+    assert!((rotor_info as f64 - rotor).abs() < 2.0, "EMCY rotor {rotor_info} degC, the plant's {rotor:.1}");
+    assert!((stator_info as f64 - stator).abs() < 2.0, "EMCY stator {stator_info} degC, the plant's {stator:.1}");
     let ambient = r.hand().plant.p.ambient_c;
     assert!(
         rotor > ambient + 0.2 && (shown - rotor).abs() < 0.5,
@@ -695,9 +703,29 @@ fn two_site_emg_closes_and_opens() {
 fn tuning_entries_are_checked_for_consistency() {
     let mut r = Rig::new();
     r.unlock();
-    assert_eq!(r.sdo_write(0x2200, 2, &700u16.to_le_bytes()), Err(0x0609_0036), "dead zone above full scale");
-    assert_eq!(r.sdo_write(0x2600, 9, &8000i16.to_le_bytes()), Err(0x0609_0036), "opposed above lateral");
-    r.sdo_write(0x2200, 2, &100u16.to_le_bytes()).unwrap();
+    // Each entry against its partner: a value that breaks the order is refused (0x06090036)
+    // and changes nothing, at the boundary itself; the entry's own value is accepted.
+    // (entry, partner, the entry must stay below the partner)
+    let pairs: [((u16, u8), (u16, u8), bool); 8] = [
+        ((0x2200, 2), (0x2200, 4), true),  // close dead zone < close full scale
+        ((0x2200, 3), (0x2200, 5), true),  // open dead zone < open full scale
+        ((0x2200, 4), (0x2200, 2), false), // close full scale > close dead zone
+        ((0x2200, 5), (0x2200, 3), false), // open full scale > open dead zone
+        ((0x2600, 9), (0x2600, 10), true), // opposed below lateral
+        ((0x2600, 10), (0x2600, 9), false),
+        ((0x2400, 6), (0x2400, 5), false), // stator limit above the ambient
+        ((0x2400, 7), (0x2400, 5), false), // rotor limit above the ambient
+    ];
+    for ((i, s), (pi, ps), below) in pairs {
+        let own = r.hand().node.get(i, s);
+        let partner = r.hand().node.get(pi, ps);
+        let two = |v: u32| (v as u16).to_le_bytes();
+        assert_eq!(r.sdo_write(i, s, &two(partner)), Err(0x0609_0036), "0x{i:04X}:{s} at 0x{pi:04X}:{ps}'s value");
+        let beyond = if below { partner as i32 + 1 } else { partner as i16 as i32 - 1 };
+        assert_eq!(r.sdo_write(i, s, &two(beyond as u32)), Err(0x0609_0036), "0x{i:04X}:{s} beyond its partner");
+        assert_eq!(r.hand().node.get(i, s), own, "0x{i:04X}:{s} unchanged");
+        assert_eq!(r.sdo_write(i, s, &two(own)), Ok(()), "0x{i:04X}:{s} at its own value");
+    }
 }
 
 #[test]
