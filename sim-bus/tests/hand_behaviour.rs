@@ -706,7 +706,8 @@ fn tuning_entries_are_checked_for_consistency() {
     // Each entry against its partner: a value that breaks the order is refused (0x06090036)
     // and changes nothing, at the boundary itself; the entry's own value is accepted.
     // (entry, partner, the entry must stay below the partner)
-    let pairs: [((u16, u8), (u16, u8), bool); 8] = [
+    type Entry = (u16, u8);
+    let pairs: [(Entry, Entry, bool); 8] = [
         ((0x2200, 2), (0x2200, 4), true),  // close dead zone < close full scale
         ((0x2200, 3), (0x2200, 5), true),  // open dead zone < open full scale
         ((0x2200, 4), (0x2200, 2), false), // close full scale > close dead zone
