@@ -378,7 +378,7 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(7, "Deceleration limit", "decel", Unsigned16).unit(Unit::PerMillePer10Ms, 1.0).range(1, 1000).default(50)
             .desc("Slew limit when the command magnitude shrinks, also through zero on reversal."),
         Sub::new(8, "End-stop zone", "end-stop-zone", Unsigned16).unit(Unit::Degree, 0.01).range(0, 1000).default(300)
-            .desc("Finger travel before each end stop over which the speed ramps down."),
+            .desc("Finger travel before each end stop over which the speed ramps down, to 15 % at the stop; it bounds the drive at once, not on the deceleration slew, whichever way the command points."),
         Sub::new(9, "Squeeze speed", "squeeze-speed", Unsigned16).unit(Unit::PerMille, 1.0).range(10, 1000).default(150)
             .desc("Speed once a contact force appears: the rotor's momentum must not squeeze past the force limit."),
     ])),

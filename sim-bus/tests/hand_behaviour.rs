@@ -118,8 +118,8 @@ fn a_bus_command_closes_within_the_papers_0_4_s_and_the_emg_slew_smooths_only_em
 }
 
 /// At both ends of the stroke the drive stops at the end-stop margin (0.3 deg short of the
-/// end: at full speed the deceleration limit leaves the drive near full until then) rather
-/// than driving into the hard stop: holding, no stall, no grip of nothing.
+/// end, slowed to the zone's floor by then) rather than driving into the hard stop: holding,
+/// no stall, no grip of nothing.
 #[test]
 fn the_drive_stops_at_both_end_stops_without_a_stall() {
     let mut r = Rig::new();
@@ -142,6 +142,57 @@ fn the_drive_stops_at_both_end_stops_without_a_stall() {
         assert_eq!(r.state(), state::HOLDING, "command {code}: stopped, not a grip of nothing");
         assert_eq!(r.faults() & fault::STALL, 0, "no stall at the end: {:x}", r.faults());
         assert_eq!(r.hand().status(12), 0, "stall state");
+    }
+}
+
+/// The soft end stops bound the drive, not only the command: a full-speed stroke, and a
+/// reversal ordered inside the open zone (the drive still decelerating towards the stop
+/// behind it), never reach either hard stop and never draw a stall's current, in both grips.
+/// The oracle is the plant's own finger and current. Before the zone bounded the drive at
+/// once, the deceleration slew (5 per mille a ms) met the open stop at 64 to 87 %, 7 to
+/// 14 A into a stalled motor (tests/scenarios/regressions/lateral_release_into_the_open_stop.toml).
+#[test]
+fn no_stroke_or_reversal_reaches_a_hard_stop_at_speed() {
+    for (thumb_deg, reverse_in_zone) in [(0.0, false), (90.0, false), (0.0, true), (90.0, true)] {
+        let mut r = Rig::new();
+        r.start();
+        r.hand().plant.move_thumb(thumb_deg);
+        r.run_ms(500);
+        let stall_a = r.hand().plant.p.battery_full_v / r.hand().plant.p.resistance_ohm;
+        let (lo, hi) = r.hand().plant.finger_range();
+        let mut worst_a: f64 = 0.0;
+        let (mut nearest_lo, mut nearest_hi) = (f64::MAX, f64::MAX);
+        let mut reversed = false;
+        // (It starts at the open stop: the open side counts from the first opening on.)
+        for (phase, (code, ms)) in [(cmd::CLOSE, 900), (cmd::OPEN, 900), (cmd::CLOSE, 900)].into_iter().enumerate() {
+            for t in 0..ms {
+                let at_hi = hi - r.hand().plant.finger_rad;
+                if reverse_in_zone && code == cmd::OPEN && !reversed && at_hi < 2.0f64.to_radians() {
+                    reversed = true; // 2 deg short of the open stop, within its 3 deg zone
+                }
+                if t % 50 == 0 || reversed && t % 50 == 1 {
+                    let c = if reversed && code == cmd::OPEN { cmd::CLOSE } else { code };
+                    r.command(c, 1000, 0, 0);
+                }
+                r.run_ms(1);
+                let p = &r.hand().plant;
+                worst_a = worst_a.max(p.current_a.abs());
+                nearest_lo = nearest_lo.min(p.finger_rad - lo);
+                if phase > 0 {
+                    nearest_hi = nearest_hi.min(hi - p.finger_rad);
+                }
+            }
+        }
+        let case = format!("thumb {thumb_deg} deg, reversal in the zone {reverse_in_zone}");
+        assert!(!reverse_in_zone || reversed, "{case}: the reversal was ordered");
+        println!(
+            "{case}: nearest the stops {:.2} / {:.2} deg, worst current {worst_a:.2} A of a {stall_a:.1} A stall",
+            nearest_lo.to_degrees(),
+            nearest_hi.to_degrees()
+        );
+        assert!(nearest_lo > 0.0 && nearest_hi > 0.0, "{case}: a hard stop met");
+        assert!(worst_a < 0.25 * stall_a, "{case}: {worst_a:.2} A, a stall's current");
+        assert_eq!(r.faults(), 0, "{case}: {:x}", r.faults());
     }
 }
 

@@ -88,20 +88,6 @@ fn assert_within_the_bound(path: &std::path::Path, o: &myohand_sim::scenario::Ob
     );
 }
 
-/// Counterexamples found and not fixed yet (`tests/scenarios/open/`), under the same checks:
-/// this test fails on them, and each file moves to `regressions/` once it passes.
-#[test]
-#[ignore = "open cases: run with --ignored"]
-fn the_open_cases_pass_once_fixed() {
-    for (path, s, o) in run_scenarios_in("tests/scenarios/open") {
-        let sensor_fault_seen = o.emcy.iter().any(|c| c & 0xFF00 == 0x7300);
-        if !s.steps.iter().any(|st| st.sensor.is_some()) {
-            assert!(!sensor_fault_seen, "{}: a sensor blamed with good sensors: {:04X?}", path.display(), o.emcy);
-        }
-        assert_within_the_bound(&path, &o);
-    }
-}
-
 /// The counterexamples the force-limit properties found, kept as scenario files: each one's
 /// true peak stays within 1.10 x the tuned maximum of the grip it happened in.
 #[test]

@@ -698,13 +698,16 @@ impl Hand {
         // A stop counts as reached within the position sensor's margin: pushing on into a
         // hard stop at the zone's floor speed would stall the motor for nothing.
         let zone = u(v, END_ZONE) * 0.01;
-        let end_factor = if target < 0.0 {
-            motion::end_stop_factor(table.open_deg - finger_deg - END_MARGIN_DEG, zone, 0.15)
-        } else if target > 0.0 {
-            motion::end_stop_factor(finger_deg - table.closed_deg - END_MARGIN_DEG, zone, 0.15)
-        } else {
-            1.0
+        let towards = |direction: f32| {
+            if direction < 0.0 {
+                motion::end_stop_factor(table.open_deg - finger_deg - END_MARGIN_DEG, zone, 0.15)
+            } else if direction > 0.0 {
+                motion::end_stop_factor(finger_deg - table.closed_deg - END_MARGIN_DEG, zone, 0.15)
+            } else {
+                1.0
+            }
         };
+        let end_factor = towards(target);
         target *= end_factor;
         let arrived = end_factor == 0.0; // at an end stop: stop now, not on the ramp
 
@@ -737,6 +740,14 @@ impl Hand {
             let accel = if can && !self.backstop_bound { 10_000.0 / BUS_RAMP_MS } else { u(v, ACCEL) };
             self.duty = motion::slew(self.duty, target, accel, u(v, DECEL), dt_ms);
         }
+        // The zone also bounds the drive itself, whichever way the command points, at once
+        // (not on the deceleration slew): at the default slew (5 per mille a ms) a full-speed
+        // opening takes 170 ms to slow to the floor, longer than it takes to cross the zone,
+        // and a reversal decelerating through zero is still driving into the stop behind it.
+        // Both met the open stop at 64 to 87 % and stalled a worn pack into a false battery
+        // fault (tests/scenarios/regressions/lateral_release_into_the_open_stop.toml).
+        let zone_cap = 1000.0 * towards(self.duty);
+        self.duty = self.duty.clamp(-zone_cap, zone_cap);
         if self.duty > 0.0 {
             // The backstop, which does not rest on the current sense: the motor equation's
             // current cap for the limit (the declared drive train, BACKSTOP over it). The
