@@ -69,7 +69,7 @@ pub fn resolve(value: &str, node: u8) -> Option<i64> {
         None if digits.len() > 1 && digits.starts_with('0') => i64::from_str_radix(&digits[1..], 8).ok()?,
         None => digits.parse::<i64>().ok()?,
     } * sign;
-    Some(base + n)
+    base.checked_add(n)
 }
 
 impl Eds {
@@ -101,8 +101,11 @@ impl Eds {
             if in_device_info && key.eq_ignore_ascii_case("ProductName") {
                 eds.product_name = value.to_string();
             }
-            let numbered_line =
-                key.len() > 4 && key[..4].eq_ignore_ascii_case("line") && key[4..].bytes().all(|b| b.is_ascii_digit());
+            // (By `get`: a key whose 4th byte is inside a character is no `LineN`, not a panic;
+            // found by fuzz/profiles.)
+            let numbered_line = key.len() > 4
+                && key.get(..4).is_some_and(|p| p.eq_ignore_ascii_case("line"))
+                && key.bytes().skip(4).all(|b| b.is_ascii_digit());
             if in_comments && numbered_line {
                 eds.comments.push(value.to_string());
             }
@@ -180,5 +183,16 @@ mod tests {
         assert_eq!(Eds::parse("[1000]\nDataType=zz").unwrap_err().line, 2);
         assert_eq!(Eds::parse("[1000]\nParameterValue=1\nParameterValue=2").unwrap_err().line, 3);
         assert!(Eds::parse("").is_err());
+    }
+
+    /// What fuzz/profiles found: a key whose 4th byte falls inside a character (it panicked
+    /// slicing it), and a value past i64 once the node id is added (it overflowed).
+    #[test]
+    fn hostile_keys_and_values_are_errors_not_panics() {
+        let eds = Eds::parse("[Comments]\n\0\0\0\u{738}=1\n[1000]\nDefaultValue=$NODEID+0x7FFFFFFFFFFFFFFF").unwrap();
+        assert!(eds.comments.is_empty());
+        assert_eq!(eds.default_of(0x1000, 0, 16), None);
+        assert_eq!(resolve("$NODEID+9223372036854775807", 1), None);
+        assert_eq!(resolve("$NODEID+9223372036854775806", 1), Some(i64::MAX));
     }
 }

@@ -38,6 +38,12 @@ struct Args {
     /// Master heartbeat period (ms; 0: none).
     #[arg(long, default_value_t = 100)]
     heartbeat_ms: u16,
+    /// Real-time priority (SCHED_FIFO, 1-99) of the bus core's thread (the master's heartbeat,
+    /// the bus I/O and the CANopen services), as CANopenLinux's `canopend -p`: on a loaded
+    /// board the clients' work then never delays a frame the hands watch. Needs root or
+    /// CAP_SYS_NICE; without it the gateway says so and runs at the normal priority.
+    #[arg(long, value_name = "PRIORITY", value_parser = clap::value_parser!(u8).range(1..=99))]
+    rt_priority: Option<u8>,
     /// Nodes that are myohands (PDOs decoded by the hand's dictionary).
     #[arg(long = "hand", value_name = "NODE", default_values_t = [16u8])]
     hands: Vec<u8>,
@@ -248,6 +254,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
     let opts = shell::Options {
         node_id: args.node_id,
         heartbeat_ms: args.heartbeat_ms,
+        rt_priority: args.rt_priority,
         hands: args.hands.clone(),
         eds,
         sdo_timeout_ms: args.sdo_timeout_ms,

@@ -264,7 +264,14 @@ impl NmtMaster {
     pub fn handle_timeout(&mut self, now_us: u64) {
         if self.heartbeat_ms > 0 && now_us >= self.next_hb_us {
             self.tx.push_back(CanFrame::new(0x700 + self.node_id as u16, &[0x05]).expect("heartbeat"));
-            self.next_hb_us = now_us + self.heartbeat_ms as u64 * 1000;
+            // At a fixed rate, on the schedule rather than from the late wake-up (a timer's
+            // millisecond rounding made every period 21 ms of 20); more than a period late
+            // (a stalled host), it starts afresh rather than bursting to catch up.
+            let period = self.heartbeat_ms as u64 * 1000;
+            self.next_hb_us += period;
+            if self.next_hb_us <= now_us {
+                self.next_hb_us = now_us + period;
+            }
         }
         for (&node, n) in self.nodes.iter_mut() {
             if n.alive && now_us > n.last_seen_us + self.timeout_ms * 1000 {
@@ -306,6 +313,32 @@ mod tests {
         m.heartbeat_ms = 0;
         m.require_verification(node, true);
         m
+    }
+
+    /// The master's heartbeat keeps its period on the schedule, whatever the lateness of
+    /// each wake-up within a period, and never bursts after a stall.
+    #[test]
+    fn the_heartbeat_runs_at_a_fixed_rate_and_resynchronises_after_a_stall() {
+        let mut m = NmtMaster::new(1);
+        m.heartbeat_ms = 20;
+        let mut sent_at = vec![];
+        let mut now = 0;
+        while now < 200_000 {
+            // Woken at its deadline plus up to 1.9 ms (a timer's rounding, a busy host).
+            now = m.poll_timeout() + (now * 7 % 1900);
+            m.handle_timeout(now);
+            if std::iter::from_fn(|| m.poll_transmit()).any(|f| f.id() == 0x701) {
+                sent_at.push(m.next_hb_us - 20_000);
+            }
+        }
+        let due: Vec<u64> = (0..sent_at.len() as u64).map(|k| k * 20_000).collect();
+        assert_eq!(sent_at, due, "each heartbeat due on the 20 ms schedule");
+        // Stalled for 95 ms: one heartbeat, then 20 ms on from it (no burst of the missed ones).
+        let late = m.poll_timeout() + 95_000;
+        m.handle_timeout(late);
+        m.handle_timeout(late + 1);
+        assert_eq!(std::iter::from_fn(|| m.poll_transmit()).filter(|f| f.id() == 0x701).count(), 1);
+        assert_eq!(m.poll_timeout(), late + 20_000);
     }
 
     #[test]

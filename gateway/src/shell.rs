@@ -1,12 +1,12 @@
 //! The gateway's tokio shell around the sans-I/O [`Core`]: one task owns the core and reads
-//! the bus; a writer task sends (a full bus queue never blocks the reader); requests come in
+//! the bus, on a thread and runtime of its own ([`Gateway::spawn`]); a writer task sends (a full bus queue never blocks the reader); requests come in
 //! on a bounded channel and are answered through oneshots; events go out on a broadcast
 //! channel (a slow subscriber lags and is told so, it never slows the bus). The interface
 //! is reopened when it goes down.
 
 use std::collections::HashMap;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use myohand_device::CanFrame;
 use myohand_sim::canbus::{AsyncCanBus, BusError, BusEvent};
@@ -197,6 +197,8 @@ pub struct Options {
     /// is verified (`config::spawn`): known from the first frame, so no boot is started
     /// unverified before the configuration manager is up.
     pub verify: Vec<u8>,
+    /// The bus core thread's real-time priority (SCHED_FIFO), if any ([`Gateway::spawn`]).
+    pub rt_priority: Option<u8>,
 }
 
 impl Default for Options {
@@ -209,7 +211,20 @@ impl Default for Options {
             sdo_timeout_ms: 1000,
             node_timeout_ms: 3000,
             verify: vec![],
+            rt_priority: None,
         }
+    }
+}
+
+/// Puts the calling thread under SCHED_FIFO at `priority` (1-99).
+fn set_realtime(priority: u8) -> std::io::Result<()> {
+    let param = libc::sched_param { sched_priority: priority as libc::c_int };
+    // SAFETY: `param` is a valid sched_param for the call's duration; pid 0 is this thread.
+    let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if r == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
     }
 }
 
@@ -225,17 +240,59 @@ fn emcy_row(at_us: u64, e: &crate::emcy::Emcy) -> EmcyRow {
 }
 
 impl Gateway {
-    /// Starts the gateway on the runtime: `open` gives the bus (called again to reconnect).
+    /// Starts the gateway's bus core on a thread of its own (`myohand-bus`, with its own
+    /// one-thread runtime): `open` gives the bus (called again to reconnect), on that thread.
+    /// The master's heartbeat, the bus I/O, the NMT, SDO and PDO services and the node table
+    /// live there; the clients (309-3, HTTP, SSE and its JSON, the configuration manager)
+    /// reach it only through the bounded request channel and the broadcast of events, so a
+    /// flood of them, or a client's handler that blocks its thread, never delays a frame the
+    /// hands watch (`benches/flood.rs` measures it; `tests/daemon.rs` blocks the clients'
+    /// thread and watches the heartbeat).
     pub fn spawn<B, F>(opts: Options, open: F) -> Gateway
     where
         B: AsyncCanBus + 'static,
         F: FnMut() -> Result<B, BusError> + Send + 'static,
     {
-        let (cmd, cmd_rx) = mpsc::channel(1024);
-        let (events, _) = broadcast::channel(4096);
-        let gw = Gateway { cmd, events: events.clone() };
+        let (gw, cmd_rx, events) = Gateway::channels();
+        let started = std::thread::Builder::new().name("myohand-bus".into()).spawn(move || {
+            if let Some(p) = opts.rt_priority {
+                match set_realtime(p) {
+                    Ok(()) => tracing::info!("bus core at real-time priority {p} (SCHED_FIFO)"),
+                    Err(e) => tracing::warn!("bus core at the normal priority: SCHED_FIFO {p} refused ({e})"),
+                }
+            }
+            match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+                Ok(rt) => rt.block_on(core_task(opts, open, cmd_rx, events)),
+                // Every request then fails with `Stopped`, which says so.
+                Err(e) => tracing::error!("cannot start the bus core's runtime: {e}"),
+            }
+        });
+        if let Err(e) = started {
+            tracing::error!("cannot start the bus core's thread: {e}");
+        }
+        gw
+    }
+
+    /// The same bus core as a task on the caller's runtime, sharing its thread with whatever
+    /// else runs there: what the gateway did before the core had a thread of its own, kept
+    /// as the flood benchmark's control and for a caller that wants one thread in all.
+    pub fn spawn_shared<B, F>(opts: Options, open: F) -> Gateway
+    where
+        B: AsyncCanBus + 'static,
+        F: FnMut() -> Result<B, BusError> + Send + 'static,
+    {
+        let (gw, cmd_rx, events) = Gateway::channels();
         tokio::spawn(core_task(opts, open, cmd_rx, events));
         gw
+    }
+
+    /// The bounded channels between the clients and the core: requests (1,024 waiting at
+    /// most; a sender waits for room) and events (a ring of 4,096: a subscriber that falls
+    /// behind is told it lagged, the core never waits for it).
+    fn channels() -> (Gateway, mpsc::Receiver<Cmd>, broadcast::Sender<Arc<GwEvent>>) {
+        let (cmd, cmd_rx) = mpsc::channel(1024);
+        let (events, _) = broadcast::channel(4096);
+        (Gateway { cmd, events: events.clone() }, cmd_rx, events)
     }
 
     async fn ask<T>(&self, make: impl FnOnce(oneshot::Sender<T>) -> Cmd) -> Result<T, GatewayError> {
@@ -492,7 +549,10 @@ async fn core_task<B, F>(
     B: AsyncCanBus + 'static,
     F: FnMut() -> Result<B, BusError> + Send + 'static,
 {
-    let start = Instant::now();
+    // The core's clock is tokio's, the one its timers run on: the same as the system's in a
+    // running gateway, and paused with them in a test or fuzz target (where a clock of its
+    // own would leave each timer firing, early, until the real time caught up).
+    let start = tokio::time::Instant::now();
     let now_us = || start.elapsed().as_micros() as u64;
     let mut core = Core::new(opts.node_id);
     core.nmt.heartbeat_ms = opts.heartbeat_ms;
@@ -513,7 +573,7 @@ async fn core_task<B, F>(
     let backlog = Arc::new(std::sync::atomic::AtomicUsize::new(0));
     tokio::spawn(writer_task(frames_rx, bus_rx, backlog.clone()));
     let mut bus: Option<Arc<B>> = None;
-    let mut next_open = Instant::now();
+    let mut next_open = tokio::time::Instant::now();
     let mut opened_before = false;
     let timer = tokio::time::sleep(Duration::ZERO);
     tokio::pin!(timer);
@@ -521,7 +581,7 @@ async fn core_task<B, F>(
     tokio::pin!(poll_timer);
     let mut polling = false;
     let mut burst = 0usize;
-    let mut window = Instant::now();
+    let mut window = tokio::time::Instant::now();
     let mut pending: HashMap<RequestId, oneshot::Sender<Result<Vec<u8>, GatewayError>>> = HashMap::new();
     let mut lss_pending: HashMap<RequestId, oneshot::Sender<Option<[u8; 8]>>> = HashMap::new();
     let mut verifier: Option<mpsc::UnboundedSender<(u8, u32)>> = None;
@@ -530,7 +590,7 @@ async fn core_task<B, F>(
         let _ = events.send(Arc::new(e));
     };
     loop {
-        if bus.is_none() && Instant::now() >= next_open {
+        if bus.is_none() && tokio::time::Instant::now() >= next_open {
             match open() {
                 Ok(b) => {
                     let b = Arc::new(b);
@@ -545,14 +605,14 @@ async fn core_task<B, F>(
                     publish(GwEvent::Bus { condition: "up".into() });
                 }
                 Err(e) => {
-                    next_open = Instant::now() + Duration::from_millis(200);
+                    next_open = tokio::time::Instant::now() + Duration::from_millis(200);
                     tracing::debug!("bus not available: {e}");
                 }
             }
         }
         let deadline = start + Duration::from_micros(core.poll_timeout());
-        let retry = if bus.is_none() { next_open } else { Instant::now() + Duration::from_secs(3600) };
-        let wake = tokio::time::Instant::from_std(deadline.min(retry));
+        let retry = if bus.is_none() { next_open } else { tokio::time::Instant::now() + Duration::from_secs(3600) };
+        let wake = deadline.min(retry);
         // Moved earlier, or fired: re-armed. Moved later (a node's heartbeat deadline after each
         // of its frames, a transfer done): left to fire early, which costs one empty timeout
         // here; re-arming it would cost tokio a self-wake (an eventfd write and an extra
@@ -575,7 +635,7 @@ async fn core_task<B, F>(
                             poll_timer.as_mut().reset(tokio::time::Instant::now() + Duration::from_millis(1));
                         }
                         burst = 0;
-                        window = Instant::now();
+                        window = tokio::time::Instant::now();
                     }
                 }
                 Err(BusError::BusOff) => {
@@ -589,7 +649,7 @@ async fn core_task<B, F>(
                     stats.up = false;
                     bus = None;
                     bus_tx.send_replace(None);
-                    next_open = Instant::now() + Duration::from_millis(200);
+                    next_open = tokio::time::Instant::now() + Duration::from_millis(200);
                 }
             },
             c = cmd_rx.recv() => match c {

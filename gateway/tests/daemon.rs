@@ -907,3 +907,52 @@ async fn every_interface_is_bounded() {
         .expect("served once a place is free");
     assert_eq!(st, 200);
 }
+
+/// The heartbeat frames of the gateway (node 1) seen on the bus while the clients' thread is
+/// blocked for 400 ms (a client's handler that hogs it: the extreme of a flood); the longest
+/// gap between two of them, ms.
+fn heartbeat_gap_while_the_clients_thread_is_blocked(isolated: bool) -> f64 {
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap(); // as the daemon
+    rt.block_on(async {
+        let hub = Hub::new(1_000_000);
+        let h = hub.clone();
+        let opts = Options { heartbeat_ms: 20, ..Options::default() };
+        let open = move || Ok(h.async_port());
+        let gw = if isolated { Gateway::spawn(opts, open) } else { Gateway::spawn_shared(opts, open) };
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = stop.clone();
+        let mut port = hub.port();
+        let watcher = std::thread::spawn(move || {
+            let mut at = vec![];
+            while !s.load(Ordering::Relaxed) {
+                if let Ok(Some(r)) = port.recv(Duration::from_millis(5)) {
+                    if r.frame().is_some_and(|f| f.id() == 0x701) {
+                        at.push(r.at_us);
+                    }
+                }
+            }
+            at
+        });
+        tokio::time::sleep(Duration::from_millis(200)).await; // running, heartbeats flowing
+        std::thread::sleep(Duration::from_millis(400)); // the clients' thread blocked
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        stop.store(true, Ordering::Relaxed);
+        let at = watcher.join().unwrap();
+        drop(gw);
+        assert!(at.len() >= 10, "heartbeats seen: {}", at.len());
+        at.windows(2).map(|w| (w[1] - w[0]) as f64 / 1000.0).fold(0.0, f64::max)
+    })
+}
+
+/// Issue 14 item 2: the bus core has a thread of its own, so a client's handler that blocks
+/// the clients' thread does not hold up the master's heartbeat the hands watch. The control
+/// (the core as a task on the clients' runtime, as before) shows the block is real: the
+/// heartbeat stops for its length there.
+#[test]
+fn a_blocked_clients_thread_does_not_delay_the_master_heartbeat() {
+    let shared = heartbeat_gap_while_the_clients_thread_is_blocked(false);
+    let isolated = heartbeat_gap_while_the_clients_thread_is_blocked(true);
+    println!("longest heartbeat gap (20 ms period) with the clients' thread blocked 400 ms: shared {shared:.1} ms, isolated {isolated:.1} ms");
+    assert!(shared >= 350.0, "the control: the core on the blocked thread stops for the block ({shared} ms)");
+    assert!(isolated <= 20.0 + 30.0, "the isolated core keeps its period ({isolated} ms)");
+}

@@ -1,0 +1,29 @@
+//! The profile readers fed any text: the EDS (`--eds`), the DCF and the TOML profile. A
+//! clear error or a profile, never a panic; a profile read from either format writes out and
+//! reads back as the same values.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+use myohand_gateway::{eds::Eds, profile};
+
+fuzz_target!(|data: &[u8]| {
+    let Some((&which, rest)) = data.split_first() else { return };
+    let Ok(text) = std::str::from_utf8(rest) else { return };
+    match which % 3 {
+        0 => {
+            if let Ok(eds) = Eds::parse(text) {
+                for node in [1u8, 16, 127] {
+                    let _ = eds.default_of(0x1017, 0, node);
+                }
+            }
+        }
+        1 => round_trip(profile::from_dcf(text).ok()),
+        _ => round_trip(toml::from_str::<profile::Profile>(text).ok()),
+    }
+});
+
+fn round_trip(p: Option<profile::Profile>) {
+    let Some(p) = p else { return };
+    let Ok(dcf) = profile::to_dcf(&p, 16, "fuzz.dcf") else { return };
+    let back = profile::from_dcf(&dcf).expect("a DCF the gateway wrote reads back");
+    assert_eq!(back.values, p.values, "the same values");
+}
