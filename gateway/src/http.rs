@@ -388,12 +388,46 @@ impl axum::extract::connect_info::Connected<axum::serve::IncomingStream<'_, Capp
     }
 }
 
-/// Serves the API on a bound listener, at most `max_connections` at once.
+/// How long a client may take to send a request's headers (from the connection, or from
+/// the end of the previous request on a kept-alive one): a client that opens connections
+/// and trickles bytes (slowloris) holds no connection slot longer.
+pub const HEADER_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// Serves the API on a bound listener, at most `max_connections` at once, each under
+/// [`HEADER_TIMEOUT`] ([`serve_with`]).
 pub async fn serve_capped(
     listener: tokio::net::TcpListener,
     app: Router,
     max_connections: usize,
 ) -> std::io::Result<()> {
-    axum::serve(CappedListener::new(listener, max_connections), app.into_make_service_with_connect_info::<PeerAddr>())
-        .await
+    serve_with(listener, app, max_connections, HEADER_TIMEOUT).await
+}
+
+/// The same with the header timeout given. hyper's own connection loop rather than
+/// `axum::serve`, which sets no timer, so no header-read timeout (hyper's
+/// `header_read_timeout` needs one).
+pub async fn serve_with(
+    listener: tokio::net::TcpListener,
+    app: Router,
+    max_connections: usize,
+    header_timeout: std::time::Duration,
+) -> std::io::Result<()> {
+    use tower::ServiceExt;
+    let mut listener = CappedListener::new(listener, max_connections);
+    loop {
+        let (io, addr) = axum::serve::Listener::accept(&mut listener).await;
+        let app = app.clone();
+        tokio::spawn(async move {
+            let service = hyper::service::service_fn(move |mut req: axum::http::Request<hyper::body::Incoming>| {
+                req.extensions_mut().insert(ConnectInfo(PeerAddr(addr)));
+                app.clone().oneshot(req.map(axum::body::Body::new))
+            });
+            let conn = hyper::server::conn::http1::Builder::new()
+                .timer(hyper_util::rt::TokioTimer::new())
+                .header_read_timeout(header_timeout)
+                .serve_connection(hyper_util::rt::TokioIo::new(io), service);
+            // A client that vanished, timed out or spoke no HTTP: its connection ends here.
+            let _ = conn.await;
+        });
+    }
 }

@@ -18,6 +18,7 @@ pub mod access;
 pub mod ascii_client;
 pub mod ascii_server;
 pub mod auth;
+pub mod budget;
 pub mod config;
 pub mod eds;
 pub mod emcy;

@@ -44,6 +44,15 @@ struct Args {
     /// CAP_SYS_NICE; without it the gateway says so and runs at the normal priority.
     #[arg(long, value_name = "PRIORITY", value_parser = clap::value_parser!(u8).range(1..=99))]
     rt_priority: Option<u8>,
+    /// The bus's bit rate (bit/s), for the clients' share below.
+    #[arg(long, default_value_t = 1_000_000, value_parser = clap::value_parser!(u32).range(10_000..=1_000_000))]
+    bitrate: u32,
+    /// The share of the bus the clients' frames (SDO, LSS, raw) may take, percent: their
+    /// identifiers win arbitration over the heartbeats, so a full bus would delay the ones
+    /// the hands watch. Beyond it their frames wait (the default leaves half for the process
+    /// data and the heartbeats).
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u8).range(1..=100))]
+    client_bus_share: u8,
     /// Nodes that are myohands (PDOs decoded by the hand's dictionary).
     #[arg(long = "hand", value_name = "NODE", default_values_t = [16u8])]
     hands: Vec<u8>,
@@ -255,6 +264,8 @@ async fn run(args: Args) -> anyhow::Result<()> {
         node_id: args.node_id,
         heartbeat_ms: args.heartbeat_ms,
         rt_priority: args.rt_priority,
+        bitrate: args.bitrate,
+        client_bus_share: args.client_bus_share as f64 / 100.0,
         hands: args.hands.clone(),
         eds,
         sdo_timeout_ms: args.sdo_timeout_ms,

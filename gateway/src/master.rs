@@ -8,6 +8,7 @@ use std::collections::{BTreeMap, VecDeque};
 
 use myohand_device::CanFrame;
 
+use crate::budget::Budget;
 use crate::emcy::Emcy;
 use crate::lss::{Exchange, LssChannel};
 use crate::nmt_master::{Held, MasterEvent, NmtMaster};
@@ -110,7 +111,11 @@ pub struct Core {
     verify_pending: BTreeMap<u8, u32>,
     lss: LssChannel,
     emcy_log: VecDeque<(u64, Emcy)>,
+    /// The clients' frames (SDO, LSS, raw), each let out within the budget.
     tx: VecDeque<CanFrame>,
+    ready: VecDeque<CanFrame>,
+    /// The clients' share of the bus ([`Budget`]); the NMT master's frames are outside it.
+    pub budget: Budget,
     events: VecDeque<Event>,
     next_id: RequestId,
     stats: Stats,
@@ -131,6 +136,8 @@ impl Core {
             lss: LssChannel::default(),
             emcy_log: VecDeque::new(),
             tx: VecDeque::new(),
+            ready: VecDeque::new(),
+            budget: Budget::new(1_000_000, 0.5),
             events: VecDeque::new(),
             next_id: 1,
             stats: Stats::default(),
@@ -182,6 +189,7 @@ impl Core {
         self.next_id += 1;
         n.queue.push_back((id, req, timeout_ms));
         self.start_next(now_us, node);
+        self.release(now_us);
         Ok(id)
     }
 
@@ -241,6 +249,7 @@ impl Core {
         self.next_id += 1;
         self.lss.submit(now_us, id, ex);
         self.collect_lss();
+        self.release(now_us);
         id
     }
 
@@ -253,9 +262,17 @@ impl Core {
         }
     }
 
-    /// Any frame to send on the bus (not through the core's services): LSS, SYNC, a tool's.
+    /// Any frame to send on the bus (not through the core's services): LSS, SYNC, a tool's;
+    /// within the clients' budget, from the next `handle_timeout` (due at once if it allows).
     pub fn send_raw(&mut self, frame: CanFrame) {
         self.tx.push_back(frame);
+    }
+
+    /// Lets the clients' frames out, in order, as far as the budget allows now.
+    fn release(&mut self, now_us: u64) {
+        while !self.tx.is_empty() && self.budget.take(now_us) {
+            self.ready.extend(self.tx.pop_front());
+        }
     }
 
     pub fn handle_frame(&mut self, now_us: u64, frame: &CanFrame) {
@@ -301,6 +318,7 @@ impl Core {
             }
         }
         self.collect_nmt();
+        self.release(now_us);
     }
 
     fn collect_nmt(&mut self) {
@@ -329,10 +347,11 @@ impl Core {
                 self.sdo_step(now_us, node, step);
             }
         }
+        self.release(now_us);
     }
 
     pub fn poll_transmit(&mut self) -> Option<CanFrame> {
-        let f = self.nmt.poll_transmit().or_else(|| self.tx.pop_front());
+        let f = self.nmt.poll_transmit().or_else(|| self.ready.pop_front());
         if f.is_some() {
             self.stats.frames_out += 1;
         }
@@ -346,8 +365,9 @@ impl Core {
     /// When `handle_timeout` must next be called.
     pub fn poll_timeout(&self) -> u64 {
         let sdo = self.sdo.values().filter_map(|n| n.client.deadline_us()).chain(self.lss.deadline_us()).min();
+        let held = (!self.tx.is_empty()).then(|| self.budget.ready_at_us());
         let nmt = self.nmt.poll_timeout();
-        sdo.map_or(nmt, |s| s.min(nmt))
+        sdo.into_iter().chain(held).fold(nmt, u64::min)
     }
 
     /// Transfers waiting or running for a node.
@@ -392,6 +412,39 @@ mod tests {
         assert!(done.iter().any(|e| matches!(e, Event::SdoDone { id, .. } if *id == b)));
         let aborts = drain(&mut c);
         assert!(aborts.iter().all(|f| f.data()[0] == 0x80), "{aborts:?}");
+    }
+
+    /// The clients' frames stay within their share of the bus (half of 1 Mbit/s: 1,852
+    /// frames/s after a burst of 16), in order, and the master's heartbeat is outside it: on
+    /// time whatever the clients ask.
+    #[test]
+    fn the_clients_share_of_the_bus_is_bounded_and_the_heartbeat_is_not_in_it() {
+        let mut c = Core::new(1);
+        c.nmt.heartbeat_ms = 10;
+        for node in 2..=127 {
+            for _ in 0..4 {
+                c.submit(0, node, SdoRequest::Upload { index: 0x1000, sub: 0 }).unwrap();
+            }
+        }
+        let (mut sdo, mut beats, mut now) = (vec![], vec![], 0u64);
+        while now <= 80_000 {
+            c.handle_timeout(now);
+            while let Some(f) = c.poll_transmit() {
+                match f.id() {
+                    0x701 => beats.push(now),
+                    0x602..=0x67F => sdo.push((now, f.id())),
+                    other => panic!("{other:x}"),
+                }
+            }
+            now = c.poll_timeout().max(now + 1);
+        }
+        // 126 first requests (one per node: the others wait for their answers).
+        assert_eq!(sdo.len(), 126, "each node's first request went out");
+        let last = sdo.last().unwrap().0;
+        let expected = (126.0 - 16.0) / c.budget.frames_per_s() * 1e6;
+        assert!((last as f64 - expected).abs() < 1000.0, "the last at {last} us, the share says {expected:.0}");
+        assert!(sdo.windows(2).all(|w| w[0].1 < w[1].1), "in the order asked");
+        assert_eq!(beats, (0..=8).map(|k| k * 10_000).collect::<Vec<_>>(), "the heartbeat on time");
     }
 
     #[test]

@@ -199,6 +199,10 @@ pub struct Options {
     pub verify: Vec<u8>,
     /// The bus core thread's real-time priority (SCHED_FIFO), if any ([`Gateway::spawn`]).
     pub rt_priority: Option<u8>,
+    /// The bus's bit rate, and the share of it the clients' frames may take
+    /// ([`crate::budget::Budget`]).
+    pub bitrate: u32,
+    pub client_bus_share: f64,
 }
 
 impl Default for Options {
@@ -212,6 +216,8 @@ impl Default for Options {
             node_timeout_ms: 3000,
             verify: vec![],
             rt_priority: None,
+            bitrate: 1_000_000,
+            client_bus_share: 0.5,
         }
     }
 }
@@ -558,6 +564,7 @@ async fn core_task<B, F>(
     core.nmt.heartbeat_ms = opts.heartbeat_ms;
     core.nmt.timeout_ms = opts.node_timeout_ms;
     core.sdo_timeout_ms = opts.sdo_timeout_ms;
+    core.budget = crate::budget::Budget::new(opts.bitrate, opts.client_bus_share);
     for &h in &opts.hands {
         core.pdo.add_hand(h);
     }

@@ -956,3 +956,43 @@ fn a_blocked_clients_thread_does_not_delay_the_master_heartbeat() {
     assert!(shared >= 350.0, "the control: the core on the blocked thread stops for the block ({shared} ms)");
     assert!(isolated <= 20.0 + 30.0, "the isolated core keeps its period ({isolated} ms)");
 }
+
+/// HTTP's header-read timeout (hyper's, with a timer: axum::serve had none): a client that
+/// sends nothing, or trickles a request's headers, or keeps a connection open after its
+/// answer without a new request, loses the connection at the timeout, and its place with it;
+/// a prompt request is answered.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn http_connections_that_send_no_headers_in_time_are_closed() {
+    let r = rig(None).await;
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = l.local_addr().unwrap();
+    let app = http::router(r.gw.clone(), Arc::new(Auth::open()), vec![16]);
+    tokio::spawn(http::serve_with(l, app, 2, Duration::from_millis(300)));
+    // How long until the server closes the connection (what it sent before, if anything).
+    let closed_after = |mut s: tokio::net::TcpStream| async move {
+        let t = std::time::Instant::now();
+        let mut out = Vec::new();
+        let r = tokio::time::timeout(Duration::from_secs(5), s.read_to_end(&mut out)).await;
+        (r.is_ok().then(|| t.elapsed()), String::from_utf8_lossy(&out).to_string())
+    };
+    let silent = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let mut trickle = tokio::net::TcpStream::connect(addr).await.unwrap();
+    trickle.write_all(b"GET /api/stats HTTP/1.1\r\nHo").await.unwrap();
+    let (a, b) = tokio::join!(closed_after(silent), closed_after(trickle));
+    for (what, (after, _)) in [("silent", a), ("trickling", b)] {
+        let after = after.unwrap_or_else(|| panic!("a {what} connection is kept past 5 s"));
+        assert!(after < Duration::from_millis(1500), "a {what} connection closed after {after:?}");
+    }
+    // Both places are free again: a prompt request is answered.
+    let (st, _) = tokio::time::timeout(Duration::from_secs(3), request(addr, "GET", "/api/stats", "", ""))
+        .await
+        .expect("answered");
+    assert_eq!(st, 200);
+    // Kept alive after an answer and then silent: closed at the timeout too.
+    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    s.write_all(b"GET /api/stats HTTP/1.1\r\nHost: x\r\n\r\n").await.unwrap();
+    let (after, out) = closed_after(s).await;
+    assert!(out.starts_with("HTTP/1.1 200"), "{out}");
+    let after = after.expect("an idle kept-alive connection is kept past 5 s");
+    assert!(after < Duration::from_millis(1500), "an idle kept-alive connection closed after {after:?}");
+}
