@@ -8,6 +8,11 @@
 //! - 8 309-3 clients pipelining 16 SDO reads of node 17 at a time;
 //! - 200 idle connections (100 on 309-3, 100 on HTTP).
 //!
+//! The simulated hands and the measuring threads run under SCHED_FIFO (they stand for
+//! hardware of their own and for the instrument: the flood's generator shares this machine's
+//! 2 cores, where on a board the clients are other machines); the gateway's threads run as
+//! the gateway runs them.
+//!
 //! Measured throughout: the master heartbeat's period (20 ms here, on the hub's clock, when
 //! the core sent each one) and one SDO read of node 16 every 20 ms through the core (from a
 //! thread of its own, the core's path: request channel, bus, hand, answer), plus the same read
@@ -61,9 +66,21 @@ struct Flood {
     idle_open: AtomicU64,
 }
 
+/// SCHED_FIFO for the calling thread, where it stands for hardware of its own (a hand's
+/// microcontroller) or is the instrument: the flood's generator shares this machine's 2
+/// cores, where on a board the clients are other machines and the hands their own MCUs.
+fn realtime(priority: i32) {
+    let param = libc::sched_param { sched_priority: priority };
+    // SAFETY: a valid sched_param for the call; pid 0 is this thread.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
+        eprintln!("(SCHED_FIFO refused: {}; figures under contention)", std::io::Error::last_os_error());
+    }
+}
+
 fn sim_hand(hub: &Hub, node: u8, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<()> {
     let port = hub.port();
     std::thread::spawn(move || {
+        realtime(60);
         let opts = myohand_sim::serve::Options {
             node_id: node,
             serial: 1000 + node as u32,
@@ -225,6 +242,7 @@ fn run(isolated: bool, rt_priority: Option<u8>) -> Run {
         let probe = |core_path: bool| {
             let (gw, s, f, d) = (gw.clone(), samples.clone(), flooding.clone(), done.clone());
             std::thread::spawn(move || {
+                realtime(70);
                 let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
                 rt.block_on(async move {
                     let mut session = if core_path {
