@@ -346,6 +346,10 @@ impl SdoClient {
                 if expedited {
                     // Size not indicated (0x42) is legal: the four bytes, the caller knows the type.
                     let n = if sized { 4 - ((r[0] >> 2) & 3) as usize } else { 4 };
+                    // The cap holds here too (found by fuzz/sdo_client with a cap under 4).
+                    if self.too_large(Some(n)) {
+                        return self.protocol("an upload larger than the client's cap", OUT_OF_MEMORY);
+                    }
                     return self.finish(Ok(r[4..4 + n].to_vec()), None);
                 }
                 let size = sized.then(|| u32::from_le_bytes([r[4], r[5], r[6], r[7]]) as usize);

@@ -261,4 +261,10 @@ fn an_upload_past_the_clients_cap_is_aborted_not_held() {
     assert_eq!(c.handle_response(0, &[0xC0, 0x08, 0x10, 0x00, 0, 0, 0, 0]), Step::Send([0xA3, 0, 0, 0, 0, 0, 0, 0]));
     let last = stream(&mut c, &|i| (i % 127) as u8 + 1).expect("ended");
     assert_eq!(abort_code(last), 0x0504_0005);
+    // An expedited answer over a cap under 4 bytes (found by fuzz/sdo_client: it was let through).
+    let mut c = SdoClient::new(16);
+    c.max_upload = 1;
+    c.upload(0, 0x2100, 1);
+    assert_eq!(abort_code(c.handle_response(0, &[0x43, 0x00, 0x21, 0x01, 1, 2, 3, 4])), 0x0504_0005);
+    assert!(!c.busy());
 }

@@ -69,6 +69,11 @@ pub fn parse_line(text: &str, line: usize) -> Result<Option<Entry>, ParseError> 
     if data.len() % 2 != 0 || data.len() > 16 {
         return Err(err("the data is not 0 to 8 bytes of hex"));
     }
+    // Before slicing it in twos: a character of more than one byte would be cut inside
+    // (found by fuzz/candump: it panicked).
+    if !data.bytes().all(|b| b.is_ascii_hexdigit()) {
+        return Err(err("the data is not hexadecimal"));
+    }
     let mut bytes = [0u8; 8];
     for (i, b) in bytes.iter_mut().enumerate().take(data.len() / 2) {
         *b = u8::from_str_radix(&data[2 * i..2 * i + 2], 16).map_err(|_| err("the data is not hexadecimal"))?;
@@ -92,6 +97,15 @@ pub fn parse(text: &str) -> Result<Vec<Entry>, ParseError> {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    /// What fuzz/candump found: data of an even byte length with a character of two bytes
+    /// in it panicked when cut in twos.
+    #[test]
+    fn data_that_is_not_ascii_hex_is_an_error_not_a_panic() {
+        let e = parse_line("(1.000000) vcan0 123#DEADB\u{13a}F", 4).unwrap_err();
+        assert_eq!((e.line, e.why), (4, "the data is not hexadecimal"));
+        assert!(parse("(1.000000) vcan0 123#DEADBEEF\n(1.000001) vcan0 123#\u{e9}\u{e9}").is_err());
+    }
 
     #[test]
     fn a_candump_line_parses() {
