@@ -22,7 +22,6 @@ fuzz_target!(|data: &[u8]| {
         _ => c.download_block(now, 0x2100, 1, &payload),
     };
     assert!(c.busy(), "a started transfer is in progress: {first:02X?}");
-    let mut ended = false;
     for chunk in data[4..].chunks(9) {
         if !c.busy() {
             break;
@@ -33,7 +32,6 @@ fuzz_target!(|data: &[u8]| {
             match c.handle_timeout(now) {
                 Some(Step::Done(r, _)) => {
                     assert!(matches!(r, Err(SdoError::Timeout(_))), "a timeout ends as one: {r:?}");
-                    ended = true;
                 }
                 other => panic!("past its deadline the transfer must end: {other:?}"),
             }
@@ -43,7 +41,6 @@ fuzz_target!(|data: &[u8]| {
         match c.handle_response(now, &chunk[1..9]) {
             Step::Done(Ok(bytes), _) => {
                 assert!(bytes.len() <= c.max_upload, "an upload past its cap: {} > {}", bytes.len(), c.max_upload);
-                ended = true;
             }
             Step::Done(Err(_), _) | Step::Ignore | Step::Send(_) => {}
             Step::SendBlock(frames) => assert!(frames.len() <= 127, "a block is at most 127 segments"),
@@ -53,7 +50,6 @@ fuzz_target!(|data: &[u8]| {
         return;
     }
     // A server that goes quiet: the transfer ends at its deadline.
-    let _ = ended;
     let deadline = c.deadline_us().expect("busy: a deadline");
     assert!(matches!(c.handle_timeout(deadline + 1), Some(Step::Done(Err(SdoError::Timeout(_)), _))));
     assert!(!c.busy(), "ended");

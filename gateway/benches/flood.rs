@@ -69,11 +69,9 @@ struct Flood {
 /// SCHED_FIFO for the calling thread, where it stands for hardware of its own (a hand's
 /// microcontroller) or is the instrument: the flood's generator shares this machine's 2
 /// cores, where on a board the clients are other machines and the hands their own MCUs.
-fn realtime(priority: i32) {
-    let param = libc::sched_param { sched_priority: priority };
-    // SAFETY: a valid sched_param for the call; pid 0 is this thread.
-    if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
-        eprintln!("(SCHED_FIFO refused: {}; figures under contention)", std::io::Error::last_os_error());
+fn realtime(priority: u8) {
+    if let Err(e) = myohand_gateway::shell::set_realtime(priority) {
+        eprintln!("(SCHED_FIFO refused: {e}; figures under contention)");
     }
 }
 

@@ -223,7 +223,7 @@ impl Default for Options {
 }
 
 /// Puts the calling thread under SCHED_FIFO at `priority` (1-99).
-fn set_realtime(priority: u8) -> std::io::Result<()> {
+pub fn set_realtime(priority: u8) -> std::io::Result<()> {
     let param = libc::sched_param { sched_priority: priority as libc::c_int };
     // SAFETY: `param` is a valid sched_param for the call's duration; pid 0 is this thread.
     let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
