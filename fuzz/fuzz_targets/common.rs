@@ -29,7 +29,7 @@ impl AsyncCanBus for Empty {
 pub fn gateway() -> (tokio::runtime::Runtime, Gateway) {
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().start_paused(true).build().unwrap();
     let gw = rt.block_on(async {
-        Gateway::spawn_shared(Options { sdo_timeout_ms: 50, ..Options::default() }, || {
+        Gateway::spawn_shared(Options { sdo_timeout_ms: 50, paused_clock: true, ..Options::default() }, || {
             Ok(Empty(std::time::Instant::now()))
         })
     });

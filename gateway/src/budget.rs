@@ -8,12 +8,18 @@
 //! its clients' frames within a share of the bus's capacity (half, by default), so the
 //! process data and the heartbeats always find the bus free within a frame or two.
 
+use std::collections::{BTreeMap, VecDeque};
+
+use myohand_device::CanFrame;
+
 /// The longest 8-byte standard frame with its worst-case bit stuffing, bits.
 pub const FRAME_BITS: f64 = 135.0;
 /// A client frame's cost in slots: its own and the answer it asks for.
 pub const COST: f64 = 2.0;
 /// Slots a quiet period saves up: a short burst (16 frames) goes out at once.
 pub const BURST: f64 = 32.0;
+/// The burst in frames.
+pub const BURST_FRAMES: f64 = BURST / COST;
 
 /// A token bucket of frame slots, refilled at `share` of the bus's frame rate.
 #[derive(Clone, Debug)]
@@ -60,9 +66,76 @@ impl Budget {
     }
 }
 
+/// The clients' frames waiting for their slots, served fairly by CAN identifier: the next
+/// frame out is the first of the identifier served longest ago (each SDO server's channel,
+/// LSS, a tool's raw frames), and frames of one identifier keep their order. A node's stream
+/// (a client pipelining reads of it) then delays another node's request by at most its own
+/// share of the slots, where one queue in arrival order put it behind the stream's frames.
+#[derive(Clone, Debug, Default)]
+pub struct FairQueue {
+    frames: VecDeque<CanFrame>,
+    /// When each identifier was last served (turns, counted from 1).
+    served: BTreeMap<u16, u64>,
+    turn: u64,
+}
+
+impl FairQueue {
+    pub fn push(&mut self, f: CanFrame) {
+        self.frames.push_back(f);
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// The next frame to let out.
+    pub fn pop(&mut self) -> Option<CanFrame> {
+        let mut seen: Vec<u16> = Vec::new();
+        let mut best: Option<(usize, u64)> = None;
+        for (i, f) in self.frames.iter().enumerate() {
+            if seen.contains(&f.id()) {
+                continue;
+            }
+            seen.push(f.id());
+            let last = self.served.get(&f.id()).copied().unwrap_or(0);
+            if best.is_none_or(|(_, b)| last < b) {
+                best = Some((i, last));
+            }
+        }
+        let f = self.frames.remove(best?.0)?;
+        self.turn += 1;
+        self.served.insert(f.id(), self.turn);
+        Some(f)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn f(id: u16, b: u8) -> CanFrame {
+        CanFrame::new(id, &[b]).unwrap()
+    }
+
+    #[test]
+    fn a_newcomer_goes_before_a_stream_and_each_identifier_keeps_its_order() {
+        let mut q = FairQueue::default();
+        for b in 0..4 {
+            q.push(f(0x611, b)); // a stream of node 17
+        }
+        assert_eq!(q.pop(), Some(f(0x611, 0)));
+        q.push(f(0x610, 0)); // node 16's one request, behind three of node 17's
+        q.push(f(0x610, 1));
+        assert_eq!(q.pop(), Some(f(0x610, 0)), "the identifier served longest ago first");
+        // Then turn by turn, each in its own order.
+        let rest: Vec<_> = std::iter::from_fn(|| q.pop()).collect();
+        assert_eq!(rest, [f(0x611, 1), f(0x610, 1), f(0x611, 2), f(0x611, 3)]);
+        assert!(q.is_empty());
+    }
 
     #[test]
     fn a_burst_goes_at_once_then_the_share_holds() {

@@ -31,3 +31,4 @@ pub mod pdo;
 pub mod profile;
 pub mod sdo_client;
 pub mod shell;
+pub mod timer;

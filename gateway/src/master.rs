@@ -8,7 +8,7 @@ use std::collections::{BTreeMap, VecDeque};
 
 use myohand_device::CanFrame;
 
-use crate::budget::Budget;
+use crate::budget::{Budget, FairQueue};
 use crate::emcy::Emcy;
 use crate::lss::{Exchange, LssChannel};
 use crate::nmt_master::{Held, MasterEvent, NmtMaster};
@@ -111,8 +111,8 @@ pub struct Core {
     verify_pending: BTreeMap<u8, u32>,
     lss: LssChannel,
     emcy_log: VecDeque<(u64, Emcy)>,
-    /// The clients' frames (SDO, LSS, raw), each let out within the budget.
-    tx: VecDeque<CanFrame>,
+    /// The clients' frames (SDO, LSS, raw), each let out within the budget, fairly by node.
+    tx: FairQueue,
     ready: VecDeque<CanFrame>,
     /// The clients' share of the bus ([`Budget`]); the NMT master's frames are outside it.
     pub budget: Budget,
@@ -135,7 +135,7 @@ impl Core {
             verify_pending: BTreeMap::new(),
             lss: LssChannel::default(),
             emcy_log: VecDeque::new(),
-            tx: VecDeque::new(),
+            tx: FairQueue::default(),
             ready: VecDeque::new(),
             budget: Budget::new(1_000_000, 0.5),
             events: VecDeque::new(),
@@ -208,19 +208,23 @@ impl Core {
         };
         n.current = Some(id);
         let rid = n.client.request_id();
-        self.tx.push_back(CanFrame::full(rid, first));
+        self.tx.push(CanFrame::full(rid, first));
     }
 
     fn sdo_step(&mut self, now_us: u64, node: u8, step: Step) {
         let Some(n) = self.sdo.get_mut(&node) else { return };
         let rid = n.client.request_id();
         match step {
-            Step::Send(f) => self.tx.push_back(CanFrame::full(rid, f)),
-            Step::SendBlock(fs) => self.tx.extend(fs.into_iter().map(|f| CanFrame::full(rid, f))),
+            Step::Send(f) => self.tx.push(CanFrame::full(rid, f)),
+            Step::SendBlock(fs) => {
+                for f in fs {
+                    self.tx.push(CanFrame::full(rid, f));
+                }
+            }
             Step::Ignore => {}
             Step::Done(result, abort) => {
                 if let Some(a) = abort {
-                    self.tx.push_back(CanFrame::full(rid, a));
+                    self.tx.push(CanFrame::full(rid, a));
                 }
                 if let Some(id) = n.current.take() {
                     self.event(Event::SdoDone { id, node, result });
@@ -258,20 +262,20 @@ impl Core {
             self.event(Event::LssDone { id, answer });
         }
         while let Some(f) = self.lss.poll_transmit() {
-            self.tx.push_back(f);
+            self.tx.push(f);
         }
     }
 
     /// Any frame to send on the bus (not through the core's services): LSS, SYNC, a tool's;
     /// within the clients' budget, from the next `handle_timeout` (due at once if it allows).
     pub fn send_raw(&mut self, frame: CanFrame) {
-        self.tx.push_back(frame);
+        self.tx.push(frame);
     }
 
-    /// Lets the clients' frames out, in order, as far as the budget allows now.
+    /// Lets the clients' frames out, fairly by node, as far as the budget allows now.
     fn release(&mut self, now_us: u64) {
         while !self.tx.is_empty() && self.budget.take(now_us) {
-            self.ready.extend(self.tx.pop_front());
+            self.ready.extend(self.tx.pop());
         }
     }
 
@@ -370,6 +374,12 @@ impl Core {
         sdo.into_iter().chain(held).fold(nmt, u64::min)
     }
 
+    /// Whether a client waits for an answer from the bus (an SDO transfer or an LSS exchange
+    /// under way): the shell then reads each frame as it comes instead of coalescing.
+    pub fn awaiting_answers(&self) -> bool {
+        self.sdo.values().any(|n| n.current.is_some()) || self.lss.deadline_us().is_some()
+    }
+
     /// Transfers waiting or running for a node.
     pub fn pending(&self, node: u8) -> usize {
         self.sdo.get(&node).map_or(0, |n| n.queue.len() + usize::from(n.current.is_some()))
@@ -379,6 +389,7 @@ impl Core {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::budget::BURST_FRAMES;
 
     fn drain(c: &mut Core) -> Vec<CanFrame> {
         std::iter::from_fn(|| c.poll_transmit()).collect()
@@ -445,6 +456,37 @@ mod tests {
         assert!((last as f64 - expected).abs() < 1000.0, "the last at {last} us, the share says {expected:.0}");
         assert!(sdo.windows(2).all(|w| w[0].1 < w[1].1), "in the order asked");
         assert_eq!(beats, (0..=8).map(|k| k * 10_000).collect::<Vec<_>>(), "the heartbeat on time");
+    }
+
+    /// A tool streaming frames at node 17 (raw, 64 of them, past the burst) and then a read of
+    /// node 16: the read goes out with the next slot, not behind the stream's 48 waiting.
+    #[test]
+    fn a_stream_at_one_node_does_not_hold_another_nodes_request_back() {
+        let mut c = Core::new(1);
+        for b in 0..64u8 {
+            c.send_raw(CanFrame::new(0x611, &[b]).unwrap());
+        }
+        c.handle_timeout(0);
+        let mut sent = vec![];
+        while let Some(f) = c.poll_transmit() {
+            sent.push(f.id());
+        }
+        assert_eq!(sent.iter().filter(|&&id| id == 0x611).count() as f64, BURST_FRAMES, "the burst");
+        c.submit(0, 16, SdoRequest::Upload { index: 0x1000, sub: 0 }).unwrap();
+        let (mut now, mut order) = (0u64, vec![]);
+        while order.len() < 3 {
+            now = c.poll_timeout().max(now + 1);
+            c.handle_timeout(now);
+            while let Some(f) = c.poll_transmit() {
+                if f.id() != 0x701 {
+                    order.push((now, f.id(), f.data()[0]));
+                }
+            }
+        }
+        let slot = (1e6 / c.budget.frames_per_s()).ceil() as u64;
+        assert_eq!(order[0].1, 0x610, "node 16's request first: {order:x?}");
+        assert!(order[0].0 <= slot, "within one slot ({slot} us): at {} us", order[0].0);
+        assert_eq!((order[1].1, order[1].2, order[2].2), (0x611, 16, 17), "then the stream, in its order");
     }
 
     #[test]

@@ -17,6 +17,7 @@ use crate::master::{Core, Event, RequestId, SdoRequest, SubmitError};
 use crate::nmt_master::{MasterEvent, State};
 use crate::pdo::Signal;
 use crate::sdo_client::SdoError;
+use crate::timer::Deadline;
 
 /// Why a request through the gateway failed.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
@@ -203,6 +204,9 @@ pub struct Options {
     /// ([`crate::budget::Budget`]).
     pub bitrate: u32,
     pub client_bus_share: f64,
+    /// The core's timers on tokio's clock (millisecond resolution) instead of the real one
+    /// (timer.rs, exact to the microsecond): for a runtime whose clock is paused.
+    pub paused_clock: bool,
 }
 
 impl Default for Options {
@@ -218,6 +222,7 @@ impl Default for Options {
             rt_priority: None,
             bitrate: 1_000_000,
             client_bus_share: 0.5,
+            paused_clock: false,
         }
     }
 }
@@ -546,6 +551,34 @@ fn drain<B: AsyncCanBus>(
     n
 }
 
+/// The interval the core reads the bus at under load (4 frames or more per millisecond),
+/// instead of waking per frame, while no client waits for an answer from the bus: the CPU it
+/// saves is measured in `benches/load.rs`, the latency it would add to an answer (up to the
+/// interval) in `benches/floor.rs` and `benches/flood.rs`.
+const COALESCE: Duration = Duration::from_millis(1);
+/// Frames per millisecond from which the core coalesces its reads (4,000 frames/s: half of
+/// a bus of 8-byte frames at 1 Mbit/s).
+const LOADED_PER_MS: u32 = 4;
+
+/// Arms the next coalesced read: on the exact deadline while a client waits for an answer.
+fn arm_poll(exact: &mut Deadline, coarse: &mut Deadline, awaiting: bool) {
+    let at = tokio::time::Instant::now() + COALESCE;
+    if awaiting {
+        exact.set(at, true)
+    } else {
+        coarse.set(at, true)
+    }
+}
+
+/// Whichever of two deadlines fires first (the other, armed before, fires early: one more
+/// read of the bus).
+async fn either(a: &mut Deadline, b: &mut Deadline) {
+    tokio::select! {
+        _ = a.fired() => {}
+        _ = b.fired() => {}
+    }
+}
+
 async fn core_task<B, F>(
     opts: Options,
     mut open: F,
@@ -582,10 +615,15 @@ async fn core_task<B, F>(
     let mut bus: Option<Arc<B>> = None;
     let mut next_open = tokio::time::Instant::now();
     let mut opened_before = false;
-    let timer = tokio::time::sleep(Duration::ZERO);
-    tokio::pin!(timer);
-    let poll_timer = tokio::time::sleep(Duration::ZERO);
-    tokio::pin!(poll_timer);
+    // The core's deadlines exact to the microsecond (timer.rs): tokio's own round up to the
+    // millisecond. The coalesced reads' too while a client waits for an answer (the 1-2 ms
+    // tokio's adds is then the client's: the core's SDO read under the flood moved by 1.6-1.8
+    // ms at p99 against 0.5-0.9 ms exact, benches/flood.rs), and on tokio's otherwise
+    // (re-arming a timerfd at every read cost 1.2 % of a core more at 8,000 PDO frames/s,
+    // benches/load.rs).
+    let exact = || if opts.paused_clock { Deadline::on_tokio_clock() } else { Deadline::new() };
+    let mut timer = exact();
+    let (mut poll_exact, mut poll_coarse) = (exact(), Deadline::on_tokio_clock());
     let mut polling = false;
     let mut burst = 0usize;
     let mut window = tokio::time::Instant::now();
@@ -624,22 +662,26 @@ async fn core_task<B, F>(
         // of its frames, a transfer done): left to fire early, which costs one empty timeout
         // here; re-arming it would cost tokio a self-wake (an eventfd write and an extra
         // epoll round) on most frames.
-        if wake < timer.deadline() || timer.is_elapsed() {
-            timer.as_mut().reset(wake);
-        }
+        timer.set(wake, false);
+        // Coalescing trades an answer's latency for CPU: not while a client waits for one.
+        let coalesce = polling;
         tokio::select! {
-            r = async { bus.as_ref().expect("guarded").recv().await }, if bus.is_some() && !polling => match r {
+            r = async { bus.as_ref().expect("guarded").recv().await }, if bus.is_some() && !coalesce => match r {
                 Ok(first) => {
                     // The frame that woke us and the rest of its burst, in one go.
                     process(&mut core, &mut stats, first, now_us(), &publish);
                     let n = 1 + drain(&mut core, &mut stats, bus.as_deref(), 255, &now_us, &publish);
-                    // Under load, poll every millisecond instead of waking per frame (as a
-                    // NIC's interrupt coalescing does): the socket buffers the millisecond.
+                    // Under load, poll every COALESCE instead of waking per frame (as a NIC's
+                    // interrupt coalescing does): the socket buffers the interval.
+                    // The rate over the window since it was last read (a window spans from
+                    // the first frame to the one that ends it, however long the gap: counting
+                    // frames alone took a few frames spread over seconds for load).
                     burst += n;
-                    if window.elapsed() >= Duration::from_millis(1) {
-                        if burst >= 4 {
+                    let span = window.elapsed();
+                    if span >= Duration::from_millis(1) {
+                        if burst as u128 * 1000 >= LOADED_PER_MS as u128 * span.as_micros() {
                             polling = true;
-                            poll_timer.as_mut().reset(tokio::time::Instant::now() + Duration::from_millis(1));
+                            arm_poll(&mut poll_exact, &mut poll_coarse, core.awaiting_answers());
                         }
                         burst = 0;
                         window = tokio::time::Instant::now();
@@ -710,13 +752,13 @@ async fn core_task<B, F>(
                 Some(Cmd::Emcy(r)) => { let _ = r.send(core.emcy_log().map(|(t, e)| emcy_row(*t, e)).collect()); }
                 Some(Cmd::Stats(r)) => { let _ = r.send(GwStats { core: core.stats(), ..stats }); }
             },
-            _ = &mut timer => core.handle_timeout(now_us()),
-            _ = &mut poll_timer, if polling => {
+            _ = timer.fired() => core.handle_timeout(now_us()),
+            _ = either(&mut poll_exact, &mut poll_coarse), if polling => {
                 let n = drain(&mut core, &mut stats, bus.as_deref(), 4096, &now_us, &publish);
                 if n < 2 {
                     polling = false;
                 } else {
-                    poll_timer.as_mut().reset(tokio::time::Instant::now() + Duration::from_millis(1));
+                    arm_poll(&mut poll_exact, &mut poll_coarse, core.awaiting_answers());
                 }
             }
         }

@@ -262,6 +262,27 @@ pub fn run_socketcan_scenario<D: NvmDevice + 'static>(
     run_on_bus(opts, nvm, bus, master, stop)
 }
 
+/// The firmware's CANopen node alone (no plant, no hand application) on any bus backend,
+/// until `stop`: the bare node the simulated hand's timing is compared with. Its loop waits
+/// for a frame until its next deadline (1 ms at most), as the simulated hand's does.
+pub fn run_bare_node<B: CanBus>(id: u8, serial: u32, mut bus: B, stop: &AtomicBool) {
+    let mut node = myohand_device::Node::new(id, myohand_device::RamNvm::default(), bus.now_us());
+    node.set_serial(serial);
+    let mut hooks = ();
+    while !stop.load(Ordering::Relaxed) {
+        let wait = node.poll_timeout().map_or(1000, |t| t.saturating_sub(bus.now_us()).min(1000));
+        if let Ok(Some(r)) = bus.recv(Duration::from_micros(wait)) {
+            if let Some(f) = r.frame() {
+                node.handle_frame(bus.now_us(), f, &mut hooks);
+            }
+        }
+        node.handle_timeout(bus.now_us());
+        while let Some(f) = node.poll_transmit() {
+            let _ = bus.send(&f);
+        }
+    }
+}
+
 /// The simulated hand in real time on any bus backend (SocketCAN, a [`crate::canbus::Hub`]
 /// port, middleware over either), with an optional scripted master on a second endpoint.
 /// Bus errors are counted and bus-off and restarts reported on stderr; a full transmit queue

@@ -149,3 +149,17 @@ pub fn root() -> PathBuf {
 pub fn python() -> String {
     std::env::var("MYOHAND_PYTHON").unwrap_or_else(|_| "python3".into())
 }
+
+/// The floor of a request over a socket between two processes: a process that answers each
+/// line with the line, doing nothing else (blocking reads, no runtime, no parsing).
+pub fn echo<S: std::io::Read + std::io::Write>(s: S) {
+    use std::io::BufRead;
+    let mut r = std::io::BufReader::new(s);
+    let mut line = Vec::new();
+    while r.read_until(b'\n', &mut line).map(|n| n > 0).unwrap_or(false) {
+        if r.get_mut().write_all(&line).is_err() {
+            return;
+        }
+        line.clear();
+    }
+}

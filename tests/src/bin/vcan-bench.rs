@@ -88,18 +88,7 @@ fn timed_requests(mut tx: impl Write, rx: impl Read, n: usize, body: &str, expec
     t.elapsed()
 }
 
-/// The floor of a request over a socket between two processes: a process that answers each
-/// line with the line, doing nothing else (blocking reads, no runtime, no parsing).
-fn echo<S: Read + Write>(s: S) {
-    let mut r = BufReader::new(s);
-    let mut line = Vec::new();
-    while r.read_until(b'\n', &mut line).map(|n| n > 0).unwrap_or(false) {
-        if r.get_mut().write_all(&line).is_err() {
-            return;
-        }
-        line.clear();
-    }
-}
+use myohand_tests::echo;
 
 /// `n` requests to a fresh echo process over TCP (`tcp`) or a Unix socket: the round trip any
 /// gateway reached that way costs at least.
@@ -342,22 +331,8 @@ fn spawn_bare_node(id: u8) -> Proc {
 /// `vcan-bench bare-node ID`: the bare node's loop (waits until its next deadline, at most
 /// 1 ms, for a frame).
 fn bare_node(id: u8) {
-    let mut bus = SocketCan::open("vcan0").unwrap();
-    let mut node = myohand_device::Node::new(id, myohand_device::RamNvm::default(), bus.now_us());
-    node.set_serial(1);
-    let mut hooks = ();
-    loop {
-        let wait = node.poll_timeout().map_or(1000, |t| t.saturating_sub(bus.now_us()).min(1000));
-        if let Ok(Some(r)) = bus.recv(Duration::from_micros(wait)) {
-            if let Some(f) = r.frame() {
-                node.handle_frame(bus.now_us(), f, &mut hooks);
-            }
-        }
-        node.handle_timeout(bus.now_us());
-        while let Some(f) = node.poll_transmit() {
-            let _ = bus.send(&f);
-        }
-    }
+    let bus = SocketCan::open("vcan0").unwrap();
+    myohand_sim::serve::run_bare_node(id, 1, bus, &std::sync::atomic::AtomicBool::new(false));
 }
 
 /// The bound the vcan tier holds: the simulated hand's SDO round trip within this factor of
