@@ -554,7 +554,7 @@ fn drain<B: AsyncCanBus>(
 /// The interval the core reads the bus at under load (4 frames or more per millisecond),
 /// instead of waking per frame, while no client waits for an answer from the bus: the CPU it
 /// saves is measured in `benches/load.rs`, the latency it would add to an answer (up to the
-/// interval) in `benches/floor.rs` and `benches/flood.rs`.
+/// interval) in `tests/benches/floor.rs` and `benches/flood.rs`.
 const COALESCE: Duration = Duration::from_millis(1);
 /// Frames per millisecond from which the core coalesces its reads (4,000 frames/s: half of
 /// a bus of 8-byte frames at 1 Mbit/s).
