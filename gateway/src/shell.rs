@@ -552,9 +552,9 @@ fn drain<B: AsyncCanBus>(
 }
 
 /// The interval the core reads the bus at under load (4 frames or more per millisecond),
-/// instead of waking per frame, while no client waits for an answer from the bus: the CPU it
-/// saves is measured in `benches/load.rs`, the latency it would add to an answer (up to the
-/// interval) in `tests/benches/floor.rs` and `benches/flood.rs`.
+/// instead of waking per frame (on the exact timer while a client waits for an answer, on
+/// tokio's otherwise): the CPU it saves is measured in `benches/load.rs`, the latency it adds
+/// to an answer (up to the interval) in `tests/benches/floor.rs` and `benches/flood.rs`.
 const COALESCE: Duration = Duration::from_millis(1);
 /// Frames per millisecond from which the core coalesces its reads (4,000 frames/s: half of
 /// a bus of 8-byte frames at 1 Mbit/s).
@@ -663,10 +663,8 @@ async fn core_task<B, F>(
         // here; re-arming it would cost tokio a self-wake (an eventfd write and an extra
         // epoll round) on most frames.
         timer.set(wake, false);
-        // Coalescing trades an answer's latency for CPU: not while a client waits for one.
-        let coalesce = polling;
         tokio::select! {
-            r = async { bus.as_ref().expect("guarded").recv().await }, if bus.is_some() && !coalesce => match r {
+            r = async { bus.as_ref().expect("guarded").recv().await }, if bus.is_some() && !polling => match r {
                 Ok(first) => {
                     // The frame that woke us and the rest of its burst, in one go.
                     process(&mut core, &mut stats, first, now_us(), &publish);

@@ -78,6 +78,10 @@ impl Deadline {
                     let when = Expiration::OneShot(TimeSpec::from_duration(d));
                     if fd.get_ref().0.set(when, TimerSetTimeFlags::empty()).is_ok() {
                         *armed = Some(at);
+                    } else {
+                        // Never left unarmed (the core would stop keeping time): tokio's.
+                        *self = Deadline::on_tokio_clock();
+                        self.set(at, true);
                     }
                 }
             }
