@@ -8,7 +8,7 @@
 //! its clients' frames within a share of the bus's capacity (half, by default), so the
 //! process data and the heartbeats always find the bus free within a frame or two.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
 use myohand_device::CanFrame;
 
@@ -71,45 +71,72 @@ impl Budget {
 /// LSS, a tool's raw frames), and frames of one identifier keep their order. A node's stream
 /// (a client pipelining reads of it) then delays another node's request by at most its own
 /// share of the slots, where one queue in arrival order put it behind the stream's frames.
+///
+/// Each identifier has its own queue, and the identifiers with frames waiting are kept ordered
+/// by (the turn they were last served, the arrival of their first frame): a push and a pop
+/// cost a few `log n` steps however long the queue. (One queue scanned at every pop made
+/// letting out a long queue quadratic: the HTTP fuzz target fell from 20,000 executions a
+/// second to 40.)
 #[derive(Clone, Debug, Default)]
 pub struct FairQueue {
-    frames: VecDeque<CanFrame>,
-    /// When each identifier was last served (turns, counted from 1).
+    /// Each identifier's frames in arrival order, with their arrival numbers.
+    queues: BTreeMap<u16, VecDeque<(u64, CanFrame)>>,
+    /// The identifiers with frames waiting: (last served, arrival of the first, identifier).
+    order: BTreeSet<(u64, u64, u16)>,
+    /// When each identifier was last served (turns, counted from 1; 0 for never).
     served: BTreeMap<u16, u64>,
     turn: u64,
+    arrivals: u64,
+    len: usize,
 }
 
 impl FairQueue {
     pub fn push(&mut self, f: CanFrame) {
-        self.frames.push_back(f);
+        let (id, seq) = (f.id(), self.arrivals);
+        self.arrivals += 1;
+        let q = self.queues.entry(id).or_default();
+        if q.is_empty() {
+            self.order.insert((self.served.get(&id).copied().unwrap_or(0), seq, id));
+        }
+        q.push_back((seq, f));
+        self.len += 1;
     }
 
     pub fn is_empty(&self) -> bool {
-        self.frames.is_empty()
+        self.len == 0
     }
 
     pub fn len(&self) -> usize {
-        self.frames.len()
+        self.len
     }
 
     /// The next frame to let out.
     pub fn pop(&mut self) -> Option<CanFrame> {
-        let mut seen: Vec<u16> = Vec::new();
-        let mut best: Option<(usize, u64)> = None;
-        for (i, f) in self.frames.iter().enumerate() {
-            if seen.contains(&f.id()) {
-                continue;
+        let (_, _, id) = self.order.pop_first()?;
+        let q = self.queues.get_mut(&id)?;
+        let (_, f) = q.pop_front()?;
+        self.len -= 1;
+        self.turn += 1;
+        self.served.insert(id, self.turn);
+        match q.front() {
+            Some(&(seq, _)) => {
+                self.order.insert((self.turn, seq, id));
             }
-            seen.push(f.id());
-            let last = self.served.get(&f.id()).copied().unwrap_or(0);
-            if best.is_none_or(|(_, b)| last < b) {
-                best = Some((i, last));
+            None => {
+                self.queues.remove(&id);
             }
         }
-        let f = self.frames.remove(best?.0)?;
-        self.turn += 1;
-        self.served.insert(f.id(), self.turn);
         Some(f)
+    }
+
+    /// Drops the frames of `id` still waiting (those of a transfer that ended); how many.
+    pub fn remove(&mut self, id: u16) -> usize {
+        let Some(q) = self.queues.remove(&id) else { return 0 };
+        if let Some(&(seq, _)) = q.front() {
+            self.order.remove(&(self.served.get(&id).copied().unwrap_or(0), seq, id));
+        }
+        self.len -= q.len();
+        q.len()
     }
 }
 
@@ -162,5 +189,55 @@ mod tests {
         assert!(!b.take(due - 1), "not before");
         assert!(b.take(due), "then, at {due}");
         assert!((due - 1000) as f64 <= COST / (0.5 * 1e6 / FRAME_BITS / 1e6) + 1.0);
+    }
+
+    /// The queue's rule, stated plainly: the first waiting frame of the identifier served
+    /// longest ago (never served first), ties to the frame that came first.
+    #[derive(Default)]
+    struct Model {
+        frames: Vec<CanFrame>,
+        served: BTreeMap<u16, u64>,
+        turn: u64,
+    }
+
+    impl Model {
+        fn pop(&mut self) -> Option<CanFrame> {
+            let last = |f: &CanFrame| self.served.get(&f.id()).copied().unwrap_or(0);
+            let i = (0..self.frames.len()).min_by_key(|&i| (last(&self.frames[i]), i))?;
+            let f = self.frames.remove(i);
+            self.turn += 1;
+            self.served.insert(f.id(), self.turn);
+            Some(f)
+        }
+    }
+
+    proptest::proptest! {
+        /// Any interleaving of pushes, pops and removals: the same frames out in the same
+        /// order as the rule's plain statement, and the same length.
+        #[test]
+        fn it_serves_as_the_rule_says(ops in proptest::collection::vec((0u8..4, 0x600u16..0x606), 0..300)) {
+            let (mut q, mut m) = (FairQueue::default(), Model::default());
+            for (n, (op, id)) in ops.into_iter().enumerate() {
+                match op {
+                    0 | 1 => {
+                        let fr = f(id, n as u8);
+                        q.push(fr);
+                        m.frames.push(fr);
+                    }
+                    2 => proptest::prop_assert_eq!(q.pop(), m.pop()),
+                    _ => {
+                        let before = m.frames.len();
+                        m.frames.retain(|x| x.id() != id);
+                        proptest::prop_assert_eq!(q.remove(id), before - m.frames.len());
+                    }
+                }
+                proptest::prop_assert_eq!(q.len(), m.frames.len());
+                proptest::prop_assert_eq!(q.is_empty(), m.frames.is_empty());
+            }
+            while let Some(x) = m.pop() {
+                proptest::prop_assert_eq!(q.pop(), Some(x));
+            }
+            proptest::prop_assert_eq!(q.pop(), None);
+        }
     }
 }

@@ -223,6 +223,12 @@ impl Core {
             }
             Step::Ignore => {}
             Step::Done(result, abort) => {
+                // What the transfer still had waiting for its slots never goes out: a block's
+                // segments after the server's abort would reach its next transfer, and a
+                // request that timed out before it went out would pile up behind the next
+                // (127 nodes read every 50 ms queued 5,000 frames a second for a share of
+                // 1,852: the queue grew without bound).
+                self.tx.remove(rid);
                 if let Some(a) = abort {
                     self.tx.push(CanFrame::full(rid, a));
                 }
@@ -375,9 +381,14 @@ impl Core {
     }
 
     /// Whether a client waits for an answer from the bus (an SDO transfer or an LSS exchange
-    /// under way): the shell then reads each frame as it comes instead of coalescing.
+    /// under way): the shell then times its coalesced reads exactly.
     pub fn awaiting_answers(&self) -> bool {
         self.sdo.values().any(|n| n.current.is_some()) || self.lss.deadline_us().is_some()
+    }
+
+    /// The clients' frames waiting for their share of the bus.
+    pub fn queued(&self) -> usize {
+        self.tx.len()
     }
 
     /// Transfers waiting or running for a node.
@@ -487,6 +498,58 @@ mod tests {
         assert_eq!(order[0].1, 0x610, "node 16's request first: {order:x?}");
         assert!(order[0].0 <= slot, "within one slot ({slot} us): at {} us", order[0].0);
         assert_eq!((order[1].1, order[1].2, order[2].2), (0x611, 16, 17), "then the stream, in its order");
+    }
+
+    /// 126 nodes read again as soon as each read ends, with a 50 ms timeout, and none
+    /// answers: 2,520 requests and as many aborts a second asked of a share of 1,852 frames.
+    /// What timed out before it went out is dropped with its transfer, so the queue stays
+    /// within a request and an abort per node (it grew by 3,000 frames a second) and the
+    /// share is used to the full.
+    #[test]
+    fn transfers_that_time_out_before_they_go_out_leave_nothing_queued() {
+        let mut c = Core::new(1);
+        c.nmt.heartbeat_ms = 0;
+        let (mut now, mut most, mut out) = (0u64, 0usize, 0usize);
+        while now < 10_000_000 {
+            for node in 2..=127 {
+                if c.pending(node) == 0 {
+                    c.submit_with_timeout(now, node, SdoRequest::Upload { index: 0x1000, sub: 0 }, 50).unwrap();
+                }
+            }
+            c.handle_timeout(now);
+            out += drain(&mut c).len();
+            while c.poll_event().is_some() {}
+            most = most.max(c.queued());
+            now = c.poll_timeout().max(now + 1);
+        }
+        assert!(most <= 2 * 126, "{most} frames queued at most");
+        let share = 10.0 * c.budget.frames_per_s();
+        assert!(out as f64 >= 0.95 * share && out as f64 <= share + BURST_FRAMES, "{out} frames out in 10 s");
+    }
+
+    /// A block download the server aborts after its first 16 segments went out (the burst):
+    /// the 4 still waiting for their slots never go out after the abort.
+    #[test]
+    fn a_blocks_segments_do_not_go_out_after_the_servers_abort() {
+        let mut c = Core::new(1);
+        c.nmt.heartbeat_ms = 0;
+        let data = vec![0x5A; 7 * 20];
+        c.submit(0, 16, SdoRequest::BlockDownload { index: 0x2000, sub: 1, data }).unwrap();
+        assert_eq!(drain(&mut c).len(), 1, "the initiate");
+        c.handle_timeout(100_000); // the burst saved up again
+        c.handle_frame(100_000, &CanFrame::new(0x590, &[0xA4, 0x00, 0x20, 1, 127, 0, 0, 0]).unwrap());
+        let first = drain(&mut c);
+        assert_eq!(first.len() as f64, BURST_FRAMES, "the burst of segments");
+        assert!(c.queued() > 0, "segments wait for their slots");
+        c.handle_frame(100_100, &CanFrame::new(0x590, &[0x80, 0x00, 0x20, 1, 0x00, 0x00, 0x02, 0x06]).unwrap());
+        assert!(matches!(c.poll_event(), Some(Event::SdoDone { result: Err(SdoError::Aborted(_)), .. })));
+        assert_eq!(c.queued(), 0);
+        let mut now = 100_100;
+        for _ in 0..100 {
+            now += 1000;
+            c.handle_timeout(now);
+            assert_eq!(drain(&mut c), vec![], "nothing after the abort");
+        }
     }
 
     #[test]

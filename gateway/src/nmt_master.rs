@@ -289,9 +289,13 @@ impl NmtMaster {
         self.events.pop_front()
     }
 
+    /// When `handle_timeout` must next be called; `u64::MAX` when nothing is due (no
+    /// heartbeat to produce and no node to watch: a heartbeat of 0 left this at 0, and the
+    /// gateway's core spun on a deadline always passed).
     pub fn poll_timeout(&self) -> u64 {
+        let hb = if self.heartbeat_ms > 0 { self.next_hb_us } else { u64::MAX };
         let down = self.nodes.values().filter(|n| n.alive).map(|n| n.last_seen_us + self.timeout_ms * 1000 + 1).min();
-        down.map_or(self.next_hb_us, |d| d.min(self.next_hb_us))
+        down.map_or(hb, |d| d.min(hb))
     }
 }
 
@@ -339,6 +343,22 @@ mod tests {
         m.handle_timeout(late + 1);
         assert_eq!(std::iter::from_fn(|| m.poll_transmit()).filter(|f| f.id() == 0x701).count(), 1);
         assert_eq!(m.poll_timeout(), late + 20_000);
+    }
+
+    /// With no heartbeat (0), nothing is due until a node is heard, then that node's
+    /// timeout; and nothing ever goes out.
+    #[test]
+    fn with_no_heartbeat_only_the_watched_nodes_are_due() {
+        let mut m = NmtMaster::new(1);
+        m.heartbeat_ms = 0;
+        m.timeout_ms = 300;
+        assert_eq!(m.poll_timeout(), u64::MAX, "nothing due");
+        m.handle_frame(5_000, &CanFrame::new(0x710, &[0x05]).unwrap());
+        assert_eq!(m.poll_timeout(), 5_000 + 300_000 + 1, "node 16's timeout");
+        m.handle_timeout(m.poll_timeout());
+        assert!(events(&mut m).contains(&MasterEvent::Down { node: 16 }));
+        assert_eq!(m.poll_timeout(), u64::MAX, "nothing due once it is down");
+        assert!(sent(&mut m).is_empty(), "no heartbeat");
     }
 
     #[test]

@@ -560,6 +560,12 @@ const COALESCE: Duration = Duration::from_millis(1);
 /// a bus of 8-byte frames at 1 Mbit/s).
 const LOADED_PER_MS: u32 = 4;
 
+/// Whether `frames` read over a window of `span` are load enough to coalesce the reads: a
+/// rate, whatever the window's length.
+fn loaded(frames: usize, span: Duration) -> bool {
+    frames as u128 * 1000 >= LOADED_PER_MS as u128 * span.as_micros()
+}
+
 /// Arms the next coalesced read: on the exact deadline while a client waits for an answer.
 fn arm_poll(exact: &mut Deadline, coarse: &mut Deadline, awaiting: bool) {
     let at = tokio::time::Instant::now() + COALESCE;
@@ -655,7 +661,8 @@ async fn core_task<B, F>(
                 }
             }
         }
-        let deadline = start + Duration::from_micros(core.poll_timeout());
+        // Nothing due (u64::MAX) is an hour away: re-armed on the next frame or command.
+        let deadline = start + Duration::from_micros(core.poll_timeout().min(now_us() + 3_600_000_000));
         let retry = if bus.is_none() { next_open } else { tokio::time::Instant::now() + Duration::from_secs(3600) };
         let wake = deadline.min(retry);
         // Moved earlier, or fired: re-armed. Moved later (a node's heartbeat deadline after each
@@ -677,7 +684,7 @@ async fn core_task<B, F>(
                     burst += n;
                     let span = window.elapsed();
                     if span >= Duration::from_millis(1) {
-                        if burst as u128 * 1000 >= LOADED_PER_MS as u128 * span.as_micros() {
+                        if loaded(burst, span) {
                             polling = true;
                             arm_poll(&mut poll_exact, &mut poll_coarse, core.awaiting_answers());
                         }
@@ -812,5 +819,23 @@ async fn core_task<B, F>(
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Coalescing starts at a rate of 4 frames per millisecond, not at a count: a few frames
+    /// spread over seconds (a heartbeat or two between reads) are no load, and their answers
+    /// must not wait for a coalesced read.
+    #[test]
+    fn load_is_a_rate_not_a_count_of_frames() {
+        let ms = Duration::from_millis;
+        assert!(loaded(4, ms(1)), "4 frames in 1 ms");
+        assert!(loaded(40, ms(10)), "4,000 frames/s");
+        assert!(!loaded(3, ms(1)), "3 frames in 1 ms");
+        assert!(!loaded(4, ms(2)), "4 frames over 2 ms");
+        assert!(!loaded(6, Duration::from_secs(3)), "6 frames over 3 s");
     }
 }

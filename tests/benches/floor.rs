@@ -29,13 +29,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use myohand_device::CanFrame;
 use myohand_gateway::ascii_server;
 use myohand_gateway::auth::Auth;
-use myohand_gateway::sdo_client::{SdoClient, Step};
 use myohand_gateway::shell::{Gateway, Options};
 use myohand_sim::canbus::{CanBus, Hub, Port};
-use myohand_tests::echo;
+use myohand_tests::{echo, SdoReader};
 
 const READS: usize = 2000;
 /// Between rounds of reads: each round asks the gateway twice (2 of its clients' frames).
@@ -101,30 +99,8 @@ fn connect<S>(f: impl Fn() -> std::io::Result<S>) -> S {
     }
 }
 
-/// The stack's SDO client on a bus endpoint of its own: one expedited read of 0x1018:4.
-struct Direct {
-    port: Port,
-}
-
-impl Direct {
-    fn read(&mut self, node: u8) -> f64 {
-        let mut sdo = SdoClient::new(node);
-        let (req, resp) = (0x600 + node as u16, 0x580 + node as u16);
-        let t = Instant::now();
-        let first = sdo.upload(self.port.now_us(), 0x1018, 4);
-        self.port.send(&CanFrame::full(req, first)).unwrap();
-        loop {
-            let r = self.port.recv(Duration::from_secs(1)).unwrap().expect("an answer");
-            let Some(f) = r.frame().filter(|f| f.id() == resp) else { continue };
-            match sdo.handle_response(self.port.now_us(), f.data()) {
-                Step::Done(Ok(v), _) => {
-                    assert_eq!(v, SERIAL.to_le_bytes());
-                    return t.elapsed().as_secs_f64() * 1e6;
-                }
-                other => panic!("{other:?}"),
-            }
-        }
-    }
+fn us(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e6
 }
 
 fn realtime(priority: u8) {
@@ -167,7 +143,7 @@ fn main() {
     let hub = Hub::new(1_000_000);
     let gw_port = hub.async_port();
     let mut watch = hub.port();
-    let mut direct = Direct { port: hub.port() };
+    let mut direct = SdoReader::new(hub.port(), SERIAL);
     let stop = Arc::new(AtomicBool::new(false));
     // The nodes' thread ids, for their priority in the second TPDO phase.
     let tids: Arc<Mutex<Vec<i32>>> = Arc::default();
@@ -252,12 +228,12 @@ fn main() {
     let mut v: [Vec<f64>; 6] = Default::default();
     for i in 0..READS + 50 {
         let s = [
-            direct.read(BARE),
+            us(direct.read(BARE)),
             echo_t.ask(&body, &body),
             echo_u.ask(&body, &body),
             gw_t.ask(&body, &serial),
             gw_u.ask(&body, &serial),
-            direct.read(SIM),
+            us(direct.read(SIM)),
         ];
         // Paced: the gateway lets its clients' frames out within their share of the bus
         // (budget.rs: 1,852 frames/s at 1 Mbit/s), and back-to-back reads on this fast

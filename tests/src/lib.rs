@@ -163,3 +163,40 @@ pub fn echo<S: std::io::Read + std::io::Write>(s: S) {
         line.clear();
     }
 }
+
+/// The stack's SDO client (the gateway core's, the CLI's) on a bus endpoint of its own, reading
+/// 0x1018:4 (the serial) of a node: the direct read the benchmarks' floors are made of.
+pub struct SdoReader<B: myohand_sim::canbus::CanBus> {
+    pub bus: B,
+    serial: u32,
+}
+
+impl<B: myohand_sim::canbus::CanBus> SdoReader<B> {
+    /// Reads on `bus`, expecting `serial` from every node.
+    pub fn new(bus: B, serial: u32) -> Self {
+        SdoReader { bus, serial }
+    }
+
+    /// One read of `node`'s 0x1018:4, timed from the request to the answer.
+    pub fn read(&mut self, node: u8) -> std::time::Duration {
+        use myohand_device::CanFrame;
+        use myohand_gateway::sdo_client::{SdoClient, Step};
+        let mut sdo = SdoClient::new(node);
+        let (req, resp) = (0x600 + node as u16, 0x580 + node as u16);
+        let t = std::time::Instant::now();
+        let first = sdo.upload(self.bus.now_us(), 0x1018, 4);
+        self.bus.send(&CanFrame::full(req, first)).unwrap();
+        loop {
+            let r = self.bus.recv(std::time::Duration::from_secs(1)).unwrap().expect("an answer");
+            let Some(f) = r.frame().filter(|f| f.id() == resp) else { continue };
+            match sdo.handle_response(self.bus.now_us(), f.data()) {
+                Step::Done(Ok(v), _) => {
+                    assert_eq!(v, self.serial.to_le_bytes(), "node {node}'s serial");
+                    return t.elapsed();
+                }
+                Step::Send(next) => self.bus.send(&CanFrame::full(req, next)).unwrap(),
+                other => panic!("{other:?}"),
+            }
+        }
+    }
+}

@@ -88,7 +88,7 @@ fn timed_requests(mut tx: impl Write, rx: impl Read, n: usize, body: &str, expec
     t.elapsed()
 }
 
-use myohand_tests::echo;
+use myohand_tests::{echo, SdoReader};
 
 /// `n` requests to a fresh echo process over TCP (`tcp`) or a Unix socket: the round trip any
 /// gateway reached that way costs at least.
@@ -269,44 +269,13 @@ fn unix_requests(n: usize, body: &str, expect: &str) -> Duration {
 
 /// The stack's own SDO client (the CLI's, the gateway core's) directly on SocketCAN.
 fn direct_reads(n: usize) -> Duration {
-    let mut r = Reader::open();
+    let mut r = reader();
     (0..n).map(|_| r.read(16)).sum()
 }
 
-/// One SDO client on its own socket, reading 0x1018:4 (the serial, 1) from a node.
-struct Reader {
-    bus: SocketCan,
-    sdo: myohand_gateway::sdo_client::SdoClient,
-}
-
-impl Reader {
-    fn open() -> Reader {
-        Reader { bus: SocketCan::open("vcan0").expect("vcan0"), sdo: myohand_gateway::sdo_client::SdoClient::new(16) }
-    }
-
-    /// One read of `node`'s 0x1018:4, timed from the request to the answer.
-    fn read(&mut self, node: u8) -> Duration {
-        use myohand_gateway::sdo_client::{SdoClient, Step};
-        let (req, resp) = (0x600 + node as u16, 0x580 + node as u16);
-        if self.sdo.request_id() != req {
-            self.sdo = SdoClient::new(node);
-        }
-        let t = Instant::now();
-        let first = self.sdo.upload(self.bus.now_us(), 0x1018, 4);
-        self.bus.send(&CanFrame::full(req, first)).unwrap();
-        loop {
-            let r = self.bus.recv(Duration::from_secs(1)).unwrap().expect("an answer");
-            let Some(f) = r.frame().filter(|f| f.id() == resp) else { continue };
-            match self.sdo.handle_response(self.bus.now_us(), f.data()) {
-                Step::Done(Ok(v), _) => {
-                    assert_eq!(v, 1u32.to_le_bytes());
-                    return t.elapsed();
-                }
-                Step::Send(next) => self.bus.send(&CanFrame::full(req, next)).unwrap(),
-                other => panic!("{other:?}"),
-            }
-        }
-    }
+/// One SDO client on its own vcan0 socket, reading the serial (1) of a node.
+fn reader() -> SdoReader<SocketCan> {
+    SdoReader::new(SocketCan::open("vcan0").expect("vcan0"), 1)
 }
 
 /// The firmware's CANopen node alone (no plant, no hand application) on vcan0, in its own
@@ -385,7 +354,7 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
 /// the frames that repeat unchanged (the timer's, not a change of data). Returns whether
 /// the round trip's bound holds.
 fn sim_hand_latency(bare_pid: u32, reads: usize, timer_s: u64) -> bool {
-    let mut r = Reader::open();
+    let mut r = reader();
     let sim_proc = Proc(
         Command::new(env("MYOHAND_SIM", "target/debug/myohand-sim"))
             .args(["--bus", "vcan0", "--node-id", "18", "--seconds", "300"])
