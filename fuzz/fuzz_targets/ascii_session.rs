@@ -4,7 +4,7 @@
 //! would meet its idle timeout and close, which the count below then catches). Invariants:
 //! no panic; exactly one answer line per request line, whatever the line (no answer forges a
 //! line break); every answer bounded in size; with a token set, nothing but `auth` succeeds
-//! before it is given.
+//! before it is given; the core's queue of client frames within its bound.
 #![no_main]
 #[path = "common.rs"]
 mod common;
@@ -57,6 +57,7 @@ fuzz_target!(|data: &[u8]| {
             out
         })
     });
+    RIG.with(|(rt, gw)| common::assert_bounded(rt, gw));
     let text = String::from_utf8_lossy(&out);
     let answers: Vec<&str> = text.split_terminator('\n').collect();
     assert_eq!(answers.len(), lines, "one answer per line: {answers:?}");

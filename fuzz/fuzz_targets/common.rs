@@ -35,3 +35,12 @@ pub fn gateway() -> (tokio::runtime::Runtime, Gateway) {
     });
     (rt, gw)
 }
+
+/// The invariant of every target that runs the core, after each input: the clients' frames
+/// waiting for their share of the bus stay within the core's bound, whatever came in (a
+/// request that timed out before it went out once stayed queued, and the queue grew).
+pub fn assert_bounded(rt: &tokio::runtime::Runtime, gw: &Gateway) {
+    let queued = rt.block_on(gw.stats()).expect("the core runs").core.queued;
+    let max = myohand_gateway::master::Core::MAX_QUEUED;
+    assert!(queued <= max, "{queued} client frames queued, past the bound of {max}");
+}

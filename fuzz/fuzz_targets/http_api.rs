@@ -2,7 +2,8 @@
 //! any method, path, query, headers and body, against a running gateway core with no node on
 //! its bus, on the paused clock. Invariants: no panic and never a 500 (every bad request is
 //! the client's 4xx, a node that does not answer a 504 or the like); with a token set,
-//! nothing but a 401 or 429 without it; every answer's body bounded.
+//! nothing but a 401 or 429 without it; every answer's body bounded; the core's queue of
+//! client frames within its bound.
 #![no_main]
 #[path = "common.rs"]
 mod common;
@@ -23,6 +24,7 @@ struct Rig {
     rt: tokio::runtime::Runtime,
     open: axum::Router,
     guarded: axum::Router,
+    gw: myohand_gateway::shell::Gateway,
     next_peer: std::cell::Cell<u32>,
 }
 
@@ -30,8 +32,8 @@ thread_local! {
     static RIG: Rig = {
         let (rt, gw) = common::gateway();
         let open = router(gw.clone(), Arc::new(Auth::open()), vec![16]);
-        let guarded = router(gw, Arc::new(Auth::with_token(Token::new(TOKEN).unwrap())), vec![16]);
-        Rig { rt, open, guarded, next_peer: std::cell::Cell::new(0) }
+        let guarded = router(gw.clone(), Arc::new(Auth::with_token(Token::new(TOKEN).unwrap())), vec![16]);
+        Rig { rt, open, guarded, gw, next_peer: std::cell::Cell::new(0) }
     };
 }
 
@@ -74,6 +76,7 @@ fuzz_target!(|data: &[u8]| {
             (status, body.map(|b| b.map(|c| c.to_bytes().len()).unwrap_or(0)).unwrap_or(0))
         })
     });
+    RIG.with(|rig| common::assert_bounded(&rig.rt, &rig.gw));
     assert_ne!(status.as_u16(), 500, "an internal error for {method} /api/{target}");
     assert!(len <= 1 << 20, "an answer of {len} bytes");
     if with_token && !bearer && !target.starts_with("events") {

@@ -28,6 +28,10 @@ pub struct LssChannel {
     current: Option<(u64, u64)>, // (id, deadline)
     tx: VecDeque<CanFrame>,
     done: VecDeque<(u64, Option<[u8; 8]>)>,
+    /// Frames handed out and not yet on the bus ([`LssChannel::sent`]). The next exchange
+    /// waits for them: an unanswered exchange is done at once, so a client sending those in
+    /// a loop piled frames up behind the clients' share of the bus without bound.
+    unsent: usize,
 }
 
 impl LssChannel {
@@ -37,9 +41,10 @@ impl LssChannel {
     }
 
     fn start(&mut self, now_us: u64) {
-        while self.current.is_none() {
+        while self.current.is_none() && self.unsent == 0 {
             let Some((id, ex)) = self.queue.pop_front() else { return };
             self.tx.push_back(CanFrame::full(MASTER_ID, ex.request));
+            self.unsent += 1;
             if ex.answered {
                 self.current = Some((id, now_us + ex.timeout_us));
             } else {
@@ -64,6 +69,12 @@ impl LssChannel {
                 self.start(now_us);
             }
         }
+    }
+
+    /// One of its frames went on the bus: the next exchange may start.
+    pub fn sent(&mut self, now_us: u64) {
+        self.unsent = self.unsent.saturating_sub(1);
+        self.start(now_us);
     }
 
     pub fn deadline_us(&self) -> Option<u64> {
@@ -176,10 +187,14 @@ mod tests {
         ch.submit(0, 3, ex(true));
         assert!(ch.poll_transmit().is_some());
         assert!(ch.poll_transmit().is_none(), "one at a time");
+        ch.sent(5); // the first one's frame on the bus
         ch.handle_frame(10, &[0x5E, 20, 0, 0, 0, 0, 0, 0]);
         assert_eq!(ch.poll_done(), Some((1, Some([0x5E, 20, 0, 0, 0, 0, 0, 0]))));
         assert_eq!(ch.poll_done(), Some((2, None)), "no answer expected");
-        assert!(ch.poll_transmit().is_some() && ch.poll_transmit().is_some());
+        assert!(ch.poll_transmit().is_some(), "the second's");
+        assert!(ch.poll_transmit().is_none(), "the third waits until the second's frame is out");
+        ch.sent(20);
+        assert!(ch.poll_transmit().is_some(), "the third's");
         ch.handle_timeout(2000);
         assert_eq!(ch.poll_done(), Some((3, None)), "timed out");
     }

@@ -88,6 +88,8 @@ pub struct Stats {
     pub emcys: u64,
     /// Events dropped because nobody drained them (the queue is bounded).
     pub events_dropped: u64,
+    /// The clients' frames waiting for their share of the bus, now ([`Core::queued`]).
+    pub queued: usize,
 }
 
 #[derive(Debug)]
@@ -145,8 +147,12 @@ impl Core {
     }
 
     pub fn stats(&self) -> Stats {
-        self.stats
+        Stats { queued: self.tx.len(), ..self.stats }
     }
+
+    /// The most client frames that can wait at once: a block of segments and an abort per
+    /// node, and an LSS exchange's frames (whatever the clients do; raw frames aside).
+    pub const MAX_QUEUED: usize = 127 * (127 + 1) + 8;
 
     /// The EMCY log, oldest first.
     pub fn emcy_log(&self) -> impl Iterator<Item = &(u64, Emcy)> {
@@ -281,7 +287,12 @@ impl Core {
     /// Lets the clients' frames out, fairly by node, as far as the budget allows now.
     fn release(&mut self, now_us: u64) {
         while !self.tx.is_empty() && self.budget.take(now_us) {
-            self.ready.extend(self.tx.pop());
+            let Some(f) = self.tx.pop() else { break };
+            self.ready.push_back(f);
+            if f.id() == crate::lss::MASTER_ID {
+                self.lss.sent(now_us);
+                self.collect_lss();
+            }
         }
     }
 
@@ -525,6 +536,35 @@ mod tests {
         assert!(most <= 2 * 126, "{most} frames queued at most");
         let share = 10.0 * c.budget.frames_per_s();
         assert!(out as f64 >= 0.95 * share && out as f64 <= share + BURST_FRAMES, "{out} frames out in 10 s");
+    }
+
+    /// A client sending an unanswered LSS command again as soon as the last is done (each is
+    /// done once its frame is queued): one frame waits at a time, and the exchanges go at the
+    /// clients' share of the bus (the frames piled up, one more per command, without bound).
+    #[test]
+    fn unanswered_lss_exchanges_wait_for_their_frames() {
+        let mut c = Core::new(1);
+        c.nmt.heartbeat_ms = 0;
+        let ex = Exchange { request: [0x04, 0, 0, 0, 0, 0, 0, 0], answered: false, timeout_us: 0 };
+        let (mut now, mut out, mut waiting) = (0u64, 0usize, false);
+        for _ in 0..20_000 {
+            if !waiting {
+                c.submit_lss(now, ex);
+                waiting = true;
+            }
+            assert!(c.queued() <= 1, "{} LSS frames waiting", c.queued());
+            while let Some(e) = c.poll_event() {
+                waiting &= !matches!(e, Event::LssDone { .. });
+            }
+            c.handle_timeout(now);
+            out += drain(&mut c).iter().filter(|f| f.id() == crate::lss::MASTER_ID).count();
+            if waiting {
+                now = c.poll_timeout().min(now + 1000).max(now + 1);
+            }
+        }
+        let share = now as f64 / 1e6 * c.budget.frames_per_s();
+        assert!(now > 1_000_000, "time went on: {now} us");
+        assert!(out as f64 >= 0.95 * share && out as f64 <= share + BURST_FRAMES + 1.0, "{out} frames in {now} us");
     }
 
     /// A block download the server aborts after its first 16 segments went out (the burst):
