@@ -567,13 +567,15 @@ fn loaded(frames: usize, span: Duration) -> bool {
 }
 
 /// Arms the next coalesced read: on the exact deadline while a client waits for an answer.
-fn arm_poll(exact: &mut Deadline, coarse: &mut Deadline, awaiting: bool) {
+/// Returns whether it armed the exact one.
+fn arm_poll(exact: &mut Deadline, coarse: &mut Deadline, awaiting: bool) -> bool {
     let at = tokio::time::Instant::now() + COALESCE;
     if awaiting {
         exact.set(at, true)
     } else {
         coarse.set(at, true)
     }
+    awaiting
 }
 
 /// Whichever of two deadlines fires first (the other, armed before, fires early: one more
@@ -630,7 +632,7 @@ async fn core_task<B, F>(
     let exact = || if opts.paused_clock { Deadline::on_tokio_clock() } else { Deadline::new() };
     let mut timer = exact();
     let (mut poll_exact, mut poll_coarse) = (exact(), Deadline::on_tokio_clock());
-    let mut polling = false;
+    let (mut polling, mut poll_is_exact) = (false, false);
     let mut burst = 0usize;
     let mut window = tokio::time::Instant::now();
     let mut pending: HashMap<RequestId, oneshot::Sender<Result<Vec<u8>, GatewayError>>> = HashMap::new();
@@ -686,7 +688,7 @@ async fn core_task<B, F>(
                     if span >= Duration::from_millis(1) {
                         if loaded(burst, span) {
                             polling = true;
-                            arm_poll(&mut poll_exact, &mut poll_coarse, core.awaiting_answers());
+                            poll_is_exact = arm_poll(&mut poll_exact, &mut poll_coarse, core.awaiting_answers());
                         }
                         burst = 0;
                         window = tokio::time::Instant::now();
@@ -763,9 +765,14 @@ async fn core_task<B, F>(
                 if n < 2 {
                     polling = false;
                 } else {
-                    arm_poll(&mut poll_exact, &mut poll_coarse, core.awaiting_answers());
+                    poll_is_exact = arm_poll(&mut poll_exact, &mut poll_coarse, core.awaiting_answers());
                 }
             }
+        }
+        // A client began to wait while the reads coalesce on tokio's timer: its answer is read
+        // on the exact one (else it waited for tokio's tick, up to 2 ms: the floor bench's p99).
+        if polling && !poll_is_exact && core.awaiting_answers() {
+            poll_is_exact = arm_poll(&mut poll_exact, &mut poll_coarse, true);
         }
         while let Some(f) = core.poll_transmit() {
             // Straight onto the interface when it takes it and nothing waits before it; else
