@@ -17,6 +17,9 @@
 //!   same node on the same bus (the stack's SDO client on a bus endpoint of its own);
 //! - ours: the same read as a 309-3 request through the gateway (core on its own thread, the
 //!   clients' servers on a one-thread runtime, as `myohand-gateway` runs), over TCP and Unix;
+//! - beside the floor, the same echo through a do-nothing core on a thread of its own (the
+//!   two crossings that issue 14's isolation of the bus core costs any gateway built so):
+//!   what of ours is left above that is our own code's;
 //! - the simulated hand (plant and all) against the bare node: the SDO round trip and the
 //!   TPDO1 event timer's (20 ms) deviation, from the hub's stamps (the sender's send time,
 //!   as SO_TIMESTAMP gives on vcan).
@@ -122,6 +125,48 @@ fn row(label: &str, ours: &mut [f64], floor: &mut [f64]) -> f64 {
     o50 / f50
 }
 
+/// The floor of a gateway whose bus core has a thread of its own (issue 14), over TCP: a line
+/// read on a one-thread runtime, handed to a do-nothing "core" on another thread's runtime
+/// (tokio's mpsc) and answered back (a oneshot), then echoed: the two thread crossings that
+/// the isolation costs, with no parsing and no CANopen. Not the issue's floor (that is the
+/// plain echo); what of ours is left above it is our own code's.
+fn hop_echo(addr: &'static str, stop: Arc<tokio::sync::Notify>) -> std::thread::JoinHandle<()> {
+    use tokio::io::{AsyncBufReadExt, AsyncWriteExt};
+    let (tx, mut rx) = tokio::sync::mpsc::channel::<tokio::sync::oneshot::Sender<()>>(64);
+    let core_stop = stop.clone();
+    std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        rt.block_on(async move {
+            tokio::select! {
+                _ = async { while let Some(r) = rx.recv().await { let _ = r.send(()); } } => {}
+                _ = core_stop.notified() => {}
+            }
+        })
+    });
+    std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        rt.block_on(async move {
+            let l = tokio::net::TcpListener::bind(addr).await.unwrap();
+            let serve = async {
+                let (s, _) = l.accept().await.unwrap();
+                s.set_nodelay(true).unwrap();
+                let (r, mut w) = s.into_split();
+                let mut lines = tokio::io::BufReader::new(r).lines();
+                while let Ok(Some(line)) = lines.next_line().await {
+                    let (otx, orx) = tokio::sync::oneshot::channel();
+                    tx.send(otx).await.unwrap();
+                    orx.await.unwrap();
+                    w.write_all(format!("{line}\n").as_bytes()).await.unwrap();
+                }
+            };
+            tokio::select! {
+                _ = serve => {}
+                _ = stop.notified() => {}
+            }
+        })
+    })
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     match args.get(1).map(String::as_str) {
@@ -215,6 +260,10 @@ fn main() {
         })
     };
 
+    let hop_stop = Arc::new(tokio::sync::Notify::new());
+    let hop = hop_echo("127.0.0.1:60312", hop_stop.clone());
+    let mut hop_t = Lines::new(connect(|| std::net::TcpStream::connect("127.0.0.1:60312")));
+    hop_t.r.get_ref().set_nodelay(true).unwrap();
     let mut echo_t = Lines::new(connect(|| std::net::TcpStream::connect("127.0.0.1:60311")));
     echo_t.r.get_ref().set_nodelay(true).unwrap();
     let mut echo_u = Lines::new(connect(|| std::os::unix::net::UnixStream::connect(&echo_unix)));
@@ -224,8 +273,9 @@ fn main() {
     std::thread::sleep(Duration::from_millis(500)); // both nodes booted and started
     let body = format!("{BARE} read 0x1018 4 u32");
     let serial = SERIAL.to_string();
-    // direct (bare), echo TCP, echo Unix, ours TCP, ours Unix, direct (simulated hand).
-    let mut v: [Vec<f64>; 6] = Default::default();
+    // direct (bare), echo TCP, echo Unix, ours TCP, ours Unix, direct (simulated hand), the
+    // echo through a thread hop.
+    let mut v: [Vec<f64>; 7] = Default::default();
     for i in 0..READS + 50 {
         let s = [
             us(direct.read(BARE)),
@@ -234,6 +284,7 @@ fn main() {
             gw_t.ask(&body, &serial),
             gw_u.ask(&body, &serial),
             us(direct.read(SIM)),
+            hop_t.ask(&body, &body),
         ];
         // Paced: the gateway lets its clients' frames out within their share of the bus
         // (budget.rs: 1,852 frames/s at 1 Mbit/s), and back-to-back reads on this fast
@@ -262,13 +313,15 @@ fn main() {
     std::thread::sleep(Duration::from_secs(TIMER_S));
     stop.store(true, Ordering::Relaxed);
     gw_stop.notify_one();
-    for t in [sim, bare, watcher, gw_thread] {
+    drop(hop_t);
+    hop_stop.notify_waiters();
+    for t in [sim, bare, watcher, gw_thread, hop] {
         t.join().unwrap();
     }
 
-    let [mut d, mut et, mut eu, mut ot, mut ou, mut ds] = v;
+    let [mut d, mut et, mut eu, mut ot, mut ou, mut ds, hop] = v;
     let floor = |e: &[f64]| -> Vec<f64> { e.iter().zip(&d).map(|(e, d)| e + d).collect() };
-    let (mut ft, mut fu) = (floor(&et), floor(&eu));
+    let (mut ft, mut fu, mut fh) = (floor(&et), floor(&eu), floor(&hop));
     println!("natively on this machine, {READS} reads each, interleaved; us: median / p90 / p99 (mean)\n");
     println!("| path | ours | floor | ratio of medians (of means) |");
     println!("|---|---|---|---|");
@@ -284,6 +337,11 @@ fn main() {
         "**the same over the gateway's Unix socket vs the floor over a Unix socket** (goal 1.3x)",
         &mut ou,
         &mut fu,
+    );
+    let rh = row(
+        "the read over 309-3/TCP vs the floor of a gateway whose core has its own thread (the echo through a do-nothing core on another thread + the direct read): our own code's part",
+        &mut ot.clone(),
+        &mut fh,
     );
     let rs =
         row("the SDO read of the simulated hand (plant and all) vs the bare node, direct (goal 1.3x)", &mut ds, &mut d);
@@ -316,6 +374,6 @@ fn main() {
     }
     let [s99, s99_rt] = s99;
     println!(
-        "\nratios: 309-3/TCP {rt:.2}x, Unix {ru:.2}x the floor; the simulated hand's read {rs:.2}x the bare node's; TPDO1 p99 {s99:.0} us ({s99_rt:.0} us under SCHED_FIFO)"
+        "\nratios: 309-3/TCP {rt:.2}x, Unix {ru:.2}x the floor ({rh:.2}x the floor with the core's thread hop); the simulated hand's read {rs:.2}x the bare node's; TPDO1 p99 {s99:.0} us ({s99_rt:.0} us under SCHED_FIFO)"
     );
 }
