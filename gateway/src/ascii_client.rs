@@ -163,7 +163,9 @@ impl AsciiClient {
         }
         Err(match code {
             "103" => SdoError::Timeout(0),
-            _ => SdoError::Protocol("the gateway refused the request"),
+            // The 309-3 text says `auth TOKEN`: a CLI user gives it another way.
+            "102" => SdoError::Gateway(format!("{err} (give its token: --token or MYOHAND_GATEWAY_TOKEN)")),
+            _ => SdoError::Gateway(err.to_string()),
         })
     }
 }

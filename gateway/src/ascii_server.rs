@@ -57,7 +57,8 @@ fn gateway_error(seq: Option<u32>, e: GatewayError) -> String {
     match e {
         GatewayError::Sdo(SdoError::Aborted(code)) => ascii::abort_error(seq, code),
         GatewayError::Sdo(SdoError::Timeout(_)) => ascii::request_error(seq, RequestError::Timeout),
-        GatewayError::Sdo(SdoError::Protocol(_)) => {
+        // (Another gateway's refusal: only a client of one, never this core, says so.)
+        GatewayError::Sdo(SdoError::Protocol(_) | SdoError::Gateway(_)) => {
             ascii::abort_error(seq, myohand_device::AbortCode(0x0504_0001)) // invalid command specifier
         }
         e @ (GatewayError::Held(_) | GatewayError::NotHeld(_)) => {

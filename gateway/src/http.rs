@@ -71,7 +71,7 @@ impl From<GatewayError> for ApiError {
                 StatusCode::GATEWAY_TIMEOUT,
                 json!({ "error": format!("no answer from the node within {ms} ms") }),
             ),
-            e @ GatewayError::Sdo(SdoError::Protocol(_)) => {
+            e @ GatewayError::Sdo(SdoError::Protocol(_) | SdoError::Gateway(_)) => {
                 ApiError(StatusCode::BAD_GATEWAY, json!({ "error": e.to_string() }))
             }
             e @ GatewayError::Submit(_) => ApiError(StatusCode::SERVICE_UNAVAILABLE, json!({ "error": e.to_string() })),

@@ -15,6 +15,9 @@ pub enum SdoError {
     Timeout(u64),
     #[error("protocol error: {0}; the transfer was aborted")]
     Protocol(&'static str),
+    /// A 309-3 gateway's error answer that is not the node's: its code and text as given.
+    #[error("the gateway refused the request: {0}")]
+    Gateway(String),
 }
 
 /// What the client asks the caller to do after a response or a timeout.

@@ -288,11 +288,7 @@ async fn a_hand_boots_is_started_and_answers_309_3_sessions() {
     assert_eq!(a[8], "[9] ERROR: 103 #Time-out.", "nobody at node 42");
     assert_eq!(a[9], "[10] OK");
     assert_eq!(a[10], "[11] ERROR: 103 #Time-out.");
-    assert!(
-        a[11].starts_with("[12] ERROR: 0x08000020") || a[11].starts_with("[12] ERROR: 0x0800"),
-        "locked: {}",
-        a[11]
-    );
+    assert!(a[11].starts_with("[12] ERROR: 0x08000020"), "locked without the key: {}", a[11]);
     assert!(a[12].contains("read INDEX SUB TYPE") && a[12].contains("_nodes"));
     assert_eq!(a[13], "[14] 16:operational", "the nodes heard and their states");
     assert_eq!(a[14], "[15] ERROR: 101 #Syntax error.");
@@ -393,10 +389,7 @@ async fn the_http_api_reads_writes_streams_and_refuses_bad_requests() {
         ("POST", "/api/nodes/16/nmt/explode", "", 400),
     ] {
         let (st, b) = request(r.http, method, path, "", body).await;
-        assert!(
-            st == status || (status == 400 && st == 415) || (status == 400 && st == 422),
-            "{method} {path} {body}: {st} {b}"
-        );
+        assert_eq!(st, status, "{method} {path} {body}: {b}");
     }
     let (_, b) = request(r.http, "GET", "/api/nodes/16/sdo/0x1018/9", "", "").await;
     assert!(b.contains("0x06090011"), "{b}");

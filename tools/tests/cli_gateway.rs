@@ -49,7 +49,7 @@ fn info_params_get_set_store_and_scan_through_the_gateway() {
     // Bad values are refused before anything is sent, as on the bus.
     let (code, _, err) = myohand(&gw, &["set", "grip.max-force.opposed", "400N"], &[]);
     assert_ne!(code, 0);
-    assert!(err.contains("above") || err.contains("range") || err.contains("at most"), "{err}");
+    assert!(err.contains("grip.max-force.opposed = 400N: out of range: allowed 5 to 100 N"), "{err}");
 
     let (code, out, err) = myohand(&gw, &["scan", "--json"], &[]);
     assert_eq!(code, 0, "{err}");
@@ -125,7 +125,7 @@ fn bus_only_commands_an_unreachable_gateway_and_the_token_are_clear_errors() {
     let gw = ServedGateway::start(Some("t0ken-cli-test"), None);
     let (code, _, err) = myohand(&gw, &["info"], &[]);
     assert_ne!(code, 0);
-    assert!(err.contains("Authentication required") || err.contains("refused"), "{err}");
+    assert!(err.contains("102 #Authentication required") && err.contains("--token or MYOHAND_GATEWAY_TOKEN"), "{err}");
     let (code, _, err) = myohand(&gw, &["info"], &[("MYOHAND_GATEWAY_TOKEN", "wrong")]);
     assert_ne!(code, 0);
     assert!(err.contains("token"), "{err}");

@@ -147,7 +147,8 @@ fn a_reset_of_the_hand_half_way_leaves_its_previous_settings() {
     edit(&f, "\"grip.accel\" = \"35 permille/10ms\"", "\"grip.accel\" = \"40 permille/10ms\"");
     let (ok, _, err) = run(Some(hand.port), &["profile", "import", f.to_str().unwrap(), "--yes"]);
     assert!(!ok, "the import must report the interruption");
-    assert!(err.contains("undo") || err.contains("previous"), "{err}");
+    assert!(err.contains("0x08000020"), "the node's refusal: {err}");
+    assert!(err.ends_with("the import was undone: the hand has its previous settings\n"), "{err:?}");
     assert_eq!(value(hand.port, "grip.max-force.opposed"), 40.0);
     assert_eq!(value(hand.port, "grip.max-force.lateral"), 30.0);
     assert_eq!(value(hand.port, "grip.timeout"), 300.0);
