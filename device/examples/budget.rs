@@ -8,6 +8,7 @@
 use myohand_device::hand::{Hand, HandHooks, Sensors};
 use myohand_device::storage::{NvmDevice, NvmError};
 use myohand_device::{CanFrame, Node};
+use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
 
 /// Storage lives in flash, not RAM: measure the node without it.
 struct NullNvm;
@@ -60,7 +61,8 @@ fn main() {
             // The hand application at 1 kHz, closing (every stage runs: sensors, kinematics,
             // thermal, battery, stall, slew, current cap, status, statistics).
             let mut hand = Hand::new(&node);
-            let close = CanFrame::new(0x210, &[2, 0xE8, 0x03, 0, 0, 0, 0]).unwrap();
+            let cmd = GripCommand::new(myohand_od::table::command::CLOSE);
+            let close = CanFrame::new(rpdo1_cob_id(16), &cmd.encode()).unwrap();
             for i in 0..n {
                 now += 1000;
                 if i % 50 == 0 {

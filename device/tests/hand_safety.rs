@@ -13,6 +13,7 @@
 
 use myohand_device::hand::{emcy_code, Drive, Hand, HandHooks, Sensors};
 use myohand_device::{CanFrame, Event, Node, RamNvm};
+use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
 use myohand_od::table::{command, fault, state};
 use proptest::prelude::*;
 
@@ -119,9 +120,8 @@ impl Run {
         self.heartbeat();
     }
     fn command(&mut self, s: &Step) {
-        let sp = s.speed.to_le_bytes();
-        let f = s.force_dn.to_le_bytes();
-        let frame = CanFrame::new(0x210, &[s.code, sp[0], sp[1], 0, 2, f[0], f[1]]).unwrap();
+        let cmd = GripCommand { code: s.code, speed_permille: s.speed, aperture_dmm: 512, force_dn: s.force_dn };
+        let frame = CanFrame::new(rpdo1_cob_id(ID), &cmd.encode()).unwrap();
         self.node.handle_frame(self.now_us, &frame, &mut HandHooks);
         self.pump();
     }

@@ -3,6 +3,7 @@
 //! - [`table`]: the declaration itself, one readable table ([`table::OBJECTS`]).
 //! - [`entry`]: descriptors ([`Object`], [`Sub`], [`EntryRef`]) and their `const` builders.
 //! - [`types`]: CANopen data types, access, storage groups, units.
+//! - [`pdo`]: the grip command RPDO1 carries, typed ([`pdo::GripCommand`]).
 //! - [`units`]: parsing `45N`, `300ms`, `60%` into raw values and back, with range checks.
 //! - `eds` and `docs` (feature `std`): the CiA 306 EDS file and the Markdown reference.
 //!
@@ -12,6 +13,7 @@
 #![deny(unsafe_code)]
 
 pub mod entry;
+pub mod pdo;
 pub mod table;
 pub mod types;
 pub mod units;

@@ -6,6 +6,7 @@
 use std::time::Instant;
 
 use myohand_device::{CanFrame, RamNvm};
+use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
 use myohand_sim::bus::VirtualBus;
 use myohand_sim::hand::SimHand;
 use myohand_sim::plant::PlantParams;
@@ -41,7 +42,9 @@ fn real_time_factor() -> f64 {
         // A master streaming grip commands every 100 ms: close and open, 2 s each.
         let code = if (s / 20) % 2 == 0 { 2 } else { 1 };
         let t = s * 100_000;
-        sim.get::<Master>(master).unwrap().send_at(t, CanFrame::new(0x210, &[code, 0xE8, 0x03, 0, 0, 0, 0]).unwrap());
+        sim.get::<Master>(master)
+            .unwrap()
+            .send_at(t, CanFrame::new(rpdo1_cob_id(16), &GripCommand::new(code).encode()).unwrap());
         sim.run_until(t + 100_000);
     }
     let wall = start.elapsed().as_secs_f64();

@@ -40,6 +40,7 @@
 use serde::{Deserialize, Serialize};
 
 use myohand_device::CanFrame;
+use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
 use myohand_od::table::FACTORY_KEY;
 
 use crate::plant::{Object, Plant, PlantParams, Sensor, SensorFault};
@@ -281,12 +282,13 @@ impl Scenario {
                     None => t_ms == st.at_ms,
                 };
                 if due {
-                    let (s, a, f) =
-                        (c.speed_permille.to_le_bytes(), c.aperture_dmm.to_le_bytes(), c.force_dn.to_le_bytes());
-                    out.push(
-                        CanFrame::new(0x200 + node as u16, &[c.code, s[0], s[1], a[0], a[1], f[0], f[1]])
-                            .expect("RPDO1"),
-                    );
+                    let cmd = GripCommand {
+                        code: c.code,
+                        speed_permille: c.speed_permille,
+                        aperture_dmm: c.aperture_dmm,
+                        force_dn: c.force_dn,
+                    };
+                    out.push(CanFrame::new(rpdo1_cob_id(node), &cmd.encode()).expect("RPDO1"));
                 }
             }
         }

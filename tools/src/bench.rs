@@ -5,6 +5,7 @@ use std::path::Path;
 
 use anyhow::bail;
 use myohand_device::CanFrame;
+use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
 use myohand_od::table::command;
 use serde_json::json;
 
@@ -35,8 +36,8 @@ fn tpdo1(node: u8, t_us: u64, f: &CanFrame) -> Option<Sample> {
 /// the terminal shows one.
 fn stream(c: &mut Client, code: u8, force_dn: u16, ms: u64, label: &str) -> anyhow::Result<Vec<Sample>> {
     let node = c.node;
-    let f = force_dn.to_le_bytes();
-    let frame = CanFrame::new(0x200 + node as u16, &[code, 0xE8, 0x03, 0, 0, f[0], f[1]]).expect("RPDO1");
+    let cmd = GripCommand { force_dn, ..GripCommand::new(code) };
+    let frame = CanFrame::new(rpdo1_cob_id(node), &cmd.encode()).expect("RPDO1");
     let bar = indicatif::ProgressBar::new(ms);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} ms")

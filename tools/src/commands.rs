@@ -4,6 +4,7 @@ use std::path::Path;
 
 use anyhow::{anyhow, bail, Context};
 use myohand_device::CanFrame;
+use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
 use myohand_od::table::{command, fault, grip_mode, state};
 use myohand_od::{by_name, suggest, EntryRef};
 use serde_json::json;
@@ -189,10 +190,8 @@ pub fn grip(
         }
         return Ok(());
     }
-    let s = speed_permille.to_le_bytes();
-    let a = aperture_dmm.to_le_bytes();
-    let f = force_dn.to_le_bytes();
-    let frame = CanFrame::new(0x200 + c.node as u16, &[code, s[0], s[1], a[0], a[1], f[0], f[1]]).expect("RPDO1");
+    let cmd = GripCommand { code, speed_permille, aperture_dmm, force_dn };
+    let frame = CanFrame::new(rpdo1_cob_id(c.node), &cmd.encode()).expect("RPDO1");
     let mut left = ms;
     while left > 0 {
         c.link()?.send(frame);

@@ -6,6 +6,7 @@ use std::path::Path;
 use anyhow::Context;
 use myohand_device::CanFrame;
 use myohand_gateway::emcy::Emcy;
+use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
 use myohand_od::table::command;
 use myohand_sim::plant::Object;
 use serde_json::Value;
@@ -88,9 +89,8 @@ impl Tour {
     }
 
     fn stream(&mut self, code: u8, speed: u16, force_dn: u16, ms: u64) {
-        let s = speed.to_le_bytes();
-        let f = force_dn.to_le_bytes();
-        let frame = CanFrame::new(0x200 + self.c.node as u16, &[code, s[0], s[1], 0, 0, f[0], f[1]]).expect("RPDO1");
+        let cmd = GripCommand { code, speed_permille: speed, aperture_dmm: 0, force_dn };
+        let frame = CanFrame::new(rpdo1_cob_id(self.c.node), &cmd.encode()).expect("RPDO1");
         let mut left = ms;
         while left > 0 {
             self.c.link().expect("the demo makes its own simulated link").send(frame);

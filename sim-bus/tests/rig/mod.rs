@@ -66,10 +66,8 @@ impl Rig {
 
     /// One grip command by RPDO1.
     pub fn command(&mut self, code: u8, speed: u16, aperture_dmm: u16, force_dn: u16) {
-        let s = speed.to_le_bytes();
-        let a = aperture_dmm.to_le_bytes();
-        let f = force_dn.to_le_bytes();
-        self.send(0x210, &[code, s[0], s[1], a[0], a[1], f[0], f[1]]);
+        let cmd = myohand_od::pdo::GripCommand { code, speed_permille: speed, aperture_dmm, force_dn };
+        self.send(myohand_od::pdo::rpdo1_cob_id(16), &cmd.encode());
     }
 
     /// The command repeated every 100 ms for `ms` (a master streaming commands).
