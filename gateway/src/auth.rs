@@ -154,7 +154,7 @@ impl Tickets {
         }
         let mut b = [0u8; 16];
         getrandom::fill(&mut b).ok()?;
-        let t: String = b.iter().map(|x| format!("{x:02x}")).collect();
+        let t = hex::encode(b);
         self.issued.insert(t.clone(), now);
         Some(t)
     }

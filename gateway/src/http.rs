@@ -94,10 +94,6 @@ fn address(node: &str, index: &str, sub: &str) -> Result<(u8, u16, u8), ApiError
     Ok((node as u8, index as u16, sub as u8))
 }
 
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
-}
-
 async fn nodes(State(s): State<AppState>) -> Result<Json<Json_>, ApiError> {
     Ok(Json(json!(s.gw.nodes().await?)))
 }
@@ -146,7 +142,8 @@ async fn sdo_read(
         crate::master::SdoRequest::Upload { index, sub }
     };
     let bytes = s.gw.sdo(node, req, None).await?;
-    let mut out = json!({ "node": node, "index": format!("0x{index:04X}"), "subindex": sub, "raw": hex(&bytes) });
+    let mut out =
+        json!({ "node": node, "index": format!("0x{index:04X}"), "subindex": sub, "raw": hex::encode(&bytes) });
     let entry = if s.hands.contains(&node) { myohand_od::entry(index, sub).ok() } else { None };
     if let Some(e) = entry {
         let v = crate::access::decode(e.sub.data_type, &bytes);
@@ -169,13 +166,11 @@ async fn sdo_write(
 ) -> Result<Json<Json_>, ApiError> {
     let (node, index, sub) = address(&node, &index, &sub)?;
     let data = if let Some(raw) = body.get("raw").and_then(|r| r.as_str()) {
-        if raw.len() % 2 != 0 || raw.is_empty() {
-            return Err(bad("`raw` is an even number of hex digits"));
+        match hex::decode(raw) {
+            Ok(d) if !d.is_empty() => d,
+            Ok(_) | Err(hex::FromHexError::OddLength) => return Err(bad("`raw` is an even number of hex digits")),
+            Err(_) => return Err(bad("`raw` is not hexadecimal")),
         }
-        (0..raw.len() / 2)
-            .map(|i| u8::from_str_radix(&raw[2 * i..2 * i + 2], 16))
-            .collect::<Result<Vec<u8>, _>>()
-            .map_err(|_| bad("`raw` is not hexadecimal"))?
     } else {
         let t = body.get("type").and_then(|t| t.as_str()).ok_or_else(|| bad("give `type` and `value`, or `raw`"))?;
         let ty = myohand_od::DataType::from_short_name(t).ok_or_else(|| bad(format!("unknown type `{t}`")))?;

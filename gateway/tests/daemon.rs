@@ -381,6 +381,9 @@ async fn the_http_api_reads_writes_streams_and_refuses_bad_requests() {
         ("PUT", "/api/nodes/16/sdo/0x1017/0", r#"{"type":"u16","value":70000}"#, 400),
         ("PUT", "/api/nodes/16/sdo/0x1017/0", r#"{"type":"u17","value":1}"#, 400),
         ("PUT", "/api/nodes/16/sdo/0x1017/0", r#"{"raw":"zz"}"#, 400),
+        // Four bytes, cut in twos inside the two-byte character by a hand-written parser.
+        ("PUT", "/api/nodes/16/sdo/0x1017/0", r#"{"raw":"aéa"}"#, 400),
+        ("PUT", "/api/nodes/16/sdo/0x1017/0", r#"{"raw":"f40"}"#, 400),
         ("PUT", "/api/nodes/16/sdo/0x1017/0", "not json", 400),
         ("GET", "/api/nodes/200/sdo/0x1017/0", "", 400),
         ("GET", "/api/nodes/16/sdo/0x99999/0", "", 400),

@@ -2,8 +2,6 @@
 //! here replay with `canplayer`; logs from `candump -l` (or `-L`) replay here with their
 //! timing. Parsing is strict: a malformed line is an error naming the line, never a guess.
 
-use std::fmt::Write as _;
-
 use myohand_device::CanFrame;
 
 /// One logged frame.
@@ -25,11 +23,8 @@ pub struct ParseError {
 
 /// Formats one line (interface name as given, `vcan0` by default in the tools).
 pub fn format_line(e: &Entry, iface: &str) -> String {
-    let mut s = format!("({}.{:06}) {iface} {:03X}#", e.t_us / 1_000_000, e.t_us % 1_000_000, e.frame.id());
-    for b in e.frame.data() {
-        let _ = write!(s, "{b:02X}");
-    }
-    s
+    let (t, id, data) = (e.t_us, e.frame.id(), hex::encode_upper(e.frame.data()));
+    format!("({}.{:06}) {iface} {id:03X}#{data}", t / 1_000_000, t % 1_000_000)
 }
 
 /// Parses one line. Extended-id, remote and CAN FD frames are reported as not supported
@@ -69,16 +64,10 @@ pub fn parse_line(text: &str, line: usize) -> Result<Option<Entry>, ParseError> 
     if data.len() % 2 != 0 || data.len() > 16 {
         return Err(err("the data is not 0 to 8 bytes of hex"));
     }
-    // Before slicing it in twos: a character of more than one byte would be cut inside
-    // (found by fuzz/candump: it panicked).
-    if !data.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return Err(err("the data is not hexadecimal"));
-    }
-    let mut bytes = [0u8; 8];
-    for (i, b) in bytes.iter_mut().enumerate().take(data.len() / 2) {
-        *b = u8::from_str_radix(&data[2 * i..2 * i + 2], 16).map_err(|_| err("the data is not hexadecimal"))?;
-    }
-    let frame = CanFrame::new(id, &bytes[..data.len() / 2]).ok_or_else(|| err("the identifier is above 0x7FF"))?;
+    // (A character of more than one byte once cut inside by a hand-written slicing in twos:
+    // found by fuzz/candump, it panicked.)
+    let bytes = hex::decode(data).map_err(|_| err("the data is not hexadecimal"))?;
+    let frame = CanFrame::new(id, &bytes).ok_or_else(|| err("the identifier is above 0x7FF"))?;
     Ok(Some(Entry { t_us, frame }))
 }
 

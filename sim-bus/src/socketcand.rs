@@ -113,21 +113,16 @@ fn parse_send<'a>(mut words: impl Iterator<Item = &'a str>) -> Option<CanFrame> 
 
 /// A frame from the bus, as the client reads it.
 pub fn frame_text(frame: &CanFrame, t_us: u64) -> String {
-    let hex: String = frame.data().iter().map(|b| format!("{b:02X}")).collect();
-    format!("< frame {:03X} {}.{:06} {} >", frame.id(), t_us / 1_000_000, t_us % 1_000_000, hex)
+    let data = hex::encode_upper(frame.data());
+    format!("< frame {:03X} {}.{:06} {} >", frame.id(), t_us / 1_000_000, t_us % 1_000_000, data)
 }
 
 /// Parses one `frame ID SECONDS.MICROS HEXDATA` message (without the angle brackets).
 pub fn parse_frame_message(msg: &str) -> Option<CanFrame> {
     let w: Vec<&str> = msg.split_whitespace().collect();
     let ["frame", id, _t, rest @ ..] = w.as_slice() else { return None };
-    let hex = rest.concat();
-    if hex.len() % 2 != 0 || hex.len() > 16 {
-        return None;
-    }
-    let data: Option<Vec<u8>> =
-        (0..hex.len() / 2).map(|i| u8::from_str_radix(hex.get(2 * i..2 * i + 2)?, 16).ok()).collect();
-    CanFrame::new(u16::from_str_radix(id, 16).ok()?, &data?)
+    let data = hex::decode(rest.concat()).ok()?;
+    CanFrame::new(u16::from_str_radix(id, 16).ok()?, &data)
 }
 
 /// The client side: a [`crate::canbus::CanBus`] over a socketcand server (this crate's
