@@ -15,6 +15,8 @@ impl AbortCode {
     pub const WRITE_ONLY: AbortCode = AbortCode(0x0601_0001);
     pub const READ_ONLY: AbortCode = AbortCode(0x0601_0002);
     pub const NO_OBJECT: AbortCode = AbortCode(0x0602_0000);
+    /// Access failed due to a hardware error (the memory refused a record).
+    pub const HARDWARE: AbortCode = AbortCode(0x0606_0000);
     pub const NOT_MAPPABLE: AbortCode = AbortCode(0x0604_0041);
     pub const PDO_TOO_LONG: AbortCode = AbortCode(0x0604_0042);
     pub const PARAMETER_INCOMPATIBLE: AbortCode = AbortCode(0x0604_0043);

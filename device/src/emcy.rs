@@ -113,3 +113,40 @@ impl Emcy {
         (!self.queue.is_empty()).then_some(self.next_allowed_us)
     }
 }
+
+/// The pre-defined error field 0x1003 (CiA 301 7.5.2.5): the newest error word in sub 1,
+/// at most eight, the count in sub 0. Kept in the dictionary's values.
+pub mod history {
+    use crate::abort::AbortCode;
+    use crate::values::Values;
+
+    /// The number of entries 0x1003 keeps.
+    pub const DEPTH: u8 = 8;
+
+    /// Records an error word (code in bits 15-0, manufacturer information above).
+    pub fn record(values: &mut Values, word: u32) {
+        for sub in (2..=DEPTH).rev() {
+            let v = values.at(0x1003, sub - 1);
+            values.set_at(0x1003, sub, v);
+        }
+        values.set_at(0x1003, 1, word);
+        let n = (values.at(0x1003, 0) + 1).min(DEPTH as u32);
+        values.set_at(0x1003, 0, n);
+    }
+
+    /// Only 0 may be written (to sub 0): it clears the history.
+    pub fn check_write(raw: u32) -> Result<(), AbortCode> {
+        if raw == 0 {
+            Ok(())
+        } else {
+            Err(AbortCode::INVALID_VALUE)
+        }
+    }
+
+    /// Empties the history.
+    pub fn clear(values: &mut Values) {
+        for s in 0..=DEPTH {
+            values.set_at(0x1003, s, 0);
+        }
+    }
+}

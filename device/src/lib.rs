@@ -1,30 +1,36 @@
 //! # myohand-device: the hand's firmware, sans-I/O
 //!
 //! A CANopen (CiA 301) node built around `canopen-rs`'s codecs, right where that crate is
-//! wrong (see the regression tests in `tests/canopen_rs_regressions.rs`). One module per
-//! service, as the specification numbers them:
+//! wrong (the regression tests marked "canopen-rs bug N" in `tests/sdo.rs`,
+//! `tests/pdo_store_emcy.rs` and `tests/nmt_heartbeat.rs`). One module per service, as the
+//! specification numbers them; each owns its state and returns what it needs done:
 //!
-//! - [`hand`]: the hand application (grip, force, stall, thermal, battery, EMG, watchdog),
-//!   kept apart from the CANopen services it runs on.
-//! - [`node`]: composition and NMT (7.2.8.2), write pipeline, store/restore (0x1010/0x1011),
-//!   access key (0x2F00).
-//! - [`lss`]: LSS slave (CiA 305, around `canopen-rs`), configuration services only in the
-//!   configuration state, the store behind the access key.
+//! - [`node`]: the composition: the dispatch of frames and time to the services below, the
+//!   write pipeline every SDO and RPDO write goes through, the transmit and event queues.
+//! - [`nmt`]: NMT slave (7.2.8.2): the commands addressed to the node, the states.
+//! - [`heartbeat`]: producer 0x1017, consumers 0x1016, the error behaviour 0x1029 (7.2.8.3).
 //! - [`sdo`]: SDO server, expedited, segmented, block (7.2.4).
-//! - [`heartbeat`]: producer 0x1017 and consumer 0x1016 (7.2.8.3).
-//! - [`pdo`]: mapping, transmission types, RPDO timeout (7.2.2).
-//! - [`emcy`]: emergency producer, error register, history (7.2.7).
-//! - [`storage`]: power-loss-safe two-bank parameter records; [`flash`]: on NOR flash pages.
+//! - [`pdo`]: mapping and its checks, and the runtime: transmission types, SYNC, RPDO
+//!   reception and timeout (7.2.2, 7.2.5).
+//! - [`emcy`]: emergency producer, error register 0x1001, history 0x1003 (7.2.7).
+//! - [`lss`]: LSS slave (CiA 305, around `canopen-rs`), configuration services only in the
+//!   configuration state; [`bit_timing`]: its bit-rate table.
+//! - [`storage`]: power-loss-safe two-bank parameter records on [`flash`] (NOR pages), and
+//!   0x1010/0x1011 ([`storage::parameters`]).
+//! - [`access_key`]: the prosthetist's key (0x2F00) behind which the fitting is locked.
+//! - [`hand`]: the hand application (grip, force, stall, thermal, battery, EMG, watchdog,
+//!   usage statistics 0x2700), kept apart from the CANopen services it runs on.
 //! - [`values`]: the dictionary's values, derived from `myohand-od`.
 //! - [`frame`], [`abort`]: CAN frames (via `embedded-can`) and SDO abort codes.
 //!
-//! Data flows one way: bus -> [`Node::handle_frame`] -> state machines -> [`Node::poll_transmit`]
+//! Data flows one way: bus -> [`Node::handle_frame`] -> the service -> [`Node::poll_transmit`]
 //! and [`Node::poll_event`]. Time comes in as `now_us` ([`Node::handle_timeout`]); nothing
 //! here reads a clock or allocates.
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![deny(unsafe_code)]
 
 pub mod abort;
+pub mod access_key;
 pub mod bit_timing;
 pub mod emcy;
 pub mod flash;
@@ -32,6 +38,7 @@ pub mod frame;
 pub mod hand;
 pub mod heartbeat;
 pub mod lss;
+pub mod nmt;
 pub mod node;
 pub mod pdo;
 pub mod sdo;

@@ -1,22 +1,32 @@
-//! The hand's CANopen node: NMT, heartbeat, SDO server, PDOs, SYNC, EMCY, store/restore,
-//! access key, LSS. Sans-I/O: fed frames and time ([`Node::handle_frame`],
-//! [`Node::handle_timeout`]), drained of frames ([`Node::poll_transmit`]) and events
-//! ([`Node::poll_event`]); [`Node::poll_timeout`] says when to call again.
+//! The hand's CANopen node: the composition of the services and the dispatch between them.
+//! Sans-I/O: fed frames and time ([`Node::handle_frame`], [`Node::handle_timeout`]),
+//! drained of frames ([`Node::poll_transmit`]) and events ([`Node::poll_event`]);
+//! [`Node::poll_timeout`] says when to call again.
+//!
+//! A frame enters at [`Node::handle_frame`] and goes, by identifier, to [`crate::lss`]
+//! (0x7E5), [`crate::nmt`] (0x000), the heartbeat consumers ([`crate::heartbeat`],
+//! 0x701-0x77F), the SDO server ([`crate::sdo`], 0x600 + id), SYNC (0x1005) or an RPDO
+//! ([`crate::pdo`]). Each service owns its state and returns what it needs done; the node
+//! carries it out: frames into the transmit queue, writes through the one write pipeline
+//! (range, lock, the service's own check, the application's [`Hooks`], then the side
+//! effect), errors into [`crate::emcy`].
 
 use canopen_rs::lss::LssAddress;
-use canopen_rs::nmt::{NmtCommand, NmtState};
 use heapless::Deque;
-use myohand_od::table::{FACTORY_KEY, RESTORE_SIGNATURE, STORE_SIGNATURE};
-use myohand_od::{EntryRef, Storage};
+use myohand_od::EntryRef;
 
 use crate::abort::AbortCode;
-use crate::emcy::{self, Emcy};
+use crate::access_key::{self, AccessKey};
+use crate::emcy::{self, history, Emcy};
 use crate::frame::CanFrame;
-use crate::heartbeat::{Consumer, ConsumerEvent, Producer};
+use crate::hand::usage;
+use crate::heartbeat::{ConsumerEvent, Consumers, Producer, Verdict};
 use crate::lss::Lss;
 pub use crate::lss::{BIT_RATES as LSS_BIT_RATES, UNCONFIGURED};
-use crate::pdo::{self, Dir, Rpdo, Tpdo};
+use crate::nmt::{self, NmtCommand, NmtState, Service};
+use crate::pdo::{self, Pdos};
 use crate::sdo::{SdoDictionary, SdoServer, MAX_OBJECT};
+use crate::storage::parameters;
 use crate::storage::{Group, NvmDevice, ParamStore, Step, BANK_SIZE};
 use crate::values::{Values, LABEL_INDEX};
 
@@ -115,14 +125,11 @@ pub struct Node<D: NvmDevice> {
     sdo: SdoServer,
     store: ParamStore<D>,
     producer: Producer,
-    consumers: [Consumer; 4],
-    tpdo: [Tpdo; pdo::COUNT],
-    rpdo: [Rpdo; pdo::COUNT],
-    tcfg: [pdo::Config; pdo::COUNT],
-    rcfg: [pdo::Config; pdo::COUNT],
+    consumers: Consumers,
+    pdos: Pdos,
     emcy: Emcy,
     lss: Lss,
-    unlocked_until_us: Option<u64>,
+    key: AccessKey,
     /// The motor moves (the application's say): no flash operation then.
     motor_busy: bool,
     tx: Deque<CanFrame, 48>,
@@ -159,14 +166,11 @@ impl<D: NvmDevice> Node<D> {
             sdo: SdoServer::new(),
             store,
             producer: Producer::default(),
-            consumers: [Consumer::default(); 4],
-            tpdo: [Tpdo::default(); pdo::COUNT],
-            rpdo: [Rpdo::default(); pdo::COUNT],
-            tcfg: [pdo::Config::default(); pdo::COUNT],
-            rcfg: [pdo::Config::default(); pdo::COUNT],
+            consumers: Consumers::default(),
+            pdos: Pdos::default(),
             emcy: Emcy::default(),
             lss: Lss::new(address, id, bit_rate_kbit),
-            unlocked_until_us: None,
+            key: AccessKey::default(),
             motor_busy: false,
             tx: Deque::new(),
             events: Deque::new(),
@@ -190,20 +194,8 @@ impl<D: NvmDevice> Node<D> {
     }
 
     fn load_all(&mut self) {
-        for (g, s) in [
-            (Group::Communication, Storage::Communication),
-            (Group::Application, Storage::Application),
-            (Group::Persistent, Storage::Persistent),
-        ] {
-            self.load_group(g, s);
-        }
-    }
-
-    fn load_group(&mut self, g: Group, s: Storage) {
-        let mut buf = [0u8; BANK_SIZE];
-        self.values.reset_group(s);
-        if let Some(n) = self.store.load(g, &mut buf) {
-            self.values.deserialize(s, &buf[..n]);
+        for g in [Group::Communication, Group::Application, Group::Persistent] {
+            self.store.load_values(&mut self.values, g);
         }
     }
 
@@ -242,7 +234,7 @@ impl<D: NvmDevice> Node<D> {
     }
     /// Is the access key entered (0x2F00:2)?
     pub fn unlocked(&self) -> bool {
-        self.unlocked_until_us.is_some()
+        self.key.unlocked()
     }
     /// Sets the identity serial number (production data: 0x1018:4).
     pub fn set_serial(&mut self, serial: u32) {
@@ -266,12 +258,16 @@ impl<D: NvmDevice> Node<D> {
         }
     }
 
+    fn sdo_cob(&self) -> u16 {
+        0x580 + self.node_id as u16
+    }
+
     /// The next frame to put on the bus: the queued ones, then the segments of a block
     /// upload's sub-block, pulled one at a time.
     pub fn poll_transmit(&mut self) -> Option<CanFrame> {
         self.tx.pop_front().or_else(|| {
             let data = self.sdo.poll_transmit()?;
-            CanFrame::new(0x580 + self.node_id as u16, &data)
+            CanFrame::new(self.sdo_cob(), &data)
         })
     }
 
@@ -282,26 +278,18 @@ impl<D: NvmDevice> Node<D> {
 
     /// When [`Node::handle_timeout`] must run next (absolute, microseconds).
     pub fn poll_timeout(&self) -> Option<u64> {
-        let mut t = [
+        let pdos = if self.state == NmtState::Operational { self.pdos.deadline_us() } else { None };
+        [
             self.producer.deadline_us(),
             self.sdo.deadline_us(),
             self.emcy.deadline_us(),
-            self.unlocked_until_us,
-            self.consumers[0].deadline_us(),
-            self.consumers[1].deadline_us(),
-            self.consumers[2].deadline_us(),
-            self.consumers[3].deadline_us(),
+            self.key.deadline_us(),
+            self.consumers.deadline_us(),
+            pdos,
         ]
         .into_iter()
         .flatten()
-        .min();
-        for n in 0..pdo::COUNT {
-            let c = [self.tpdo_deadline(n), self.rpdo_deadline(n)];
-            for d in c.into_iter().flatten() {
-                t = Some(t.map_or(d, |x: u64| x.min(d)));
-            }
-        }
-        t
+        .min()
     }
 
     // ------------------------------------------------------------------ NMT
@@ -311,68 +299,40 @@ impl<D: NvmDevice> Node<D> {
             self.state = s;
             self.event(Event::State(s));
             if s == NmtState::Operational {
-                self.tpdo = [Tpdo::default(); pdo::COUNT];
+                self.pdos.start();
             }
-        }
-    }
-
-    /// Resolves every PDO's parameters (after boot, reset, or a change to them).
-    fn configure_pdos(&mut self) {
-        for n in 0..pdo::COUNT {
-            let k = n as u16;
-            self.tcfg[n] = pdo::Config::resolve(&self.values, pdo::TPDO_COMM + k, pdo::TPDO_MAP + k, Dir::Tx);
-            self.rcfg[n] = pdo::Config::resolve(&self.values, pdo::RPDO_COMM + k, pdo::RPDO_MAP + k, Dir::Rx);
         }
     }
 
     fn boot(&mut self, now_us: u64) {
-        self.configure_pdos();
+        self.pdos.restart(&self.values);
         self.sdo.reset();
-        self.tpdo = [Tpdo::default(); pdo::COUNT];
-        self.rpdo = [Rpdo::default(); pdo::COUNT];
-        for i in 0..4 {
-            self.consumers[i] = Consumer::from_word(self.values.at(0x1016, i as u8 + 1));
-        }
+        self.consumers.configure(&self.values);
         self.producer.configure(now_us, self.values.at(0x1017, 0) as u16);
         self.state = NmtState::Initialising;
-        self.send(0x700 + self.node_id as u16, &[0x00]);
+        self.send(nmt::error_control_cob(self.node_id), &[0x00]);
         self.set_state(NmtState::PreOperational);
     }
 
     fn nmt(&mut self, now_us: u64, data: &[u8]) {
-        // Exactly two bytes; anything else is not an NMT command (CiA 301 7.2.8.3.1).
-        let [cs, target] = data else { return };
-        if *target != 0 && *target != self.node_id {
-            return;
+        let Some(cmd) = nmt::addressed(data, self.node_id, self.node_id == UNCONFIGURED) else { return };
+        if let Some(s) = nmt::target_state(cmd) {
+            return self.set_state(s);
         }
-        let Ok(cmd) = NmtCommand::from_byte(*cs) else { return };
-        if self.node_id == UNCONFIGURED && !matches!(cmd, NmtCommand::ResetNode | NmtCommand::ResetCommunication) {
-            return; // an unconfigured node only leaves its LSS state through a reset
+        // What is staged is committed first (the reset stops the motor): the reload below
+        // reads it.
+        let _ = self.store.flush(now_us);
+        if cmd == NmtCommand::ResetNode {
+            self.values = Values::defaults(self.node_id);
+            self.load_all();
+            self.key.lock();
+            self.event(Event::ResetApplication);
+        } else {
+            self.store.load_values(&mut self.values, Group::Communication);
         }
-        match cmd {
-            NmtCommand::StartRemoteNode => self.set_state(NmtState::Operational),
-            NmtCommand::StopRemoteNode => self.set_state(NmtState::Stopped),
-            NmtCommand::EnterPreOperational => self.set_state(NmtState::PreOperational),
-            NmtCommand::ResetNode => {
-                // What is staged is committed first (the reset stops the motor): the reload
-                // below reads it.
-                let _ = self.store.flush(now_us);
-                self.values = Values::defaults(self.node_id);
-                self.load_all();
-                self.emcy.reset();
-                self.unlocked_until_us = None;
-                self.event(Event::ResetApplication);
-                self.adopt_lss_id();
-                self.boot(now_us);
-            }
-            NmtCommand::ResetCommunication => {
-                let _ = self.store.flush(now_us);
-                self.load_group(Group::Communication, Storage::Communication);
-                self.emcy.reset();
-                self.adopt_lss_id();
-                self.boot(now_us);
-            }
-        }
+        self.emcy.reset();
+        self.adopt_lss_id();
+        self.boot(now_us);
     }
 
     fn adopt_lss_id(&mut self) {
@@ -401,50 +361,54 @@ impl<D: NvmDevice> Node<D> {
         }
     }
 
-    /// Handles one received frame.
+    /// Handles one received frame: the dispatch by identifier and NMT state.
     pub fn handle_frame(&mut self, now_us: u64, frame: &CanFrame, hooks: &mut impl Hooks) {
         let id = frame.id();
         let data = frame.data();
         if id == crate::lss::MASTER_COB {
             return self.lss_frame(now_us, data);
         }
-        if id == 0 {
+        if id == nmt::COB {
             return self.nmt(now_us, data);
         }
         if self.node_id == UNCONFIGURED || self.state == NmtState::Initialising {
             return;
         }
-        if (0x701..=0x77F).contains(&id) {
-            if let [state] = data {
-                self.heartbeat_in(now_us, (id - 0x700) as u8, *state);
+        if nmt::is_error_control(id) {
+            if let Some((node, state)) = nmt::heartbeat_of(id, data) {
+                let behaviour = self.values.at(0x1029, 1);
+                for v in self.consumers.on_heartbeat(now_us, node, state, behaviour, self.state) {
+                    self.consumer_verdict(v);
+                }
             }
             return;
         }
-        if self.state == NmtState::Stopped {
+        if !nmt::accepts(self.state, Service::Sdo) {
             return; // only NMT and error control while stopped
         }
         if id == 0x600 + self.node_id as u16 {
-            let mut sdo = core::mem::take(&mut self.sdo);
-            // One answer per request (a block upload's segments are pulled later).
-            let mut out: heapless::Vec<[u8; 8], 2> = heapless::Vec::new();
-            sdo.handle(now_us, data, &mut Dict { node: self, hooks, now_us }, &mut |f| {
-                let _ = out.push(f);
-            });
-            self.sdo = sdo;
-            for f in out {
-                self.send(0x580 + self.node_id as u16, &f);
-            }
-            return;
+            return self.sdo_frame(now_us, data, hooks);
         }
         if id == (self.values.slot(SYNC_COB) & 0x7FF) as u16 && data.len() <= 1 {
             return self.sync(now_us, data.first().copied(), hooks);
         }
-        if self.state == NmtState::Operational {
-            for n in 0..pdo::COUNT {
-                if self.rcfg[n].enabled && self.rcfg[n].cob == id {
-                    return self.rpdo_in(now_us, n, data, hooks);
-                }
+        if nmt::accepts(self.state, Service::Pdo) {
+            if let Some(actions) = self.pdos.receive(now_us, id, data) {
+                self.pdo_actions(actions, hooks);
             }
+        }
+    }
+
+    fn sdo_frame(&mut self, now_us: u64, data: &[u8], hooks: &mut impl Hooks) {
+        let mut sdo = core::mem::take(&mut self.sdo);
+        // One answer per request (a block upload's segments are pulled later).
+        let mut out: heapless::Vec<[u8; 8], 2> = heapless::Vec::new();
+        sdo.handle(now_us, data, &mut Dict { node: self, hooks, now_us }, &mut |f| {
+            let _ = out.push(f);
+        });
+        self.sdo = sdo;
+        for f in out {
+            self.send(self.sdo_cob(), &f);
         }
     }
 
@@ -469,39 +433,66 @@ impl<D: NvmDevice> Node<D> {
         }
     }
 
-    fn heartbeat_in(&mut self, now_us: u64, node: u8, state: u8) {
-        for i in 0..4 {
-            if let Some(ev) = self.consumers[i].on_heartbeat(now_us, node, state) {
-                self.consumer_event(ev);
+    fn consumer_verdict(&mut self, v: Verdict) {
+        match v.event {
+            ConsumerEvent::Lost { node } => {
+                self.event(Event::HeartbeatLost { node });
+                // Each lost node goes into the history, though the EMCY is raised once.
+                self.emcy.raise(emcy::code::HEARTBEAT, emcy::register::COMMUNICATION, [node, 0, 0, 0, 0]);
+                history::record(&mut self.values, emcy::code::HEARTBEAT as u32 | (node as u32) << 16);
+            }
+            ConsumerEvent::Resumed { node } => self.event(Event::HeartbeatResumed { node }),
+            ConsumerEvent::Boot { node } => self.event(Event::RemoteBoot { node }),
+        }
+        if !v.error_active {
+            self.emcy.clear(emcy::code::HEARTBEAT);
+        }
+        if let Some(s) = v.enter {
+            self.set_state(s);
+        }
+    }
+
+    fn sync(&mut self, now_us: u64, counter: Option<u8>, hooks: &mut impl Hooks) {
+        self.event(Event::Sync { counter });
+        if nmt::accepts(self.state, Service::Pdo) {
+            let received = self.pdos.sync_receive();
+            self.pdo_actions(received, hooks);
+            let sent = self.pdos.sync_transmit(now_us, &self.values);
+            self.pdo_actions(sent, hooks);
+        }
+    }
+
+    /// Carries out what the PDO service asks.
+    fn pdo_actions(&mut self, actions: pdo::Actions, hooks: &mut impl Hooks) {
+        for a in actions {
+            if let Some((pdo, data, len)) = self.pdo_action(a) {
+                self.rpdo_apply(pdo, &data[..len], hooks);
             }
         }
     }
 
-    fn consumer_event(&mut self, ev: ConsumerEvent) {
-        match ev {
-            ConsumerEvent::Lost { node } => {
-                self.event(Event::HeartbeatLost { node });
-                self.emcy.raise(emcy::code::HEARTBEAT, emcy::register::COMMUNICATION, [node, 0, 0, 0, 0]);
-                self.history_push(emcy::code::HEARTBEAT as u32 | (node as u32) << 16);
-                match self.values.at(0x1029, 1) {
-                    0 if self.state == NmtState::Operational => self.set_state(NmtState::PreOperational),
-                    2 => self.set_state(NmtState::Stopped),
-                    _ => {}
-                }
+    /// Carries out one PDO action but an RPDO's application, which it returns (the one that
+    /// needs the application's hooks; apart, so that this is not built once per hook type).
+    fn pdo_action(&mut self, a: pdo::Action) -> Option<(usize, [u8; 8], usize)> {
+        match a {
+            pdo::Action::Send { cob, data, len } => self.send(cob, &data[..len]),
+            pdo::Action::Apply { pdo, data, len } => return Some((pdo, data, len)),
+            pdo::Action::Timeout { pdo } => {
+                self.event(Event::RpdoTimeout { pdo: pdo as u8 + 1 });
+                self.raise_comm_error(emcy::code::RPDO_TIMEOUT, pdo as u8 + 1);
             }
-            ConsumerEvent::Resumed { node } => {
-                self.event(Event::HeartbeatResumed { node });
-                if !self.consumers.iter().any(|c| c.watch == crate::heartbeat::Watch::Lost) {
-                    self.emcy.clear(emcy::code::HEARTBEAT);
-                }
+            pdo::Action::Resumed { pdo } => {
+                self.event(Event::RpdoResumed { pdo: pdo as u8 + 1 });
+                self.clear_error(emcy::code::RPDO_TIMEOUT);
             }
-            ConsumerEvent::Boot { node } => {
-                self.event(Event::RemoteBoot { node });
-                if !self.consumers.iter().any(|c| c.watch == crate::heartbeat::Watch::Lost) {
-                    self.emcy.clear(emcy::code::HEARTBEAT);
-                }
+            pdo::Action::TooShort { pdo } => self.raise_comm_error(emcy::code::PDO_LENGTH, pdo as u8 + 1),
+            pdo::Action::TooLong { pdo } => self.raise_comm_error(emcy::code::PDO_LENGTH_EXCEEDED, pdo as u8 + 1),
+            pdo::Action::LengthOk { .. } => {
+                self.clear_error(emcy::code::PDO_LENGTH);
+                self.clear_error(emcy::code::PDO_LENGTH_EXCEEDED);
             }
         }
+        None
     }
 
     // ------------------------------------------------------------------ EMCY (application side)
@@ -509,8 +500,12 @@ impl<D: NvmDevice> Node<D> {
     /// Raises an application error: EMCY, error register, history. Idempotent.
     pub fn raise_error(&mut self, code: u16, register_bits: u8, info: [u8; 5]) {
         if self.emcy.raise(code, register_bits, info) {
-            self.history_push(code as u32 | (u16::from_le_bytes([info[0], info[1]]) as u32) << 16);
+            history::record(&mut self.values, code as u32 | (u16::from_le_bytes([info[0], info[1]]) as u32) << 16);
         }
+    }
+
+    fn raise_comm_error(&mut self, code: u16, info: u8) {
+        self.raise_error(code, emcy::register::COMMUNICATION, [info, 0, 0, 0, 0]);
     }
 
     /// Clears an application error (the "error reset" EMCY goes out when none remains).
@@ -520,16 +515,6 @@ impl<D: NvmDevice> Node<D> {
 
     pub fn error_active(&self, code: u16) -> bool {
         self.emcy.is_active(code)
-    }
-
-    fn history_push(&mut self, word: u32) {
-        for sub in (2..=8u8).rev() {
-            let v = self.values.at(0x1003, sub - 1);
-            self.values.set_at(0x1003, sub, v);
-        }
-        self.values.set_at(0x1003, 1, word);
-        let n = (self.values.at(0x1003, 0) + 1).min(8);
-        self.values.set_at(0x1003, 0, n);
     }
 
     // ------------------------------------------------------------------ time
@@ -545,23 +530,20 @@ impl<D: NvmDevice> Node<D> {
         }
         if self.producer.due(now_us) {
             let s = self.state as u8;
-            self.send(0x700 + self.node_id as u16, &[s]);
+            self.send(nmt::error_control_cob(self.node_id), &[s]);
         }
-        for i in 0..4 {
-            if let Some(ev) = self.consumers[i].check(now_us) {
-                self.consumer_event(ev);
-            }
+        let behaviour = self.values.at(0x1029, 1);
+        for v in self.consumers.check(now_us, behaviour, self.state) {
+            self.consumer_verdict(v);
         }
         if let Some(f) = self.sdo.handle_timeout(now_us) {
-            self.send(0x580 + self.node_id as u16, &f);
+            self.send(self.sdo_cob(), &f);
         }
-        if self.unlocked_until_us.is_some_and(|t| now_us >= t) {
-            self.unlocked_until_us = None;
-        }
-        if self.state == NmtState::Operational {
-            for n in 0..pdo::COUNT {
-                self.tpdo_tick(now_us, n);
-                self.rpdo_tick(now_us, n);
+        self.key.handle_timeout(now_us);
+        if nmt::accepts(self.state, Service::Pdo) {
+            for a in self.pdos.tick(now_us, &self.values) {
+                let applied = self.pdo_action(a);
+                debug_assert!(applied.is_none(), "the timers apply no RPDO");
             }
         }
         if self.state != NmtState::Stopped {
@@ -576,122 +558,12 @@ impl<D: NvmDevice> Node<D> {
         self.values.set_slot(ERROR_REGISTER, self.emcy.register() as u32);
     }
 
-    // ------------------------------------------------------------------ PDOs
-
-    fn tpdo_send(&mut self, now_us: u64, n: usize) {
-        let c = &self.tcfg[n];
-        let (cob, len) = (c.cob, c.len as usize);
-        let data = c.pack(&self.values);
-        let t = &mut self.tpdo[n];
-        t.last_sent_us = Some(now_us);
-        t.last_data = data;
-        t.last_len = len;
-        t.pending = false;
-        self.send(cob, &data[..len]);
-    }
-
-    fn tpdo_tick(&mut self, now_us: u64, n: usize) {
-        let c = &self.tcfg[n];
-        if !c.enabled || c.ttype < 254 {
-            return; // synchronous ones are sent at SYNC
-        }
-        let data = c.pack(&self.values);
-        let t = self.tpdo[n];
-        let changed = t.last_sent_us.is_none() || data[..c.len as usize] != t.last_data[..t.last_len];
-        let since = t.last_sent_us.map(|s| now_us.saturating_sub(s));
-        let inhibited = since.is_some_and(|d| d < c.inhibit_us);
-        let timer = c.timer_us > 0 && since.is_some_and(|d| d >= c.timer_us);
-        if (changed || t.pending || timer) && !inhibited {
-            self.tpdo_send(now_us, n);
-        } else if changed && inhibited {
-            self.tpdo[n].pending = true;
-        }
-    }
-
-    fn tpdo_deadline(&self, n: usize) -> Option<u64> {
-        let c = &self.tcfg[n];
-        if self.state != NmtState::Operational || !c.enabled || c.ttype < 254 {
-            return None;
-        }
-        let last = self.tpdo[n].last_sent_us?;
-        let mut d = (c.timer_us > 0).then_some(last + c.timer_us);
-        if self.tpdo[n].pending {
-            d = Some(d.map_or(last + c.inhibit_us, |x| x.min(last + c.inhibit_us)));
-        }
-        d
-    }
-
-    fn sync(&mut self, now_us: u64, counter: Option<u8>, hooks: &mut impl Hooks) {
-        self.event(Event::Sync { counter });
-        if self.state != NmtState::Operational {
-            return;
-        }
-        for n in 0..pdo::COUNT {
-            // Synchronous RPDOs received since the last SYNC take effect now.
-            if let Some((data, len)) = self.rpdo[n].sync_data.take() {
-                self.rpdo_apply(n, &data[..len], hooks);
-            }
-            let c = self.tcfg[n];
-            if !c.enabled {
-                continue;
-            }
-            match c.ttype {
-                0 => {
-                    let data = c.pack(&self.values);
-                    let t = self.tpdo[n];
-                    if t.last_sent_us.is_none() || data[..c.len as usize] != t.last_data[..t.last_len] {
-                        self.tpdo_send(now_us, n);
-                    }
-                }
-                1..=240 => {
-                    // Every n-th SYNC, counted per PDO (canopen-rs bug 1: it sent on every one).
-                    let t = &mut self.tpdo[n];
-                    t.sync_count += 1;
-                    if t.sync_count >= c.ttype {
-                        t.sync_count = 0;
-                        self.tpdo_send(now_us, n);
-                    }
-                }
-                _ => {}
-            }
-        }
-    }
-
-    fn rpdo_in(&mut self, now_us: u64, n: usize, data: &[u8], hooks: &mut impl Hooks) {
-        let need = self.rcfg[n].len as usize;
-        if data.len() < need {
-            self.raise_error(emcy::code::PDO_LENGTH, emcy::register::COMMUNICATION, [n as u8 + 1, 0, 0, 0, 0]);
-            return;
-        }
-        if data.len() > need {
-            // Processed, and reported (CiA 301: PDO length exceeded).
-            self.raise_error(emcy::code::PDO_LENGTH_EXCEEDED, emcy::register::COMMUNICATION, [n as u8 + 1, 0, 0, 0, 0]);
-        } else {
-            self.clear_error(emcy::code::PDO_LENGTH);
-            self.clear_error(emcy::code::PDO_LENGTH_EXCEEDED);
-        }
-        let r = &mut self.rpdo[n];
-        r.last_rx_us = Some(now_us);
-        if r.timed_out {
-            r.timed_out = false;
-            self.event(Event::RpdoResumed { pdo: n as u8 + 1 });
-            self.clear_error(emcy::code::RPDO_TIMEOUT);
-        }
-        if self.rcfg[n].ttype <= 240 {
-            let mut d = [0u8; 8];
-            d[..need].copy_from_slice(&data[..need]);
-            self.rpdo[n].sync_data = Some((d, need));
-        } else {
-            self.rpdo_apply(n, &data[..need], hooks);
-        }
-    }
+    // ------------------------------------------------------------------ write pipeline
 
     /// Applies an RPDO all or nothing: every mapped value is checked (range, lock, the
     /// application) before any is kept.
     fn rpdo_apply(&mut self, n: usize, data: &[u8], hooks: &mut impl Hooks) {
-        let c = self.rcfg[n];
-        let entries: heapless::Vec<EntryRef, 8> =
-            c.map[..c.count as usize].iter().filter_map(|&(slot, _)| myohand_od::entry_at(slot as usize)).collect();
+        let entries = self.pdos.rx_entries(n);
         let origin = Origin::Rpdo(n as u8 + 1);
         let mut old: heapless::Vec<(EntryRef, u32), 8> = heapless::Vec::new();
         let mut pos = 0;
@@ -722,30 +594,6 @@ impl<D: NvmDevice> Node<D> {
         }
     }
 
-    fn rpdo_tick(&mut self, now_us: u64, n: usize) {
-        let timeout_us = self.rcfg[n].timer_us;
-        let r = &mut self.rpdo[n];
-        if timeout_us == 0 || r.timed_out {
-            return;
-        }
-        if let Some(last) = r.last_rx_us {
-            if now_us > last + timeout_us {
-                r.timed_out = true;
-                self.event(Event::RpdoTimeout { pdo: n as u8 + 1 });
-                self.raise_error(emcy::code::RPDO_TIMEOUT, emcy::register::COMMUNICATION, [n as u8 + 1, 0, 0, 0, 0]);
-            }
-        }
-    }
-
-    fn rpdo_deadline(&self, n: usize) -> Option<u64> {
-        let timeout_us = self.rcfg[n].timer_us;
-        let r = &self.rpdo[n];
-        (timeout_us > 0 && !r.timed_out && self.state == NmtState::Operational)
-            .then_some(r.last_rx_us? + timeout_us + 1)
-    }
-
-    // ------------------------------------------------------------------ write pipeline
-
     /// Range and lock checks common to SDO and RPDO writes.
     fn check_value(&self, e: &EntryRef, raw: u32) -> Result<(), AbortCode> {
         if e.sub.needs_unlock && !self.unlocked() {
@@ -755,145 +603,56 @@ impl<D: NvmDevice> Node<D> {
         e.check_raw(v).map_err(|r| AbortCode(r.abort_code()))
     }
 
-    /// The special semantics of communication objects, checked before a write is kept.
+    /// The owning service's check of a write to one of its objects, before it is kept.
     fn check_special(&self, e: &EntryRef, raw: u32) -> Result<(), AbortCode> {
         let (index, sub) = (e.index(), e.subindex());
         match index {
-            0x1003 if raw != 0 => Err(AbortCode::INVALID_VALUE),
-            0x1010 if raw != STORE_SIGNATURE => Err(AbortCode::CANNOT_STORE),
-            0x1011 if raw != RESTORE_SIGNATURE => Err(AbortCode::CANNOT_STORE),
+            0x1003 => history::check_write(raw),
+            parameters::STORE | parameters::RESTORE => parameters::check_signature(index, raw),
             0x1005 | 0x1014 if raw & pdo::EXTENDED != 0 => Err(AbortCode::INVALID_VALUE),
-            0x1016 => {
-                let c = Consumer::from_word(raw);
-                let dup = (1..=4u8).filter(|&s| s != sub).any(|s| {
-                    let o = Consumer::from_word(self.values.at(0x1016, s));
-                    o.node != 0 && o.time_ms != 0 && o.node == c.node
-                });
-                if c.node != 0 && c.time_ms != 0 && dup {
-                    Err(AbortCode::PARAMETER_INCOMPATIBLE)
-                } else {
-                    Ok(())
-                }
-            }
-            0x1400..=0x1403 | 0x1800..=0x1803 => self.check_pdo_comm(index, sub, raw),
-            0x1600..=0x1603 | 0x1A00..=0x1A03 => self.check_pdo_map(index, sub, raw),
-            0x2F00 if sub == 3 && raw == 0 => Err(AbortCode::INVALID_VALUE),
+            0x1016 => Consumers::check_write(&self.values, sub, raw),
+            0x1400..=0x1403 | 0x1800..=0x1803 => pdo::check_comm_write(&self.values, index, sub, raw),
+            0x1600..=0x1603 | 0x1A00..=0x1A03 => pdo::check_map_write(&self.values, index, sub, raw),
+            access_key::INDEX if sub == access_key::SUB_KEY => AccessKey::check_new_key(raw),
             _ => Ok(()),
         }
     }
 
-    fn check_pdo_comm(&self, index: u16, sub: u8, raw: u32) -> Result<(), AbortCode> {
-        match sub {
-            1 => {
-                let old = self.values.at(index, 1);
-                if raw & pdo::EXTENDED != 0 {
-                    return Err(AbortCode::INVALID_VALUE);
-                }
-                let both_valid = old & pdo::INVALID == 0 && raw & pdo::INVALID == 0;
-                if both_valid && (old & 0x7FF) != (raw & 0x7FF) {
-                    return Err(AbortCode::INVALID_VALUE); // disable the PDO first
-                }
-                let id = raw & 0x7FF;
-                if raw & pdo::INVALID == 0 && (id == 0 || (0x701..=0x77F).contains(&id) || id == 0x7E4 || id == 0x7E5) {
-                    return Err(AbortCode::INVALID_VALUE);
-                }
-                Ok(())
-            }
-            2 if (241..=253).contains(&raw) => Err(AbortCode::INVALID_VALUE),
-            _ => Ok(()),
-        }
-    }
-
-    fn check_pdo_map(&self, index: u16, sub: u8, raw: u32) -> Result<(), AbortCode> {
-        let (comm, dir) = if index < pdo::TPDO_MAP { (index - 0x200, Dir::Rx) } else { (index - 0x200, Dir::Tx) };
-        if self.values.at(comm, 1) & pdo::INVALID == 0 {
-            return Err(AbortCode::DEVICE_STATE); // the PDO must be disabled to change its mapping
-        }
-        if sub == 0 {
-            return if raw == 0 { Ok(()) } else { pdo::check_mapping(&self.values, index, raw as u8, dir) };
-        }
-        if self.values.at(index, 0) != 0 {
-            return Err(AbortCode::DEVICE_STATE); // set sub 0 to 0 before changing entries
-        }
-        pdo::check_mapping_word(raw, dir).map(|_| ())
-    }
-
-    /// Side effects of a committed write.
+    /// A checked write kept, with the owning service's side effect.
     fn apply(&mut self, now_us: u64, e: &EntryRef, raw: u32) -> Result<(), AbortCode> {
-        match (e.index(), e.subindex()) {
-            (0x1003, _) => {
-                for s in 0..=8 {
-                    self.values.set_at(0x1003, s, 0);
-                }
-            }
-            (0x1010, s) => {
-                self.store_group(s)?;
+        let (index, sub) = (e.index(), e.subindex());
+        match index {
+            0x1003 => history::clear(&mut self.values),
+            parameters::STORE => {
+                self.store.store_parameters(&self.values, sub)?;
                 self.event(Event::Stored);
             }
-            (0x1011, s) => {
-                for g in groups_of(s) {
-                    self.store.stage(g, &[]).map_err(|_| AbortCode(0x0606_0000))?;
-                }
+            parameters::RESTORE => {
+                self.store.restore_defaults(sub)?;
                 self.event(Event::DefaultsRestored);
             }
-            (0x1400..=0x1403, _) => {
+            0x1400..=0x1403 | 0x1600..=0x1603 | 0x1800..=0x1803 | 0x1A00..=0x1A03 => {
                 self.values.set(e, raw);
-                self.rpdo[(e.index() - 0x1400) as usize] = Rpdo::default();
-                self.configure_pdos();
+                self.pdos.written(index, &self.values);
             }
-            (0x1800..=0x1803, _) => {
+            0x1016 => {
                 self.values.set(e, raw);
-                self.tpdo[(e.index() - 0x1800) as usize] = Tpdo::default();
-                self.configure_pdos();
+                self.consumers.set(sub, raw);
             }
-            (0x1600..=0x1603, _) | (0x1A00..=0x1A03, _) => {
-                self.values.set(e, raw);
-                self.configure_pdos();
-            }
-            (0x1016, s) => {
-                self.values.set(e, raw);
-                self.consumers[s as usize - 1] = Consumer::from_word(raw);
-            }
-            (0x1017, _) => {
+            0x1017 => {
                 self.values.set(e, raw);
                 self.producer.configure(now_us, raw as u16);
             }
-            (0x2F00, 1) => {
-                let stored = self.values.at(0x2F00, 3);
-                let key = if stored == 0 { FACTORY_KEY } else { stored };
-                if raw == key {
-                    let timeout_s = self.values.at(0x2F00, 5) as u64;
-                    self.unlocked_until_us = Some(now_us + timeout_s * 1_000_000);
-                } else {
-                    let n = self.values.at(0x2F00, 4).saturating_add(1);
-                    self.values.set_at(0x2F00, 4, n);
-                    return Err(AbortCode::CANNOT_STORE);
-                }
-            }
-            (0x2F00, 3) => {
+            access_key::INDEX if sub == access_key::SUB_ENTER => self.key.enter(now_us, &mut self.values, raw)?,
+            access_key::INDEX if sub == access_key::SUB_KEY => {
                 self.values.set(e, raw);
-                self.store_persistent().map_err(|_| AbortCode(0x0606_0000))?;
+                self.store.stage_persistent(&self.values).map_err(|_| AbortCode::HARDWARE)?;
             }
-            (0x2700, 8) => {
-                for s in 1..=7 {
-                    self.values.set_at(0x2700, s, 0);
-                }
-                self.store_persistent().map_err(|_| AbortCode(0x0606_0000))?;
+            usage::INDEX if sub == usage::SUB_RESET => {
+                usage::reset(&mut self.values);
+                self.store.stage_persistent(&self.values).map_err(|_| AbortCode::HARDWARE)?;
             }
             _ => self.values.set(e, raw),
-        }
-        Ok(())
-    }
-
-    fn store_group(&mut self, sub: u8) -> Result<(), AbortCode> {
-        let mut buf = [0u8; BANK_SIZE];
-        for g in groups_of(sub) {
-            let s = match g {
-                Group::Communication => Storage::Communication,
-                _ => Storage::Application,
-            };
-            let n = self.values.serialize(s, &mut buf);
-            self.store.stage(g, &buf[..n]).map_err(|_| AbortCode(0x0606_0000))?;
         }
         Ok(())
     }
@@ -901,9 +660,7 @@ impl<D: NvmDevice> Node<D> {
     /// Stages the persistent group (usage statistics, access key) for a commit. Callers
     /// rate-limit it; the store limits it too.
     pub fn store_persistent(&mut self) -> Result<(), crate::storage::NvmError> {
-        let mut buf = [0u8; BANK_SIZE];
-        let n = self.values.serialize(Storage::Persistent, &mut buf);
-        self.store.stage(Group::Persistent, &buf[..n])
+        self.store.stage_persistent(&self.values)
     }
 
     /// Commits everything staged now (at boot, before the control loop runs; the motor off).
@@ -955,12 +712,6 @@ impl<D: NvmDevice> Node<D> {
     }
 }
 
-fn groups_of(sub: u8) -> impl Iterator<Item = Group> {
-    let comm = sub == 1 || sub == 2;
-    let app = sub == 1 || sub == 3;
-    [(comm, Group::Communication), (app, Group::Application)].into_iter().filter(|(on, _)| *on).map(|(_, g)| g)
-}
-
 /// The node's dictionary as the SDO server sees it.
 struct Dict<'a, D: NvmDevice, H: Hooks> {
     node: &'a mut Node<D>,
@@ -974,8 +725,8 @@ impl<D: NvmDevice, H: Hooks> SdoDictionary for Dict<'_, D, H> {
         if !e.sub.access.readable() {
             return Err(AbortCode::WRITE_ONLY);
         }
-        self.node.values.set_at(0x1001, 0, self.node.emcy.register() as u32);
-        self.node.values.set_at(0x2F00, 2, self.node.unlocked() as u32);
+        self.node.values.set_slot(ERROR_REGISTER, self.node.emcy.register() as u32);
+        self.node.values.set_slot(UNLOCKED, self.node.unlocked() as u32);
         Ok(self.node.values.read_bytes(&e, buf))
     }
 

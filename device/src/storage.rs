@@ -682,3 +682,84 @@ mod tests {
         }
     }
 }
+
+// ---------------------------------------------------------------- the dictionary's objects
+
+/// 0x1010 "store parameters" and 0x1011 "restore default parameters" (CiA 301 7.5.2.13-14):
+/// sub 1 all, sub 2 communication, sub 3 application; the persistent group (statistics,
+/// access key) and the LSS record are staged by their owners.
+pub mod parameters {
+    use myohand_od::table::{RESTORE_SIGNATURE, STORE_SIGNATURE};
+    use myohand_od::Storage;
+
+    use super::{Group, NvmDevice, NvmError, ParamStore, MAX_PAYLOAD};
+    use crate::abort::AbortCode;
+    use crate::values::Values;
+
+    pub const STORE: u16 = 0x1010;
+    pub const RESTORE: u16 = 0x1011;
+
+    /// The dictionary's values a group holds.
+    pub fn storage_of(g: Group) -> Storage {
+        match g {
+            Group::Communication => Storage::Communication,
+            Group::Persistent => Storage::Persistent,
+            Group::Application | Group::Lss => Storage::Application,
+        }
+    }
+
+    /// The groups sub 1-3 of 0x1010/0x1011 name.
+    pub fn groups_of(sub: u8) -> impl Iterator<Item = Group> {
+        let comm = sub == 1 || sub == 2;
+        let app = sub == 1 || sub == 3;
+        [(comm, Group::Communication), (app, Group::Application)].into_iter().filter(|(on, _)| *on).map(|(_, g)| g)
+    }
+
+    /// Only the signature ("save", "load") triggers a store or a restore.
+    pub fn check_signature(index: u16, raw: u32) -> Result<(), AbortCode> {
+        let expected = if index == STORE { STORE_SIGNATURE } else { RESTORE_SIGNATURE };
+        if raw == expected {
+            Ok(())
+        } else {
+            Err(AbortCode::CANNOT_STORE)
+        }
+    }
+
+    impl<D: NvmDevice> ParamStore<D> {
+        /// 0x1010 sub `sub`: stages a snapshot of the groups it names.
+        pub fn store_parameters(&mut self, values: &Values, sub: u8) -> Result<(), AbortCode> {
+            let mut buf = [0u8; MAX_PAYLOAD];
+            for g in groups_of(sub) {
+                let n = values.serialize(storage_of(g), &mut buf);
+                self.stage(g, &buf[..n]).map_err(|_| AbortCode::HARDWARE)?;
+            }
+            Ok(())
+        }
+
+        /// 0x1011 sub `sub`: stages an empty record for the groups it names (the defaults
+        /// win at the next reset).
+        pub fn restore_defaults(&mut self, sub: u8) -> Result<(), AbortCode> {
+            for g in groups_of(sub) {
+                self.stage(g, &[]).map_err(|_| AbortCode::HARDWARE)?;
+            }
+            Ok(())
+        }
+
+        /// Stages the persistent group (usage statistics, access key).
+        pub fn stage_persistent(&mut self, values: &Values) -> Result<(), NvmError> {
+            let mut buf = [0u8; MAX_PAYLOAD];
+            let n = values.serialize(Storage::Persistent, &mut buf);
+            self.stage(Group::Persistent, &buf[..n])
+        }
+
+        /// A group's values: its defaults, then its stored record if one reads back.
+        pub fn load_values(&mut self, values: &mut Values, g: Group) {
+            let mut buf = [0u8; MAX_PAYLOAD];
+            let s = storage_of(g);
+            values.reset_group(s);
+            if let Some(n) = self.load(g, &mut buf) {
+                values.deserialize(s, &buf[..n]);
+            }
+        }
+    }
+}

@@ -19,6 +19,7 @@ pub mod stall;
 pub mod supervisor;
 pub mod thermal;
 pub mod trip_test;
+pub mod usage;
 
 use myohand_od::ordinal;
 use myohand_od::table::{command, fault, grip_mode, state};
