@@ -40,15 +40,15 @@ impl AccessKey {
     /// A key entered at `now_us`: the right one unlocks for sub 5's time; a wrong one is
     /// counted in sub 4 and refused (CiA 301: cannot be stored).
     pub fn enter(&mut self, now_us: u64, values: &mut Values, key: u32) -> Result<(), AbortCode> {
-        let stored = values.at(INDEX, SUB_KEY);
+        let stored = values.of::<INDEX, SUB_KEY>();
         let expected = if stored == 0 { FACTORY_KEY } else { stored };
         if key == expected {
-            let timeout_s = values.at(INDEX, SUB_TIMEOUT) as u64;
+            let timeout_s = values.of::<INDEX, SUB_TIMEOUT>() as u64;
             self.unlocked_until_us = Some(now_us + timeout_s * 1_000_000);
             Ok(())
         } else {
-            let n = values.at(INDEX, SUB_FAILURES).saturating_add(1);
-            values.set_at(INDEX, SUB_FAILURES, n);
+            let n = values.of::<INDEX, SUB_FAILURES>().saturating_add(1);
+            values.set_of::<INDEX, SUB_FAILURES>(n);
             Err(AbortCode::CANNOT_STORE)
         }
     }
@@ -81,10 +81,10 @@ mod tests {
     #[test]
     fn the_right_key_unlocks_for_its_time_and_a_wrong_one_is_counted() {
         let mut v = Values::defaults(5);
-        v.set_at(INDEX, SUB_TIMEOUT, 60);
+        v.set_of::<INDEX, SUB_TIMEOUT>(60);
         let mut k = AccessKey::default();
         assert_eq!(k.enter(0, &mut v, FACTORY_KEY ^ 1), Err(AbortCode::CANNOT_STORE));
-        assert_eq!((k.unlocked(), v.at(INDEX, SUB_FAILURES)), (false, 1));
+        assert_eq!((k.unlocked(), v.of::<INDEX, SUB_FAILURES>()), (false, 1));
         assert_eq!(k.enter(1_000_000, &mut v, FACTORY_KEY), Ok(()));
         assert_eq!(k.deadline_us(), Some(61_000_000));
         k.handle_timeout(60_999_999);
@@ -92,7 +92,7 @@ mod tests {
         k.handle_timeout(61_000_000);
         assert!(!k.unlocked());
         // A key of the prosthetist's own replaces the factory one.
-        v.set_at(INDEX, SUB_KEY, 1234);
+        v.set_of::<INDEX, SUB_KEY>(1234);
         assert_eq!(k.enter(0, &mut v, FACTORY_KEY), Err(AbortCode::CANNOT_STORE));
         assert_eq!(k.enter(0, &mut v, 1234), Ok(()));
         assert_eq!(AccessKey::check_new_key(0), Err(AbortCode::INVALID_VALUE));

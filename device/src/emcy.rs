@@ -123,15 +123,19 @@ pub mod history {
     /// The number of entries 0x1003 keeps.
     pub const DEPTH: u8 = 8;
 
+    /// The value slots of subs 1-8, consecutive in the dictionary's order (checked when
+    /// built).
+    const FIRST: usize = myohand_od::ordinal(0x1003, 1);
+    const _: () = assert!(myohand_od::ordinal(0x1003, DEPTH) == FIRST + DEPTH as usize - 1);
+
     /// Records an error word (code in bits 15-0, manufacturer information above).
     pub fn record(values: &mut Values, word: u32) {
-        for sub in (2..=DEPTH).rev() {
-            let v = values.at(0x1003, sub - 1);
-            values.set_at(0x1003, sub, v);
+        for k in (1..DEPTH as usize).rev() {
+            values.set_slot(FIRST + k, values.slot(FIRST + k - 1));
         }
-        values.set_at(0x1003, 1, word);
-        let n = (values.at(0x1003, 0) + 1).min(DEPTH as u32);
-        values.set_at(0x1003, 0, n);
+        values.set_slot(FIRST, word);
+        let n = (values.of::<0x1003, 0>() + 1).min(DEPTH as u32);
+        values.set_of::<0x1003, 0>(n);
     }
 
     /// Only 0 may be written (to sub 0): it clears the history.
@@ -145,8 +149,9 @@ pub mod history {
 
     /// Empties the history.
     pub fn clear(values: &mut Values) {
-        for s in 0..=DEPTH {
-            values.set_at(0x1003, s, 0);
+        values.set_of::<0x1003, 0>(0);
+        for k in 0..DEPTH as usize {
+            values.set_slot(FIRST + k, 0);
         }
     }
 }

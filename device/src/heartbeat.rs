@@ -8,6 +8,10 @@ use crate::values::Values;
 
 /// The consumer entries of 0x1016.
 pub const CONSUMERS: usize = 4;
+/// The value slots of 0x1016 subs 1-4, consecutive in the dictionary's order (checked when
+/// built).
+const FIRST: usize = myohand_od::ordinal(0x1016, 1);
+const _: () = assert!(myohand_od::ordinal(0x1016, CONSUMERS as u8) == FIRST + CONSUMERS - 1);
 
 /// Heartbeat producer: one frame every `period_ms`, retimed when the period changes.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -136,7 +140,7 @@ impl Consumers {
     /// Every entry from the dictionary's 0x1016 (at boot).
     pub fn configure(&mut self, values: &Values) {
         for (i, c) in self.entries.iter_mut().enumerate() {
-            *c = Consumer::from_word(values.at(0x1016, i as u8 + 1));
+            *c = Consumer::from_word(values.slot(FIRST + i));
         }
     }
 
@@ -152,7 +156,7 @@ impl Consumers {
     pub fn check_write(values: &Values, sub: u8, word: u32) -> Result<(), AbortCode> {
         let c = Consumer::from_word(word);
         let dup = (1..=CONSUMERS as u8).filter(|&s| s != sub).any(|s| {
-            let o = Consumer::from_word(values.at(0x1016, s));
+            let o = Consumer::from_word(values.slot(FIRST + s as usize - 1));
             o.node != 0 && o.time_ms != 0 && o.node == c.node
         });
         if c.node != 0 && c.time_ms != 0 && dup {
@@ -215,7 +219,7 @@ mod tests {
     fn watching(entries: &[(u8, u8, u16)]) -> (Values, Consumers) {
         let mut v = Values::defaults(5);
         for &(sub, node, ms) in entries {
-            v.set_at(0x1016, sub, (node as u32) << 16 | ms as u32);
+            v.set_at(0x1016, sub, (node as u32) << 16 | ms as u32).unwrap();
         }
         let mut c = Consumers::default();
         c.configure(&v);

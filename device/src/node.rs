@@ -13,7 +13,7 @@
 
 use canopen_rs::lss::LssAddress;
 use heapless::Deque;
-use myohand_od::EntryRef;
+use myohand_od::{EntryRef, WriteHook};
 
 use crate::abort::AbortCode;
 use crate::access_key::{self, AccessKey};
@@ -186,10 +186,10 @@ impl<D: NvmDevice> Node<D> {
 
     fn lss_address(&self) -> LssAddress {
         LssAddress {
-            vendor_id: self.values.at(0x1018, 1),
-            product_code: self.values.at(0x1018, 2),
-            revision_number: self.values.at(0x1018, 3),
-            serial_number: self.values.at(0x1018, 4),
+            vendor_id: self.values.of::<0x1018, 1>(),
+            product_code: self.values.of::<0x1018, 2>(),
+            revision_number: self.values.of::<0x1018, 3>(),
+            serial_number: self.values.of::<0x1018, 4>(),
         }
     }
 
@@ -210,16 +210,22 @@ impl<D: NvmDevice> Node<D> {
     pub fn values(&self) -> &Values {
         &self.values
     }
-    /// The device's own write (status, statistics): no access checks, PDOs see the change.
-    pub fn set(&mut self, index: u16, sub: u8, raw: u32) {
-        self.values.set_at(index, sub, raw);
+    /// The device's own write at a fixed address (status, statistics): no access checks,
+    /// PDOs see the change. The address is checked when built ([`Values::of`]).
+    pub fn set_of<const INDEX: u16, const SUB: u8>(&mut self, raw: u32) {
+        self.values.set_of::<INDEX, SUB>(raw);
     }
     /// The device's own write at a value slot (see `myohand_od::ordinal`).
     pub fn set_slot(&mut self, slot: usize, raw: u32) {
         self.values.set_slot(slot, raw);
     }
-    pub fn get(&self, index: u16, sub: u8) -> u32 {
-        self.values.at(index, sub)
+    /// The raw value at a fixed address (checked when built, as [`Values::of`]).
+    pub fn of<const INDEX: u16, const SUB: u8>(&self) -> u32 {
+        self.values.of::<INDEX, SUB>()
+    }
+    /// The raw value at a computed address; `None` where the dictionary has no such entry.
+    pub fn get(&self, index: u16, sub: u8) -> Option<u32> {
+        self.values.lookup(index, sub)
     }
     pub fn storage(&mut self) -> &mut ParamStore<D> {
         &mut self.store
@@ -238,7 +244,7 @@ impl<D: NvmDevice> Node<D> {
     }
     /// Sets the identity serial number (production data: 0x1018:4).
     pub fn set_serial(&mut self, serial: u32) {
-        self.values.set_at(0x1018, 4, serial);
+        self.values.set_of::<0x1018, 4>(serial);
         self.lss.readdress(self.lss_address());
     }
 
@@ -308,7 +314,7 @@ impl<D: NvmDevice> Node<D> {
         self.pdos.restart(&self.values);
         self.sdo.reset();
         self.consumers.configure(&self.values);
-        self.producer.configure(now_us, self.values.at(0x1017, 0) as u16);
+        self.producer.configure(now_us, self.values.of::<0x1017, 0>() as u16);
         self.state = NmtState::Initialising;
         self.send(nmt::error_control_cob(self.node_id), &[0x00]);
         self.set_state(NmtState::PreOperational);
@@ -376,7 +382,7 @@ impl<D: NvmDevice> Node<D> {
         }
         if nmt::is_error_control(id) {
             if let Some((node, state)) = nmt::heartbeat_of(id, data) {
-                let behaviour = self.values.at(0x1029, 1);
+                let behaviour = self.values.of::<0x1029, 1>();
                 for v in self.consumers.on_heartbeat(now_us, node, state, behaviour, self.state) {
                     self.consumer_verdict(v);
                 }
@@ -532,7 +538,7 @@ impl<D: NvmDevice> Node<D> {
             let s = self.state as u8;
             self.send(nmt::error_control_cob(self.node_id), &[s]);
         }
-        let behaviour = self.values.at(0x1029, 1);
+        let behaviour = self.values.of::<0x1029, 1>();
         for v in self.consumers.check(now_us, behaviour, self.state) {
             self.consumer_verdict(v);
         }
@@ -603,56 +609,61 @@ impl<D: NvmDevice> Node<D> {
         e.check_raw(v).map_err(|r| AbortCode(r.abort_code()))
     }
 
-    /// The owning service's check of a write to one of its objects, before it is kept.
+    /// The owning service's check of a write to one of its objects (its hook, declared in
+    /// `myohand_od::table`), before it is kept.
     fn check_special(&self, e: &EntryRef, raw: u32) -> Result<(), AbortCode> {
         let (index, sub) = (e.index(), e.subindex());
-        match index {
-            0x1003 => history::check_write(raw),
-            parameters::STORE | parameters::RESTORE => parameters::check_signature(index, raw),
-            0x1005 | 0x1014 if raw & pdo::EXTENDED != 0 => Err(AbortCode::INVALID_VALUE),
-            0x1016 => Consumers::check_write(&self.values, sub, raw),
-            0x1400..=0x1403 | 0x1800..=0x1803 => pdo::check_comm_write(&self.values, index, sub, raw),
-            0x1600..=0x1603 | 0x1A00..=0x1A03 => pdo::check_map_write(&self.values, index, sub, raw),
-            access_key::INDEX if sub == access_key::SUB_KEY => AccessKey::check_new_key(raw),
-            _ => Ok(()),
+        match e.object.hook {
+            WriteHook::None | WriteHook::HeartbeatProducer | WriteHook::UsageStatistics => Ok(()),
+            WriteHook::ErrorHistory => history::check_write(raw),
+            WriteHook::StoreParameters | WriteHook::RestoreDefaults => parameters::check_signature(index, raw),
+            WriteHook::CobId if raw & pdo::EXTENDED != 0 => Err(AbortCode::INVALID_VALUE),
+            WriteHook::CobId => Ok(()),
+            WriteHook::HeartbeatConsumer => Consumers::check_write(&self.values, sub, raw),
+            WriteHook::PdoCommunication => pdo::check_comm_write(&self.values, index, sub, raw),
+            WriteHook::PdoMapping => pdo::check_map_write(&self.values, index, sub, raw),
+            WriteHook::AccessKey if sub == access_key::SUB_KEY => AccessKey::check_new_key(raw),
+            WriteHook::AccessKey => Ok(()),
         }
     }
 
     /// A checked write kept, with the owning service's side effect.
     fn apply(&mut self, now_us: u64, e: &EntryRef, raw: u32) -> Result<(), AbortCode> {
         let (index, sub) = (e.index(), e.subindex());
-        match index {
-            0x1003 => history::clear(&mut self.values),
-            parameters::STORE => {
+        match e.object.hook {
+            WriteHook::ErrorHistory => history::clear(&mut self.values),
+            WriteHook::StoreParameters => {
                 self.store.store_parameters(&self.values, sub)?;
                 self.event(Event::Stored);
             }
-            parameters::RESTORE => {
+            WriteHook::RestoreDefaults => {
                 self.store.restore_defaults(sub)?;
                 self.event(Event::DefaultsRestored);
             }
-            0x1400..=0x1403 | 0x1600..=0x1603 | 0x1800..=0x1803 | 0x1A00..=0x1A03 => {
+            WriteHook::PdoCommunication | WriteHook::PdoMapping => {
                 self.values.set(e, raw);
                 self.pdos.written(index, &self.values);
             }
-            0x1016 => {
+            WriteHook::HeartbeatConsumer => {
                 self.values.set(e, raw);
                 self.consumers.set(sub, raw);
             }
-            0x1017 => {
+            WriteHook::HeartbeatProducer => {
                 self.values.set(e, raw);
                 self.producer.configure(now_us, raw as u16);
             }
-            access_key::INDEX if sub == access_key::SUB_ENTER => self.key.enter(now_us, &mut self.values, raw)?,
-            access_key::INDEX if sub == access_key::SUB_KEY => {
+            WriteHook::AccessKey if sub == access_key::SUB_ENTER => self.key.enter(now_us, &mut self.values, raw)?,
+            WriteHook::AccessKey if sub == access_key::SUB_KEY => {
                 self.values.set(e, raw);
                 self.store.stage_persistent(&self.values).map_err(|_| AbortCode::HARDWARE)?;
             }
-            usage::INDEX if sub == usage::SUB_RESET => {
+            WriteHook::UsageStatistics if sub == usage::SUB_RESET => {
                 usage::reset(&mut self.values);
                 self.store.stage_persistent(&self.values).map_err(|_| AbortCode::HARDWARE)?;
             }
-            _ => self.values.set(e, raw),
+            WriteHook::None | WriteHook::CobId | WriteHook::AccessKey | WriteHook::UsageStatistics => {
+                self.values.set(e, raw)
+            }
         }
         Ok(())
     }

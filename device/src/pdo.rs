@@ -50,7 +50,7 @@ pub fn check_mapping_word(word: u32, dir: Dir) -> Result<Option<EntryRef>, Abort
 pub fn check_mapping(values: &Values, map_index: u16, count: u8, dir: Dir) -> Result<(), AbortCode> {
     let mut bits = 0u32;
     for sub in 1..=count {
-        let word = values.at(map_index, sub);
+        let word = values.lookup(map_index, sub).ok_or(AbortCode::PARAMETER_INCOMPATIBLE)?;
         let e = check_mapping_word(word, dir)?.ok_or(AbortCode::PARAMETER_INCOMPATIBLE)?;
         bits += e.sub.data_type.size_bits() as u32;
     }
@@ -66,7 +66,7 @@ pub fn check_mapping(values: &Values, map_index: u16, count: u8, dir: Dir) -> Re
 pub fn check_comm_write(values: &Values, index: u16, sub: u8, raw: u32) -> Result<(), AbortCode> {
     match sub {
         1 => {
-            let old = values.at(index, 1);
+            let old = values.lookup(index, 1).ok_or(AbortCode::NO_OBJECT)?;
             if raw & EXTENDED != 0 {
                 return Err(AbortCode::INVALID_VALUE);
             }
@@ -90,13 +90,13 @@ pub fn check_comm_write(values: &Values, index: u16, sub: u8, raw: u32) -> Resul
 /// count only over a valid mapping (CiA 301 7.5.2.36).
 pub fn check_map_write(values: &Values, index: u16, sub: u8, raw: u32) -> Result<(), AbortCode> {
     let (comm, dir) = (index - 0x200, if index < TPDO_MAP { Dir::Rx } else { Dir::Tx });
-    if values.at(comm, 1) & INVALID == 0 {
+    if values.lookup(comm, 1).ok_or(AbortCode::NO_OBJECT)? & INVALID == 0 {
         return Err(AbortCode::DEVICE_STATE); // the PDO must be disabled to change its mapping
     }
     if sub == 0 {
         return if raw == 0 { Ok(()) } else { check_mapping(values, index, raw as u8, dir) };
     }
-    if values.at(index, 0) != 0 {
+    if values.lookup(index, 0).ok_or(AbortCode::NO_OBJECT)? != 0 {
         return Err(AbortCode::DEVICE_STATE); // set sub 0 to 0 before changing entries
     }
     check_mapping_word(raw, dir).map(|_| ())
@@ -104,10 +104,10 @@ pub fn check_map_write(values: &Values, index: u16, sub: u8, raw: u32) -> Result
 
 /// The mapped entries of a PDO (validated at configuration; invalid words are skipped).
 pub fn mapped(values: &Values, map_index: u16) -> heapless::Vec<EntryRef, 8> {
-    let count = values.at(map_index, 0).min(8) as u8;
+    let count = values.lookup(map_index, 0).unwrap_or(0).min(8) as u8;
     let mut out = heapless::Vec::new();
     for sub in 1..=count {
-        let word = values.at(map_index, sub);
+        let Some(word) = values.lookup(map_index, sub) else { continue };
         if let Ok(e) = myohand_od::entry((word >> 16) as u16, (word >> 8) as u8) {
             if e.sub.pdo_mappable && e.sub.data_type.size_bits() == (word & 0xFF) as u8 {
                 let _ = out.push(e);
@@ -135,12 +135,15 @@ pub struct Config {
 
 impl Config {
     pub fn resolve(values: &Values, comm: u16, map_index: u16, dir: Dir) -> Config {
-        let cob = values.at(comm, 1);
+        // A record the dictionary lacks is a PDO that does not exist; an RPDO has no
+        // inhibit time (sub 3).
+        let get = |sub| values.lookup(comm, sub).unwrap_or(0);
+        let Some(cob) = values.lookup(comm, 1) else { return Config::default() };
         let mut c = Config {
             cob: (cob & 0x7FF) as u16,
-            ttype: values.at(comm, 2) as u8,
-            inhibit_us: if dir == Dir::Tx { values.at(comm, 3) as u64 * 100 } else { 0 },
-            timer_us: values.at(comm, 5) as u64 * 1000,
+            ttype: get(2) as u8,
+            inhibit_us: if dir == Dir::Tx { get(3) as u64 * 100 } else { 0 },
+            timer_us: get(5) as u64 * 1000,
             ..Config::default()
         };
         for e in mapped(values, map_index) {
@@ -439,7 +442,7 @@ mod tests {
     #[test]
     fn an_rpdo_is_checked_for_length_timed_out_once_and_resumed() {
         let mut v = Values::defaults(5);
-        v.set_at(RPDO_COMM, 5, 100); // 100 ms reception timeout
+        v.set_at(RPDO_COMM, 5, 100).unwrap(); // 100 ms reception timeout
         let mut p = configured(&v);
         let len = p.rcfg[0].len as usize;
         assert_eq!(p.receive(0, 0x206, &[0; 8]), None, "not an RPDO's identifier");
@@ -470,8 +473,8 @@ mod tests {
     #[test]
     fn synchronous_pdos_wait_for_the_sync_and_cyclic_ones_count_it() {
         let mut v = Values::defaults(5);
-        v.set_at(RPDO_COMM, 2, 1); // RPDO1 synchronous
-        v.set_at(TPDO_COMM, 2, 3); // TPDO1 every 3rd SYNC
+        v.set_at(RPDO_COMM, 2, 1).unwrap(); // RPDO1 synchronous
+        v.set_at(TPDO_COMM, 2, 3).unwrap(); // TPDO1 every 3rd SYNC
         let mut p = configured(&v);
         let len = p.rcfg[0].len as usize;
         let rx = p.receive(0, 0x205, &vec![9; len]).unwrap();
@@ -490,7 +493,7 @@ mod tests {
         assert_eq!(check_comm_write(&v, TPDO_COMM, 1, 0x186), Err(AbortCode::INVALID_VALUE), "valid to valid");
         assert_eq!(check_comm_write(&v, TPDO_COMM, 1, INVALID | 0x185), Ok(()), "disabling");
         let mut off = v.clone();
-        off.set_at(TPDO_COMM, 1, INVALID | 0x185);
+        off.set_at(TPDO_COMM, 1, INVALID | 0x185).unwrap();
         for id in [0, 0x701, 0x77F, 0x7E4, 0x7E5] {
             assert_eq!(check_comm_write(&off, TPDO_COMM, 1, id), Err(AbortCode::INVALID_VALUE), "{id:#x}");
         }

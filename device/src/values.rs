@@ -57,9 +57,22 @@ impl Values {
         self.raw[ordinal] = raw;
     }
 
-    /// Raw value at an address (0 for an unknown one: callers look up first).
-    pub fn at(&self, index: u16, sub: u8) -> u32 {
-        myohand_od::entry(index, sub).map(|e| self.raw[e.ordinal]).unwrap_or(0)
+    /// Raw value at a fixed address: the address is checked when the firmware is built (one
+    /// the dictionary lacks does not compile) and its slot found then, not searched for.
+    #[inline]
+    pub fn of<const INDEX: u16, const SUB: u8>(&self) -> u32 {
+        self.raw[const { myohand_od::ordinal(INDEX, SUB) }]
+    }
+
+    /// Sets the raw value at a fixed address (checked when built, as [`Values::of`]).
+    #[inline]
+    pub fn set_of<const INDEX: u16, const SUB: u8>(&mut self, raw: u32) {
+        self.raw[const { myohand_od::ordinal(INDEX, SUB) }] = raw;
+    }
+
+    /// Raw value at a computed address; `None` where the dictionary has no such entry.
+    pub fn lookup(&self, index: u16, sub: u8) -> Option<u32> {
+        myohand_od::entry(index, sub).ok().map(|e| self.raw[e.ordinal])
     }
 
     /// Signed value of an entry, per its data type.
@@ -72,11 +85,12 @@ impl Values {
         self.raw[e.ordinal] = raw;
     }
 
-    /// Sets by address; ignored for an unknown address.
-    pub fn set_at(&mut self, index: u16, sub: u8, raw: u32) {
-        if let Ok(e) = myohand_od::entry(index, sub) {
-            self.raw[e.ordinal] = raw;
-        }
+    /// Sets at a computed address; `Err` (and nothing set) where the dictionary has no such
+    /// entry.
+    pub fn set_at(&mut self, index: u16, sub: u8, raw: u32) -> Result<(), myohand_od::LookupError> {
+        let e = myohand_od::entry(index, sub)?;
+        self.raw[e.ordinal] = raw;
+        Ok(())
     }
 
     /// The hand label.

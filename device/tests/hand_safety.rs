@@ -112,7 +112,7 @@ impl Run {
     /// NMT reset node then start: the faults of the random prefix (sensor faults hold until
     /// a reset) are gone; the reset reloads the stored settings, so the timeout is set again.
     fn reset_faults_by_nmt(&mut self) {
-        let timeout = self.node.get(0x2100, 5) as u16;
+        let timeout = self.node.of::<0x2100, 5>() as u16;
         self.node.handle_frame(self.now_us, &CanFrame::new(0, &[0x81, ID]).unwrap(), &mut HandHooks);
         self.node.handle_frame(self.now_us, &CanFrame::new(0, &[0x01, ID]).unwrap(), &mut HandHooks);
         self.pump();
@@ -148,7 +148,7 @@ impl Run {
         (duties, events)
     }
     fn faults(&self) -> u32 {
-        self.node.get(0x2001, 9)
+        self.node.of::<0x2001, 9>()
     }
     fn tick(&mut self, s: &Step) -> (i16, Vec<Event>) {
         self.now_us += s.dt_ms * 1000;
@@ -196,8 +196,8 @@ proptest! {
             r.command(s);
             let (duty, _) = r.tick(s);
             prop_assert!(r.hand.last_drive_is_safe(), "the watchdog's monitor agrees with the hand");
-            let st = r.node.get(0x2001, 1) as u8;
-            let faults = r.node.get(0x2001, 9);
+            let st = r.node.of::<0x2001, 1>() as u8;
+            let faults = r.node.of::<0x2001, 9>();
             if st == state::FAULT || faults & !(fault::STALL | fault::MASTER_LOST) != 0 {
                 let releasing = (s.code == command::RELEASE || s.code == command::OPEN) && faults & fault::SENSOR == 0;
                 prop_assert!(duty <= 0, "faults {faults:x}: closing drive {duty}");
@@ -265,7 +265,7 @@ proptest! {
                 if r.now_us >= t {
                     prop_assert!(duty <= 0, "closing {duty} at {} after the loss at {t}", r.now_us);
                     prop_assert!(duty == 0 || s.code == command::RELEASE);
-                    prop_assert_ne!(r.node.get(0x2001, 9) & fault::MASTER_LOST, 0);
+                    prop_assert_ne!(r.node.of::<0x2001, 9>() & fault::MASTER_LOST, 0);
                 }
             }
         }
@@ -311,7 +311,7 @@ proptest! {
             let late_us = r.now_us - t0;
             if late_us > timeout_ms as u64 * 1000 + 1000 {
                 prop_assert_eq!(duty, 0, "still driving {} us after the last command", late_us);
-                prop_assert_ne!(r.node.get(0x2001, 9) & fault::COMMAND_TIMEOUT, 0);
+                prop_assert_ne!(r.node.of::<0x2001, 9>() & fault::COMMAND_TIMEOUT, 0);
                 stopped.get_or_insert(late_us);
             }
         }
@@ -357,7 +357,7 @@ fn a_release_in_a_fault_state_stops_a_closing_drive_at_once() {
         let (speed, current) = if code == command::RELEASE { (0, 0) } else { (1000, 40) };
         let s = at(code, speed, current, thumb);
         r.command(&s);
-        last = (r.tick(&s).0, r.node.get(0x2001, 9));
+        last = (r.tick(&s).0, r.node.of::<0x2001, 9>());
     }
     let (duty, faults) = last;
     assert_eq!(faults & fault::THUMB_SNAPPED, fault::THUMB_SNAPPED, "faults {faults:x}");
@@ -375,14 +375,14 @@ fn a_watchdog_restart_is_reported_at_boot_and_counted() {
     let sent: Vec<CanFrame> = std::iter::from_fn(|| node.poll_transmit()).collect();
     let emcy = sent.iter().find(|f| f.id() == 0x90).expect("an EMCY");
     assert_eq!(u16::from_le_bytes([emcy.data()[0], emcy.data()[1]]), emcy_code::WATCHDOG_RESET);
-    assert_eq!(node.get(0x1003, 1) & 0xFFFF, emcy_code::WATCHDOG_RESET as u32, "in the error history");
-    assert_eq!(node.get(0x2700, 10), 1);
+    assert_eq!(node.of::<0x1003, 1>() & 0xFFFF, emcy_code::WATCHDOG_RESET as u32, "in the error history");
+    assert_eq!(node.of::<0x2700, 10>(), 1);
     // Kept across a power cycle, counted again at the next one.
     let mut again = Node::new(ID, node.storage().device.clone(), 0);
-    assert_eq!(again.get(0x2700, 10), 1);
+    assert_eq!(again.of::<0x2700, 10>(), 1);
     let mut hand2 = Hand::new(&again);
     hand2.report_boot(ResetCause::Watchdog, &mut again);
-    assert_eq!(again.get(0x2700, 10), 2);
+    assert_eq!(again.of::<0x2700, 10>(), 2);
     // Active until the master starts the node: then the error reset.
     again.handle_frame(0, &CanFrame::new(0, &[0x01, ID]).unwrap(), &mut HandHooks);
     while let Some(e) = again.poll_event() {
@@ -404,7 +404,7 @@ fn a_power_on_is_not_reported() {
     hand.report_boot(ResetCause::PowerOn, &mut node);
     node.handle_timeout(1000);
     assert!(!std::iter::from_fn(|| node.poll_transmit()).any(|f| f.id() == 0x90));
-    assert_eq!(node.get(0x2700, 10), 0);
+    assert_eq!(node.of::<0x2700, 10>(), 0);
 }
 
 /// A finger sensor fault stops even an opening drive at once: without the position the open
@@ -444,7 +444,7 @@ fn a_finger_sensor_fault_stops_an_opening_drive_at_once() {
     };
     r.command(&s);
     let (duty, _) = r.tick(&s);
-    assert_ne!(r.node.get(0x2001, 9) & fault::SENSOR, 0);
+    assert_ne!(r.node.of::<0x2001, 9>() & fault::SENSOR, 0);
     assert_eq!(duty, 0, "stopped in the same tick");
 }
 
@@ -476,13 +476,13 @@ fn a_mechanism_written_over_sdo_takes_effect_at_once() {
     };
     let mut r = Run::new();
     r.tick(&step);
-    let reported = |r: &Run| r.node.get(0x2001, 3) as f64 / 10.0;
+    let reported = |r: &Run| r.node.of::<0x2001, 3>() as f64 / 10.0;
     let (cable_mm, four_bar_mm) = (aperture_at(&cable, reading), aperture_at(&four_bar, reading));
     assert!((cable_mm - four_bar_mm).abs() > 2.0, "the two mechanisms differ here: {cable_mm} {four_bar_mm}");
     assert!((reported(&r) - cable_mm).abs() < 0.5, "cable hand: {} mm, not {cable_mm}", reported(&r));
     r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
     r.sdo_write(0x2600, 11, &[0]);
-    assert_eq!(r.node.get(0x2600, 11), 0, "the write was accepted");
+    assert_eq!(r.node.of::<0x2600, 11>(), 0, "the write was accepted");
     r.heartbeat();
     r.tick(&step);
     assert!((reported(&r) - four_bar_mm).abs() < 0.5, "four-bar: {} mm, not {four_bar_mm}", reported(&r));
@@ -510,7 +510,7 @@ fn an_rpdo_timeout_stops_the_hand_and_a_fresh_rpdo_lets_it_move_again() {
     let mut r = Run::new();
     r.set_command_timeout(0);
     r.sdo_write(0x1400, 5, &50u16.to_le_bytes());
-    assert_eq!((r.node.get(0x2100, 5), r.node.get(0x1400, 5)), (0, 50), "set up");
+    assert_eq!((r.node.of::<0x2100, 5>(), r.node.of::<0x1400, 5>()), (0, 50), "set up");
     let mut s = Step { speed: 300, ..closing() };
     let (duties, _) = r.run(&mut s, 200, Some(20), true);
     assert!(*duties.last().unwrap() > 0, "closing while the stream lasts: faults {:x} {duties:?}", r.faults());
@@ -540,7 +540,7 @@ fn only_the_masters_heartbeat_decides_the_master_is_lost_or_back() {
     let mut r = Run::new();
     r.sdo_write(0x1029, 1, &[1]);
     r.sdo_write(0x1016, 2, &((5u32 << 16) | 100).to_le_bytes());
-    assert_eq!((r.node.get(0x1029, 1), r.node.get(0x1016, 2)), (1, (5 << 16) | 100), "set up");
+    assert_eq!((r.node.of::<0x1029, 1>(), r.node.of::<0x1016, 2>()), (1, (5 << 16) | 100), "set up");
     r.node.handle_frame(r.now_us, &CanFrame::new(0x705, &[0x05]).unwrap(), &mut HandHooks);
     r.pump();
     let mut s = closing();
@@ -568,14 +568,14 @@ fn a_save_stores_the_usage_statistics_too() {
     let mut r = Run::new();
     let mut s = Step { code: command::STOP, speed: 0, ..closing() };
     r.run(&mut s, 3_000, Some(50), false);
-    assert_eq!(r.node.get(0x2700, 3), 3, "three seconds powered");
+    assert_eq!(r.node.of::<0x2700, 3>(), 3, "three seconds powered");
     r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
     r.sdo_write(0x1010, 1, &0x6576_6173u32.to_le_bytes()); // "save"
     r.run(&mut s, 500, Some(50), false); // the motor idle: the commit runs
     assert_eq!(r.node.storage().pending(), 0, "committed");
     let nvm = r.node.storage().device.clone();
     let node = Node::new(ID, nvm, 0);
-    assert_eq!(node.get(0x2700, 3), 3, "the powered time survived the power cut");
+    assert_eq!(node.of::<0x2700, 3>(), 3, "the powered time survived the power cut");
 }
 
 /// While the master is lost, commands still arriving do not count as fresh: once its
@@ -586,7 +586,7 @@ fn a_save_stores_the_usage_statistics_too() {
 fn a_command_received_while_the_master_is_lost_does_not_restart_the_hand() {
     let mut r = Run::new();
     r.sdo_write(0x1029, 1, &[1]);
-    assert_eq!(r.node.get(0x1029, 1), 1);
+    assert_eq!(r.node.of::<0x1029, 1>(), 1);
     let mut s = Step { speed: 300, ..closing() };
     r.run(&mut s, 200, Some(20), true);
     // No heartbeat for 600 ms (the consumer time is 500 ms), commands still streaming.
@@ -624,11 +624,11 @@ fn a_watchdog_restart_stays_reported_until_the_master_starts_the_hand() {
     nmt(&mut node, &mut hand, 0x80); // pre-operational
     node.handle_timeout(1000);
     assert!(node.error_active(emcy_code::WATCHDOG_RESET), "still an active error");
-    assert_eq!(node.get(0x1001, 0) & 1, 1, "in the error register");
+    assert_eq!(node.of::<0x1001, 0>() & 1, 1, "in the error register");
     nmt(&mut node, &mut hand, 0x01);
     node.handle_timeout(2000);
     assert!(!node.error_active(emcy_code::WATCHDOG_RESET), "cleared once started");
-    assert_eq!(node.get(0x1001, 0), 0);
+    assert_eq!(node.of::<0x1001, 0>(), 0);
 }
 
 /// The hand idle for 4,000 s in a room at `room_c` (the temperature sensor's reading),
@@ -637,7 +637,7 @@ fn idle_in_a_room(room_c: f64, stator_limit_c: i16) -> Run {
     let mut r = Run::new();
     r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
     r.sdo_write(0x2400, 6, &(stator_limit_c * 10).to_le_bytes());
-    assert_eq!(r.node.get(0x2400, 6) as i16, stator_limit_c * 10, "the limit was accepted");
+    assert_eq!(r.node.of::<0x2400, 6>() as i16, stator_limit_c * 10, "the limit was accepted");
     r.temperature_counts = (room_c / 0.488).round() as u16; // the default gain, mdegC a count
     let mut s = Step { code: command::STOP, speed: 0, dt_ms: 20, ..closing() };
     for t in 0..200_000u64 {
@@ -657,7 +657,7 @@ fn idle_in_a_room(room_c: f64, stator_limit_c: i16) -> Run {
 fn a_warm_room_read_by_the_temperature_sensor_warms_the_motor_model() {
     let r = idle_in_a_room(45.0, 70);
     let room = r.temperature_counts as f64 * 0.488;
-    let stator = r.node.get(0x2001, 11) as i16 as f64 / 10.0;
+    let stator = r.node.of::<0x2001, 11>() as i16 as f64 / 10.0;
     assert!((stator - room).abs() < 1.0, "4,000 s: the stator model at {stator} degC in a {room:.1} degC room");
     assert_eq!(r.faults() & (fault::STATOR_HOT | fault::ROTOR_HOT), 0);
 }
@@ -667,7 +667,7 @@ fn a_warm_room_read_by_the_temperature_sensor_warms_the_motor_model() {
 #[test]
 fn a_stator_over_its_limit_alone_is_a_fault() {
     let r = idle_in_a_room(45.0, 40);
-    let stator = r.node.get(0x2001, 11) as i16 as f64 / 10.0;
+    let stator = r.node.of::<0x2001, 11>() as i16 as f64 / 10.0;
     assert_eq!(
         r.faults() & (fault::STATOR_HOT | fault::ROTOR_HOT | fault::THERMAL_GRADIENT),
         fault::STATOR_HOT,
@@ -683,12 +683,12 @@ fn the_current_offset_calibration_is_taken_off_the_reading() {
     let mut r = Run::new();
     let mut s = Step { code: command::STOP, speed: 0, current_counts: 30, ..closing() };
     r.run(&mut s, 10, Some(50), false);
-    let gain_ua = r.node.get(0x2600, 1) as f64;
-    let reported = |r: &Run| r.node.get(0x2001, 7) as i16 as f64;
+    let gain_ua = r.node.of::<0x2600, 1>() as f64;
+    let reported = |r: &Run| r.node.of::<0x2001, 7>() as i16 as f64;
     assert!((reported(&r) - 30.0 * gain_ua / 1000.0).abs() <= 1.0, "{} mA", reported(&r));
     r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
     r.sdo_write(0x2600, 2, &10i16.to_le_bytes());
-    assert_eq!(r.node.get(0x2600, 2), 10, "the offset was accepted");
+    assert_eq!(r.node.of::<0x2600, 2>(), 10, "the offset was accepted");
     r.run(&mut s, 10, Some(50), false);
     assert!((reported(&r) - 20.0 * gain_ua / 1000.0).abs() <= 1.0, "{} mA after a 10-count offset", reported(&r));
 }
@@ -716,12 +716,12 @@ fn undervoltage_clears_only_above_its_hysteresis() {
     };
     assert_eq!(hold(&mut r, &mut s, 6.8, 120), fault::UNDERVOLTAGE, "under 7.0 V");
     assert!(r.node.error_active(emcy_code::UNDERVOLTAGE), "reported: EMCY 0x3100");
-    assert_ne!(r.node.get(0x1001, 0), 0, "the error register shows it");
+    assert_ne!(r.node.of::<0x1001, 0>(), 0, "the error register shows it");
     assert_eq!(hold(&mut r, &mut s, 7.15, 120), fault::UNDERVOLTAGE, "7.15 V is within the hysteresis");
     assert!(r.node.error_active(emcy_code::UNDERVOLTAGE));
     assert_eq!(hold(&mut r, &mut s, 7.5, 120), 0, "cleared above 7.3 V");
     assert!(!r.node.error_active(emcy_code::UNDERVOLTAGE), "its error cleared with it");
-    assert_eq!(r.node.get(0x1001, 0), 0, "the error register empty again");
+    assert_eq!(r.node.of::<0x1001, 0>(), 0, "the error register empty again");
 }
 
 /// The over-current trip on the bridge's own shunt (Drive::trip_ma) is armed only while
@@ -750,7 +750,7 @@ fn the_over_current_trip_turns_an_approach_into_a_squeeze_and_a_squeeze_into_a_g
     r.tripped = false;
     let (duties, _) = r.run(&mut s, 200, Some(50), true);
     assert!(duties.iter().all(|&d| d == 0), "the grip holds under the repeated command: {duties:?}");
-    assert_eq!(r.node.get(0x2001, 1), state::GRIPPING as u32);
+    assert_eq!(r.node.of::<0x2001, 1>(), state::GRIPPING as u32);
     assert_eq!(r.faults(), 0, "a trip is no fault");
     assert_eq!(r.last_drive.trip_ma, Drive::NO_TRIP, "held: no trip");
 }
@@ -766,7 +766,11 @@ fn the_trip_stays_armed_when_its_threshold_is_beyond_its_range() {
     r.sdo_write(0x2800, 4, &50u16.to_le_bytes());
     r.sdo_write(0x2800, 5, &50u16.to_le_bytes());
     r.sdo_write(0x2100, 1, &1000u16.to_le_bytes());
-    assert_eq!((r.node.get(0x2800, 4), r.node.get(0x2800, 5), r.node.get(0x2100, 1)), (50, 50, 1000), "accepted");
+    assert_eq!(
+        (r.node.of::<0x2800, 4>(), r.node.of::<0x2800, 5>(), r.node.of::<0x2100, 1>()),
+        (50, 50, 1000),
+        "accepted"
+    );
     let mut s = closing();
     s.force_dn = 1000;
     let mut saturated = 0;

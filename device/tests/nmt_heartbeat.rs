@@ -83,7 +83,7 @@ fn a_lost_master_heartbeat_raises_an_event_emcy_8130_and_the_error_behaviour() {
     assert_eq!(&emcy[0][..3], &[0x30, 0x81, 0x11]);
     // 0x1029:1 = 0: an operational node falls back to pre-operational.
     assert_eq!(b.node.state(), NmtState::PreOperational);
-    assert_eq!(b.node.get(0x1001, 0), 0x11);
+    assert_eq!(b.node.of::<0x1001, 0>(), 0x11);
 }
 
 #[test]

@@ -32,7 +32,7 @@ fn an_acyclic_synchronous_tpdo_goes_out_at_sync_only_when_its_data_changed() {
     assert_eq!(b.sent_on(0x190).len(), 1, "first SYNC sends the initial value");
     b.rx(0x080, &[]);
     assert!(b.sent_on(0x190).is_empty());
-    b.node.set(0x2001, 3, 555);
+    b.node.set_of::<0x2001, 3>(555);
     b.rx(0x080, &[]);
     assert_eq!(b.sent_on(0x190).len(), 1);
 }
@@ -42,7 +42,7 @@ fn an_event_driven_tpdo_respects_its_inhibit_time_and_event_timer() {
     let mut b = Bench::new(); // TPDO1: inhibit 5 ms, event timer 20 ms
     b.nmt(0x01);
     assert_eq!(b.sent_on(0x190).len(), 1, "sent on entering operational");
-    b.node.set(0x2001, 3, 100);
+    b.node.set_of::<0x2001, 3>(100);
     b.advance_ms(1);
     assert!(b.sent_on(0x190).is_empty(), "inhibited");
     b.advance_ms(4);
@@ -59,7 +59,7 @@ fn an_event_driven_tpdo_respects_its_inhibit_time_and_event_timer() {
 fn tpdos_are_silent_outside_operational() {
     let mut b = Bench::new();
     b.take_sent();
-    b.node.set(0x2001, 3, 100);
+    b.node.set_of::<0x2001, 3>(100);
     b.advance_ms(100);
     assert!(b.sent_on(0x190).is_empty());
 }
@@ -69,9 +69,9 @@ fn rpdo1_carries_the_grip_command() {
     let mut b = operational();
     // command 2 (close), speed 600, aperture 0, force 300 (30 N)
     b.rx(0x210, &[2, 0x58, 0x02, 0, 0, 0x2C, 0x01]);
-    assert_eq!(b.node.get(0x2000, 1), 2);
-    assert_eq!(b.node.get(0x2000, 2), 600);
-    assert_eq!(b.node.get(0x2000, 4), 300);
+    assert_eq!(b.node.of::<0x2000, 1>(), 2);
+    assert_eq!(b.node.of::<0x2000, 2>(), 600);
+    assert_eq!(b.node.of::<0x2000, 4>(), 300);
     assert!(b.take_events().contains(&Event::Written { index: 0x2000, sub: 1, origin: Origin::Rpdo(1) }));
 }
 
@@ -79,7 +79,7 @@ fn rpdo1_carries_the_grip_command() {
 fn a_short_rpdo_is_not_processed_and_reported_with_emcy_8210() {
     let mut b = operational();
     b.rx(0x210, &[2, 0x58]);
-    assert_eq!(b.node.get(0x2000, 1), 0);
+    assert_eq!(b.node.of::<0x2000, 1>(), 0);
     b.advance_ms(1);
     let e = b.sent_on(0x090);
     assert_eq!(&e[0][..2], &[0x10, 0x82]);
@@ -90,7 +90,7 @@ fn an_rpdo_with_an_out_of_range_value_is_refused_whole() {
     let mut b = operational();
     // command 9 does not exist: nothing of the PDO is applied.
     b.rx(0x210, &[9, 0x58, 0x02, 0, 0, 0x2C, 0x01]);
-    assert_eq!(b.node.get(0x2000, 2), 1000);
+    assert_eq!(b.node.of::<0x2000, 2>(), 1000);
     assert!(b.take_events().iter().any(|e| matches!(e, Event::RpdoRefused { pdo: 1, .. })));
 }
 
@@ -129,7 +129,7 @@ fn remapping_follows_the_cia_301_procedure_and_is_validated() {
     assert_eq!(b.write_u32(0x1801, 1, 0x0000_0290), Ok(()), "enable");
     b.nmt(0x01);
     b.take_sent();
-    b.node.set(0x2001, 9, 0xDEAD_BEEF);
+    b.node.set_of::<0x2001, 9>(0xDEAD_BEEF);
     b.advance_ms(11); // after TPDO2's 10 ms inhibit time
     let f = b.sent_on(0x290);
     assert_eq!(f.last().unwrap(), &vec![0xEF, 0xBE, 0xAD, 0xDE, 0xEF, 0xBE, 0xAD, 0xDE]);
@@ -319,7 +319,7 @@ fn emcy_messages_respect_the_inhibit_time_and_the_reset_follows_the_last_clear()
     b.node.clear_error(0x3100);
     b.advance_ms(20);
     assert_eq!(b.sent_on(0x090), vec![vec![0; 8]]);
-    assert_eq!(b.node.get(0x1001, 0), 0);
+    assert_eq!(b.node.of::<0x1001, 0>(), 0);
 }
 
 #[test]

@@ -207,7 +207,7 @@ proptest! {
             hw.tick();
             all_values_valid(&hw.bench)?;
             // The status agrees with the faults, and the drive with the rules they set.
-            let (st, faults) = (hw.bench.node.get(0x2001, 1) as u8, hw.bench.node.get(0x2001, 9));
+            let (st, faults) = (hw.bench.node.of::<0x2001, 1>() as u8, hw.bench.node.of::<0x2001, 9>());
             if faults & !(fault::STALL | fault::MASTER_LOST) != 0 || faults & fault::MASTER_LOST != 0 {
                 prop_assert!(st == state::FAULT || st == state::OPENING, "state {st} with faults {faults:x}");
             }

@@ -1,7 +1,7 @@
 //! Descriptors of objects and sub-entries, built with `const fn`s so that the table in
 //! [`crate::table`] reads like a datasheet.
 
-use crate::types::{Access, DataType, ObjectKind, Storage, Unit};
+use crate::types::{Access, DataType, ObjectKind, Storage, Unit, WriteHook};
 
 /// A default value as declared: a number, a number relative to the node id (COB-IDs), or text.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -149,17 +149,47 @@ pub struct Object {
     pub kind: ObjectKind,
     /// Sorted by sub-index; records and arrays start with sub 0.
     pub subs: &'static [Sub],
+    /// The device service that checks a write to this object and carries out its effect
+    /// (none: the value is kept as written, once its range and lock allow it).
+    pub hook: WriteHook,
 }
 
 impl Object {
     pub const fn var(index: u16, name: &'static str, cli: &'static str, sub: &'static [Sub]) -> Object {
-        Object { index, name: text_for_tools(name), cli: text_for_tools(cli), kind: ObjectKind::Var, subs: sub }
+        Object {
+            index,
+            name: text_for_tools(name),
+            cli: text_for_tools(cli),
+            kind: ObjectKind::Var,
+            subs: sub,
+            hook: WriteHook::None,
+        }
     }
     pub const fn record(index: u16, name: &'static str, cli: &'static str, subs: &'static [Sub]) -> Object {
-        Object { index, name: text_for_tools(name), cli: text_for_tools(cli), kind: ObjectKind::Record, subs }
+        Object {
+            index,
+            name: text_for_tools(name),
+            cli: text_for_tools(cli),
+            kind: ObjectKind::Record,
+            subs,
+            hook: WriteHook::None,
+        }
     }
     pub const fn array(index: u16, name: &'static str, cli: &'static str, subs: &'static [Sub]) -> Object {
-        Object { index, name: text_for_tools(name), cli: text_for_tools(cli), kind: ObjectKind::Array, subs }
+        Object {
+            index,
+            name: text_for_tools(name),
+            cli: text_for_tools(cli),
+            kind: ObjectKind::Array,
+            subs,
+            hook: WriteHook::None,
+        }
+    }
+
+    /// Declares the service that owns writes to this object.
+    pub const fn hook(mut self, hook: WriteHook) -> Object {
+        self.hook = hook;
+        self
     }
 
     /// The sub-entry with this sub-index.

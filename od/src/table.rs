@@ -8,7 +8,7 @@
 //! per mille), converted by the descriptors to and from physical units.
 
 use crate::entry::{comm, tuning, Object, Sub};
-use crate::types::{DataType::*, Storage, Unit};
+use crate::types::{DataType::*, Storage, Unit, WriteHook};
 
 /// Firmware version string reported in 0x100A.
 pub const SOFTWARE_VERSION: &str = env!("CARGO_PKG_VERSION");
@@ -259,11 +259,11 @@ pub const OBJECTS: &[Object] = &[
         .ro()
         .pdo()
         .desc("Bit 0 generic, 1 current, 2 voltage, 3 temperature, 4 communication, 7 manufacturer.")]),
-    Object::array(0x1003, "Pre-defined error field", "error.history", &errors()),
+    Object::array(0x1003, "Pre-defined error field", "error.history", &errors()).hook(WriteHook::ErrorHistory),
     Object::var(0x1005, "COB-ID SYNC", "comm.sync-cob-id", &[Sub::new(0, "COB-ID SYNC", "", Unsigned32)
         .default(0x80)
         .store(Storage::Communication)
-        .desc("COB-ID of the SYNC object consumed.")]),
+        .desc("COB-ID of the SYNC object consumed.")]).hook(WriteHook::CobId),
     Object::var(0x1008, "Manufacturer device name", "device-name", &[Sub::new(0, "Manufacturer device name", "", VisibleString)
         .constant()
         .text("myohand")]),
@@ -273,22 +273,22 @@ pub const OBJECTS: &[Object] = &[
     Object::var(0x100A, "Manufacturer software version", "software-version", &[Sub::new(0, "Manufacturer software version", "", VisibleString)
         .constant()
         .text(SOFTWARE_VERSION)]),
-    Object::array(0x1010, "Store parameters", "store", &signature_array(true)),
-    Object::array(0x1011, "Restore default parameters", "restore", &signature_array(false)),
+    Object::array(0x1010, "Store parameters", "store", &signature_array(true)).hook(WriteHook::StoreParameters),
+    Object::array(0x1011, "Restore default parameters", "restore", &signature_array(false)).hook(WriteHook::RestoreDefaults),
     Object::var(0x1014, "COB-ID EMCY", "comm.emcy-cob-id", &[Sub::new(0, "COB-ID EMCY", "", Unsigned32)
         .default_node_id_plus(0x80)
-        .store(Storage::Communication)]),
+        .store(Storage::Communication)]).hook(WriteHook::CobId),
     Object::var(0x1015, "Inhibit time EMCY", "comm.emcy-inhibit", &[Sub::new(0, "Inhibit time EMCY", "", Unsigned16)
         .unit(Unit::Millisecond, 0.1)
         .default(100)
         .store(Storage::Communication)
         .desc("Minimum time between two EMCY messages, in 100 us.")]),
-    Object::array(0x1016, "Consumer heartbeat time", "comm.heartbeat.consumer", &heartbeat_consumers()),
+    Object::array(0x1016, "Consumer heartbeat time", "comm.heartbeat.consumer", &heartbeat_consumers()).hook(WriteHook::HeartbeatConsumer),
     Object::var(0x1017, "Producer heartbeat time", "comm.heartbeat.producer", &[Sub::new(0, "Producer heartbeat time", "", Unsigned16)
         .unit(Unit::Millisecond, 1.0)
         .default(1000)
         .store(Storage::Communication)
-        .desc("Period of the hand's heartbeat; 0 = off.")]),
+        .desc("Period of the hand's heartbeat; 0 = off.")]).hook(WriteHook::HeartbeatProducer),
     Object::record(0x1018, "Identity object", "identity", &[
         Sub::highest(4),
         Sub::new(1, "Vendor-ID", "vendor-id", Unsigned32).ro().default(VENDOR_ID as i64),
@@ -311,22 +311,22 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(1, "COB-ID client to server", "rx-cob-id", Unsigned32).ro().default_node_id_plus(0x600),
         Sub::new(2, "COB-ID server to client", "tx-cob-id", Unsigned32).ro().default_node_id_plus(0x580),
     ]),
-    Object::record(0x1400, "RPDO1 communication parameter", "rpdo1", &rpdo_comm(0x200, true)),
-    Object::record(0x1401, "RPDO2 communication parameter", "rpdo2", &rpdo_comm(0x300, false)),
-    Object::record(0x1402, "RPDO3 communication parameter", "rpdo3", &rpdo_comm(0x400, false)),
-    Object::record(0x1403, "RPDO4 communication parameter", "rpdo4", &rpdo_comm(0x500, false)),
-    Object::record(0x1600, "RPDO1 mapping parameter", "rpdo1.map", &mapping(4, RPDO1_MAP)),
-    Object::record(0x1601, "RPDO2 mapping parameter", "rpdo2.map", &mapping(0, NONE_MAP)),
-    Object::record(0x1602, "RPDO3 mapping parameter", "rpdo3.map", &mapping(0, NONE_MAP)),
-    Object::record(0x1603, "RPDO4 mapping parameter", "rpdo4.map", &mapping(0, NONE_MAP)),
-    Object::record(0x1800, "TPDO1 communication parameter", "tpdo1", &tpdo_comm(0x180, true, 50, 20)),
-    Object::record(0x1801, "TPDO2 communication parameter", "tpdo2", &tpdo_comm(0x280, true, 100, 100)),
-    Object::record(0x1802, "TPDO3 communication parameter", "tpdo3", &tpdo_comm(0x380, false, 100, 500)),
-    Object::record(0x1803, "TPDO4 communication parameter", "tpdo4", &tpdo_comm(0x480, false, 0, 0)),
-    Object::record(0x1A00, "TPDO1 mapping parameter", "tpdo1.map", &mapping(5, TPDO1_MAP)),
-    Object::record(0x1A01, "TPDO2 mapping parameter", "tpdo2.map", &mapping(3, TPDO2_MAP)),
-    Object::record(0x1A02, "TPDO3 mapping parameter", "tpdo3.map", &mapping(4, TPDO3_MAP)),
-    Object::record(0x1A03, "TPDO4 mapping parameter", "tpdo4.map", &mapping(0, NONE_MAP)),
+    Object::record(0x1400, "RPDO1 communication parameter", "rpdo1", &rpdo_comm(0x200, true)).hook(WriteHook::PdoCommunication),
+    Object::record(0x1401, "RPDO2 communication parameter", "rpdo2", &rpdo_comm(0x300, false)).hook(WriteHook::PdoCommunication),
+    Object::record(0x1402, "RPDO3 communication parameter", "rpdo3", &rpdo_comm(0x400, false)).hook(WriteHook::PdoCommunication),
+    Object::record(0x1403, "RPDO4 communication parameter", "rpdo4", &rpdo_comm(0x500, false)).hook(WriteHook::PdoCommunication),
+    Object::record(0x1600, "RPDO1 mapping parameter", "rpdo1.map", &mapping(4, RPDO1_MAP)).hook(WriteHook::PdoMapping),
+    Object::record(0x1601, "RPDO2 mapping parameter", "rpdo2.map", &mapping(0, NONE_MAP)).hook(WriteHook::PdoMapping),
+    Object::record(0x1602, "RPDO3 mapping parameter", "rpdo3.map", &mapping(0, NONE_MAP)).hook(WriteHook::PdoMapping),
+    Object::record(0x1603, "RPDO4 mapping parameter", "rpdo4.map", &mapping(0, NONE_MAP)).hook(WriteHook::PdoMapping),
+    Object::record(0x1800, "TPDO1 communication parameter", "tpdo1", &tpdo_comm(0x180, true, 50, 20)).hook(WriteHook::PdoCommunication),
+    Object::record(0x1801, "TPDO2 communication parameter", "tpdo2", &tpdo_comm(0x280, true, 100, 100)).hook(WriteHook::PdoCommunication),
+    Object::record(0x1802, "TPDO3 communication parameter", "tpdo3", &tpdo_comm(0x380, false, 100, 500)).hook(WriteHook::PdoCommunication),
+    Object::record(0x1803, "TPDO4 communication parameter", "tpdo4", &tpdo_comm(0x480, false, 0, 0)).hook(WriteHook::PdoCommunication),
+    Object::record(0x1A00, "TPDO1 mapping parameter", "tpdo1.map", &mapping(5, TPDO1_MAP)).hook(WriteHook::PdoMapping),
+    Object::record(0x1A01, "TPDO2 mapping parameter", "tpdo2.map", &mapping(3, TPDO2_MAP)).hook(WriteHook::PdoMapping),
+    Object::record(0x1A02, "TPDO3 mapping parameter", "tpdo3.map", &mapping(4, TPDO3_MAP)).hook(WriteHook::PdoMapping),
+    Object::record(0x1A03, "TPDO4 mapping parameter", "tpdo4.map", &mapping(0, NONE_MAP)).hook(WriteHook::PdoMapping),
     // ---------------------------------------------------------------- the hand profile
     Object::record(0x2000, "Grip command", "command", &[
         Sub::highest(4),
@@ -475,7 +475,7 @@ pub const OBJECTS: &[Object] = &[
             .desc("The statistics are written to memory at most this often (and on 0x1010 store): the flash wear budget, 12 years of round-the-clock use at 5 minutes (docs/safety.md)."),
         Sub::new(10, "Watchdog resets", "watchdog-resets", Unsigned32).ro().store(Storage::Persistent)
             .desc("Restarts by the independent watchdog: the control loop hung or the firmware crashed (each also an EMCY 0x6010 and a 0x1003 entry)."),
-    ]),
+    ]).hook(WriteHook::UsageStatistics),
     Object::record(0x2800, "Drive train", "drive", &tuning([
         Sub::highest(9),
         Sub::new(1, "Motor torque constant", "torque-constant-unm-per-a", Unsigned32).range(1000, 100_000).default(9000)
@@ -516,7 +516,7 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(5, "Unlock timeout", "timeout", Unsigned16).unit(Unit::Second, 1.0).range(10, 3600).default(900)
             .locked().store(Storage::Application)
             .desc("The hand locks itself again after this long."),
-    ]),
+    ]).hook(WriteHook::AccessKey),
     Object::var(0x2F01, "Hand label", "label", &[Sub::new(0, "Hand label", "", VisibleString)
         .text("")
         .locked()

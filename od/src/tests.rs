@@ -188,6 +188,30 @@ fn raw_range_checks_split_too_high_and_too_low() {
     assert_eq!(by_name("grip.max-speed.close").unwrap().check_raw(0).unwrap_err().abort_code(), 0x0609_0032);
 }
 
+#[test]
+fn every_object_with_semantics_of_its_own_declares_the_service_that_owns_its_writes() {
+    // CiA 301 7.5.2 (and the hand's 0x2700, 0x2F00): the objects whose writes mean more than
+    // a value, by index; every other object is kept as written.
+    let expected = |index: u16| match index {
+        0x1003 => WriteHook::ErrorHistory,
+        0x1005 | 0x1014 => WriteHook::CobId,
+        0x1010 => WriteHook::StoreParameters,
+        0x1011 => WriteHook::RestoreDefaults,
+        0x1016 => WriteHook::HeartbeatConsumer,
+        0x1017 => WriteHook::HeartbeatProducer,
+        0x1400..=0x15FF | 0x1800..=0x19FF => WriteHook::PdoCommunication,
+        0x1600..=0x17FF | 0x1A00..=0x1BFF => WriteHook::PdoMapping,
+        0x2700 => WriteHook::UsageStatistics,
+        0x2F00 => WriteHook::AccessKey,
+        _ => WriteHook::None,
+    };
+    for o in OBJECTS {
+        assert_eq!(o.hook, expected(o.index), "{:#06x} {}", o.index, o.name);
+    }
+    let owned = OBJECTS.iter().filter(|o| o.hook != WriteHook::None).count();
+    assert_eq!(owned, 25, "16 PDO records and 9 others");
+}
+
 proptest! {
     #[test]
     fn parse_never_panics(s in "\\PC{0,24}") {

@@ -263,3 +263,35 @@ impl Unit {
         }
     }
 }
+
+/// The device service that owns writes to an object: it checks a written value beyond its
+/// range and lock, and carries out what the write means (CiA 301 gives most of these
+/// objects semantics of their own). Declared per object in [`crate::table`], so that the
+/// firmware's write pipeline dispatches on the declaration, not on index ranges.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WriteHook {
+    /// Kept as written.
+    None,
+    /// 0x1003: only 0, which clears the history.
+    ErrorHistory,
+    /// 0x1010: the "save" signature stages the groups a sub names.
+    StoreParameters,
+    /// 0x1011: the "load" signature restores a group's defaults at the next reset.
+    RestoreDefaults,
+    /// 0x1005, 0x1014: an 11-bit identifier (the 29-bit flag is refused).
+    CobId,
+    /// 0x1016: one node watched by one entry at most; the consumer restarts.
+    HeartbeatConsumer,
+    /// 0x1017: the producer restarts with the new period.
+    HeartbeatProducer,
+    /// 0x1400-0x1403, 0x1800-0x1803: reserved identifiers and types refused, changed only
+    /// while disabled; the PDO restarts.
+    PdoCommunication,
+    /// 0x1600-0x1603, 0x1A00-0x1A03: changed only while disabled and zeroed, checked as a
+    /// whole; the PDO is resolved again.
+    PdoMapping,
+    /// 0x2F00: the key unlocks, a new key is stored.
+    AccessKey,
+    /// 0x2700: sub 8 resets the statistics.
+    UsageStatistics,
+}

@@ -49,7 +49,7 @@ fn real_time_factor() -> f64 {
     }
     let wall = start.elapsed().as_secs_f64();
     let h = sim.get::<SimHand<RamNvm>>(hand).unwrap();
-    assert!(h.node.get(0x2700, 1) >= 4, "the hand did grip cycles");
+    assert!(h.node.of::<0x2700, 1>() >= 4, "the hand did grip cycles");
     seconds as f64 / wall
 }
 

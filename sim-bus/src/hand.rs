@@ -51,7 +51,7 @@ impl<D: NvmDevice> SimHand<D> {
     pub fn new(node_id: u8, nvm: D, params: PlantParams, seed: u64) -> SimHand<D> {
         let node = Node::new(node_id, nvm, 0);
         let hand = Hand::new(&node);
-        let mechanism = node.get(0x2600, 11) as u8;
+        let mechanism = node.of::<0x2600, 11>() as u8;
         SimHand {
             node,
             hand,
@@ -97,10 +97,10 @@ impl<D: NvmDevice> SimHand<D> {
             let (peak, lateral) = self.plant.take_peak_force_n();
             if peak > o.peak_true_force_n || o.peak_true_force_n == 0.0 {
                 o.peak_true_force_n = peak;
-                let sub = if lateral { 2 } else { 1 };
-                o.max_force_setting_n = self.node.get(0x2100, sub) as f64 / 10.0;
+                let setting = if lateral { self.node.of::<0x2100, 2>() } else { self.node.of::<0x2100, 1>() };
+                o.max_force_setting_n = setting as f64 / 10.0;
             }
-            o.peak_estimated_force_n = o.peak_estimated_force_n.max(self.node.get(0x2001, 4) as f64 / 10.0);
+            o.peak_estimated_force_n = o.peak_estimated_force_n.max(self.node.of::<0x2001, 4>() as f64 / 10.0);
         }
         if let Some(tr) = self.trace.as_mut() {
             tr.push(TracePoint {
@@ -109,16 +109,17 @@ impl<D: NvmDevice> SimHand<D> {
                 force_n: self.plant.grip_force_n,
                 current_a: self.plant.current_a,
                 duty_permille: self.drive.duty_permille,
-                estimated_force_n: self.node.get(0x2001, 4) as f64 / 10.0,
-                state: self.node.get(0x2001, 1) as u8,
-                faults: self.node.get(0x2001, 9),
+                estimated_force_n: self.node.of::<0x2001, 4>() as f64 / 10.0,
+                state: self.node.of::<0x2001, 1>() as u8,
+                faults: self.node.of::<0x2001, 9>(),
             });
         }
     }
 
-    /// Has the node sent this EMCY error code?
+    /// The status record's sub `sub` (0x2001), for tests; panics for a sub the record
+    /// lacks (the test's mistake, not the hand's).
     pub fn status(&self, sub: u8) -> u32 {
-        self.node.get(0x2001, sub)
+        self.node.get(0x2001, sub).unwrap_or_else(|| panic!("0x2001 has no sub {sub}"))
     }
 }
 
@@ -153,7 +154,7 @@ impl<D: NvmDevice + 'static> Device for SimHand<D> {
     fn poll_transmit(&mut self) -> Option<CanFrame> {
         let f = self.node.poll_transmit()?;
         if let Some(o) = self.observed.as_mut() {
-            let emcy_cob = (self.node.get(0x1014, 0) & 0x7FF) as u16;
+            let emcy_cob = (self.node.of::<0x1014, 0>() & 0x7FF) as u16;
             if let (true, [lo, hi, ..]) = (f.id() == emcy_cob, f.data()) {
                 o.emcy.push(u16::from_le_bytes([*lo, *hi]));
             }

@@ -361,15 +361,15 @@ const STATE_NAMES: [&str; 6] = ["holding", "opening", "closing", "gripping", "st
 
 impl Summary {
     pub fn of<D: myohand_device::NvmDevice>(node: &myohand_device::Node<D>, observed: Observed) -> Summary {
-        let state = node.get(0x2001, 1);
+        let state = node.of::<0x2001, 1>();
         Summary {
             state,
             final_state: STATE_NAMES.get(state as usize).copied().unwrap_or("unknown"),
-            grip_mode: node.get(0x2001, 2),
-            faults: node.get(0x2001, 9),
-            aperture_mm: node.get(0x2001, 3) as f64 / 10.0,
-            force_n: node.get(0x2001, 4) as f64 / 10.0,
-            grip_cycles: node.get(0x2700, 1),
+            grip_mode: node.of::<0x2001, 2>(),
+            faults: node.of::<0x2001, 9>(),
+            aperture_mm: node.of::<0x2001, 3>() as f64 / 10.0,
+            force_n: node.of::<0x2001, 4>() as f64 / 10.0,
+            grip_cycles: node.of::<0x2700, 1>(),
             observed,
         }
     }

@@ -57,7 +57,7 @@ fn close_then_open_moves_through_the_whole_stroke() {
     assert_eq!(r.duty(), 0, "stopped at the open end stop");
     // A sound hand through a whole stroke reports nothing: no EMCY, no error register.
     assert_eq!(r.emcy_codes(), Vec::<u16>::new());
-    assert_eq!(r.hand().node.get(0x1001, 0), 0);
+    assert_eq!(r.hand().node.of::<0x1001, 0>(), 0);
 }
 
 /// From fully open to contact (aperture under 1 mm): by bus commands repeated every 100 ms,
@@ -554,7 +554,7 @@ fn a_stall_at_an_end_stop_turns_the_motor_off_with_an_emcy() {
     assert!(r.emcy_codes().contains(&emcy_code::STALL), "{:x?}", r.emcy_codes());
     assert_eq!(r.duty(), 0);
     assert_eq!(r.state(), state::STALLED, "a stall is shown as one, not as a fault");
-    assert!(r.hand().node.get(0x2700, 4) >= 1, "stall counted");
+    assert!(r.hand().node.of::<0x2700, 4>() >= 1, "stall counted");
 }
 
 #[test]
@@ -769,13 +769,13 @@ fn tuning_entries_are_checked_for_consistency() {
         ((0x2400, 7), (0x2400, 5), false), // rotor limit above the ambient
     ];
     for ((i, s), (pi, ps), below) in pairs {
-        let own = r.hand().node.get(i, s);
-        let partner = r.hand().node.get(pi, ps);
+        let own = r.hand().node.get(i, s).unwrap();
+        let partner = r.hand().node.get(pi, ps).unwrap();
         let two = |v: u32| (v as u16).to_le_bytes();
         assert_eq!(r.sdo_write(i, s, &two(partner)), Err(0x0609_0036), "0x{i:04X}:{s} at 0x{pi:04X}:{ps}'s value");
         let beyond = if below { partner as i32 + 1 } else { partner as i16 as i32 - 1 };
         assert_eq!(r.sdo_write(i, s, &two(beyond as u32)), Err(0x0609_0036), "0x{i:04X}:{s} beyond its partner");
-        assert_eq!(r.hand().node.get(i, s), own, "0x{i:04X}:{s} unchanged");
+        assert_eq!(r.hand().node.get(i, s), Some(own), "0x{i:04X}:{s} unchanged");
         assert_eq!(r.sdo_write(i, s, &two(own)), Ok(()), "0x{i:04X}:{s} at its own value");
     }
 }
@@ -789,10 +789,10 @@ fn usage_statistics_count_grip_cycles_and_direction_changes() {
         r.stream(cmd::CLOSE, 1000, 0, 0, 700);
         r.stream(cmd::OPEN, 1000, 0, 0, 700);
     }
-    assert_eq!(r.hand().node.get(0x2700, 1), 3, "grip cycles");
-    assert!(r.hand().node.get(0x2700, 2) >= 5, "direction changes");
-    assert!(r.hand().node.get(0x2700, 3) >= 4, "operating seconds");
-    assert!(r.hand().node.get(0x2700, 7) > 300, "highest force");
+    assert_eq!(r.hand().node.of::<0x2700, 1>(), 3, "grip cycles");
+    assert!(r.hand().node.of::<0x2700, 2>() >= 5, "direction changes");
+    assert!(r.hand().node.of::<0x2700, 3>() >= 4, "operating seconds");
+    assert!(r.hand().node.of::<0x2700, 7>() > 300, "highest force");
 }
 
 #[test]

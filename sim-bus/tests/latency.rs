@@ -119,7 +119,7 @@ fn an_emg_change_reaches_the_motor_within_2_ms() {
 fn the_master_lost_stops_the_motor_within_a_tick_of_the_deadline() {
     // The consumer's time for the master (0x1016:1, node 1) and its last heartbeat.
     let (mut r, probe) = rig_with_probe();
-    let consumer_ms = (r.hand().node.get(0x1016, 1) & 0xFFFF) as u64;
+    let consumer_ms = (r.hand().node.of::<0x1016, 1>() & 0xFFFF) as u64;
     assert!(consumer_ms > 0, "a heartbeat consumer is configured for the master");
     r.stream(cmd::CLOSE, 200, 0, 0, 150);
     assert!(r.duty() > 0);
@@ -142,7 +142,7 @@ fn the_master_lost_stops_the_motor_within_a_tick_of_the_deadline() {
 #[test]
 fn a_command_timeout_stops_the_motor_within_a_tick_of_the_deadline() {
     let (mut r, probe) = rig_with_probe();
-    let timeout_ms = r.hand().node.get(0x2100, 5) as u64;
+    let timeout_ms = r.hand().node.of::<0x2100, 5>() as u64;
     assert!(timeout_ms > 0, "the command timeout is on by default");
     // One command, then none: the hand moves, then stops at the timeout.
     r.command(cmd::CLOSE, 200, 0, 0);
@@ -166,9 +166,9 @@ fn a_stall_stops_the_motor_within_its_detection_time_and_a_tick() {
     r.start();
     r.unlock();
     r.sdo_write(0x2100, 1, &1000u16.to_le_bytes()).unwrap();
-    let count_a = r.hand().node.get(0x2600, 1) as f64 * 1e-6;
-    let count_v = r.hand().node.get(0x2600, 3) as f64 * 1e-6;
-    let get = |r: &mut Rig, sub: u8| r.hand().node.get(0x2300, sub) as f64;
+    let count_a = r.hand().node.of::<0x2600, 1>() as f64 * 1e-6;
+    let count_v = r.hand().node.of::<0x2600, 3>() as f64 * 1e-6;
+    let get = |r: &mut Rig, sub: u8| r.hand().node.get(0x2300, sub).expect("a stall-detection sub") as f64;
     let (ratio_th, current_th, detect_ms) = (get(&mut r, 1), get(&mut r, 2) * 1e-3, get(&mut r, 3) as u64);
     let resistance = get(&mut r, 8) * 1e-3;
     r.hand().plant.set_object(Some(Object::soft(50.0, 1000.0)));

@@ -11,9 +11,13 @@ pub const SUB_RESET: u8 = 8;
 /// Zeroes the usage counters (subs 1-7). The store interval (sub 9) is a setting, and the
 /// watchdog resets (sub 10) are the crash record a service visit reads: both are kept.
 pub fn reset(values: &mut Values) {
-    for s in 1..=7 {
-        values.set_at(INDEX, s, 0);
-    }
+    values.set_of::<INDEX, 1>(0);
+    values.set_of::<INDEX, 2>(0);
+    values.set_of::<INDEX, 3>(0);
+    values.set_of::<INDEX, 4>(0);
+    values.set_of::<INDEX, 5>(0);
+    values.set_of::<INDEX, 6>(0);
+    values.set_of::<INDEX, 7>(0);
 }
 
 #[cfg(test)]
@@ -23,13 +27,11 @@ mod tests {
     #[test]
     fn a_reset_zeroes_the_counters_and_keeps_the_interval_and_the_crash_record() {
         let mut v = Values::defaults(5);
-        for s in 1..=7 {
-            v.set_at(INDEX, s, 40 + s as u32);
+        let at = |v: &Values, s| v.lookup(INDEX, s).unwrap();
+        for s in 1..=10 {
+            v.set_at(INDEX, s, 40 + s as u32).unwrap();
         }
-        v.set_at(INDEX, 9, 600);
-        v.set_at(INDEX, 10, 3);
         reset(&mut v);
-        assert_eq!((1..=7).map(|s| v.at(INDEX, s)).collect::<Vec<_>>(), [0; 7]);
-        assert_eq!((v.at(INDEX, 9), v.at(INDEX, 10)), (600, 3));
+        assert_eq!((1..=10).map(|s| at(&v, s)).collect::<Vec<_>>(), [0, 0, 0, 0, 0, 0, 0, 48, 49, 50]);
     }
 }
