@@ -163,6 +163,26 @@ mod tests;
 impl core::error::Error for LookupError {}
 impl core::error::Error for ValueError {}
 
+/// The declaration of `index:sub`, found at compile time where used in a `const`; fails the
+/// build, as [`ordinal`], for an address that is not in the dictionary.
+pub const fn declared(index: u16, sub: u8) -> &'static Sub {
+    let mut i = 0;
+    while i < OBJECT_COUNT {
+        if OBJECTS[i].index == index {
+            let subs: &'static [Sub] = OBJECTS[i].subs;
+            let mut j = 0;
+            while j < subs.len() {
+                if subs[j].sub == sub {
+                    return &subs[j];
+                }
+                j += 1;
+            }
+        }
+        i += 1;
+    }
+    panic!("no such entry in the dictionary")
+}
+
 /// The value-table slot of `index:sub`, computed at compile time where used in a `const`
 /// (the firmware's hot paths read fixed entries without a lookup). Panics in const
 /// evaluation, i.e. fails the build, for an address that is not in the dictionary.

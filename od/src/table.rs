@@ -244,9 +244,9 @@ const fn signature_array(save: bool) -> [Sub; 4] {
 }
 
 pub(crate) const RPDO1_MAP: [u32; 8] = [0x2000_0108, 0x2000_0210, 0x2000_0310, 0x2000_0410, 0, 0, 0, 0];
-const TPDO1_MAP: [u32; 8] = [0x2001_0108, 0x2001_0208, 0x2001_0310, 0x2001_0410, 0x2001_0710, 0, 0, 0];
-const TPDO2_MAP: [u32; 8] = [0x2001_0920, 0x2001_0810, 0x2001_0510, 0, 0, 0, 0, 0];
-const TPDO3_MAP: [u32; 8] = [0x2001_0610, 0x2001_0A10, 0x2001_0B10, 0x1001_0008, 0, 0, 0, 0];
+pub(crate) const TPDO1_MAP: [u32; 8] = [0x2001_0108, 0x2001_0208, 0x2001_0310, 0x2001_0410, 0x2001_0710, 0, 0, 0];
+pub(crate) const TPDO2_MAP: [u32; 8] = [0x2001_0920, 0x2001_0810, 0x2001_0510, 0, 0, 0, 0, 0];
+pub(crate) const TPDO3_MAP: [u32; 8] = [0x2001_0610, 0x2001_0A10, 0x2001_0B10, 0x1001_0008, 0, 0, 0, 0];
 const NONE_MAP: [u32; 8] = [0; 8];
 
 /// The whole dictionary, sorted by index.

@@ -35,6 +35,7 @@ use std::time::{Duration, Instant};
 use myohand_gateway::ascii_server;
 use myohand_gateway::auth::Auth;
 use myohand_gateway::shell::{Gateway, Options};
+use myohand_od::pdo::tpdo_cob_id;
 use myohand_sim::canbus::{CanBus, Hub, Port};
 use myohand_tests::{echo, SdoReader};
 
@@ -229,7 +230,8 @@ fn main() {
             realtime(70);
             while !stop.load(Ordering::Relaxed) {
                 if let Ok(Some(r)) = watch.recv(Duration::from_millis(5)) {
-                    if let Some(f) = r.frame().filter(|f| f.id() == 0x180 + SIM as u16 || f.id() == 0x180 + BARE as u16)
+                    if let Some(f) =
+                        r.frame().filter(|f| f.id() == tpdo_cob_id(1, SIM) || f.id() == tpdo_cob_id(1, BARE))
                     {
                         let mut d = [0u8; 8];
                         d[..f.data().len()].copy_from_slice(f.data());
@@ -358,7 +360,7 @@ fn main() {
         }
     }
     let mut jitter = |node: u8, rt: bool| {
-        let v = dev.entry((0x180 + node as u16, rt)).or_default();
+        let v = dev.entry((tpdo_cob_id(1, node), rt)).or_default();
         assert!(v.len() > 100, "too few TPDO1 periods of node {node}: {}", v.len());
         (v.len(), pct(v, 50.0), pct(v, 99.0), pct(v, 100.0))
     };

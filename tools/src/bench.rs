@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::bail;
 use myohand_device::CanFrame;
-use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
+use myohand_od::pdo::{rpdo1_cob_id, tpdo_cob_id, GripCommand, HandHealth, HandStatus};
 use myohand_od::table::command;
 use serde_json::json;
 
@@ -21,15 +21,17 @@ pub struct Sample {
     pub current_a: f64,
 }
 
-fn tpdo1(node: u8, t_us: u64, f: &CanFrame) -> Option<Sample> {
-    let d = f.data();
-    (f.id() == 0x180 + node as u16 && d.len() == 8).then(|| Sample {
+/// A TPDO1 of `node` as a sample, with its grip mode.
+fn tpdo1(node: u8, t_us: u64, f: &CanFrame) -> Option<(Sample, u8)> {
+    let s = HandStatus::decode(f.data()).filter(|_| f.id() == tpdo_cob_id(1, node))?;
+    let sample = Sample {
         t_us,
-        state: d[0],
-        aperture_mm: u16::from_le_bytes([d[2], d[3]]) as f64 / 10.0,
-        force_n: u16::from_le_bytes([d[4], d[5]]) as f64 / 10.0,
-        current_a: i16::from_le_bytes([d[6], d[7]]) as f64 / 1000.0,
-    })
+        state: s.state,
+        aperture_mm: s.aperture_mm(),
+        force_n: s.force_n(),
+        current_a: s.current_ma() / 1000.0,
+    };
+    Some((sample, s.grip_mode))
 }
 
 /// Streams a command every 100 ms for `ms`, collecting TPDO1 samples; a progress bar when
@@ -54,7 +56,7 @@ fn stream(c: &mut Client, code: u8, force_dn: u16, ms: u64, label: &str) -> anyh
         c.link()?.send(frame);
         let step = left.min(100);
         for (t, f) in c.wait(step) {
-            out.extend(tpdo1(node, t, &f));
+            out.extend(tpdo1(node, t, &f).map(|(s, _)| s));
         }
         left -= step;
         bar.inc(step);
@@ -147,14 +149,13 @@ pub fn monitor(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) -> an
     while c.link()?.now_us() - t0 < ms * 1000 && !screen.quit_requested() {
         for (t, f) in c.wait(every_ms.min(100)) {
             let d = f.data();
-            if f.id() == 0x280 + node as u16 && d.len() == 8 {
-                faults = u32::from_le_bytes([d[0], d[1], d[2], d[3]]);
-                battery_v = u16::from_le_bytes([d[4], d[5]]) as f64 / 1000.0;
-            } else if f.id() == 0x80 + node as u16 && d.len() == 8 {
-                let e = myohand_gateway::emcy::Emcy::decode(f.id(), d).expect("an EMCY frame");
+            if let Some(h) = HandHealth::decode(d).filter(|_| f.id() == tpdo_cob_id(2, node)) {
+                faults = h.faults;
+                battery_v = h.battery_mv() / 1000.0;
+            } else if let Some(e) = myohand_gateway::emcy::Emcy::decode(f.id(), d).filter(|e| e.node == node) {
                 screen.emcy((t - t0) as f64 / 1e6, format!("0x{:04X} {}", e.code, e.meaning()))?;
-            } else if let Some(s) = tpdo1(node, t, &f) {
-                mode = f.data()[1];
+            } else if let Some((s, grip_mode)) = tpdo1(node, t, &f) {
+                mode = grip_mode;
                 if let Some(w) = file.as_mut() {
                     writeln!(
                         w,
