@@ -2,7 +2,7 @@
 //! the line or the frames, never a panic; what it reads writes back as the same frames.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use myohand_sim::candump::{format_line, parse, parse_line};
+use myohand_bus::candump::{format_line, parse, parse_line};
 
 fuzz_target!(|data: &[u8]| {
     let Ok(text) = std::str::from_utf8(data) else { return };

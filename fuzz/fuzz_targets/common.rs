@@ -5,7 +5,7 @@
 //! would come faster than a 1 Mbit/s wire drains them (the queue grew without bound).
 use myohand_device::CanFrame;
 use myohand_gateway::shell::{Gateway, Options};
-use myohand_sim::canbus::{AsyncCanBus, BusError, Received};
+use myohand_bus::canbus::{AsyncCanBus, BusError, Received};
 
 /// A bus with no other node: every frame goes out and nothing ever comes back.
 pub struct Empty(std::time::Instant);

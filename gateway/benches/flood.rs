@@ -31,10 +31,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use myohand_bus::canbus::{CanBus, Hub};
 use myohand_gateway::auth::Auth;
 use myohand_gateway::shell::{Gateway, Options};
 use myohand_gateway::{ascii_server, http};
-use myohand_sim::canbus::{CanBus, Hub};
 use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
 
 const PHASE: Duration = Duration::from_secs(6);
@@ -86,7 +86,7 @@ fn sim_hand(hub: &Hub, node: u8, stop: Arc<AtomicBool>) -> std::thread::JoinHand
             plant: myohand_sim::plant::PlantParams::default(),
             reset_after_downloads: None,
         };
-        let _ = myohand_sim::serve::run_on_bus::<_, _, myohand_sim::canbus::Port>(
+        let _ = myohand_sim::serve::run_on_bus::<_, _, myohand_bus::canbus::Port>(
             &opts,
             myohand_device::RamNvm::default(),
             port,

@@ -13,6 +13,7 @@
 //! - [`master`]: all of them behind one core (per-node SDO queues, EMCY log, events).
 //! - [`auth`]: the token, the per-peer throttle of failed attempts, the event stream's
 //!   tickets, shared by the servers.
+#![deny(unsafe_code)]
 
 pub mod access;
 pub mod ascii_client;

@@ -4,6 +4,7 @@
 //! myohand-gateway --bus vcan0 [--listen 127.0.0.1:60000] [--http 127.0.0.1:8080] [--profiles DIR]
 //! myohand-gateway --sim            # the built-in simulated bus and hand
 //! ```
+#![deny(unsafe_code)]
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -12,10 +13,10 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context};
 use clap::Parser;
+use myohand_bus::canbus::AsyncSocketCan;
+use myohand_bus::record::{Recorded, Recording, RotatingLog};
 use myohand_gateway::auth::{Auth, Token};
 use myohand_gateway::{ascii_server, config, eds::Eds, http, shell};
-use myohand_sim::canbus::{AsyncSocketCan, Hub};
-use myohand_sim::record::{Recorded, Recording, RotatingLog};
 
 #[derive(Parser)]
 #[command(name = "myohand-gateway", version, about = "The CANopen master of the modular prosthesis bus")]
@@ -276,33 +277,9 @@ async fn run(args: Args) -> anyhow::Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     let mut sim_thread = None;
     let gw = if args.sim {
-        let hub = Hub::new(1_000_000);
-        let gw_port = hub.async_port();
-        let port = hub.port();
-        let sim_opts = myohand_sim::serve::Options {
-            node_id: args.sim_node,
-            serial: args.sim_serial,
-            bitrate: 1_000_000,
-            plant: myohand_sim::plant::PlantParams::default(),
-            reset_after_downloads: None,
-        };
-        let s = stop.clone();
-        sim_thread = Some(std::thread::spawn(move || {
-            myohand_sim::serve::run_on_bus::<_, _, myohand_sim::canbus::Port>(
-                &sim_opts,
-                myohand_device::RamNvm::default(),
-                port,
-                None,
-                s,
-            )
-        }));
-        tracing::info!("simulated hand node {} (serial {}) on the in-process bus", args.sim_node, args.sim_serial);
-        let rec = recording.clone();
-        // The gateway's endpoint exists before the hand starts, so its boot-up is seen.
-        let mut first = Some(gw_port);
-        shell::Gateway::spawn(opts, move || {
-            Ok(Recorded::new(first.take().unwrap_or_else(|| hub.async_port()), rec.clone()))
-        })
+        let (gw, t) = spawn_simulated(&args, opts, recording.clone(), stop.clone())?;
+        sim_thread = Some(t);
+        gw
     } else {
         let iface = args.bus.clone().expect("clap requires --bus or --sim");
         // Fail early with a hint when the interface does not exist at start.
@@ -371,4 +348,59 @@ async fn run(args: Args) -> anyhow::Result<()> {
         remove_socket(path);
     }
     Ok(())
+}
+
+/// The thread of the simulated hand (`--sim`).
+type SimThread = std::thread::JoinHandle<()>;
+
+/// `--sim`: the gateway on an in-process bus with a simulated hand on it, in a thread of its
+/// own until `stop`.
+#[cfg(feature = "sim")]
+fn spawn_simulated(
+    args: &Args,
+    opts: shell::Options,
+    recording: Recording,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<(shell::Gateway, SimThread)> {
+    use myohand_bus::canbus::Hub;
+    let hub = Hub::new(1_000_000);
+    let gw_port = hub.async_port();
+    let port = hub.port();
+    let sim_opts = myohand_sim::serve::Options {
+        node_id: args.sim_node,
+        serial: args.sim_serial,
+        bitrate: 1_000_000,
+        plant: myohand_sim::plant::PlantParams::default(),
+        reset_after_downloads: None,
+    };
+    let thread = std::thread::spawn(move || {
+        let served = myohand_sim::serve::run_on_bus::<_, _, myohand_bus::canbus::Port>(
+            &sim_opts,
+            myohand_device::RamNvm::default(),
+            port,
+            None,
+            stop,
+        );
+        if let Err(e) = served {
+            tracing::error!("the simulated hand stopped: {e}");
+        }
+    });
+    tracing::info!("simulated hand node {} (serial {}) on the in-process bus", args.sim_node, args.sim_serial);
+    // The gateway's endpoint exists before the hand starts, so its boot-up is seen.
+    let mut first = Some(gw_port);
+    let gw = shell::Gateway::spawn(opts, move || {
+        Ok(Recorded::new(first.take().unwrap_or_else(|| hub.async_port()), recording.clone()))
+    });
+    Ok((gw, thread))
+}
+
+/// A daemon built for a socket board, without the simulator (`--no-default-features`).
+#[cfg(not(feature = "sim"))]
+fn spawn_simulated(
+    _: &Args,
+    _: shell::Options,
+    _: Recording,
+    _: Arc<AtomicBool>,
+) -> anyhow::Result<(shell::Gateway, SimThread)> {
+    bail!("this myohand-gateway is built without the simulator (cargo feature `sim`): give --bus IFACE")
 }

@@ -8,8 +8,8 @@ use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Duration;
 
+use myohand_bus::canbus::{AsyncCanBus, BusError, BusEvent};
 use myohand_device::CanFrame;
-use myohand_sim::canbus::{AsyncCanBus, BusError, BusEvent};
 use serde::Serialize;
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 
@@ -228,6 +228,7 @@ impl Default for Options {
 }
 
 /// Puts the calling thread under SCHED_FIFO at `priority` (1-99).
+#[allow(unsafe_code)] // nix does not wrap sched_setscheduler
 pub fn set_realtime(priority: u8) -> std::io::Result<()> {
     let param = libc::sched_param { sched_priority: priority as libc::c_int };
     // SAFETY: `param` is a valid sched_param for the call's duration; pid 0 is this thread.
@@ -519,7 +520,7 @@ async fn writer_task<B: AsyncCanBus + 'static>(
 fn process(
     core: &mut Core,
     stats: &mut GwStats,
-    r: myohand_sim::canbus::Received,
+    r: myohand_bus::canbus::Received,
     now_us: u64,
     publish: &dyn Fn(GwEvent),
 ) {

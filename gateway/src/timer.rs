@@ -43,6 +43,7 @@ pub struct Deadline(Clock);
 impl Deadline {
     /// A deadline on the real clock, exact to the microsecond (tokio's sleep where no timerfd
     /// can be had). Not armed yet.
+    #[allow(unsafe_code)] // AsyncFd's registration of a descriptor it does not own
     pub fn new() -> Deadline {
         let fd = TimerFd::new(ClockId::CLOCK_MONOTONIC, TimerFlags::TFD_NONBLOCK | TimerFlags::TFD_CLOEXEC)
             .ok()

@@ -7,12 +7,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+use myohand_bus::canbus::{CanBus, Hub, Port};
+use myohand_bus::fault::{FaultControl, Faults, Faulty};
 use myohand_device::{CanFrame, RamNvm};
 use myohand_gateway::auth::{Auth, Token};
 use myohand_gateway::shell::{Gateway, GwEvent, Options};
 use myohand_gateway::{ascii_server, config, http};
-use myohand_sim::canbus::{CanBus, Hub, Port};
-use myohand_sim::fault::{FaultControl, Faults, Faulty};
 use myohand_sim::plant::PlantParams;
 use myohand_sim::serve::{run_on_bus, Options as SimOptions};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -794,7 +794,12 @@ async fn the_gateways_own_controller_going_bus_off_is_an_event_and_it_recovers()
     let h = hub.clone();
     let ctl = FaultControl::new(Faults::default());
     let c2 = ctl.clone();
-    let gw = Gateway::spawn(Options::default(), move || Ok(Faulty::with_control(h.async_port(), c2.clone())));
+    // The gateway's endpoint exists before the hand boots, so its boot-up is seen (else the
+    // start waits for the hand's first heartbeat, a second later).
+    let first = std::sync::Mutex::new(Some(Faulty::with_control(h.async_port(), c2.clone())));
+    let gw = Gateway::spawn(Options::default(), move || {
+        Ok(first.lock().expect("port").take().unwrap_or_else(|| Faulty::with_control(h.async_port(), c2.clone())))
+    });
     let mut ev = gw.subscribe();
     let _hand = SimHand::start(&hub, 4);
     hand_started(&mut ev).await;

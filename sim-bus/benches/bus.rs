@@ -5,9 +5,9 @@
 
 use std::time::Instant;
 
+use myohand_bus::virtual_bus::VirtualBus;
 use myohand_device::{CanFrame, RamNvm};
 use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
-use myohand_sim::bus::VirtualBus;
 use myohand_sim::hand::SimHand;
 use myohand_sim::plant::PlantParams;
 use myohand_sim::sim::{Master, Sim};

@@ -2,6 +2,7 @@
 //! virtual bus in real time, served over socketcand: python-can (`interface="socketcand"`),
 //! python-canopen and `myohand --socketcand` talk to it on a machine without CAN.
 //! Ctrl-C stops cleanly; with `--nvm FILE` stored parameters survive restarts.
+#![deny(unsafe_code)]
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -9,12 +9,12 @@ use std::time::{Duration, Instant};
 
 use myohand_device::NvmDevice;
 
-use crate::bus::{EndpointId, VirtualBus};
-use crate::canbus::{BusError, BusErrorKind, BusEvent, CanBus, Received, Reconnecting, SocketCan};
 use crate::hand::SimHand;
 use crate::plant::{PlantParams, SUBSTEPS};
 use crate::sim::Device;
-use crate::socketcand::{frame_text, Action, Session};
+use myohand_bus::canbus::{BusError, BusErrorKind, BusEvent, CanBus, Received, Reconnecting, SocketCan};
+use myohand_bus::socketcand::{frame_text, Action, Session};
+use myohand_bus::virtual_bus::{EndpointId, VirtualBus};
 
 /// What to serve.
 #[derive(Clone, Debug)]
@@ -172,7 +172,7 @@ pub fn run<D: NvmDevice + 'static>(
             use std::os::fd::AsFd;
             let mut fds = vec![listener.as_fd()];
             fds.extend(clients.iter().map(|c| c.stream.as_fd()));
-            crate::canbus::wait_any(&fds, nix::poll::PollFlags::POLLIN, Duration::from_micros(next))?;
+            myohand_bus::canbus::wait_any(&fds, nix::poll::PollFlags::POLLIN, Duration::from_micros(next))?;
         }
     }
     Ok(Served { frames: bus.stats().frames, load: bus.load() })
@@ -283,7 +283,7 @@ pub fn run_bare_node<B: CanBus>(id: u8, serial: u32, mut bus: B, stop: &AtomicBo
     }
 }
 
-/// The simulated hand in real time on any bus backend (SocketCAN, a [`crate::canbus::Hub`]
+/// The simulated hand in real time on any bus backend (SocketCAN, a [`myohand_bus::canbus::Hub`]
 /// port, middleware over either), with an optional scripted master on a second endpoint.
 /// Bus errors are counted and bus-off and restarts reported on stderr; a full transmit queue
 /// holds frames back until there is room, as a controller does.

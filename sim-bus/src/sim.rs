@@ -4,7 +4,7 @@
 
 use myohand_device::{CanFrame, Node, NvmDevice};
 
-use crate::bus::{EndpointId, VirtualBus};
+use myohand_bus::virtual_bus::{EndpointId, VirtualBus};
 
 /// Anything that sits on the bus: fed frames and time, drained of frames.
 pub trait Device: std::any::Any {
@@ -137,7 +137,7 @@ struct Slot {
     device: Box<dyn Device>,
     serviced_at_us: Option<u64>,
     /// Faults applied to what this device sends.
-    faults: Option<crate::fault::Injector>,
+    faults: Option<myohand_bus::fault::Injector>,
     /// Delayed frames: (due time in us, frame).
     delayed: std::collections::VecDeque<(u64, CanFrame)>,
 }
@@ -179,13 +179,13 @@ impl Sim {
         self.slots[handle].ep
     }
 
-    /// Makes what a device sends faulty (see [`crate::fault`]).
-    pub fn set_faults(&mut self, handle: usize, faults: crate::fault::Faults) {
-        self.slots[handle].faults = Some(crate::fault::Injector::new(faults));
+    /// Makes what a device sends faulty (see [`myohand_bus::fault`]).
+    pub fn set_faults(&mut self, handle: usize, faults: myohand_bus::fault::Faults) {
+        self.slots[handle].faults = Some(myohand_bus::fault::Injector::new(faults));
     }
 
     /// The injector of a device (its counters).
-    pub fn injector(&self, handle: usize) -> Option<&crate::fault::Injector> {
+    pub fn injector(&self, handle: usize) -> Option<&myohand_bus::fault::Injector> {
         self.slots[handle].faults.as_ref()
     }
 
@@ -203,9 +203,9 @@ impl Sim {
                     Some(inj) => {
                         let due = now + inj.faults.delay_us;
                         match inj.fate() {
-                            crate::fault::Fate::Drop | crate::fault::Fate::Corrupt => {}
-                            crate::fault::Fate::Deliver => s.delayed.push_back((due, f)),
-                            crate::fault::Fate::Duplicate => {
+                            myohand_bus::fault::Fate::Drop | myohand_bus::fault::Fate::Corrupt => {}
+                            myohand_bus::fault::Fate::Deliver => s.delayed.push_back((due, f)),
+                            myohand_bus::fault::Fate::Duplicate => {
                                 s.delayed.push_back((due, f));
                                 s.delayed.push_back((due, f));
                             }
@@ -277,6 +277,43 @@ impl Sim {
             if !any && self.bus.now_ns() >= t_ns && self.bus.next_event_ns().is_none_or(|e| e > t_ns) {
                 break;
             }
+        }
+    }
+}
+
+/// A babbling node: floods one identifier as fast as the bus lets it.
+pub struct Babbler {
+    pub frame: CanFrame,
+    pub from_us: u64,
+    pub until_us: u64,
+    now_us: u64,
+    /// One frame per wake-up (every 100 us: faster than a frame crosses a 1 Mbit/s bus).
+    ready: bool,
+}
+
+impl Babbler {
+    pub fn new(id: u16, from_us: u64, until_us: u64) -> Babbler {
+        Babbler { frame: CanFrame::new(id, &[0xFF; 8]).expect("valid id"), from_us, until_us, now_us: 0, ready: false }
+    }
+}
+
+impl Device for Babbler {
+    fn handle_frame(&mut self, _now_us: u64, _frame: &CanFrame) {}
+    fn handle_timeout(&mut self, now_us: u64) {
+        self.now_us = now_us;
+        self.ready = now_us >= self.from_us && now_us < self.until_us;
+    }
+    fn poll_transmit(&mut self) -> Option<CanFrame> {
+        std::mem::take(&mut self.ready).then_some(self.frame)
+    }
+    fn poll_timeout(&self) -> Option<u64> {
+        // Wake every 100 us while babbling: always a frame queued, so the bus stays saturated.
+        if self.now_us < self.from_us {
+            Some(self.from_us)
+        } else if self.now_us < self.until_us {
+            Some(self.now_us + 100)
+        } else {
+            None
         }
     }
 }

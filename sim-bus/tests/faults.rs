@@ -2,9 +2,10 @@
 //! frames (the fault injector, seeded: a failure replays exactly).
 
 mod rig;
+use myohand_bus::fault::Faults;
 use myohand_od::table::{command as cmd, fault};
-use myohand_sim::fault::{Babbler, Faults};
 use myohand_sim::plant::Object;
+use myohand_sim::sim::Babbler;
 use rig::*;
 
 #[test]

@@ -5,9 +5,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use myohand_bus::canbus::{CanBus, Hub, Port};
+use myohand_bus::fault::{Faults, Faulty};
 use myohand_device::{CanFrame, RamNvm};
-use myohand_sim::canbus::{CanBus, Hub, Port};
-use myohand_sim::fault::{Faults, Faulty};
 use myohand_sim::plant::PlantParams;
 use myohand_sim::serve::{run_on_bus, Options};
 

@@ -32,11 +32,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use myohand_bus::canbus::{CanBus, Hub, Port};
 use myohand_gateway::ascii_server;
 use myohand_gateway::auth::Auth;
 use myohand_gateway::shell::{Gateway, Options};
 use myohand_od::pdo::tpdo_cob_id;
-use myohand_sim::canbus::{CanBus, Hub, Port};
 use myohand_tests::{echo, SdoReader};
 
 const READS: usize = 2000;

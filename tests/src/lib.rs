@@ -1,5 +1,6 @@
 //! End-to-end test helpers: a simulated hand served in real time in a thread, and the
 //! peers' paths. The suites are in `tests/`.
+#![deny(unsafe_code)]
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -60,7 +61,7 @@ pub struct ServedGateway {
 
 impl ServedGateway {
     pub fn start(token: Option<&str>, reset_after_downloads: Option<u32>) -> ServedGateway {
-        let hub = myohand_sim::canbus::Hub::new(1_000_000);
+        let hub = myohand_bus::canbus::Hub::new(1_000_000);
         let stop = Arc::new(AtomicBool::new(false));
         let s = stop.clone();
         let port = hub.port();
@@ -75,7 +76,7 @@ impl ServedGateway {
         // (attached later, under load, it missed it and knew no state until a heartbeat).
         let first_port = std::sync::Mutex::new(Some(hub.async_port()));
         let hand = std::thread::spawn(move || {
-            serve::run_on_bus::<_, _, myohand_sim::canbus::Port>(&opts, RamNvm::default(), port, None, s)
+            serve::run_on_bus::<_, _, myohand_bus::canbus::Port>(&opts, RamNvm::default(), port, None, s)
                 .expect("the hand runs");
         });
         let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("a free loopback port");
@@ -166,12 +167,12 @@ pub fn echo<S: std::io::Read + std::io::Write>(s: S) {
 
 /// The stack's SDO client (the gateway core's, the CLI's) on a bus endpoint of its own, reading
 /// 0x1018:4 (the serial) of a node: the direct read the benchmarks' floors are made of.
-pub struct SdoReader<B: myohand_sim::canbus::CanBus> {
+pub struct SdoReader<B: myohand_bus::canbus::CanBus> {
     pub bus: B,
     serial: u32,
 }
 
-impl<B: myohand_sim::canbus::CanBus> SdoReader<B> {
+impl<B: myohand_bus::canbus::CanBus> SdoReader<B> {
     /// Reads on `bus`, expecting `serial` from every node.
     pub fn new(bus: B, serial: u32) -> Self {
         SdoReader { bus, serial }

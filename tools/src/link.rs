@@ -1,12 +1,12 @@
 //! How the CLI reaches a hand: the built-in simulated hand on the in-process bus (simulated
 //! time: as fast as the CPU allows), or any real-time bus backend ([`BusLink`]).
 
+use myohand_bus::canbus::{BusErrorKind, BusEvent, CanBus, Received, Reconnecting};
+use myohand_bus::socketcand;
 use myohand_device::{CanFrame, RamNvm};
-use myohand_sim::canbus::{BusErrorKind, BusEvent, CanBus, Received, Reconnecting};
 use myohand_sim::hand::SimHand;
 use myohand_sim::plant::PlantParams;
 use myohand_sim::sim::{Master, Sim};
-use myohand_sim::socketcand;
 use std::time::Duration;
 
 /// A CAN link as the CLI's master sees it.

@@ -3,8 +3,8 @@
 use std::path::Path;
 
 use anyhow::{anyhow, Context};
+use myohand_bus::candump::{self, Entry};
 use myohand_device::CanFrame;
-use myohand_sim::candump::{self, Entry};
 
 use crate::link::Link;
 

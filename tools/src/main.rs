@@ -2,6 +2,7 @@
 //!
 //! Exit codes: 0 success; 1 an error (the message says what happened and what to do);
 //! 2 a usage error (clap).
+#![deny(unsafe_code)]
 
 use std::path::PathBuf;
 
@@ -573,6 +574,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     Ok(())
 }
 
+#[allow(unsafe_code)] // the one signal disposition, set before any thread starts
 fn main() -> std::process::ExitCode {
     // Output piped into `head` or `grep -q` that stops reading ends the tool quietly, as
     // for any Unix filter, instead of a panic on the broken pipe.

@@ -19,8 +19,8 @@ use std::net::TcpStream;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use myohand_sim::canbus::CanFrame;
-use myohand_sim::canbus::{BusError, CanBus, SocketCan};
+use myohand_bus::canbus::CanFrame;
+use myohand_bus::canbus::{BusError, CanBus, SocketCan};
 
 use myohand_tests::{env_or as env, Proc};
 
@@ -570,7 +570,7 @@ fn throughput_and_round_trip() {
     }
     let rt = t.elapsed().as_secs_f64() / 2000.0 * 1e6;
     echo.join().unwrap();
-    let wire = 2.0 * myohand_sim::timing::frame_time_ns(0x100, &[0; 8], 1_000_000) as f64 / 1000.0;
+    let wire = 2.0 * myohand_bus::timing::frame_time_ns(0x100, &[0; 8], 1_000_000) as f64 / 1000.0;
     println!(
         "| frame round trip (us; peer: two 8-byte frames' wire time at 1 Mbit/s) | {rt:.1} | {wire:.1} | {:.2} |",
         wire / rt

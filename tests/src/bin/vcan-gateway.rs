@@ -326,7 +326,7 @@ fn main() {
         (|| {
             std::thread::sleep(Duration::from_millis(300));
             let text = std::fs::read_to_string(RECORD).map_err(|e| e.to_string())?;
-            let entries = myohand_sim::candump::parse(&text).map_err(|e| e.to_string())?;
+            let entries = myohand_bus::candump::parse(&text).map_err(|e| e.to_string())?;
             let ids: std::collections::BTreeSet<u16> = entries.iter().map(|e| e.frame.id()).collect();
             for want in [0x710u16, 0x590, 0x610, 0x701, 0x090] {
                 if !ids.contains(&want) {

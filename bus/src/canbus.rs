@@ -5,7 +5,7 @@
 //!   kernel's error frames decoded into [`BusEvent::Error`] (bus-off, restarted, error
 //!   passive, protocol violations, no ACK) and an interface going down reported as
 //!   [`BusError::Down`] so the shell can reopen it;
-//! - [`Hub`]: the in-process virtual bus ([`crate::bus::VirtualBus`]: arbitration, bit
+//! - [`Hub`]: the in-process virtual bus ([`crate::virtual_bus::VirtualBus`]: arbitration, bit
 //!   timing, load) in real time, any number of [`Port`]s, blocking and async at once;
 //! - middleware over any of them, in the manner of smoltcp's `phy` wrappers:
 //!   [`crate::fault::Faulty`] (drop, corrupt, duplicate, delay, bus-off of this endpoint;
@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 
 pub use myohand_device::CanFrame;
 
-use crate::bus::{EndpointId, VirtualBus};
+use crate::virtual_bus::{EndpointId, VirtualBus};
 
 /// A controller or bus condition, as the kernel's error frames report it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -244,7 +244,7 @@ fn poll_for(fds: &mut [nix::poll::PollFd<'_>], timeout: Duration) -> std::io::Re
 /// Waits until one of `fds` is ready for `events` (or hung up) or `timeout` has passed, with
 /// `ppoll`: exact to the microsecond, where `SO_RCVTIMEO` and `poll`'s milliseconds are not.
 /// `Ok(false)` on the timeout or a signal.
-pub(crate) fn wait_any(
+pub fn wait_any(
     fds: &[std::os::fd::BorrowedFd<'_>],
     events: nix::poll::PollFlags,
     timeout: Duration,
@@ -413,6 +413,9 @@ const BATCH: usize = 32;
 /// Reads up to `BATCH` frames in one `recvmmsg` without waiting, into `out`; the number of
 /// messages read (0 is an empty queue: `WouldBlock`). A batch shorter than `BATCH` means the
 /// queue was empty when the call returned: the caller clears the readiness (no empty read).
+// The crate's one use of unsafe code, for a measured reason: socketcan reads one frame per
+// system call, recvmmsg a batch (BENCHMARKS.md, the gateway's bus I/O under a flood).
+#[allow(unsafe_code)]
 fn read_batch(
     sock: &socketcan::CanSocket,
     at_us: u64,
@@ -453,6 +456,7 @@ fn read_batch(
 
 impl AsyncSocketCan {
     /// Opens the interface (inside a tokio runtime).
+    #[allow(unsafe_code)] // AsyncFd's registration of a descriptor it does not own
     pub fn open(iface: &str) -> Result<AsyncSocketCan, BusError> {
         use socketcan::{Socket, SocketOptions};
         let sock = socketcan::CanSocket::open(iface).map_err(|e| map_io(iface, e))?;
@@ -601,7 +605,7 @@ impl Hub {
     }
 
     /// Bus statistics and load so far.
-    pub fn stats(&self) -> (crate::bus::BusStats, f64) {
+    pub fn stats(&self) -> (crate::virtual_bus::BusStats, f64) {
         let mut bus = self.inner.bus.lock().expect("hub lock");
         self.inner.settle(&mut bus);
         (bus.stats(), bus.load())

@@ -1,11 +1,11 @@
 //! A fault injector for the virtual bus, in the manner of smoltcp's `FaultInjector`: frames
 //! from chosen senders are dropped, corrupted (received as an error: no frame), duplicated or
 //! delayed, with a seeded generator so that a failing run replays exactly. Two forms:
-//! - in the deterministic runner ([`crate::sim::Sim::set_faults`]), on a sender's frames;
+//! - in the deterministic runner (`myohand_sim::sim::Sim::set_faults`), on a sender's frames;
 //! - as middleware over any bus backend ([`Faulty`]), on what one endpoint receives, plus a
 //!   bus-off of that endpoint, switched at run time through its [`FaultControl`].
 //!
-//! A babbling node is a device ([`Babbler`]).
+//! A babbling node is a device of the simulator (`myohand_sim::sim::Babbler`).
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
@@ -14,7 +14,6 @@ use std::time::Duration;
 use myohand_device::CanFrame;
 
 use crate::canbus::{AsyncCanBus, BusError, BusErrorKind, BusEvent, CanBus, Received};
-use crate::sim::Device;
 
 /// Probabilities (0..1) and delay applied to every frame a faulty sender puts on the bus.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -271,43 +270,6 @@ impl<B: AsyncCanBus> AsyncCanBus for Faulty<B> {
 
     fn now_us(&self) -> u64 {
         self.inner.now_us()
-    }
-}
-
-/// A babbling node: floods one identifier as fast as the bus lets it.
-pub struct Babbler {
-    pub frame: CanFrame,
-    pub from_us: u64,
-    pub until_us: u64,
-    now_us: u64,
-    /// One frame per wake-up (every 100 us: faster than a frame crosses a 1 Mbit/s bus).
-    ready: bool,
-}
-
-impl Babbler {
-    pub fn new(id: u16, from_us: u64, until_us: u64) -> Babbler {
-        Babbler { frame: CanFrame::new(id, &[0xFF; 8]).expect("valid id"), from_us, until_us, now_us: 0, ready: false }
-    }
-}
-
-impl Device for Babbler {
-    fn handle_frame(&mut self, _now_us: u64, _frame: &CanFrame) {}
-    fn handle_timeout(&mut self, now_us: u64) {
-        self.now_us = now_us;
-        self.ready = now_us >= self.from_us && now_us < self.until_us;
-    }
-    fn poll_transmit(&mut self) -> Option<CanFrame> {
-        std::mem::take(&mut self.ready).then_some(self.frame)
-    }
-    fn poll_timeout(&self) -> Option<u64> {
-        // Wake every 100 us while babbling: always a frame queued, so the bus stays saturated.
-        if self.now_us < self.from_us {
-            Some(self.from_us)
-        } else if self.now_us < self.until_us {
-            Some(self.now_us + 100)
-        } else {
-            None
-        }
     }
 }
 
