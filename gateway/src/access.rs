@@ -79,14 +79,23 @@ pub trait Sdo {
     }
 }
 
+/// The access key given without a prompt: `key_file`'s contents, else `MYOHAND_KEY`, else
+/// none. The one place the daemon and the CLI source it (the CLI then prompts on a
+/// terminal).
+pub fn given_key(key_file: Option<&std::path::Path>) -> anyhow::Result<Option<u32>> {
+    if let Some(p) = key_file {
+        let text = std::fs::read_to_string(p).with_context(|| format!("cannot read the key file {}", p.display()))?;
+        return parse_key(&text).map(Some);
+    }
+    std::env::var("MYOHAND_KEY").ok().map(|k| parse_key(&k)).transpose()
+}
+
 /// An access key as typed or stored in a key file: decimal or `0x` hex.
 pub fn parse_key(text: &str) -> anyhow::Result<u32> {
     let t = text.trim();
-    let r = match t.strip_prefix("0x").or_else(|| t.strip_prefix("0X")) {
-        Some(h) => u32::from_str_radix(h, 16),
-        None => t.parse(),
-    };
-    r.map_err(|_| anyhow!("the access key must be a number (decimal or 0x hex), not `{t}`"))
+    myohand_od::parse_integer(t)
+        .and_then(|v| u32::try_from(v).ok())
+        .ok_or_else(|| anyhow!("the access key must be a number (decimal or 0x hex), not `{t}`"))
 }
 
 pub fn cli(e: &EntryRef) -> String {

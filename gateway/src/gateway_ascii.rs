@@ -96,10 +96,7 @@ impl RequestError {
 
 /// A number as 309-3 (and the HTTP API's paths) write them: decimal or `0x` hex.
 pub fn number(s: &str) -> Option<u64> {
-    match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
-        Some(h) => u64::from_str_radix(h, 16).ok(),
-        None => s.parse().ok(),
-    }
+    myohand_od::parse_integer(s).and_then(|v| u64::try_from(v).ok())
 }
 
 fn value(ty: Type, s: &str) -> Result<Vec<u8>, RequestError> {
@@ -107,11 +104,7 @@ fn value(ty: Type, s: &str) -> Result<Vec<u8>, RequestError> {
         // Text as is, or quoted (`"..."`, a quote inside doubled): the way to write "" too.
         return Ok(unquote_vs(s).into_bytes());
     };
-    let v: i64 = if let Some(h) = s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
-        i64::from_str_radix(h, 16).map_err(|_| RequestError::Syntax)?
-    } else {
-        s.parse().map_err(|_| RequestError::Syntax)?
-    };
+    let v = myohand_od::parse_integer(s).ok_or(RequestError::Syntax)?;
     let (lo, hi) = ty.type_bounds();
     if v < lo || v > hi {
         return Err(RequestError::Range);

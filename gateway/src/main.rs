@@ -242,13 +242,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
         let text = std::fs::read_to_string(file).with_context(|| format!("cannot read {file}"))?;
         eds.push((node, Eds::parse(&text).with_context(|| file.to_string())?));
     }
-    let key = match (&args.key_file, std::env::var("MYOHAND_KEY")) {
-        (Some(f), _) => Some(myohand_gateway::access::parse_key(
-            &std::fs::read_to_string(f).with_context(|| format!("cannot read {}", f.display()))?,
-        )?),
-        (None, Ok(k)) => Some(myohand_gateway::access::parse_key(&k)?),
-        (None, Err(_)) => None,
-    };
+    let key = myohand_gateway::access::given_key(args.key_file.as_deref())?;
     let recording = match &args.record {
         Some(p) => Recording::file(
             RotatingLog::create(

@@ -45,7 +45,7 @@ fn bad_arguments_are_clear_errors() {
         (&["--sim", "--token-file", token_file], "the token is empty"),
         (&["--sim", "--token-file", "/nonexistent/token"], "cannot read the token file /nonexistent/token"),
         (&["--sim", "--key-file", key], "the access key must be a number"),
-        (&["--sim", "--key-file", "/nonexistent/key"], "cannot read /nonexistent/key"),
+        (&["--sim", "--key-file", "/nonexistent/key"], "cannot read the key file /nonexistent/key"),
         (&["--sim", "--record", "/nonexistent/dir/bus.log"], "cannot record to /nonexistent/dir/bus.log"),
         (&["--sim", "--event-log", "/nonexistent/dir/events.jsonl"], "cannot write /nonexistent/dir/events.jsonl"),
         (&["--sim", "--eds", "banana"], "NODE=FILE"),

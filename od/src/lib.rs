@@ -163,6 +163,17 @@ mod tests;
 impl core::error::Error for LookupError {}
 impl core::error::Error for ValueError {}
 
+/// An integer as people and CANopen tools write one: decimal (with an optional sign) or
+/// hexadecimal after `0x`/`0X`. The one parser of that syntax for the CLI, the 309-3 and
+/// HTTP servers and the key files; `None` for anything else, or past `i64`.
+pub fn parse_integer(text: &str) -> Option<i64> {
+    match text.strip_prefix("0x").or_else(|| text.strip_prefix("0X")) {
+        Some(h) if h.bytes().all(|b| b.is_ascii_hexdigit()) => i64::from_str_radix(h, 16).ok(),
+        Some(_) => None,
+        None => text.parse().ok(),
+    }
+}
+
 /// The declaration of `index:sub`, found at compile time where used in a `const`; fails the
 /// build, as [`ordinal`], for an address that is not in the dictionary.
 pub const fn declared(index: u16, sub: u8) -> &'static Sub {

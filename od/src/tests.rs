@@ -212,6 +212,18 @@ fn every_object_with_semantics_of_its_own_declares_the_service_that_owns_its_wri
     assert_eq!(owned, 25, "16 PDO records and 9 others");
 }
 
+#[test]
+fn integers_read_as_decimal_or_0x_hex_and_nothing_else() {
+    for (text, v) in
+        [("0", Some(0)), ("42", Some(42)), ("-7", Some(-7)), ("+7", Some(7)), ("0x1F", Some(31)), ("0XfF", Some(255))]
+    {
+        assert_eq!(parse_integer(text), v, "{text}");
+    }
+    for text in ["", "0x", "0x-1", "0x+1", "1.5", "12a", " 1", "0b10", "0x1g", "9223372036854775808"] {
+        assert_eq!(parse_integer(text), None, "{text:?}");
+    }
+}
+
 proptest! {
     #[test]
     fn parse_never_panics(s in "\\PC{0,24}") {

@@ -24,19 +24,33 @@ pub fn entry(name: &str) -> anyhow::Result<EntryRef> {
 
 /// Where the access key comes from: `--key-file`, `MYOHAND_KEY`, or a prompt on a terminal.
 pub fn access_key(key_file: Option<&Path>) -> anyhow::Result<u32> {
-    let text = if let Some(p) = key_file {
-        std::fs::read_to_string(p).with_context(|| format!("reading the key file {}", p.display()))?
-    } else if let Ok(k) = std::env::var("MYOHAND_KEY") {
-        k
-    } else if std::io::IsTerminal::is_terminal(&std::io::stdin()) {
-        rpassword::prompt_password("access key: ").context("reading the key")?
-    } else {
+    if let Some(k) = myohand_gateway::access::given_key(key_file)? {
+        return Ok(k);
+    }
+    if !std::io::IsTerminal::is_terminal(&std::io::stdin()) {
         bail!(
             "this needs the hand's access key: give it with --key-file FILE or MYOHAND_KEY \
              (the built-in simulated hand has the factory key 0x4D594F48)"
         );
-    };
-    myohand_gateway::access::parse_key(&text)
+    }
+    myohand_gateway::access::parse_key(&rpassword::prompt_password("access key: ").context("reading the key")?)
+}
+
+/// Asks `question` on a terminal and goes on only on a yes; `--yes` skips it. Off a
+/// terminal, or on any other answer, nothing is done and the error says so (`what` names
+/// what was not done: "nothing was changed").
+pub fn confirm(yes: bool, question: &str, what: &str) -> anyhow::Result<()> {
+    if yes {
+        return Ok(());
+    }
+    if !std::io::IsTerminal::is_terminal(&std::io::stdin()) {
+        bail!("not a terminal: confirm with --yes; {what}");
+    }
+    let answer = dialoguer::Confirm::new().with_prompt(question).default(false).interact().context("asking")?;
+    if !answer {
+        bail!("cancelled; {what}");
+    }
+    Ok(())
 }
 
 /// `params [GROUP]` and `get NAME`: rows with the hand's values.

@@ -343,19 +343,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::RestoreDefaults { yes } => {
-            if !yes {
-                use std::io::{BufRead, IsTerminal, Write};
-                if !std::io::stdin().is_terminal() {
-                    anyhow::bail!("not a terminal: confirm with --yes; nothing was changed");
-                }
-                print!("restore the factory defaults of node {} at its next reset? [y/N] ", cli.node);
-                std::io::stdout().flush()?;
-                let mut answer = String::new();
-                std::io::stdin().lock().read_line(&mut answer)?;
-                if !matches!(answer.trim(), "y" | "Y" | "yes") {
-                    anyhow::bail!("cancelled; nothing was changed");
-                }
-            }
+            let question = format!("restore the factory defaults of node {} at its next reset?", cli.node);
+            commands::confirm(*yes, &question, "nothing was changed")?;
             let key = commands::access_key(cli.key_file.as_deref())?;
             let mut c = connect(&cli)?;
             c.unlock(key)?;
@@ -534,19 +523,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     return Ok(());
                 }
                 print!("{}", profile::describe(&changes));
-                if !yes {
-                    use std::io::{BufRead, IsTerminal, Write};
-                    if !std::io::stdin().is_terminal() {
-                        anyhow::bail!("not a terminal: confirm with --yes; nothing was written");
-                    }
-                    print!("write these {} settings to the hand? [y/N] ", changes.len());
-                    std::io::stdout().flush()?;
-                    let mut answer = String::new();
-                    std::io::stdin().lock().read_line(&mut answer)?;
-                    if !matches!(answer.trim(), "y" | "Y" | "yes") {
-                        anyhow::bail!("cancelled; nothing was written");
-                    }
-                }
+                let question = format!("write these {} settings to the hand?", changes.len());
+                commands::confirm(*yes, &question, "nothing was written")?;
                 let key = commands::access_key(cli.key_file.as_deref())?;
                 profile::apply(&mut c, &changes, key)?;
                 println!("imported {} settings, stored and verified", changes.len());
