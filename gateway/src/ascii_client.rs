@@ -170,7 +170,7 @@ impl AsciiClient {
     }
 }
 
-impl crate::access::Sdo for AsciiClient {
+impl crate::od_client::Sdo for AsciiClient {
     fn upload(&mut self, index: u16, sub: u8) -> Result<Vec<u8>, SdoError> {
         let ty = type_of(index, sub, None);
         let a = self

@@ -10,7 +10,7 @@
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
-use crate::access::{Sdo, Value};
+use crate::od_client::{Sdo, Value};
 use crate::profile;
 use crate::shell::{BlockingSdo, Gateway, GwEvent};
 

@@ -146,15 +146,15 @@ async fn sdo_read(
         json!({ "node": node, "index": format!("0x{index:04X}"), "subindex": sub, "raw": hex::encode(&bytes) });
     let entry = if s.hands.contains(&node) { myohand_od::entry(index, sub).ok() } else { None };
     if let Some(e) = entry {
-        let v = crate::access::decode(e.sub.data_type, &bytes);
-        out["name"] = crate::access::cli(&e).into();
+        let v = crate::od_client::decode(e.sub.data_type, &bytes);
+        out["name"] = crate::od_client::cli(&e).into();
         out["value"] = v.json();
         out["unit"] = e.sub.unit.symbol().into();
-        if let crate::access::Value::Int(raw) = v {
+        if let crate::od_client::Value::Int(raw) = v {
             out["text"] = e.display(raw).to_string().into();
         }
     } else if let Some(t) = ty {
-        out["value"] = crate::access::decode(t, &bytes).json();
+        out["value"] = crate::od_client::decode(t, &bytes).json();
     }
     Ok(Json(out))
 }

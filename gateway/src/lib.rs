@@ -7,7 +7,7 @@
 //! - [`gateway_ascii`]: CiA 309-3 ASCII requests and answers (cocomm-compatible syntax).
 //! - [`nmt_master`]: NMT master and heartbeat monitor (node table, events, auto-start).
 //! - [`pdo`]: PDOs decoded into named signals (the hand's by `od/`, others' by [`eds`]).
-//! - [`access`], [`profile`]: dictionary entries by SDO, patient profiles (export, diff,
+//! - [`od_client`], [`profile`]: dictionary entries by SDO, patient profiles (export, diff,
 //!   all-or-nothing import), shared by the CLI and the gateway's configuration manager.
 //! - [`lss`]: LSS master (one channel, Fastscan that fails cleanly).
 //! - [`master`]: all of them behind one core (per-node SDO queues, EMCY log, events).
@@ -15,7 +15,6 @@
 //!   tickets, shared by the servers.
 #![deny(unsafe_code)]
 
-pub mod access;
 pub mod ascii_client;
 pub mod ascii_server;
 pub mod auth;
@@ -28,6 +27,7 @@ pub mod http;
 pub mod lss;
 pub mod master;
 pub mod nmt_master;
+pub mod od_client;
 pub mod pdo;
 pub mod profile;
 pub mod sdo_client;

@@ -242,7 +242,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
         let text = std::fs::read_to_string(file).with_context(|| format!("cannot read {file}"))?;
         eds.push((node, Eds::parse(&text).with_context(|| file.to_string())?));
     }
-    let key = myohand_gateway::access::given_key(args.key_file.as_deref())?;
+    let key = myohand_gateway::od_client::given_key(args.key_file.as_deref())?;
     let recording = match &args.record {
         Some(p) => Recording::file(
             RotatingLog::create(

@@ -32,7 +32,7 @@ use anyhow::{anyhow, bail, Context};
 use myohand_od::{by_name, entries, EntryRef, Storage};
 use serde::{Deserialize, Serialize};
 
-use crate::access::{cli, Sdo, Value};
+use crate::od_client::{cli, Sdo, Value};
 
 #[derive(Debug, Serialize, Deserialize)]
 pub struct Header {

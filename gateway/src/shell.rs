@@ -445,7 +445,7 @@ impl Gateway {
                         gw.sdo(node, SdoRequest::Upload { index, sub }, Some(timeout_ms))
                             .await
                             .ok()
-                            .map(|b| crate::access::le_u32(&b))
+                            .map(|b| crate::od_client::le_u32(&b))
                     }
                 };
                 let device_type = read(0, 0x1000).await?;
@@ -474,13 +474,13 @@ impl Gateway {
     }
 }
 
-/// A blocking [`crate::access::Sdo`] on one node through the gateway.
+/// A blocking [`crate::od_client::Sdo`] on one node through the gateway.
 pub struct BlockingSdo {
     pub gw: Gateway,
     pub node: u8,
 }
 
-impl crate::access::Sdo for BlockingSdo {
+impl crate::od_client::Sdo for BlockingSdo {
     fn upload(&mut self, index: u16, sub: u8) -> Result<Vec<u8>, SdoError> {
         flatten(self.gw.blocking_sdo(self.node, SdoRequest::Upload { index, sub }))
     }

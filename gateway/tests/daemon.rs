@@ -487,7 +487,7 @@ async fn approve_a_fitted_hand(r: &Rig, dir: &std::path::Path, format: &str) -> 
     let path = dir.join(format!("node-16.{format}"));
     let p2 = path.clone();
     tokio::task::spawn_blocking(move || {
-        use myohand_gateway::access::Sdo;
+        use myohand_gateway::od_client::Sdo;
         let mut sdo = myohand_gateway::shell::BlockingSdo { gw, node: 16 };
         sdo.unlock(myohand_od::table::FACTORY_KEY).unwrap();
         sdo.write(&myohand_od::by_name("grip.max-force.opposed").unwrap(), 450).unwrap();

@@ -9,7 +9,7 @@ use myohand_gateway::sdo_client::{SdoClient, SdoError, Step};
 
 use crate::link::Link;
 
-pub use myohand_gateway::access::{cli, Sdo, Value};
+pub use myohand_gateway::od_client::{cli, Sdo, Value};
 
 enum Transport {
     Bus { link: Box<dyn Link>, sdo: SdoClient },

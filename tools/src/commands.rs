@@ -24,7 +24,7 @@ pub fn entry(name: &str) -> anyhow::Result<EntryRef> {
 
 /// Where the access key comes from: `--key-file`, `MYOHAND_KEY`, or a prompt on a terminal.
 pub fn access_key(key_file: Option<&Path>) -> anyhow::Result<u32> {
-    if let Some(k) = myohand_gateway::access::given_key(key_file)? {
+    if let Some(k) = myohand_gateway::od_client::given_key(key_file)? {
         return Ok(k);
     }
     if !std::io::IsTerminal::is_terminal(&std::io::stdin()) {
@@ -33,7 +33,7 @@ pub fn access_key(key_file: Option<&Path>) -> anyhow::Result<u32> {
              (the built-in simulated hand has the factory key 0x4D594F48)"
         );
     }
-    myohand_gateway::access::parse_key(&rpassword::prompt_password("access key: ").context("reading the key")?)
+    myohand_gateway::od_client::parse_key(&rpassword::prompt_password("access key: ").context("reading the key")?)
 }
 
 /// Asks `question` on a terminal and goes on only on a yes; `--yes` skips it. Off a
@@ -224,7 +224,7 @@ struct Identity {
 
 /// Reads a node's identity by SDO; `None` when it does not answer 0x1000 (no such node).
 fn identity(upload: &mut dyn FnMut(u16, u8) -> Result<Vec<u8>, SdoError>) -> Option<Identity> {
-    use myohand_gateway::access::le_u32;
+    use myohand_gateway::od_client::le_u32;
     let device_type = le_u32(&upload(0x1000, 0).ok()?);
     let mut ids = [None; 4];
     for (sub, v) in (1u8..).zip(ids.iter_mut()) {

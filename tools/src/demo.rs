@@ -159,7 +159,7 @@ pub fn run(node: u8, out: &Path) -> anyhow::Result<()> {
     println!("\n== Squeezing harder in lateral: the glove and the grip force push the thumb out of its detent");
     println!("   (the paper's user saw it snap back to opposed); the hand detects it and stops");
     // The prosthetist allows a stronger key grip (45 N): past about 27 N the detent gives.
-    use myohand_gateway::access::Sdo;
+    use myohand_gateway::od_client::Sdo;
     let lateral = myohand_od::by_name("grip.max-force.lateral").expect("entry");
     t.c.unlock(myohand_od::table::FACTORY_KEY)?;
     t.c.write(&lateral, 450)?;
