@@ -431,6 +431,7 @@ mod tests {
         v.set_slot(slot, v.slot(slot) ^ 1);
         assert_eq!(sends(&p.tick(2 * MS, &v)), 0, "inhibited: 2 ms after the last");
         assert_eq!(p.deadline_us(), Some(5 * MS), "the pending change is due when the inhibit time ends");
+        assert_eq!(sends(&p.tick(5 * MS - 1, &v)), 0, "inhibited to the last microsecond");
         let late = p.tick(5 * MS, &v);
         let Action::Send { data, len, .. } = late[0] else { panic!("{late:?}") };
         assert_eq!(data[..len], p.tcfg[0].pack(&v)[..len]);

@@ -66,19 +66,13 @@ macro_rules! pdo_codec {
                 let _ = at;
                 Some($name { $( $field, )+ })
             }
-
-            /// The fields as (index, sub, raw bits), in order: what the mapping test reads.
-            #[cfg(test)]
-            fn fields(&self) -> std::vec::Vec<(u16, u8, u64)> {
-                std::vec![ $( ($index, $sub, self.$field as u64 & (u64::MAX >> (64 - 8 * core::mem::size_of::<$ty>()))), )+ ]
-            }
         }
 
         #[cfg(test)]
         impl crate::pdo::Mapped for $name {
             const MAP: [u32; 8] = crate::table::$map;
             fn fields(&self) -> std::vec::Vec<(u16, u8, u64)> {
-                $name::fields(self)
+                std::vec![ $( ($index, $sub, self.$field as u64 & (u64::MAX >> (64 - 8 * core::mem::size_of::<$ty>()))), )+ ]
             }
             fn bytes(&self) -> std::vec::Vec<u8> {
                 self.encode().to_vec()
@@ -182,6 +176,7 @@ impl HandHealth {
 #[cfg(test)]
 pub(crate) trait Mapped {
     const MAP: [u32; 8];
+    /// The fields as (index, sub, raw bits), in order: what the mapping test reads.
     fn fields(&self) -> std::vec::Vec<(u16, u8, u64)>;
     fn bytes(&self) -> std::vec::Vec<u8>;
 }

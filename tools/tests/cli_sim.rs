@@ -134,7 +134,7 @@ fn scan_finds_the_hand_with_its_identity_and_state() {
 
 #[test]
 fn restore_defaults_asks_first_and_works_with_yes() {
-    assert!(err(&["restore-defaults"], None).contains("--yes"));
+    assert!(err(&["restore-defaults"], None).contains("not a terminal: confirm with --yes; nothing was changed"));
     assert!(err(&["restore-defaults", "--yes"], None).contains("access key"), "0x1011 is locked");
     let o = myohand(&["restore-defaults", "--yes"], Some("0x4D594F48"));
     assert!(o.status.success() && String::from_utf8_lossy(&o.stdout).contains("next reset"));
