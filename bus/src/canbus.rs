@@ -178,10 +178,10 @@ pub fn decode_error(e: &socketcan::CanError) -> BusErrorKind {
 
 fn map_io(iface: &str, e: std::io::Error) -> BusError {
     match e.raw_os_error() {
-        // ENETDOWN, ENODEV, ENXIO: the interface went down or was removed.
-        Some(100) | Some(19) | Some(6) => BusError::Down(iface.to_string()),
-        // ENOBUFS: the interface's transmit queue is full.
-        Some(105) => BusError::QueueFull,
+        // The interface went down or was removed.
+        Some(libc::ENETDOWN | libc::ENODEV | libc::ENXIO) => BusError::Down(iface.to_string()),
+        // The interface's transmit queue is full.
+        Some(libc::ENOBUFS) => BusError::QueueFull,
         _ if e.kind() == std::io::ErrorKind::WouldBlock => BusError::QueueFull,
         _ => BusError::Io(e),
     }
@@ -191,12 +191,9 @@ fn map_io(iface: &str, e: std::io::Error) -> BusError {
 /// must not overflow the socket while its reader is busy (SO_RCVBUFFORCE where permitted,
 /// else SO_RCVBUF within the system's limit).
 fn large_receive_buffer(sock: &impl socketcan::SocketOptions) {
-    const SOL_SOCKET: i32 = 1;
-    const SO_RCVBUF: i32 = 8;
-    const SO_RCVBUFFORCE: i32 = 33;
     let size = 4 << 20;
-    if sock.set_socket_option_int(SOL_SOCKET, SO_RCVBUFFORCE, size).is_err() {
-        let _ = sock.set_socket_option_int(SOL_SOCKET, SO_RCVBUF, size);
+    if sock.set_socket_option_int(libc::SOL_SOCKET, libc::SO_RCVBUFFORCE, size).is_err() {
+        let _ = sock.set_socket_option_int(libc::SOL_SOCKET, libc::SO_RCVBUF, size);
     }
 }
 

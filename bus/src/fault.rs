@@ -40,7 +40,7 @@ pub enum Fate {
 #[derive(Clone, Debug)]
 pub struct Injector {
     pub faults: Faults,
-    rng: u64,
+    rng: fastrand::Rng,
     pub dropped: u64,
     pub corrupted: u64,
     pub duplicated: u64,
@@ -48,17 +48,12 @@ pub struct Injector {
 
 impl Injector {
     pub fn new(faults: Faults) -> Injector {
-        Injector { faults, rng: faults.seed ^ 0x9E37_79B9_7F4A_7C15, dropped: 0, corrupted: 0, duplicated: 0 }
+        Injector { faults, rng: fastrand::Rng::with_seed(faults.seed), dropped: 0, corrupted: 0, duplicated: 0 }
     }
 
+    /// Reproducible for a seed: the same faults on every run of a scenario.
     fn uniform(&mut self) -> f64 {
-        // xorshift64*: small, fast, reproducible.
-        let mut x = self.rng;
-        x ^= x >> 12;
-        x ^= x << 25;
-        x ^= x >> 27;
-        self.rng = x;
-        (x.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64
+        self.rng.f64()
     }
 
     /// Decides one frame's fate.

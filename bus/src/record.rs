@@ -21,6 +21,12 @@ fn epoch_us() -> u64 {
 /// A candump log file that rotates: past `max_bytes`, `FILE` becomes `FILE.1` (`FILE.1`
 /// becomes `FILE.2`, ...) and the oldest beyond `keep` is deleted. Lines are buffered and
 /// written out at least every 100 ms, and when the sink is dropped.
+///
+/// Hand-written on purpose (about 30 lines): the `file-rotate` crate (0.8) cuts a file at
+/// exactly N bytes (`ContentLimit::Bytes`, which splits a candump line across two files, and
+/// an unreadable line is a lost frame) or after it has passed N (`BytesSurpassed`, which
+/// breaks the size bound an SD card is sized by), and it brings chrono and flate2 to a
+/// gateway that needs neither.
 pub struct RotatingLog {
     path: PathBuf,
     iface: String,

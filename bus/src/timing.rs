@@ -1,6 +1,7 @@
 //! CAN bit timing: how long a classic frame occupies the bus, stuff bits included.
 
-/// CRC-15 of CAN (polynomial 0x4599) over a bit sequence.
+/// CRC-15 of CAN (polynomial 0x4599) over a bit sequence. Hand-written: the CAN CRC runs over
+/// 19 + 8n bits, not whole bytes, and the `crc` crate digests bytes.
 fn crc15(bits: &[bool]) -> u16 {
     let mut crc: u16 = 0;
     for &b in bits {

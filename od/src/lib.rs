@@ -123,38 +123,19 @@ pub fn by_name(name: &str) -> Option<EntryRef> {
     entries().find(|e| e.cli_matches(name))
 }
 
-/// The entry whose CLI name is nearest to `name` (for "did you mean" hints).
+/// The entry whose CLI name is nearest to `name` (for "did you mean" hints), by `strsim`'s
+/// Levenshtein distance; host tools only (the firmware never suggests).
+#[cfg(feature = "std")]
 pub fn suggest(name: &str) -> Option<EntryRef> {
     let mut best: Option<(usize, EntryRef)> = None;
     for e in entries() {
         let mut buf = [0u8; 64];
-        let d = edit_distance(name.as_bytes(), e.cli_name(&mut buf).as_bytes());
+        let d = strsim::levenshtein(name, e.cli_name(&mut buf));
         if best.as_ref().is_none_or(|(bd, _)| d < *bd) {
             best = Some((d, e));
         }
     }
     best.filter(|(d, _)| *d <= name.len().max(3) / 2 + 2).map(|(_, e)| e)
-}
-
-/// Levenshtein distance with one row on the stack (names are at most 63 bytes).
-fn edit_distance(a: &[u8], b: &[u8]) -> usize {
-    let a = &a[..a.len().min(63)];
-    let b = &b[..b.len().min(63)];
-    let mut row = [0usize; 64];
-    for (j, r) in row.iter_mut().enumerate().take(b.len() + 1) {
-        *r = j;
-    }
-    for i in 1..=a.len() {
-        let mut prev = row[0];
-        row[0] = i;
-        for j in 1..=b.len() {
-            let cur = row[j];
-            let cost = usize::from(a[i - 1] != b[j - 1]);
-            row[j] = (row[j] + 1).min(row[j - 1] + 1).min(prev + cost);
-            prev = cur;
-        }
-    }
-    row[b.len()]
 }
 
 #[cfg(test)]

@@ -1,8 +1,8 @@
 //! Snapshots of the human output (tables, messages, errors) on the built-in simulated hand:
-//! a change in what prosthetists read is seen in review. `MYOHAND_BLESS=1 cargo test -p
-//! myohand-tools --test snapshots` rewrites them after a deliberate change.
+//! a change in what prosthetists read is seen in review. They are `insta` snapshots: after a
+//! deliberate change, `INSTA_UPDATE=always cargo test -p myohand-tools --test snapshots`
+//! rewrites them (or `cargo insta review`, where cargo-insta is installed).
 
-use std::path::PathBuf;
 use std::process::Command;
 
 fn check(name: &str, args: &[&str]) {
@@ -19,14 +19,9 @@ fn check(name: &str, args: &[&str]) {
         String::from_utf8_lossy(&o.stderr),
         o.status.code().unwrap_or(-1)
     );
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/snapshots").join(format!("{name}.txt"));
-    if std::env::var_os("MYOHAND_BLESS").is_some() {
-        std::fs::write(&path, &text).unwrap();
-        return;
-    }
-    let want = std::fs::read_to_string(&path)
-        .unwrap_or_else(|_| panic!("no snapshot {}: run with MYOHAND_BLESS=1 to create it", path.display()));
-    assert_eq!(text, want, "{name}: the output changed (MYOHAND_BLESS=1 to accept)");
+    insta::with_settings!({ snapshot_path => "snapshots", prepend_module_to_snapshot => false, omit_expression => true }, {
+        insta::assert_snapshot!(name, text);
+    });
 }
 
 #[test]
