@@ -18,7 +18,7 @@ use std::future::Future;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-pub use myohand_device::CanFrame;
+pub use myohand_wire::CanFrame;
 
 use crate::virtual_bus::{EndpointId, VirtualBus};
 

@@ -2,7 +2,7 @@
 //! here replay with `canplayer`; logs from `candump -l` (or `-L`) replay here with their
 //! timing. Parsing is strict: a malformed line is an error naming the line, never a guess.
 
-use myohand_device::CanFrame;
+use myohand_wire::CanFrame;
 
 /// One logged frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

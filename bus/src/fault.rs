@@ -11,7 +11,7 @@ use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use myohand_device::CanFrame;
+use myohand_wire::CanFrame;
 
 use crate::canbus::{AsyncCanBus, BusError, BusErrorKind, BusEvent, CanBus, Received};
 

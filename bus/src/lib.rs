@@ -24,4 +24,4 @@ pub mod socketcand;
 pub mod timing;
 pub mod virtual_bus;
 
-pub use myohand_device::CanFrame;
+pub use myohand_wire::CanFrame;

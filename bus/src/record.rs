@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use myohand_device::CanFrame;
+use myohand_wire::CanFrame;
 
 use crate::canbus::{AsyncCanBus, BusError, CanBus, Received};
 use crate::candump::{format_line, Entry};

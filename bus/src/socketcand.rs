@@ -6,7 +6,7 @@
 //! the client `< send ID LEN B0 B1 ... >` (hex). Malformed client text is answered with
 //! `< error ... >` and skipped; it never stops the session.
 
-use myohand_device::CanFrame;
+use myohand_wire::CanFrame;
 
 /// What the codec asks the shell to do.
 #[derive(Clone, Debug, PartialEq, Eq)]

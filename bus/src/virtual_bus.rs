@@ -5,7 +5,7 @@
 
 use std::collections::VecDeque;
 
-use myohand_device::CanFrame;
+use myohand_wire::CanFrame;
 
 use crate::timing::frame_time_ns;
 

@@ -2,20 +2,10 @@
 //! 0x1003, inhibit time 0x1015, and the "error reset" message when the last error clears.
 
 use heapless::Deque;
+use myohand_wire::emcy::Emergency;
 
-/// Error codes the hand raises (CiA 301 table 21 classes).
-pub mod code {
-    /// Heartbeat of a watched node (the master) lost.
-    pub const HEARTBEAT: u16 = 0x8130;
-    /// RPDO not processed: too short.
-    pub const PDO_LENGTH: u16 = 0x8210;
-    /// RPDO longer than its mapping.
-    pub const PDO_LENGTH_EXCEEDED: u16 = 0x8220;
-    /// RPDO timeout.
-    pub const RPDO_TIMEOUT: u16 = 0x8250;
-    /// Recovered from bus-off / CAN overrun.
-    pub const CAN_OVERRUN: u16 = 0x8110;
-}
+/// The communication error codes (CiA 301 table 21).
+pub use myohand_wire::emcy::code;
 
 /// Error register bits (0x1001).
 pub mod register {
@@ -71,8 +61,7 @@ impl Emcy {
             // Eight distinct faults at once: keep the first ones; the register still says so.
             self.dropped += 1;
         }
-        let msg = canopen_rs::emcy::EmergencyMessage::new(code, canopen_rs::emcy::ErrorRegister(self.register()), info);
-        self.enqueue(msg.encode());
+        self.enqueue(Emergency::new(code, self.register(), info).encode());
         true
     }
 
@@ -81,7 +70,7 @@ impl Emcy {
         let Some(pos) = self.active.iter().position(|a| a.code == code) else { return false };
         self.active.remove(pos);
         if self.active.is_empty() {
-            self.enqueue(canopen_rs::emcy::EmergencyMessage::error_reset().encode());
+            self.enqueue(Emergency::reset(self.register()).encode());
         }
         true
     }

@@ -1,7 +1,7 @@
 //! Heartbeat producer (0x1017) and consumer (0x1016), CiA 301 7.2.8.3, and the error
 //! behaviour on a lost heartbeat (0x1029:1, CiA 301 7.5.2.32).
 
-use canopen_rs::nmt::NmtState;
+use myohand_wire::nmt::NmtState;
 
 use crate::abort::AbortCode;
 use crate::values::Values;

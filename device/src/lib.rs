@@ -1,7 +1,8 @@
 //! # myohand-device: the hand's firmware, sans-I/O
 //!
-//! A CANopen (CiA 301) node built around `canopen-rs`'s codecs, right where that crate is
-//! wrong (the regression tests marked "canopen-rs bug N" in `tests/sdo.rs`,
+//! A CANopen (CiA 301) node whose frames are built and read by `myohand-wire`'s typed
+//! codecs (SDO, NMT, heartbeat, EMCY; `canopen-rs` behind them, and for LSS), right where
+//! `canopen-rs` is wrong (the regression tests marked "canopen-rs bug N" in `tests/sdo.rs`,
 //! `tests/pdo_store_emcy.rs` and `tests/nmt_heartbeat.rs`). One module per service, as the
 //! specification numbers them; each owns its state and returns what it needs done:
 //!
@@ -21,7 +22,8 @@
 //! - [`hand`]: the hand application (grip, force, stall, thermal, battery, EMG, watchdog,
 //!   usage statistics 0x2700), kept apart from the CANopen services it runs on.
 //! - [`values`]: the dictionary's values, derived from `myohand-od`.
-//! - [`frame`], [`abort`]: CAN frames (via `embedded-can`) and SDO abort codes.
+//! - [`frame`], [`abort`]: CAN frames and SDO abort codes, from `myohand-wire`, the typed
+//!   wire layer every frame here is built and read with.
 //!
 //! Data flows one way: bus -> [`Node::handle_frame`] -> the service -> [`Node::poll_transmit`]
 //! and [`Node::poll_event`]. Time comes in as `now_us` ([`Node::handle_timeout`]); nothing
@@ -29,12 +31,10 @@
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![deny(unsafe_code)]
 
-pub mod abort;
 pub mod access_key;
 pub mod bit_timing;
 pub mod emcy;
 pub mod flash;
-pub mod frame;
 pub mod hand;
 pub mod heartbeat;
 pub mod lss;
@@ -45,7 +45,6 @@ pub mod sdo;
 pub mod storage;
 pub mod values;
 
-pub use abort::AbortCode;
-pub use frame::CanFrame;
+pub use myohand_wire::{abort, frame, AbortCode, CanFrame};
 pub use node::{Event, Hooks, Node, Origin};
 pub use storage::{NvmDevice, RamNvm};

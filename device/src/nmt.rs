@@ -2,7 +2,7 @@
 //! to, and what each state lets through (7.3.2.2, table 47). The resets are carried out by
 //! the node, which owns what they reload.
 
-pub use canopen_rs::nmt::{NmtCommand, NmtState};
+pub use myohand_wire::nmt::{NmtCommand, NmtState};
 
 /// The NMT command's identifier.
 pub const COB: u16 = 0x000;
@@ -35,7 +35,7 @@ pub fn addressed(data: &[u8], node_id: u8, unconfigured: bool) -> Option<NmtComm
     if *target != 0 && *target != node_id {
         return None;
     }
-    let cmd = NmtCommand::from_byte(*cs).ok()?;
+    let cmd = NmtCommand::from_byte(*cs)?;
     if unconfigured && !matches!(cmd, NmtCommand::ResetNode | NmtCommand::ResetCommunication) {
         return None;
     }

@@ -6,7 +6,7 @@
 //! The server owns only the transfer state; the dictionary behind it (existence, access,
 //! range, lock, the application's veto) is the [`SdoDictionary`] the node passes in.
 
-use canopen_rs::sdo::block::crc16;
+use myohand_wire::sdo::{self, Address, BlockSegment, Chunk, Download, Expedited, Malformed, SdoRequest, SdoResponse};
 
 use crate::abort::AbortCode;
 
@@ -73,20 +73,9 @@ impl<const N: usize> Default for SdoServer<N> {
     }
 }
 
-fn addr(req: &[u8; 8]) -> (u16, u8) {
-    (u16::from_le_bytes([req[1], req[2]]), req[3])
-}
-
 /// An abort frame.
 pub fn abort_frame(index: u16, sub: u8, code: AbortCode) -> [u8; 8] {
-    let i = index.to_le_bytes();
-    let c = code.0.to_le_bytes();
-    [0x80, i[0], i[1], sub, c[0], c[1], c[2], c[3]]
-}
-
-fn with_addr(cmd: u8, index: u16, sub: u8, data: [u8; 4]) -> [u8; 8] {
-    let i = index.to_le_bytes();
-    [cmd, i[0], i[1], sub, data[0], data[1], data[2], data[3]]
+    SdoResponse::Abort { at: Address::new(index, sub), code }.encode()
 }
 
 impl<const N: usize> SdoServer<N> {
@@ -99,11 +88,9 @@ impl<const N: usize> SdoServer<N> {
         let sb = self.sub_block?;
         let n = (self.len - sb.pos).min(7);
         let last = sb.pos + n >= self.len;
-        let mut f = [0u8; 8];
-        f[0] = sb.seq | if last { 0x80 } else { 0 };
-        f[1..1 + n].copy_from_slice(&self.buf[sb.pos..sb.pos + n]);
+        let segment = BlockSegment::new(sb.seq, &self.buf[sb.pos..sb.pos + n], last);
         self.sub_block = (!last && sb.seq < sb.blksize).then_some(SubBlock { pos: sb.pos + n, seq: sb.seq + 1, ..sb });
-        Some(f)
+        Some(segment.encode())
     }
 
     /// Is a segmented or block transfer in progress?
@@ -128,13 +115,13 @@ impl<const N: usize> SdoServer<N> {
         if !self.busy() || now_us < self.deadline_us {
             return None;
         }
-        let (index, sub) = self.current_addr();
+        let at = self.current_addr();
         self.reset();
-        Some(abort_frame(index, sub, AbortCode::TIMEOUT))
+        Some(SdoResponse::Abort { at, code: AbortCode::TIMEOUT }.encode())
     }
 
-    fn current_addr(&self) -> (u16, u8) {
-        match self.transfer {
+    fn current_addr(&self) -> Address {
+        let (index, sub) = match self.transfer {
             Transfer::Idle => (0, 0),
             Transfer::SegDownload { index, sub, .. }
             | Transfer::SegUpload { index, sub, .. }
@@ -143,221 +130,263 @@ impl<const N: usize> SdoServer<N> {
             | Transfer::BlockUploadStart { index, sub, .. }
             | Transfer::BlockUploading { index, sub, .. }
             | Transfer::BlockUploadEnd { index, sub } => (index, sub),
-        }
+        };
+        Address::new(index, sub)
     }
 
-    fn fail(&mut self, index: u16, sub: u8, code: AbortCode, out: &mut impl FnMut([u8; 8])) {
+    fn fail(&mut self, at: Address, code: AbortCode, out: &mut impl FnMut([u8; 8])) {
         self.reset();
-        out(abort_frame(index, sub, code));
+        out(SdoResponse::Abort { at, code }.encode());
     }
 
     /// Handles one request frame's data; every response frame goes to `out`.
     pub fn handle(&mut self, now_us: u64, data: &[u8], dict: &mut impl SdoDictionary, out: &mut impl FnMut([u8; 8])) {
-        let Ok(req) = <[u8; 8]>::try_from(data) else {
+        if data.len() != 8 {
             return; // not an SDO request: CiA 301 SDO frames are 8 bytes
-        };
+        }
         self.deadline_us = now_us.saturating_add(TIMEOUT_US);
         // Segments of a sub-block not sent by now are stale: the client has moved on.
         self.sub_block = None;
-        // Block download sub-block segments carry no command specifier.
+        // Block download sub-block segments carry no command specifier: in that state every
+        // frame but an abort is one.
         if let Transfer::BlockDownload { .. } = self.transfer {
-            if req[0] != 0x80 {
-                self.block_segment(&req, out);
+            if !sdo::is_abort(data) {
+                match BlockSegment::decode(data) {
+                    Ok(segment) => self.block_segment(segment, out),
+                    Err(_) => self.fail(self.current_addr(), AbortCode::BAD_SEQUENCE, out),
+                }
                 return;
             }
         }
-        let ccs = req[0] >> 5;
-        match ccs {
-            4 => self.reset(), // abort from the client: abandon silently
-            1 => self.initiate_download(&req, dict, out),
-            2 => self.initiate_upload(&req, dict, out),
-            0 => self.download_segment(&req, dict, out),
-            3 => self.upload_segment(&req, out),
-            6 => self.block_download(&req, dict, out),
-            5 => self.block_upload(&req, dict, out),
-            _ => {
-                let (i, s) = if self.busy() { self.current_addr() } else { addr(&req) };
-                self.fail(i, s, AbortCode::BAD_COMMAND, out)
+        let req = match SdoRequest::decode(data) {
+            Ok(req) => req,
+            Err(Malformed { at }) => {
+                let at = if self.busy() { self.current_addr() } else { at };
+                return self.fail(at, AbortCode::BAD_COMMAND, out);
             }
+        };
+        match req {
+            SdoRequest::Abort { .. } => self.reset(), // from the client: abandon silently
+            SdoRequest::InitiateDownload { at, download } => self.initiate_download(at, download, dict, out),
+            SdoRequest::DownloadSegment { toggle, chunk, last } => {
+                self.download_segment(toggle, chunk, last, dict, out)
+            }
+            SdoRequest::InitiateUpload { at } => self.initiate_upload(at, dict, out),
+            SdoRequest::UploadSegment { toggle } => self.upload_segment(toggle, out),
+            SdoRequest::BlockDownloadInitiate { at, crc, size } => {
+                self.block_download_initiate(at, crc, size, dict, out)
+            }
+            SdoRequest::BlockDownloadEnd { unused, crc } => self.block_download_end(unused, crc, dict, out),
+            SdoRequest::BlockUploadInitiate { at, crc, blksize, .. } => {
+                self.block_upload_initiate(at, crc, blksize, dict, out)
+            }
+            SdoRequest::BlockUploadStart => match self.transfer {
+                Transfer::BlockUploadStart { index, sub, blksize, crc } => {
+                    self.send_sub_block(index, sub, blksize, crc, 0)
+                }
+                _ => self.fail(self.current_addr(), AbortCode::BAD_COMMAND, out),
+            },
+            SdoRequest::BlockUploadAck { ackseq, blksize } => self.block_upload_ack(ackseq, blksize, out),
+            SdoRequest::BlockUploadEnded => match self.transfer {
+                Transfer::BlockUploadEnd { .. } => self.reset(),
+                _ => self.fail(self.current_addr(), AbortCode::BAD_COMMAND, out),
+            },
         }
     }
 
-    fn initiate_download(&mut self, req: &[u8; 8], dict: &mut impl SdoDictionary, out: &mut impl FnMut([u8; 8])) {
+    /// The start of every download: the entry must take writes, and an announced size must
+    /// fit it. Its capacity and whether the size is fixed, or `None` once the abort is out.
+    fn open_download(
+        &mut self,
+        at: Address,
+        announced: Option<usize>,
+        dict: &mut impl SdoDictionary,
+        out: &mut impl FnMut([u8; 8]),
+    ) -> Option<(usize, bool)> {
         self.reset();
-        let (index, sub) = addr(req);
-        let (capacity, fixed) = match dict.writable(index, sub) {
-            Ok(c) => c,
-            Err(code) => return self.fail(index, sub, code, out),
-        };
-        let expedited = req[0] & 0x02 != 0;
-        let sized = req[0] & 0x01 != 0;
-        if expedited {
-            let len = if sized {
-                4 - ((req[0] >> 2) & 0x03) as usize
-            } else if fixed {
-                capacity.min(4) // size not indicated: the entry's own size
-            } else {
-                // Text without a size: the four bytes, up to the first NUL.
-                req[4..8].iter().position(|&b| b == 0).unwrap_or(4)
-            };
-            if let Err(code) = check_size(len, capacity, fixed) {
-                return self.fail(index, sub, code, out);
-            }
-            match dict.write(index, sub, &req[4..4 + len]) {
-                Ok(()) => out(with_addr(0x60, index, sub, [0; 4])),
-                Err(code) => self.fail(index, sub, code, out),
-            }
-            return;
-        }
-        let size = sized.then(|| u32::from_le_bytes([req[4], req[5], req[6], req[7]]) as usize);
-        if let Some(n) = size {
-            if let Err(code) = check_size(n, capacity, fixed) {
-                return self.fail(index, sub, code, out);
-            }
-        }
-        self.transfer = Transfer::SegDownload { index, sub, size, toggle: 0 };
-        out(with_addr(0x60, index, sub, [0; 4]));
+        let checked = dict.writable(at.index, at.sub).and_then(|(capacity, fixed)| {
+            announced.map_or(Ok(()), |n| check_size(n, capacity, fixed)).map(|()| (capacity, fixed))
+        });
+        checked.map_err(|code| self.fail(at, code, out)).ok()
     }
 
-    fn download_segment(&mut self, req: &[u8; 8], dict: &mut impl SdoDictionary, out: &mut impl FnMut([u8; 8])) {
-        let Transfer::SegDownload { index, sub, size, toggle } = self.transfer else {
-            return self.fail(0, 0, AbortCode::BAD_COMMAND, out);
+    fn initiate_download(
+        &mut self,
+        at: Address,
+        download: Download,
+        dict: &mut impl SdoDictionary,
+        out: &mut impl FnMut([u8; 8]),
+    ) {
+        let announced = match download {
+            Download::Expedited(_) => None,
+            Download::Segmented { size } => size.map(|n| n as usize),
         };
-        let t = (req[0] >> 4) & 1;
-        if t != toggle {
-            return self.fail(index, sub, AbortCode::TOGGLE_BIT, out);
+        let Some((capacity, fixed)) = self.open_download(at, announced, dict, out) else { return };
+        let size = match download {
+            Download::Expedited(e) => {
+                let data = match e.size() {
+                    Some(_) => e.data(),
+                    // Size not indicated: the entry's own size.
+                    None if fixed => &e.bytes()[..capacity.min(4)],
+                    // Text without a size: the four bytes, up to the first NUL.
+                    None => {
+                        let b = e.bytes();
+                        &b[..b.iter().position(|&c| c == 0).unwrap_or(4)]
+                    }
+                };
+                if let Err(code) = check_size(data.len(), capacity, fixed) {
+                    return self.fail(at, code, out);
+                }
+                match dict.write(at.index, at.sub, data) {
+                    Ok(()) => out(SdoResponse::DownloadInitiated { at }.encode()),
+                    Err(code) => self.fail(at, code, out),
+                }
+                return;
+            }
+            Download::Segmented { .. } => announced,
+        };
+        self.transfer = Transfer::SegDownload { index: at.index, sub: at.sub, size, toggle: 0 };
+        out(SdoResponse::DownloadInitiated { at }.encode());
+    }
+
+    fn download_segment(
+        &mut self,
+        toggle_bit: bool,
+        chunk: Chunk,
+        last: bool,
+        dict: &mut impl SdoDictionary,
+        out: &mut impl FnMut([u8; 8]),
+    ) {
+        let Transfer::SegDownload { index, sub, size, toggle } = self.transfer else {
+            return self.fail(Address::new(0, 0), AbortCode::BAD_COMMAND, out);
+        };
+        let at = Address::new(index, sub);
+        if u8::from(toggle_bit) != toggle {
+            return self.fail(at, AbortCode::TOGGLE_BIT, out);
         }
-        let n = 7 - ((req[0] >> 1) & 0x07) as usize;
-        let last = req[0] & 1 != 0;
+        let n = chunk.len();
         if self.len + n > N || size.is_some_and(|s| self.len + n > s) {
             // More data than the entry or the announced size holds.
-            return self.fail(index, sub, AbortCode::TOO_LONG, out);
+            return self.fail(at, AbortCode::TOO_LONG, out);
         }
-        self.buf[self.len..self.len + n].copy_from_slice(&req[1..1 + n]);
+        self.buf[self.len..self.len + n].copy_from_slice(chunk.data());
         self.len += n;
+        let ack = SdoResponse::DownloadSegmentAck { toggle: toggle_bit }.encode();
         if last {
             let len = self.len;
             if size.is_some_and(|s| s != len) {
-                return self.fail(index, sub, AbortCode::LENGTH_MISMATCH, out);
+                return self.fail(at, AbortCode::LENGTH_MISMATCH, out);
             }
             let data = self.buf;
             self.reset();
             match dict.write(index, sub, &data[..len]) {
-                Ok(()) => out([0x20 | (t << 4), 0, 0, 0, 0, 0, 0, 0]),
+                Ok(()) => out(ack),
                 Err(code) => out(abort_frame(index, sub, code)),
             }
             return;
         }
         self.transfer = Transfer::SegDownload { index, sub, size, toggle: toggle ^ 1 };
-        out([0x20 | (t << 4), 0, 0, 0, 0, 0, 0, 0]);
+        out(ack);
     }
 
-    fn initiate_upload(&mut self, req: &[u8; 8], dict: &mut impl SdoDictionary, out: &mut impl FnMut([u8; 8])) {
+    fn initiate_upload(&mut self, at: Address, dict: &mut impl SdoDictionary, out: &mut impl FnMut([u8; 8])) {
         self.reset();
-        let (index, sub) = addr(req);
-        let len = match dict.read(index, sub, &mut self.buf) {
+        let len = match dict.read(at.index, at.sub, &mut self.buf) {
             Ok(n) => n.min(N),
-            Err(code) => return self.fail(index, sub, code, out),
+            Err(code) => return self.fail(at, code, out),
         };
-        if len <= 4 && len > 0 {
-            let mut d = [0u8; 4];
-            d[..len].copy_from_slice(&self.buf[..len]);
-            out(with_addr(0x43 | (((4 - len) as u8) << 2), index, sub, d));
+        if let Some(data) = (len > 0).then(|| Expedited::sized(&self.buf[..len])).flatten() {
+            out(SdoResponse::UploadExpedited { at, data }.encode());
             return;
         }
         self.len = len;
-        self.transfer = Transfer::SegUpload { index, sub, toggle: 0, pos: 0 };
-        out(with_addr(0x41, index, sub, (len as u32).to_le_bytes()));
+        self.transfer = Transfer::SegUpload { index: at.index, sub: at.sub, toggle: 0, pos: 0 };
+        out(SdoResponse::UploadSegmented { at, size: Some(len as u32) }.encode());
     }
 
-    fn upload_segment(&mut self, req: &[u8; 8], out: &mut impl FnMut([u8; 8])) {
+    fn upload_segment(&mut self, toggle_bit: bool, out: &mut impl FnMut([u8; 8])) {
         let Transfer::SegUpload { index, sub, toggle, pos } = self.transfer else {
-            return self.fail(0, 0, AbortCode::BAD_COMMAND, out);
+            return self.fail(Address::new(0, 0), AbortCode::BAD_COMMAND, out);
         };
-        let t = (req[0] >> 4) & 1;
-        if t != toggle || req[0] & 0x0F != 0 {
-            let code = if t != toggle { AbortCode::TOGGLE_BIT } else { AbortCode::BAD_COMMAND };
-            return self.fail(index, sub, code, out);
+        if u8::from(toggle_bit) != toggle {
+            return self.fail(Address::new(index, sub), AbortCode::TOGGLE_BIT, out);
         }
         let n = (self.len - pos).min(7);
         let last = pos + n >= self.len;
-        let mut f = [0u8; 8];
-        f[0] = (t << 4) | (((7 - n) as u8) << 1) | u8::from(last);
-        f[1..1 + n].copy_from_slice(&self.buf[pos..pos + n]);
+        let segment =
+            SdoResponse::UploadSegment { toggle: toggle_bit, chunk: Chunk::new(&self.buf[pos..pos + n]), last };
         if last {
             self.reset();
         } else {
             self.transfer = Transfer::SegUpload { index, sub, toggle: toggle ^ 1, pos: pos + n };
         }
-        out(f);
+        out(segment.encode());
     }
 
-    fn block_download(&mut self, req: &[u8; 8], dict: &mut impl SdoDictionary, out: &mut impl FnMut([u8; 8])) {
-        let cs = req[0] & 0x01;
-        if cs == 0 {
-            // Initiate.
-            self.reset();
-            let (index, sub) = addr(req);
-            let (capacity, fixed) = match dict.writable(index, sub) {
-                Ok(c) => c,
-                Err(code) => return self.fail(index, sub, code, out),
-            };
-            let crc = req[0] & 0x04 != 0;
-            let size = (req[0] & 0x02 != 0).then(|| u32::from_le_bytes([req[4], req[5], req[6], req[7]]) as usize);
-            if let Some(n) = size {
-                if let Err(code) = check_size(n, capacity, fixed) {
-                    return self.fail(index, sub, code, out);
-                }
-            }
-            self.transfer = Transfer::BlockDownload { index, sub, size, crc, expect_seq: 1, last_done: false };
-            let i = index.to_le_bytes();
-            out([0xA4, i[0], i[1], sub, BLOCK_SIZE, 0, 0, 0]);
+    fn block_download_initiate(
+        &mut self,
+        at: Address,
+        crc: bool,
+        size: Option<u32>,
+        dict: &mut impl SdoDictionary,
+        out: &mut impl FnMut([u8; 8]),
+    ) {
+        let size = size.map(|n| n as usize);
+        if self.open_download(at, size, dict, out).is_none() {
             return;
         }
-        // End of a block download.
+        self.transfer =
+            Transfer::BlockDownload { index: at.index, sub: at.sub, size, crc, expect_seq: 1, last_done: false };
+        out(SdoResponse::BlockDownloadInitiated { at, crc: true, blksize: BLOCK_SIZE }.encode());
+    }
+
+    fn block_download_end(
+        &mut self,
+        unused: u8,
+        crc_got: u16,
+        dict: &mut impl SdoDictionary,
+        out: &mut impl FnMut([u8; 8]),
+    ) {
         let Transfer::BlockDownloadEnd { index, sub, size, crc } = self.transfer else {
-            return self.fail(0, 0, AbortCode::BAD_COMMAND, out);
+            return self.fail(Address::new(0, 0), AbortCode::BAD_COMMAND, out);
         };
-        let unused = ((req[0] >> 2) & 0x07) as usize;
+        let at = Address::new(index, sub);
+        let unused = unused as usize;
         if unused > self.len || unused > 6 {
-            return self.fail(index, sub, AbortCode::LENGTH_MISMATCH, out);
+            return self.fail(at, AbortCode::LENGTH_MISMATCH, out);
         }
         let len = self.len - unused;
         if len > N {
-            return self.fail(index, sub, AbortCode::TOO_LONG, out);
+            return self.fail(at, AbortCode::TOO_LONG, out);
         }
         if size.is_some_and(|s| s != len) {
-            return self.fail(index, sub, AbortCode::LENGTH_MISMATCH, out);
+            return self.fail(at, AbortCode::LENGTH_MISMATCH, out);
         }
-        if crc && crc16(&self.buf[..len]) != u16::from_le_bytes([req[1], req[2]]) {
-            return self.fail(index, sub, AbortCode::CRC_ERROR, out);
+        if crc && sdo::block_crc(&self.buf[..len]) != crc_got {
+            return self.fail(at, AbortCode::CRC_ERROR, out);
         }
         let data = self.buf;
         self.reset();
         match dict.write(index, sub, &data[..len]) {
-            Ok(()) => out([0xA1, 0, 0, 0, 0, 0, 0, 0]),
+            Ok(()) => out(SdoResponse::BlockDownloadEnded.encode()),
             Err(code) => out(abort_frame(index, sub, code)),
         }
     }
 
-    fn block_segment(&mut self, req: &[u8; 8], out: &mut impl FnMut([u8; 8])) {
+    fn block_segment(&mut self, segment: BlockSegment, out: &mut impl FnMut([u8; 8])) {
         let Transfer::BlockDownload { index, sub, size, crc, expect_seq, last_done } = self.transfer else {
             return;
         };
-        let seq = req[0] & 0x7F;
-        let last = req[0] & 0x80 != 0;
-        if seq == 0 {
-            return self.fail(index, sub, AbortCode::BAD_SEQUENCE, out);
-        }
+        let BlockSegment { seq, last, data } = segment;
         let mut expect = expect_seq;
         let mut done = last_done;
         if seq == expect && !done {
             if self.len + 7 > N + 7 {
-                return self.fail(index, sub, AbortCode::TOO_LONG, out);
+                return self.fail(Address::new(index, sub), AbortCode::TOO_LONG, out);
             }
             // Past N only the last segment's padding can fall (the end checks it).
             let room = N.saturating_sub(self.len).min(7);
-            self.buf[self.len..self.len + room].copy_from_slice(&req[1..1 + room]);
+            self.buf[self.len..self.len + room].copy_from_slice(&data[..room]);
             self.len += 7;
             expect += 1;
             done = last;
@@ -366,8 +395,7 @@ impl<const N: usize> SdoServer<N> {
         // the client repeats from there.
         // Acknowledge at the end of a sub-block or after its last segment.
         if seq == BLOCK_SIZE || last {
-            let ackseq = expect - 1;
-            out([0xA2, ackseq, BLOCK_SIZE, 0, 0, 0, 0, 0]);
+            out(SdoResponse::BlockDownloadAck { ackseq: expect - 1, blksize: BLOCK_SIZE }.encode());
             if done {
                 self.transfer = Transfer::BlockDownloadEnd { index, sub, size, crc };
             } else {
@@ -378,50 +406,43 @@ impl<const N: usize> SdoServer<N> {
         self.transfer = Transfer::BlockDownload { index, sub, size, crc, expect_seq: expect, last_done: done };
     }
 
-    fn block_upload(&mut self, req: &[u8; 8], dict: &mut impl SdoDictionary, out: &mut impl FnMut([u8; 8])) {
-        let cs = req[0] & 0x03;
-        match (cs, self.transfer) {
-            (0, _) => {
-                self.reset();
-                let (index, sub) = addr(req);
-                let blksize = req[4];
-                if blksize == 0 || blksize > 127 {
-                    return self.fail(index, sub, AbortCode::BAD_BLOCK_SIZE, out);
-                }
-                let len = match dict.read(index, sub, &mut self.buf) {
-                    Ok(n) => n.min(N),
-                    Err(code) => return self.fail(index, sub, code, out),
-                };
-                self.len = len;
-                let crc = req[0] & 0x04 != 0;
-                self.transfer = Transfer::BlockUploadStart { index, sub, blksize, crc };
-                out(with_addr(0xC6, index, sub, (len as u32).to_le_bytes()));
-            }
-            (3, Transfer::BlockUploadStart { index, sub, blksize, crc }) => {
-                self.send_sub_block(index, sub, blksize, crc, 0);
-            }
-            (2, Transfer::BlockUploading { index, sub, blksize: _, crc, pos }) => {
-                let ackseq = req[1] as usize;
-                let blksize = req[2];
-                if blksize == 0 || blksize > 127 {
-                    return self.fail(index, sub, AbortCode::BAD_BLOCK_SIZE, out);
-                }
-                let acked = (pos + ackseq * 7).min(self.len);
-                if acked >= self.len {
-                    let unused = (7 - (self.len % 7)) % 7;
-                    let unused = if self.len == 0 { 7 } else { unused };
-                    let c = if crc { crc16(&self.buf[..self.len]) } else { 0 }.to_le_bytes();
-                    self.transfer = Transfer::BlockUploadEnd { index, sub };
-                    out([0xC1 | ((unused as u8) << 2), c[0], c[1], 0, 0, 0, 0, 0]);
-                } else {
-                    self.send_sub_block(index, sub, blksize, crc, acked);
-                }
-            }
-            (1, Transfer::BlockUploadEnd { .. }) => self.reset(),
-            _ => {
-                let (i, s) = self.current_addr();
-                self.fail(i, s, AbortCode::BAD_COMMAND, out)
-            }
+    fn block_upload_initiate(
+        &mut self,
+        at: Address,
+        crc: bool,
+        blksize: u8,
+        dict: &mut impl SdoDictionary,
+        out: &mut impl FnMut([u8; 8]),
+    ) {
+        self.reset();
+        if blksize == 0 || blksize > sdo::MAX_BLOCK_SIZE {
+            return self.fail(at, AbortCode::BAD_BLOCK_SIZE, out);
+        }
+        let len = match dict.read(at.index, at.sub, &mut self.buf) {
+            Ok(n) => n.min(N),
+            Err(code) => return self.fail(at, code, out),
+        };
+        self.len = len;
+        self.transfer = Transfer::BlockUploadStart { index: at.index, sub: at.sub, blksize, crc };
+        out(SdoResponse::BlockUploadInitiated { at, crc: true, size: Some(len as u32) }.encode());
+    }
+
+    fn block_upload_ack(&mut self, ackseq: u8, blksize: u8, out: &mut impl FnMut([u8; 8])) {
+        let Transfer::BlockUploading { index, sub, blksize: _, crc, pos } = self.transfer else {
+            return self.fail(self.current_addr(), AbortCode::BAD_COMMAND, out);
+        };
+        if blksize == 0 || blksize > sdo::MAX_BLOCK_SIZE {
+            return self.fail(Address::new(index, sub), AbortCode::BAD_BLOCK_SIZE, out);
+        }
+        let acked = (pos + ackseq as usize * 7).min(self.len);
+        if acked >= self.len {
+            let unused = (7 - (self.len % 7)) % 7;
+            let unused = if self.len == 0 { 7 } else { unused };
+            let crc = if crc { sdo::block_crc(&self.buf[..self.len]) } else { 0 };
+            self.transfer = Transfer::BlockUploadEnd { index, sub };
+            out(SdoResponse::BlockUploadEnd { unused: unused as u8, crc }.encode());
+        } else {
+            self.send_sub_block(index, sub, blksize, crc, acked);
         }
     }
 
@@ -504,7 +525,7 @@ mod tests {
         let unused = ((end[0] >> 2) & 7) as usize;
         got.truncate(got.len() - unused);
         assert_eq!(got, data.to_vec());
-        assert_eq!(u16::from_le_bytes([end[1], end[2]]), canopen_rs::sdo::block::crc16(&data));
+        assert_eq!(u16::from_le_bytes([end[1], end[2]]), sdo::block_crc(&data));
     }
 
     #[test]

@@ -1,6 +1,6 @@
 mod common;
-use canopen_rs::nmt::NmtState;
 use common::*;
+use myohand_device::nmt::NmtState;
 use myohand_device::node::Event;
 
 #[test]

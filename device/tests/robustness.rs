@@ -182,7 +182,7 @@ proptest! {
             b.node.handle_frame(b.now_us, &f, &mut HandHooks);
             b.drain();
             let answers = b.sent.iter().filter(|f| f.id() == SDO_TX).count();
-            if *id == SDO_RX && b.node.state() != canopen_rs::nmt::NmtState::Stopped && b.node.node_id() == ID {
+            if *id == SDO_RX && b.node.state() != myohand_device::nmt::NmtState::Stopped && b.node.node_id() == ID {
                 if data.len() != 8 {
                     prop_assert_eq!(answers, 0, "no answer to a non-request");
                 } else if !busy && data[0] >> 5 != 4 {

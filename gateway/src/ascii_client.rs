@@ -6,8 +6,8 @@ use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
 use std::time::Duration;
 
-use myohand_device::AbortCode;
 use myohand_od::DataType;
+use myohand_wire::AbortCode;
 
 use crate::sdo_client::SdoError;
 

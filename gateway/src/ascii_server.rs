@@ -59,7 +59,7 @@ fn gateway_error(seq: Option<u32>, e: GatewayError) -> String {
         GatewayError::Sdo(SdoError::Timeout(_)) => ascii::request_error(seq, RequestError::Timeout),
         // (Another gateway's refusal: only a client of one, never this core, says so.)
         GatewayError::Sdo(SdoError::Protocol(_) | SdoError::Gateway(_)) => {
-            ascii::abort_error(seq, myohand_device::AbortCode(0x0504_0001)) // invalid command specifier
+            ascii::abort_error(seq, myohand_wire::AbortCode(0x0504_0001)) // invalid command specifier
         }
         e @ (GatewayError::Held(_) | GatewayError::NotHeld(_)) => {
             ascii::request_error_because(seq, RequestError::State, &e.to_string())

@@ -10,7 +10,7 @@
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
-use myohand_device::CanFrame;
+use myohand_wire::CanFrame;
 
 /// The longest 8-byte standard frame with its worst-case bit stuffing, bits.
 pub const FRAME_BITS: f64 = 135.0;

@@ -13,23 +13,21 @@ pub struct Emcy {
 impl Emcy {
     /// From a frame on 0x080 + node; `None` if it is not an EMCY (wrong id or length).
     pub fn decode(id: u16, data: &[u8]) -> Option<Emcy> {
-        if !(0x081..=0x0FF).contains(&id) || data.len() != 8 {
-            return None;
-        }
-        let mut info = [0; 5];
-        info.copy_from_slice(&data[3..8]);
-        Some(Emcy { node: (id - 0x80) as u8, code: u16::from_le_bytes([data[0], data[1]]), register: data[2], info })
+        let node = myohand_wire::cob::emcy_node(id)?;
+        let e = myohand_wire::emcy::Emergency::decode(data)?;
+        Some(Emcy { node, code: e.code, register: e.register, info: e.info })
     }
 
     /// The error in words.
     pub fn meaning(&self) -> &'static str {
-        use myohand_device::hand::emcy_code as h;
+        use myohand_od::emcy_code as h;
+        use myohand_wire::emcy::code as c;
         match self.code {
             0x0000 => "error reset: no error active",
-            0x8130 => "heartbeat of a watched node lost",
-            0x8210 => "PDO not processed: too short",
-            0x8220 => "PDO longer than its mapping",
-            0x8250 => "RPDO timeout",
+            c::HEARTBEAT => "heartbeat of a watched node lost",
+            c::PDO_LENGTH => "PDO not processed: too short",
+            c::PDO_LENGTH_EXCEEDED => "PDO longer than its mapping",
+            c::RPDO_TIMEOUT => "RPDO timeout",
             h::STALL => "motor blocked (stall)",
             h::TEMPERATURE => "motor too hot",
             h::UNDERVOLTAGE => "battery undervoltage",

@@ -3,7 +3,7 @@
 //! `[1] 16 read 0x1017 0 u16` -> `[1] 1000`; `[2] 16 write 0x1017 0 u16 500` -> `[2] OK`;
 //! errors `[seq] ERROR: <code> #<text>` (100-108 request errors, 0x... SDO aborts).
 
-use myohand_device::AbortCode;
+use myohand_wire::AbortCode;
 
 /// Longest request accepted (a longer line is refused, never buffered without bound).
 pub const MAX_LINE: usize = 512;

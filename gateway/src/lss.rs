@@ -7,7 +7,7 @@
 use std::collections::VecDeque;
 
 use canopen_rs::lss::{FastscanMaster, LssAddress};
-use myohand_device::CanFrame;
+use myohand_wire::CanFrame;
 
 pub const MASTER_ID: u16 = 0x7E5;
 pub const SLAVE_ID: u16 = 0x7E4;

@@ -6,7 +6,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
-use myohand_device::CanFrame;
+use myohand_wire::CanFrame;
 
 use crate::budget::{Budget, FairQueue};
 use crate::emcy::Emcy;

@@ -11,7 +11,7 @@
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
-use myohand_device::CanFrame;
+use myohand_wire::CanFrame;
 
 /// A node's NMT state as its heartbeat reports it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -4,7 +4,9 @@
 //! object, or more data than the server announced, is refused and the transfer aborted on
 //! the bus; a response that does not arrive in time aborts with 0x05040000.
 
-use myohand_device::AbortCode;
+use myohand_wire::cob;
+use myohand_wire::sdo::{self, Address, BlockSegment, Chunk, Download, Expedited, SdoRequest, SdoResponse};
+use myohand_wire::AbortCode;
 
 /// Why a transfer failed.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
@@ -95,14 +97,9 @@ pub struct SdoClient {
 /// CiA 301's abort for a transfer the receiver cannot hold.
 const OUT_OF_MEMORY: AbortCode = AbortCode(0x0504_0005);
 
-fn frame(cmd: u8, index: u16, sub: u8, data: [u8; 4]) -> [u8; 8] {
-    let i = index.to_le_bytes();
-    [cmd, i[0], i[1], sub, data[0], data[1], data[2], data[3]]
-}
-
 /// An abort request frame.
 pub fn abort(index: u16, sub: u8, code: AbortCode) -> [u8; 8] {
-    frame(0x80, index, sub, code.0.to_le_bytes())
+    SdoRequest::Abort { at: Address::new(index, sub), code }.encode()
 }
 
 impl SdoClient {
@@ -121,10 +118,10 @@ impl SdoClient {
     }
 
     pub fn request_id(&self) -> u16 {
-        0x600 + self.node_id as u16
+        cob::sdo_rx(self.node_id)
     }
     pub fn response_id(&self) -> u16 {
-        0x580 + self.node_id as u16
+        cob::sdo_tx(self.node_id)
     }
     pub fn busy(&self) -> bool {
         self.state != State::Idle
@@ -136,50 +133,45 @@ impl SdoClient {
     /// Starts reading `index:sub`; returns the first request.
     pub fn upload(&mut self, now_us: u64, index: u16, sub: u8) -> [u8; 8] {
         self.begin(now_us, index, sub, State::UploadInit);
-        frame(0x40, index, sub, [0; 4])
+        SdoRequest::InitiateUpload { at: Address::new(index, sub) }.encode()
     }
 
     /// Starts writing `data` to `index:sub` (expedited up to 4 bytes, else segmented).
     pub fn download(&mut self, now_us: u64, index: u16, sub: u8, data: &[u8]) -> [u8; 8] {
-        let expedited = !data.is_empty() && data.len() <= 4;
-        self.begin(now_us, index, sub, State::DownloadInit { data: data.to_vec(), expedited });
-        if expedited {
-            let mut d = [0u8; 4];
-            d[..data.len()].copy_from_slice(data);
-            frame(0x23 | (((4 - data.len()) as u8) << 2), index, sub, d)
-        } else {
-            frame(0x21, index, sub, (data.len() as u32).to_le_bytes())
-        }
+        let expedited = Expedited::sized(data);
+        self.begin(now_us, index, sub, State::DownloadInit { data: data.to_vec(), expedited: expedited.is_some() });
+        let download = match expedited {
+            Some(e) => Download::Expedited(e),
+            None => Download::Segmented { size: Some(data.len() as u32) },
+        };
+        SdoRequest::InitiateDownload { at: Address::new(index, sub), download }.encode()
     }
 
     /// Starts a block upload (CiA 301 7.2.4.3.12): the server streams up to `blksize`
     /// segments per acknowledgement, with a CRC.
     pub fn upload_block(&mut self, now_us: u64, index: u16, sub: u8) -> [u8; 8] {
         self.begin(now_us, index, sub, State::BlockUpInit);
-        let mut f = frame(0xA4, index, sub, [0; 4]);
-        f[4] = self.blksize.clamp(1, 127);
-        f
+        let blksize = self.blksize.clamp(1, sdo::MAX_BLOCK_SIZE);
+        SdoRequest::BlockUploadInitiate { at: Address::new(index, sub), crc: true, blksize, pst: 0 }.encode()
     }
 
     /// Starts a block download of `data` (size indicated, CRC offered).
     pub fn download_block(&mut self, now_us: u64, index: u16, sub: u8, data: &[u8]) -> [u8; 8] {
         self.begin(now_us, index, sub, State::BlockDownInit { data: data.to_vec() });
-        frame(0xC6, index, sub, (data.len() as u32).to_le_bytes())
+        let size = Some(data.len() as u32);
+        SdoRequest::BlockDownloadInitiate { at: Address::new(index, sub), crc: true, size }.encode()
     }
 
     /// The next block of a block download, from segment `base`.
     fn send_block(&mut self, data: Vec<u8>, base: usize, blksize: u8, crc: bool) -> Step {
         let segments = data.len().div_ceil(7).max(1);
-        let n = (segments - base).min(blksize.clamp(1, 127) as usize);
+        let n = (segments - base).min(blksize.clamp(1, sdo::MAX_BLOCK_SIZE) as usize);
         let frames = (0..n)
             .map(|i| {
                 let seg = base + i;
-                let mut f = [0u8; 8];
-                f[0] = (i as u8 + 1) | if seg + 1 == segments { 0x80 } else { 0 };
                 let from = (seg * 7).min(data.len());
                 let to = (from + 7).min(data.len());
-                f[1..1 + to - from].copy_from_slice(&data[from..to]);
-                f
+                BlockSegment::new(i as u8 + 1, &data[from..to], seg + 1 == segments).encode()
             })
             .collect();
         self.state = State::BlockDownloading { data, base, sent: n, crc };
@@ -218,8 +210,19 @@ impl SdoClient {
         Some(self.finish(Err(SdoError::Timeout(self.timeout_ms)), Some(f)))
     }
 
-    fn addressed(&self, r: &[u8; 8]) -> bool {
-        u16::from_le_bytes([r[1], r[2]]) == self.index && r[3] == self.sub
+    fn at(&self) -> Address {
+        Address::new(self.index, self.sub)
+    }
+
+    /// Is `r` the initiate answer the transfer waits for?
+    fn expects(&self, r: &SdoResponse) -> bool {
+        matches!(
+            (&self.state, r),
+            (State::BlockDownInit { .. }, SdoResponse::BlockDownloadInitiated { .. })
+                | (State::BlockUpInit, SdoResponse::BlockUploadInitiated { .. })
+                | (State::UploadInit, SdoResponse::UploadExpedited { .. } | SdoResponse::UploadSegmented { .. })
+                | (State::DownloadInit { .. }, SdoResponse::DownloadInitiated { .. })
+        )
     }
 
     /// A frame received on the node's SDO response identifier.
@@ -227,38 +230,45 @@ impl SdoClient {
         if !self.busy() {
             return Step::Ignore;
         }
-        let Ok(r) = <[u8; 8]>::try_from(data) else {
+        if data.len() != 8 {
             return self.protocol("a response of the wrong length", AbortCode::GENERAL);
-        };
+        }
         self.deadline_us = now_us + self.timeout_ms * 1000;
-        if r[0] == 0x80 {
-            if !self.addressed(&r) && !matches!(self.state, State::Uploading { .. } | State::Downloading { .. }) {
+        // In a block upload's sub-block every frame but an abort is a data segment.
+        if let State::BlockUploading { size, crc, expect, last: false } = self.state {
+            if !sdo::is_abort(data) {
+                return self.block_upload_segment(data, size, crc, expect);
+            }
+        }
+        let r = match SdoResponse::decode(data) {
+            Ok(r) => r,
+            Err(_) => return self.protocol("not an SDO response", AbortCode::BAD_COMMAND),
+        };
+        if let SdoResponse::Abort { at, code } = r {
+            // A segment's abort may name no object.
+            if at != self.at() && !matches!(self.state, State::Uploading { .. } | State::Downloading { .. }) {
                 return self.protocol("an abort for another object", AbortCode::GENERAL);
             }
-            let code = AbortCode(u32::from_le_bytes([r[4], r[5], r[6], r[7]]));
             return self.finish(Err(SdoError::Aborted(code)), None);
         }
-        match std::mem::replace(&mut self.state, State::Idle) {
-            State::Idle => Step::Ignore,
-            State::BlockDownInit { data } => {
-                if r[0] & 0xFB != 0xA0 {
-                    return self.protocol("not a block download response", AbortCode::BAD_COMMAND);
+        // canopen-rs accepted 0x9999:9 while reading 0x2000:0: the initiate answer the
+        // transfer waits for must name the object asked for.
+        if self.expects(&r) && initiated(&r).is_some_and(|at| at != self.at()) {
+            return self.protocol("the response is for another object", AbortCode::GENERAL);
+        }
+        match (std::mem::replace(&mut self.state, State::Idle), r) {
+            (State::Idle, _) => Step::Ignore,
+            (State::BlockDownInit { data }, SdoResponse::BlockDownloadInitiated { crc, blksize, .. }) => {
+                if !(1..=sdo::MAX_BLOCK_SIZE).contains(&blksize) {
+                    return self.protocol("an invalid block size", AbortCode::BAD_BLOCK_SIZE);
                 }
-                if !self.addressed(&r) {
-                    return self.protocol("the response is for another object", AbortCode::GENERAL);
-                }
-                if !(1..=127).contains(&r[4]) {
-                    return self.protocol("an invalid block size", AbortCode(0x0504_0002));
-                }
-                self.send_block(data, 0, r[4], r[0] & 0x04 != 0)
+                self.send_block(data, 0, blksize, crc)
             }
-            State::BlockDownloading { data, base, sent, crc } => {
-                if r[0] != 0xA2 {
-                    return self.protocol("not a block acknowledgement", AbortCode::BAD_COMMAND);
-                }
-                let (ackseq, blksize) = (r[1] as usize, r[2]);
-                if ackseq > sent || !(1..=127).contains(&blksize) {
-                    return self.protocol("an acknowledgement of segments never sent", AbortCode(0x0504_0003));
+            (State::BlockDownInit { .. }, _) => self.protocol("not a block download response", AbortCode::BAD_COMMAND),
+            (State::BlockDownloading { data, base, sent, crc }, SdoResponse::BlockDownloadAck { ackseq, blksize }) => {
+                let ackseq = ackseq as usize;
+                if ackseq > sent || !(1..=sdo::MAX_BLOCK_SIZE).contains(&blksize) {
+                    return self.protocol("an acknowledgement of segments never sent", AbortCode::BAD_SEQUENCE);
                 }
                 // Segments after `ackseq` were lost: the next block starts again from there.
                 let base = base + ackseq;
@@ -266,111 +276,58 @@ impl SdoClient {
                 if base < segments {
                     return self.send_block(data, base, blksize, crc);
                 }
-                let unused = segments * 7 - data.len();
-                let mut f = [0u8; 8];
-                f[0] = 0xC1 | ((unused as u8) << 2);
-                if crc {
-                    f[1..3].copy_from_slice(&canopen_rs::sdo::block::crc16(&data).to_le_bytes());
-                }
+                let unused = (segments * 7 - data.len()) as u8;
+                let crc = if crc { sdo::block_crc(&data) } else { 0 };
                 self.state = State::BlockDownEnd;
-                Step::Send(f)
+                Step::Send(SdoRequest::BlockDownloadEnd { unused, crc }.encode())
             }
-            State::BlockDownEnd => {
-                if r[0] != 0xA1 {
-                    return self.protocol("not a block download end response", AbortCode::BAD_COMMAND);
-                }
-                self.finish(Ok(Vec::new()), None)
-            }
-            State::BlockUpInit => {
-                if r[0] & 0xE1 != 0xC0 {
-                    return self.protocol("not a block upload response", AbortCode::BAD_COMMAND);
-                }
-                if !self.addressed(&r) {
-                    return self.protocol("the response is for another object", AbortCode::GENERAL);
-                }
-                let size = (r[0] & 0x02 != 0).then(|| u32::from_le_bytes([r[4], r[5], r[6], r[7]]) as usize);
+            (State::BlockDownloading { .. }, _) => self.protocol("not a block acknowledgement", AbortCode::BAD_COMMAND),
+            (State::BlockDownEnd, SdoResponse::BlockDownloadEnded) => self.finish(Ok(Vec::new()), None),
+            (State::BlockDownEnd, _) => self.protocol("not a block download end response", AbortCode::BAD_COMMAND),
+            (State::BlockUpInit, SdoResponse::BlockUploadInitiated { crc, size, .. }) => {
+                let size = size.map(|n| n as usize);
                 if self.too_large(size) {
                     return self.protocol("an upload larger than the client's cap", OUT_OF_MEMORY);
                 }
-                self.state = State::BlockUploading { size, crc: r[0] & 0x04 != 0, expect: 1, last: false };
-                Step::Send([0xA3, 0, 0, 0, 0, 0, 0, 0])
+                self.state = State::BlockUploading { size, crc, expect: 1, last: false };
+                Step::Send(SdoRequest::BlockUploadStart.encode())
             }
-            State::BlockUploading { size, crc, expect, last } if !last => {
-                let seq = r[0] & 0x7F;
-                let mut expect = expect;
-                let mut last = false;
-                if seq == expect {
-                    self.buf.extend_from_slice(&r[1..8]);
-                    expect += 1;
-                    last = r[0] & 0x80 != 0;
-                    if size.is_some_and(|s| self.buf.len() > s + 6) {
-                        return self.protocol("more data than the server announced", AbortCode::TOO_LONG);
-                    }
-                    if self.too_large(None) {
-                        return self.protocol("an upload larger than the client's cap", OUT_OF_MEMORY);
-                    }
-                }
-                // Acknowledge at the end of a block or of the data (an out-of-order segment
-                // is ignored: the acknowledgement makes the server resend from there).
-                if last || seq == self.blksize.clamp(1, 127) || r[0] & 0x80 != 0 {
-                    let ack = [0xA2, expect - 1, self.blksize.clamp(1, 127), 0, 0, 0, 0, 0];
-                    self.state = State::BlockUploading { size, crc, expect: if last { expect } else { 1 }, last };
-                    return Step::Send(ack);
-                }
-                self.state = State::BlockUploading { size, crc, expect, last };
-                Step::Ignore
-            }
-            State::BlockUploading { size, crc, .. } => {
-                if r[0] & 0xE3 != 0xC1 {
-                    return self.protocol("not a block upload end", AbortCode::BAD_COMMAND);
-                }
-                let unused = ((r[0] >> 2) & 7) as usize;
-                let len = self.buf.len().saturating_sub(unused);
+            (State::BlockUpInit, _) => self.protocol("not a block upload response", AbortCode::BAD_COMMAND),
+            (State::BlockUploading { size, crc, .. }, SdoResponse::BlockUploadEnd { unused, crc: got }) => {
+                let len = self.buf.len().saturating_sub(unused as usize);
                 self.buf.truncate(len);
                 if size.is_some_and(|s| s != len) {
                     return self.protocol("less data than the server announced", AbortCode::LENGTH_MISMATCH);
                 }
-                if crc && canopen_rs::sdo::block::crc16(&self.buf) != u16::from_le_bytes([r[1], r[2]]) {
-                    return self.protocol("the block's CRC does not match", AbortCode(0x0504_0004));
+                if crc && sdo::block_crc(&self.buf) != got {
+                    return self.protocol("the block's CRC does not match", AbortCode::CRC_ERROR);
                 }
                 let data = std::mem::take(&mut self.buf);
-                self.finish(Ok(data), Some([0xA1, 0, 0, 0, 0, 0, 0, 0]))
+                self.finish(Ok(data), Some(SdoRequest::BlockUploadEnded.encode()))
             }
-            State::UploadInit => {
-                if r[0] >> 5 != 2 {
-                    return self.protocol("not an upload response", AbortCode::BAD_COMMAND);
+            (State::BlockUploading { .. }, _) => self.protocol("not a block upload end", AbortCode::BAD_COMMAND),
+            (State::UploadInit, SdoResponse::UploadExpedited { data, .. }) => {
+                // Size not indicated (0x42) is legal: the four bytes, the caller knows the type.
+                // The cap holds here too (found by fuzz/sdo_client with a cap under 4).
+                if self.too_large(Some(data.data().len())) {
+                    return self.protocol("an upload larger than the client's cap", OUT_OF_MEMORY);
                 }
-                if !self.addressed(&r) {
-                    // canopen-rs accepted 0x9999:9 while reading 0x2000:0.
-                    return self.protocol("the response is for another object", AbortCode::GENERAL);
-                }
-                let expedited = r[0] & 0x02 != 0;
-                let sized = r[0] & 0x01 != 0;
-                if expedited {
-                    // Size not indicated (0x42) is legal: the four bytes, the caller knows the type.
-                    let n = if sized { 4 - ((r[0] >> 2) & 3) as usize } else { 4 };
-                    // The cap holds here too (found by fuzz/sdo_client with a cap under 4).
-                    if self.too_large(Some(n)) {
-                        return self.protocol("an upload larger than the client's cap", OUT_OF_MEMORY);
-                    }
-                    return self.finish(Ok(r[4..4 + n].to_vec()), None);
-                }
-                let size = sized.then(|| u32::from_le_bytes([r[4], r[5], r[6], r[7]]) as usize);
+                self.finish(Ok(data.data().to_vec()), None)
+            }
+            (State::UploadInit, SdoResponse::UploadSegmented { size, .. }) => {
+                let size = size.map(|n| n as usize);
                 if self.too_large(size) {
                     return self.protocol("an upload larger than the client's cap", OUT_OF_MEMORY);
                 }
                 self.state = State::Uploading { toggle: 0, size };
-                Step::Send([0x60, 0, 0, 0, 0, 0, 0, 0])
+                Step::Send(SdoRequest::UploadSegment { toggle: false }.encode())
             }
-            State::Uploading { toggle, size } => {
-                if r[0] >> 5 != 0 {
-                    return self.protocol("not an upload segment", AbortCode::BAD_COMMAND);
-                }
-                if (r[0] >> 4) & 1 != toggle {
+            (State::UploadInit, _) => self.protocol("not an upload response", AbortCode::BAD_COMMAND),
+            (State::Uploading { toggle, size }, SdoResponse::UploadSegment { toggle: t, chunk, last }) => {
+                if u8::from(t) != toggle {
                     return self.protocol("toggle bit not alternated", AbortCode::TOGGLE_BIT);
                 }
-                let n = 7 - ((r[0] >> 1) & 7) as usize;
-                self.buf.extend_from_slice(&r[1..1 + n]);
+                self.buf.extend_from_slice(chunk.data());
                 if size.is_some_and(|s| self.buf.len() > s) {
                     // canopen-rs accepted 7 bytes after the server declared 2.
                     return self.protocol("more data than the server announced", AbortCode::TOO_LONG);
@@ -378,49 +335,82 @@ impl SdoClient {
                 if self.too_large(None) {
                     return self.protocol("an upload larger than the client's cap", OUT_OF_MEMORY);
                 }
-                if r[0] & 1 != 0 {
+                if last {
                     if size.is_some_and(|s| self.buf.len() != s) {
                         return self.protocol("less data than the server announced", AbortCode::LENGTH_MISMATCH);
                     }
                     let data = std::mem::take(&mut self.buf);
                     return self.finish(Ok(data), None);
                 }
-                let t = toggle ^ 1;
-                self.state = State::Uploading { toggle: t, size };
-                Step::Send([0x60 | (t << 4), 0, 0, 0, 0, 0, 0, 0])
+                self.state = State::Uploading { toggle: toggle ^ 1, size };
+                Step::Send(SdoRequest::UploadSegment { toggle: !t }.encode())
             }
-            State::DownloadInit { data, expedited } => {
-                if r[0] != 0x60 {
-                    return self.protocol("not a download response", AbortCode::BAD_COMMAND);
-                }
-                if !self.addressed(&r) {
-                    return self.protocol("the response is for another object", AbortCode::GENERAL);
-                }
+            (State::Uploading { .. }, _) => self.protocol("not an upload segment", AbortCode::BAD_COMMAND),
+            (State::DownloadInit { data, expedited }, SdoResponse::DownloadInitiated { .. }) => {
                 if expedited {
                     return self.finish(Ok(Vec::new()), None);
                 }
                 self.next_segment(data, 0, 0)
             }
-            State::Downloading { data, pos, toggle } => {
-                if r[0] != 0x20 | (toggle << 4) {
-                    let why = if r[0] & 0xE0 == 0x20 { "toggle bit not alternated" } else { "not a segment response" };
-                    return self.protocol(why, AbortCode::TOGGLE_BIT);
+            (State::DownloadInit { .. }, _) => self.protocol("not a download response", AbortCode::BAD_COMMAND),
+            (State::Downloading { data, pos, toggle }, SdoResponse::DownloadSegmentAck { toggle: t }) => {
+                if u8::from(t) != toggle {
+                    return self.protocol("toggle bit not alternated", AbortCode::TOGGLE_BIT);
                 }
                 if pos >= data.len() {
                     return self.finish(Ok(Vec::new()), None);
                 }
                 self.next_segment(data, pos, toggle ^ 1)
             }
+            (State::Downloading { .. }, _) => self.protocol("not a segment response", AbortCode::TOGGLE_BIT),
         }
     }
 
+    /// A data segment of a block upload's sub-block.
+    fn block_upload_segment(&mut self, data: &[u8], size: Option<usize>, crc: bool, expect: u8) -> Step {
+        // Sequence 0 is no segment: ignored like one out of order.
+        let Ok(segment) = BlockSegment::decode(data) else { return Step::Ignore };
+        let mut expect = expect;
+        let mut last = false;
+        if segment.seq == expect {
+            self.buf.extend_from_slice(&segment.data);
+            expect += 1;
+            last = segment.last;
+            if size.is_some_and(|s| self.buf.len() > s + 6) {
+                return self.protocol("more data than the server announced", AbortCode::TOO_LONG);
+            }
+            if self.too_large(None) {
+                return self.protocol("an upload larger than the client's cap", OUT_OF_MEMORY);
+            }
+        }
+        // Acknowledge at the end of a block or of the data (an out-of-order segment is
+        // ignored: the acknowledgement makes the server resend from there).
+        let blksize = self.blksize.clamp(1, sdo::MAX_BLOCK_SIZE);
+        if last || segment.seq == blksize || segment.last {
+            self.state = State::BlockUploading { size, crc, expect: if last { expect } else { 1 }, last };
+            return Step::Send(SdoRequest::BlockUploadAck { ackseq: expect - 1, blksize }.encode());
+        }
+        self.state = State::BlockUploading { size, crc, expect, last };
+        Step::Ignore
+    }
+
     fn next_segment(&mut self, data: Vec<u8>, pos: usize, toggle: u8) -> Step {
-        let n = (data.len() - pos).min(7);
-        let last = pos + n >= data.len();
-        let mut f = [0u8; 8];
-        f[0] = (toggle << 4) | (((7 - n) as u8) << 1) | u8::from(last);
-        f[1..1 + n].copy_from_slice(&data[pos..pos + n]);
-        self.state = State::Downloading { data, pos: pos + n, toggle };
+        let chunk = Chunk::new(&data[pos..]);
+        let last = pos + chunk.len() >= data.len();
+        let f = SdoRequest::DownloadSegment { toggle: toggle == 1, chunk, last }.encode();
+        self.state = State::Downloading { data, pos: pos + chunk.len(), toggle };
         Step::Send(f)
+    }
+}
+
+/// The object an initiate response names (the others name none).
+fn initiated(r: &SdoResponse) -> Option<Address> {
+    match *r {
+        SdoResponse::DownloadInitiated { at }
+        | SdoResponse::UploadExpedited { at, .. }
+        | SdoResponse::UploadSegmented { at, .. }
+        | SdoResponse::BlockDownloadInitiated { at, .. }
+        | SdoResponse::BlockUploadInitiated { at, .. } => Some(at),
+        _ => None,
     }
 }

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use myohand_bus::canbus::{AsyncCanBus, BusError, BusEvent};
-use myohand_device::CanFrame;
+use myohand_wire::CanFrame;
 use serde::Serialize;
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 

@@ -44,7 +44,7 @@ fn the_master_starts_a_booting_hand_watches_it_and_restarts_it_after_a_reboot() 
     let m = sim.get::<MasterDevice>(master).unwrap();
     assert!(m.events.iter().any(|(_, e)| *e == MasterEvent::Up { node: 16 }), "{:?}", m.events);
     assert_eq!(m.m.nodes()[&16].state, State::Operational, "auto-started");
-    assert_eq!(sim.get::<SimHand<RamNvm>>(hand).unwrap().node.state(), canopen_rs_state_operational());
+    assert_eq!(sim.get::<SimHand<RamNvm>>(hand).unwrap().node.state(), operational());
 
     // The hand's controller goes bus-off: silent for longer than the timeout.
     let hand_ep = sim.endpoint(hand);
@@ -64,6 +64,6 @@ fn the_master_starts_a_booting_hand_watches_it_and_restarts_it_after_a_reboot() 
     assert_eq!(m.m.nodes()[&16].state, State::Operational);
 }
 
-fn canopen_rs_state_operational() -> canopen_rs::nmt::NmtState {
-    canopen_rs::nmt::NmtState::Operational
+fn operational() -> myohand_device::nmt::NmtState {
+    myohand_device::nmt::NmtState::Operational
 }

@@ -12,6 +12,7 @@
 #![cfg_attr(not(feature = "std"), no_std)]
 #![deny(unsafe_code)]
 
+pub mod emcy_code;
 pub mod entry;
 pub mod pdo;
 pub mod table;

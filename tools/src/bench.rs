@@ -4,9 +4,9 @@
 use std::path::Path;
 
 use anyhow::bail;
-use myohand_device::CanFrame;
 use myohand_od::pdo::{rpdo1_cob_id, tpdo_cob_id, GripCommand, HandHealth, HandStatus};
 use myohand_od::table::command;
+use myohand_wire::CanFrame;
 use serde_json::json;
 
 use crate::client::Client;

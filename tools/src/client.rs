@@ -3,9 +3,9 @@
 //! interface (`--gateway HOST:PORT`: SDO and NMT only, the gateway owns the bus).
 
 use anyhow::anyhow;
-use myohand_device::CanFrame;
 use myohand_gateway::ascii_client::AsciiClient;
 use myohand_gateway::sdo_client::{SdoClient, SdoError, Step};
+use myohand_wire::CanFrame;
 
 use crate::link::Link;
 

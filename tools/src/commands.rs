@@ -3,10 +3,10 @@
 use std::path::Path;
 
 use anyhow::{anyhow, bail, Context};
-use myohand_device::CanFrame;
 use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
 use myohand_od::table::{command, fault, grip_mode, state};
 use myohand_od::{by_name, suggest, EntryRef};
+use myohand_wire::CanFrame;
 use serde_json::json;
 
 use crate::client::{cli, Client, Sdo, Value};

@@ -4,11 +4,11 @@
 use std::path::Path;
 
 use anyhow::Context;
-use myohand_device::CanFrame;
 use myohand_gateway::emcy::Emcy;
 use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
 use myohand_od::table::command;
 use myohand_sim::plant::Object;
+use myohand_wire::CanFrame;
 use serde_json::Value;
 
 use crate::client::Client;

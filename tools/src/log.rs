@@ -4,7 +4,7 @@ use std::path::Path;
 
 use anyhow::{anyhow, Context};
 use myohand_bus::candump::{self, Entry};
-use myohand_device::CanFrame;
+use myohand_wire::CanFrame;
 
 use crate::link::Link;
 

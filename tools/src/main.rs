@@ -465,7 +465,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 let c = connect(&cli)?;
                 let mut rec = log::Recorder::new(c.into_link()?);
                 if *start {
-                    link::Link::send(&mut rec, myohand_device::CanFrame::new(0, &[0x01, cli.node]).expect("NMT"));
+                    link::Link::send(
+                        &mut rec,
+                        myohand_wire::nmt::NmtFrame::new(myohand_wire::nmt::NmtCommand::StartRemoteNode, cli.node)
+                            .to_frame(),
+                    );
                 }
                 link::Link::wait(&mut rec, ms);
                 let n = rec.save(file)?;

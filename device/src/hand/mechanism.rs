@@ -1,13 +1,8 @@
 //! The mechanism as the firmware uses it: the kinematics of `myohand-kinematics` sampled
-//! once along the stroke per grip mode, then interpolated every control tick (a few float
-//! operations instead of a loop-closure or a cable solve).
+//! along the stroke per grip mode at build time (`build.rs`), then interpolated every control
+//! tick (a few float operations instead of a loop-closure or a cable solve).
 
-use myohand_kinematics::{CableHand, FourBar, GripMode, Mechanism};
-
-pub const SAMPLES: usize = 48;
-/// Force per N.m is capped here (the four-bar's tangential contact makes it unbounded): a
-/// large value only makes the force estimate, and so the stop, come earlier.
-const MAX_FORCE_PER_NM: f32 = 30.0;
+include!(concat!(env!("OUT_DIR"), "/mechanism_tables.rs"));
 
 /// One grip mode's stroke.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -20,24 +15,6 @@ pub struct Table {
 }
 
 impl Table {
-    fn build<M: Mechanism>(m: &M) -> Table {
-        let (lo, hi) = m.finger_range();
-        let mut t = Table {
-            closed_deg: lo.to_degrees() as f32,
-            open_deg: hi.to_degrees() as f32,
-            aperture_mm: [0.0; SAMPLES],
-            force_per_nm: [0.0; SAMPLES],
-        };
-        for i in 0..SAMPLES {
-            let a = lo + (hi - lo) * i as f64 / (SAMPLES - 1) as f64;
-            if let Ok(s) = m.state(a) {
-                t.aperture_mm[i] = s.aperture_mm as f32;
-                t.force_per_nm[i] = (s.grip_force_n(1.0) as f32).min(MAX_FORCE_PER_NM);
-            }
-        }
-        t
-    }
-
     fn pos(&self, deg: f32) -> (usize, f32) {
         let u = ((deg - self.closed_deg) / (self.open_deg - self.closed_deg)).clamp(0.0, 1.0) * (SAMPLES - 1) as f32;
         let i = (u as usize).min(SAMPLES - 2);
@@ -85,14 +62,9 @@ impl Mechanisms {
     /// 0: the tridigital four-bar (one grip), 1: the cable hand.
     pub fn new(mechanism: u8) -> Mechanisms {
         if mechanism == 0 {
-            let t = Table::build(&FourBar::paper());
-            Mechanisms { mechanism, opposed: t, lateral: t }
+            Mechanisms { mechanism, opposed: FOUR_BAR, lateral: FOUR_BAR }
         } else {
-            Mechanisms {
-                mechanism,
-                opposed: Table::build(&CableHand::paper(GripMode::Opposed)),
-                lateral: Table::build(&CableHand::paper(GripMode::Lateral)),
-            }
+            Mechanisms { mechanism, opposed: CABLE_OPPOSED, lateral: CABLE_LATERAL }
         }
     }
 
@@ -109,6 +81,21 @@ impl Mechanisms {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use myohand_kinematics::{CableHand, FourBar, GripMode, Mechanism};
+
+    #[test]
+    fn the_four_bar_table_interpolates_its_kinematics() {
+        let m = Mechanisms::new(0);
+        let f = FourBar::paper();
+        let (lo, hi) = f.finger_range();
+        for k in 1..10 {
+            let a = lo + (hi - lo) * k as f64 / 10.0;
+            let s = f.state(a).unwrap();
+            let deg = a.to_degrees() as f32;
+            assert!((m.opposed.aperture_mm(deg) - s.aperture_mm as f32).abs() < 0.3, "at {deg} deg");
+        }
+        assert_eq!(m.opposed, m.lateral, "one grip");
+    }
 
     #[test]
     fn the_tables_interpolate_the_kinematics() {

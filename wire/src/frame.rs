@@ -27,6 +27,18 @@ impl CanFrame {
         CanFrame { id: id & 0x7FF, len: 8, data }
     }
 
+    /// A frame of `N` bytes (`N` at most 8, checked when built).
+    pub const fn full_len<const N: usize>(id: u16, data: [u8; N]) -> CanFrame {
+        const { assert!(N <= 8) };
+        let mut d = [0u8; 8];
+        let mut i = 0;
+        while i < N {
+            d[i] = data[i];
+            i += 1;
+        }
+        CanFrame { id: id & 0x7FF, len: N as u8, data: d }
+    }
+
     pub fn id(&self) -> u16 {
         self.id
     }
