@@ -92,8 +92,12 @@ fn main() {
             }
         }
         "sdo" => {
-            let read = CanFrame::new(0x610, &[0x40, 0x00, 0x21, 0x01, 0, 0, 0, 0]).unwrap();
-            let write = CanFrame::new(0x610, &[0x2B, 0x17, 0x10, 0x00, 0xE8, 0x03, 0, 0]).unwrap();
+            use myohand_wire::sdo::{Address, Download, Expedited, SdoRequest};
+            let read = SdoRequest::InitiateUpload { at: Address::new(0x2100, 1) };
+            let heartbeat = Expedited::sized(&1000u16.to_le_bytes()).unwrap();
+            let write =
+                SdoRequest::InitiateDownload { at: Address::new(0x1017, 0), download: Download::Expedited(heartbeat) };
+            let (read, write) = (CanFrame::full(0x610, read.encode()), CanFrame::full(0x610, write.encode()));
             for i in 0..n {
                 let f = if i % 2 == 0 { &read } else { &write };
                 node.handle_frame(now, f, &mut ());

@@ -20,8 +20,8 @@ use canopen_rs::lss::{LssAddress, LssSlave, LssState};
 /// Node id of a hand that has none yet (configured by LSS).
 pub const UNCONFIGURED: u8 = 0xFF;
 /// LSS master to slave, slave to master.
-pub const MASTER_COB: u16 = 0x7E5;
-pub const SLAVE_COB: u16 = 0x7E4;
+pub const MASTER_COB: u16 = myohand_wire::cob::LSS_MASTER;
+pub const SLAVE_COB: u16 = myohand_wire::cob::LSS_SLAVE;
 
 /// CiA 305 standard bit timing table (index -> kbit/s); index 5 is reserved.
 pub const BIT_RATES: [Option<u16>; 9] =

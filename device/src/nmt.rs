@@ -2,44 +2,17 @@
 //! to, and what each state lets through (7.3.2.2, table 47). The resets are carried out by
 //! the node, which owns what they reload.
 
-pub use myohand_wire::nmt::{NmtCommand, NmtState};
-
-/// The NMT command's identifier.
-pub const COB: u16 = 0x000;
-/// Error control (heartbeat and boot-up): 0x700 + node id.
-pub const ERROR_CONTROL: u16 = 0x700;
-
-/// The error-control identifier of `node`.
-pub const fn error_control_cob(node: u8) -> u16 {
-    ERROR_CONTROL + node as u16
-}
-
-/// Is `id` another node's error-control identifier (0x701-0x77F)?
-pub fn is_error_control(id: u16) -> bool {
-    (ERROR_CONTROL + 1..=ERROR_CONTROL + 0x7F).contains(&id)
-}
-
-/// An error-control frame of another node as `(node, state)`: one byte, else none.
-pub fn heartbeat_of(id: u16, data: &[u8]) -> Option<(u8, u8)> {
-    match data {
-        [state] if is_error_control(id) => Some(((id - ERROR_CONTROL) as u8, *state)),
-        _ => None,
-    }
-}
+pub use myohand_wire::nmt::{Heartbeat, NmtCommand, NmtFrame, NmtState};
 
 /// The command in an NMT frame if it is addressed to `node_id` (0 is every node). Exactly
-/// two bytes, else not an NMT command (7.2.8.3.1). A node without an id (LSS
-/// unconfigured, `unconfigured`) only leaves that state through a reset.
+/// two bytes with a known specifier, else not an NMT command (7.2.8.3.1). A node without an
+/// id (LSS unconfigured, `unconfigured`) only leaves that state through a reset.
 pub fn addressed(data: &[u8], node_id: u8, unconfigured: bool) -> Option<NmtCommand> {
-    let [cs, target] = data else { return None };
-    if *target != 0 && *target != node_id {
+    let f = NmtFrame::decode(data).filter(|f| f.addresses(node_id))?;
+    if unconfigured && !matches!(f.command, NmtCommand::ResetNode | NmtCommand::ResetCommunication) {
         return None;
     }
-    let cmd = NmtCommand::from_byte(*cs)?;
-    if unconfigured && !matches!(cmd, NmtCommand::ResetNode | NmtCommand::ResetCommunication) {
-        return None;
-    }
-    Some(cmd)
+    Some(f.command)
 }
 
 /// The state a state command moves to; `None` for the two resets.
@@ -95,9 +68,5 @@ mod tests {
         assert!(!accepts(NmtState::PreOperational, Service::Pdo));
         assert!(!accepts(NmtState::Stopped, Service::Sdo));
         assert!(accepts(NmtState::Operational, Service::Pdo));
-        assert_eq!(heartbeat_of(0x705, &[5]), Some((5, 5)));
-        assert_eq!(heartbeat_of(0x700, &[5]), None);
-        assert_eq!(heartbeat_of(0x705, &[5, 0]), None);
-        assert_eq!(heartbeat_of(0x780, &[5]), None);
     }
 }

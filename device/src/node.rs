@@ -23,12 +23,13 @@ use crate::hand::usage;
 use crate::heartbeat::{ConsumerEvent, Consumers, Producer, Verdict};
 use crate::lss::Lss;
 pub use crate::lss::{BIT_RATES as LSS_BIT_RATES, UNCONFIGURED};
-use crate::nmt::{self, NmtCommand, NmtState, Service};
+use crate::nmt::{self, Heartbeat, NmtCommand, NmtState, Service};
 use crate::pdo::{self, Pdos};
 use crate::sdo::{SdoDictionary, SdoServer, MAX_OBJECT};
 use crate::storage::parameters;
 use crate::storage::{Group, NvmDevice, ParamStore, Step, BANK_SIZE};
 use crate::values::{Values, LABEL_INDEX};
+use myohand_wire::cob;
 
 const ERROR_REGISTER: usize = myohand_od::ordinal(0x1001, 0);
 const SYNC_COB: usize = myohand_od::ordinal(0x1005, 0);
@@ -252,9 +253,13 @@ impl<D: NvmDevice> Node<D> {
 
     fn send(&mut self, id: u16, data: &[u8]) {
         if let Some(f) = CanFrame::new(id, data) {
-            if self.tx.push_back(f).is_err() {
-                self.overflows += 1;
-            }
+            self.send_frame(f);
+        }
+    }
+
+    fn send_frame(&mut self, f: CanFrame) {
+        if self.tx.push_back(f).is_err() {
+            self.overflows += 1;
         }
     }
 
@@ -265,7 +270,7 @@ impl<D: NvmDevice> Node<D> {
     }
 
     fn sdo_cob(&self) -> u16 {
-        0x580 + self.node_id as u16
+        cob::sdo_tx(self.node_id)
     }
 
     /// The next frame to put on the bus: the queued ones, then the segments of a block
@@ -316,7 +321,7 @@ impl<D: NvmDevice> Node<D> {
         self.consumers.configure(&self.values);
         self.producer.configure(now_us, self.values.of::<0x1017, 0>() as u16);
         self.state = NmtState::Initialising;
-        self.send(nmt::error_control_cob(self.node_id), &[0x00]);
+        self.send_frame(Heartbeat::new(self.node_id, NmtState::Initialising).to_frame());
         self.set_state(NmtState::PreOperational);
     }
 
@@ -374,14 +379,14 @@ impl<D: NvmDevice> Node<D> {
         if id == crate::lss::MASTER_COB {
             return self.lss_frame(now_us, data);
         }
-        if id == nmt::COB {
+        if id == cob::NMT {
             return self.nmt(now_us, data);
         }
         if self.node_id == UNCONFIGURED || self.state == NmtState::Initialising {
             return;
         }
-        if nmt::is_error_control(id) {
-            if let Some((node, state)) = nmt::heartbeat_of(id, data) {
+        if cob::error_control_node(id).is_some() {
+            if let Some(Heartbeat { node, state }) = Heartbeat::decode(frame) {
                 let behaviour = self.values.of::<0x1029, 1>();
                 for v in self.consumers.on_heartbeat(now_us, node, state, behaviour, self.state) {
                     self.consumer_verdict(v);
@@ -392,7 +397,7 @@ impl<D: NvmDevice> Node<D> {
         if !nmt::accepts(self.state, Service::Sdo) {
             return; // only NMT and error control while stopped
         }
-        if id == 0x600 + self.node_id as u16 {
+        if id == cob::sdo_rx(self.node_id) {
             return self.sdo_frame(now_us, data, hooks);
         }
         if id == (self.values.slot(SYNC_COB) & 0x7FF) as u16 && data.len() <= 1 {
@@ -535,8 +540,7 @@ impl<D: NvmDevice> Node<D> {
             return;
         }
         if self.producer.due(now_us) {
-            let s = self.state as u8;
-            self.send(nmt::error_control_cob(self.node_id), &[s]);
+            self.send_frame(Heartbeat::new(self.node_id, self.state).to_frame());
         }
         let behaviour = self.values.of::<0x1029, 1>();
         for v in self.consumers.check(now_us, behaviour, self.state) {

@@ -9,8 +9,8 @@ use std::collections::VecDeque;
 use canopen_rs::lss::{FastscanMaster, LssAddress};
 use myohand_wire::CanFrame;
 
-pub const MASTER_ID: u16 = 0x7E5;
-pub const SLAVE_ID: u16 = 0x7E4;
+pub const MASTER_ID: u16 = myohand_wire::cob::LSS_MASTER;
+pub const SLAVE_ID: u16 = myohand_wire::cob::LSS_SLAVE;
 
 /// One LSS exchange.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

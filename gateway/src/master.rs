@@ -6,6 +6,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
+use myohand_wire::cob::{self, Cob};
 use myohand_wire::CanFrame;
 
 use crate::budget::{Budget, FairQueue};
@@ -299,19 +300,18 @@ impl Core {
     pub fn handle_frame(&mut self, now_us: u64, frame: &CanFrame) {
         self.stats.frames_in += 1;
         let id = frame.id();
-        match id {
-            crate::lss::SLAVE_ID => {
+        match cob::classify(id) {
+            Cob::LssSlave => {
                 self.lss.handle_frame(now_us, frame.data());
                 self.collect_lss();
             }
-            0x701..=0x77F => {
+            Cob::ErrorControl(_) => {
                 if frame.len() != 1 {
                     self.stats.malformed += 1;
                 }
                 self.nmt.handle_frame(now_us, frame);
             }
-            0x581..=0x5FF => {
-                let node = (id - 0x580) as u8;
+            Cob::SdoTx(node) => {
                 if let Some(n) = self.sdo.get_mut(&node) {
                     if n.current.is_some() {
                         let step = n.client.handle_response(now_us, frame.data());
@@ -319,7 +319,7 @@ impl Core {
                     }
                 }
             }
-            0x081..=0x0FF => match Emcy::decode(id, frame.data()) {
+            Cob::Emcy(_) => match Emcy::decode(id, frame.data()) {
                 Some(emcy) => {
                     self.stats.emcys += 1;
                     if self.emcy_log.len() >= self.emcy_capacity {

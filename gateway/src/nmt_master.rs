@@ -11,6 +11,7 @@
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
+use myohand_wire::nmt::{Heartbeat, NmtState};
 use myohand_wire::CanFrame;
 
 /// A node's NMT state as its heartbeat reports it.
@@ -205,16 +206,11 @@ impl NmtMaster {
     }
 
     pub fn handle_frame(&mut self, now_us: u64, frame: &CanFrame) {
-        let id = frame.id();
-        let [b] = frame.data() else { return };
-        if !(0x701..=0x77F).contains(&id) {
-            return;
-        }
-        let node = (id - 0x700) as u8;
+        let Some(Heartbeat { node, state }) = Heartbeat::decode(frame) else { return };
         if node == self.node_id {
             return;
         }
-        let Some(state) = State::from_byte(*b) else { return };
+        let Some(state) = State::from_byte(state) else { return };
         let first_sighting = !self.nodes.contains_key(&node);
         match self.nodes.get_mut(&node) {
             None => {
@@ -263,7 +259,7 @@ impl NmtMaster {
 
     pub fn handle_timeout(&mut self, now_us: u64) {
         if self.heartbeat_ms > 0 && now_us >= self.next_hb_us {
-            self.tx.push_back(CanFrame::new(0x700 + self.node_id as u16, &[0x05]).expect("heartbeat"));
+            self.tx.push_back(Heartbeat::new(self.node_id, NmtState::Operational).to_frame());
             // At a fixed rate, on the schedule rather than from the late wake-up (a timer's
             // millisecond rounding made every period 21 ms of 20); more than a period late
             // (a stalled host), it starts afresh rather than bursting to catch up.

@@ -3,6 +3,7 @@
 //! return, EMCY, the HTTP API and its event stream, the token, a hand swapped for another
 //! (its approved profile restored), a babbling node, malformed frames, 127 nodes.
 
+use myohand_wire::nmt::{Heartbeat, NmtState};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -93,7 +94,10 @@ impl Sniffer {
         let end = std::time::Instant::now() + Duration::from_secs(3);
         loop {
             let f = self.frames();
-            if f.iter().any(|f| f.id() == 0x710 && f.data()[0] & 0x7F == 0x05) || std::time::Instant::now() > end {
+            let operational = |f: &CanFrame| {
+                Heartbeat::decode(f).is_some_and(|h| h.node == 16 && h.nmt_state() == Some(NmtState::Operational))
+            };
+            if f.iter().any(operational) || std::time::Instant::now() > end {
                 return f;
             }
             std::thread::sleep(Duration::from_millis(10));
@@ -122,16 +126,22 @@ fn started_only_after_the_restore(frames: &[CanFrame]) -> usize {
     let find = |what: &str, p: &dyn Fn(&CanFrame) -> bool| {
         after.iter().position(p).unwrap_or_else(|| panic!("no {what} after the last boot-up"))
     };
-    let sdo_to = |f: &CanFrame, ccs: u8, index: u16, sub: Option<u8>| {
-        f.id() == 0x610
-            && f.data()[0] >> 5 == ccs
-            && f.data()[1..3] == [index as u8, (index >> 8) as u8]
-            && sub.is_none_or(|s| f.data()[3] == s)
+    use myohand_wire::sdo::SdoRequest;
+    // A download (`write`) or an upload request to the hand for `index` (and `sub`, if given).
+    let sdo_to = |f: &CanFrame, write: bool, index: u16, sub: Option<u8>| {
+        let req = (f.id() == 0x610).then(|| SdoRequest::decode(f.data()).ok()).flatten();
+        let at = match req {
+            Some(SdoRequest::InitiateDownload { at, .. }) if write => at,
+            Some(SdoRequest::InitiateUpload { at }) if !write => at,
+            _ => return false,
+        };
+        at.index == index && sub.is_none_or(|s| at.sub == s)
     };
     // The start, and before it the last store, the last write of the force before that
     // store, and a read back between the store and the start.
-    let start = find("NMT start", &|f| f.id() == 0 && (f.data() == [0x01, 16] || f.data() == [0x01, 0]));
-    let store = after[..start].iter().rposition(|f| sdo_to(f, 1, 0x1010, None)).unwrap_or_else(|| {
+    // The master starts the hand by its id, once it is verified (never every node at once).
+    let start = find("NMT start", &|f| f.id() == 0 && f.data() == [0x01, 16]);
+    let store = after[..start].iter().rposition(|f| sdo_to(f, true, 0x1010, None)).unwrap_or_else(|| {
         let shown: Vec<String> = after[..=start]
             .iter()
             .filter(|f| f.id() != 0x94)
@@ -139,10 +149,10 @@ fn started_only_after_the_restore(frames: &[CanFrame]) -> usize {
             .collect();
         panic!("no store before the start: {shown:?}")
     });
-    let write = after[..store].iter().rposition(|f| sdo_to(f, 1, 0x2100, Some(1)));
+    let write = after[..store].iter().rposition(|f| sdo_to(f, true, 0x2100, Some(1)));
     assert!(write.is_some(), "the approved force written before the store");
     assert!(
-        after[store..start].iter().any(|f| sdo_to(f, 2, 0x2100, Some(1))),
+        after[store..start].iter().any(|f| sdo_to(f, false, 0x2100, Some(1))),
         "read back between the store and the start"
     );
     let operational = after.iter().position(|f| f.id() == 0x710 && f.data()[0] & 0x7F == 0x05);
@@ -256,42 +266,35 @@ async fn a_hand_boots_is_started_and_answers_309_3_sessions() {
     hand_started(&mut ev).await;
     assert_eq!(node_state(&r.gw, 16).await, Some(("operational", true)));
 
-    let a = session(
-        r.ascii,
-        &[
-            "[1] 16 read 0x1018 4 u32",
-            "[2] 16 write 0x1017 0 u16 200",
-            "[3] 16 read 0x1017 0 u16",
-            "[4] 16 read 0x1018 9 u32",
-            "[5] 16 write 0x1017 0 u8 300",
-            "[6] 200 read 0x1000 0 u32",
-            "[7] 16 fly away",
-            "[8] 16 read 0x1017 0",
-            "[9] 42 read 0x1000 0 u32",
-            "[10] set sdo_timeout 100",
-            "[11] 42 read 0x1000 0 u32",
-            "[12] 16 write 0x2100 1 u16 450",
-            "help",
-            "[14] _nodes",
-            "[15] _nodes 16",
-        ],
-    )
-    .await;
-    assert_eq!(a[0], "[1] 77");
-    assert_eq!(a[1], "[2] OK");
-    assert_eq!(a[2], "[3] 200");
-    assert!(a[3].starts_with("[4] ERROR: 0x06090011"), "no such sub: {}", a[3]);
-    assert_eq!(a[4], "[5] ERROR: 106 #Value out of range.");
-    assert_eq!(a[5], "[6] ERROR: 106 #Value out of range.");
-    assert_eq!(a[6], "[7] ERROR: 100 #Request not supported.");
-    assert_eq!(a[7], "[8] ERROR: 101 #Syntax error.");
-    assert_eq!(a[8], "[9] ERROR: 103 #Time-out.", "nobody at node 42");
-    assert_eq!(a[9], "[10] OK");
-    assert_eq!(a[10], "[11] ERROR: 103 #Time-out.");
-    assert!(a[11].starts_with("[12] ERROR: 0x08000020"), "locked without the key: {}", a[11]);
-    assert!(a[12].contains("read INDEX SUB TYPE") && a[12].contains("_nodes"));
-    assert_eq!(a[13], "[14] 16:operational", "the nodes heard and their states");
-    assert_eq!(a[14], "[15] ERROR: 101 #Syntax error.");
+    // One session, one row per behaviour: the request and the one answer it must get.
+    use Answer::{Exact, Prefix};
+    let table: &[(&str, Answer, &str)] = &[
+        ("[1] 16 read 0x1018 4 u32", Exact("[1] 77"), "the serial"),
+        ("[2] 16 write 0x1017 0 u16 200", Exact("[2] OK"), "a write"),
+        ("[3] 16 read 0x1017 0 u16", Exact("[3] 200"), "read back"),
+        ("[4] 16 read 0x1018 9 u32", Prefix("[4] ERROR: 0x06090011"), "no such sub"),
+        ("[5] 16 write 0x1017 0 u8 300", Exact("[5] ERROR: 106 #Value out of range."), "a u8 of 300"),
+        ("[6] 200 read 0x1000 0 u32", Exact("[6] ERROR: 106 #Value out of range."), "node 200"),
+        ("[7] 16 fly away", Exact("[7] ERROR: 100 #Request not supported."), "no such command"),
+        ("[8] 16 read 0x1017 0", Exact("[8] ERROR: 101 #Syntax error."), "no type"),
+        ("[9] 42 read 0x1000 0 u32", Exact("[9] ERROR: 103 #Time-out."), "nobody at node 42"),
+        ("[10] set sdo_timeout 100", Exact("[10] OK"), "the timeout set"),
+        ("[11] 42 read 0x1000 0 u32", Exact("[11] ERROR: 103 #Time-out."), "and kept"),
+        ("[12] 16 write 0x2100 1 u16 450", Prefix("[12] ERROR: 0x08000020"), "locked without the key"),
+        ("help", Answer::Contains(&["read INDEX SUB TYPE", "_nodes"]), "the help"),
+        ("[14] _nodes", Exact("[14] 16:operational"), "the nodes heard and their states"),
+        ("[15] _nodes 16", Exact("[15] ERROR: 101 #Syntax error."), "_nodes takes nothing"),
+    ];
+    let requests: Vec<&str> = table.iter().map(|(req, _, _)| *req).collect();
+    let a = session(r.ascii, &requests).await;
+    assert_eq!(a.len(), table.len(), "one answer per line: {a:?}");
+    let wrong: Vec<String> = table
+        .iter()
+        .zip(&a)
+        .filter(|((_, want, _), got)| !want.matches(got))
+        .map(|((req, want, why), got)| format!("{why}: `{req}` answered `{got}`, wanted {want:?}"))
+        .collect();
+    assert!(wrong.is_empty(), "{wrong:#?}");
 
     // Every line gets exactly one answer, as CANopenNode's gateway gives them: an oversized
     // one its error with the sequence number it started with (and the session goes on), a
@@ -996,4 +999,22 @@ async fn http_connections_that_send_no_headers_in_time_are_closed() {
     assert!(out.starts_with("HTTP/1.1 200"), "{out}");
     let after = after.expect("an idle kept-alive connection is kept past 5 s");
     assert!(after < Duration::from_millis(1500), "an idle kept-alive connection closed after {after:?}");
+}
+
+/// What a 309-3 answer must be.
+#[derive(Debug)]
+enum Answer {
+    Exact(&'static str),
+    Prefix(&'static str),
+    Contains(&'static [&'static str]),
+}
+
+impl Answer {
+    fn matches(&self, got: &str) -> bool {
+        match self {
+            Answer::Exact(want) => got == *want,
+            Answer::Prefix(want) => got.starts_with(want),
+            Answer::Contains(parts) => parts.iter().all(|p| got.contains(p)),
+        }
+    }
 }

@@ -320,13 +320,12 @@ impl Scenario {
     }
 }
 
-/// An expedited SDO download request of 1 to 4 bytes.
+/// An expedited SDO download request of 1 to 4 bytes (longer values are cut to 4).
 fn sdo_download(node: u8, index: u16, sub: u8, data: &[u8]) -> CanFrame {
-    let n = data.len().clamp(1, 4);
-    let i = index.to_le_bytes();
-    let mut req = [0x23 | (((4 - n) as u8) << 2), i[0], i[1], sub, 0, 0, 0, 0];
-    req[4..4 + n].copy_from_slice(&data[..n]);
-    CanFrame::new(0x600 + node as u16, &req).expect("SDO request")
+    use myohand_wire::sdo::{Address, Download, Expedited, SdoRequest};
+    let e = Expedited::sized(&data[..data.len().min(4)]).unwrap_or(Expedited::without_size([0; 4]));
+    let req = SdoRequest::InitiateDownload { at: Address::new(index, sub), download: Download::Expedited(e) };
+    CanFrame::full(myohand_wire::cob::sdo_rx(node), req.encode())
 }
 
 /// What a run showed beyond its end state: the true and estimated force peaks and the

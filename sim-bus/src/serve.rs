@@ -42,8 +42,9 @@ impl Glitch {
     }
 
     fn after(&mut self, f: &myohand_device::CanFrame) -> Option<myohand_device::CanFrame> {
-        let d = f.data();
-        let download = f.id() == 0x600 + self.node_id as u16 && d.len() == 8 && d[0] >> 5 == 1;
+        use myohand_wire::sdo::SdoRequest;
+        let download = f.id() == myohand_wire::cob::sdo_rx(self.node_id)
+            && matches!(SdoRequest::decode(f.data()), Ok(SdoRequest::InitiateDownload { .. }));
         if !download || self.after.is_none() {
             return None;
         }

@@ -111,7 +111,9 @@ impl Device for Master {
         self.now_us = now_us;
         if let Some(p) = self.heartbeat_us {
             if now_us >= self.next_hb_us {
-                self.send_at(now_us, CanFrame::new(0x700 + self.node_id as u16, &[0x05]).expect("valid"));
+                let beat =
+                    myohand_device::nmt::Heartbeat::new(self.node_id, myohand_device::nmt::NmtState::Operational);
+                self.send_at(now_us, beat.to_frame());
                 self.next_hb_us = now_us + p;
             }
         }

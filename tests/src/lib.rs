@@ -183,7 +183,7 @@ impl<B: myohand_bus::canbus::CanBus> SdoReader<B> {
         use myohand_device::CanFrame;
         use myohand_gateway::sdo_client::{SdoClient, Step};
         let mut sdo = SdoClient::new(node);
-        let (req, resp) = (0x600 + node as u16, 0x580 + node as u16);
+        let (req, resp) = (myohand_wire::cob::sdo_rx(node), myohand_wire::cob::sdo_tx(node));
         let t = std::time::Instant::now();
         let first = sdo.upload(self.bus.now_us(), 0x1018, 4);
         self.bus.send(&CanFrame::full(req, first)).unwrap();

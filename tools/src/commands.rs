@@ -254,8 +254,8 @@ pub fn scan(c: &mut Client, up_to: u8) -> anyhow::Result<serde_json::Value> {
     use myohand_gateway::{nmt_master::State, shell::state_name};
     let mut states = std::collections::BTreeMap::new();
     for (_, f) in c.wait(1100) {
-        if (0x701..=0x77F).contains(&f.id()) && f.len() == 1 {
-            states.insert((f.id() - 0x700) as u8, State::from_byte(f.data()[0]));
+        if let Some(h) = myohand_wire::nmt::Heartbeat::decode(&f) {
+            states.insert(h.node, State::from_byte(h.state));
         }
     }
     let mut found = Vec::new();

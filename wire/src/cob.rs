@@ -61,9 +61,66 @@ pub const fn emcy_node(id: u16) -> Option<u8> {
     node_in(id, EMCY)
 }
 
+/// What an identifier is in the predefined connection set. PDOs (and anything a node was
+/// configured to use elsewhere) are [`Cob::Other`]: their identifiers are the dictionary's.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Cob {
+    Nmt,
+    Sync,
+    Emcy(u8),
+    SdoTx(u8),
+    SdoRx(u8),
+    ErrorControl(u8),
+    LssMaster,
+    LssSlave,
+    Other(u16),
+}
+
+/// The service of an identifier by the predefined connection set.
+pub const fn classify(id: u16) -> Cob {
+    if id == NMT {
+        return Cob::Nmt;
+    }
+    if id == SYNC {
+        return Cob::Sync;
+    }
+    if id == LSS_MASTER {
+        return Cob::LssMaster;
+    }
+    if id == LSS_SLAVE {
+        return Cob::LssSlave;
+    }
+    if let Some(n) = emcy_node(id) {
+        return Cob::Emcy(n);
+    }
+    if let Some(n) = sdo_tx_node(id) {
+        return Cob::SdoTx(n);
+    }
+    if let Some(n) = sdo_rx_node(id) {
+        return Cob::SdoRx(n);
+    }
+    if let Some(n) = error_control_node(id) {
+        return Cob::ErrorControl(n);
+    }
+    Cob::Other(id)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn identifiers_classify_by_table_42() {
+        assert_eq!(classify(0x000), Cob::Nmt);
+        assert_eq!(classify(0x080), Cob::Sync);
+        assert_eq!(classify(0x0FF), Cob::Emcy(127));
+        assert_eq!(classify(0x190), Cob::Other(0x190), "TPDO1 of node 16: the dictionary's");
+        assert_eq!(classify(0x590), Cob::SdoTx(16));
+        assert_eq!(classify(0x610), Cob::SdoRx(16));
+        assert_eq!(classify(0x710), Cob::ErrorControl(16));
+        assert_eq!((classify(0x7E5), classify(0x7E4)), (Cob::LssMaster, Cob::LssSlave));
+        assert_eq!(classify(0x700), Cob::Other(0x700));
+    }
 
     #[test]
     fn each_service_of_node_5_has_the_identifier_of_table_42() {

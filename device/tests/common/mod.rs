@@ -3,10 +3,12 @@
 
 use myohand_device::node::{Event, Hooks, Node};
 use myohand_device::{CanFrame, RamNvm};
+use myohand_wire::cob;
+use myohand_wire::sdo::{Address, Download, Expedited, SdoRequest, SdoResponse};
 
 pub const ID: u8 = 16;
-pub const SDO_RX: u16 = 0x600 + ID as u16;
-pub const SDO_TX: u16 = 0x580 + ID as u16;
+pub const SDO_RX: u16 = cob::sdo_rx(ID);
+pub const SDO_TX: u16 = cob::sdo_tx(ID);
 
 pub struct Bench<H: Hooks = ()> {
     pub node: Node<RamNvm>,
@@ -82,15 +84,12 @@ impl<H: Hooks> Bench<H> {
 
     /// Expedited download with size; Ok or the abort code.
     pub fn write(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), u32> {
-        let n = data.len();
-        assert!((1..=4).contains(&n));
-        let mut req = [0x23 | (((4 - n) as u8) << 2), index as u8, (index >> 8) as u8, sub, 0, 0, 0, 0];
-        req[4..4 + n].copy_from_slice(data);
-        let r = self.sdo(req);
-        match r[0] {
-            0x60 => Ok(()),
-            0x80 => Err(u32::from_le_bytes([r[4], r[5], r[6], r[7]])),
-            other => panic!("unexpected SDO answer {other:02X}"),
+        let e = Expedited::sized(data).expect("1 to 4 bytes");
+        let req = SdoRequest::InitiateDownload { at: Address::new(index, sub), download: Download::Expedited(e) };
+        match SdoResponse::decode(&self.sdo(req.encode())) {
+            Ok(SdoResponse::DownloadInitiated { .. }) => Ok(()),
+            Ok(SdoResponse::Abort { code, .. }) => Err(code.0),
+            other => panic!("unexpected SDO answer {other:?}"),
         }
     }
 
@@ -106,31 +105,29 @@ impl<H: Hooks> Bench<H> {
 
     /// Expedited upload; Ok(bytes) or the abort code.
     pub fn read(&mut self, index: u16, sub: u8) -> Result<Vec<u8>, u32> {
-        let r = self.sdo([0x40, index as u8, (index >> 8) as u8, sub, 0, 0, 0, 0]);
-        match r[0] {
-            0x80 => Err(u32::from_le_bytes([r[4], r[5], r[6], r[7]])),
-            b if b & 0xE3 == 0x43 => {
-                let n = 4 - ((b >> 2) & 3) as usize;
-                Ok(r[4..4 + n].to_vec())
-            }
-            0x41 => {
-                let size = u32::from_le_bytes([r[4], r[5], r[6], r[7]]) as usize;
+        let r = self.sdo(SdoRequest::InitiateUpload { at: Address::new(index, sub) }.encode());
+        match SdoResponse::decode(&r) {
+            Ok(SdoResponse::Abort { code, .. }) => Err(code.0),
+            Ok(SdoResponse::UploadExpedited { data, .. }) if data.size().is_some() => Ok(data.data().to_vec()),
+            Ok(SdoResponse::UploadSegmented { size: Some(size), .. }) => {
                 let mut out = vec![];
-                let mut t = 0u8;
+                let mut toggle = false;
                 loop {
-                    let s = self.sdo([0x60 | (t << 4), 0, 0, 0, 0, 0, 0, 0]);
-                    assert_eq!(s[0] & 0x10, t << 4, "toggle");
-                    let n = 7 - ((s[0] >> 1) & 7) as usize;
-                    out.extend_from_slice(&s[1..1 + n]);
-                    if s[0] & 1 != 0 {
+                    let s = SdoResponse::decode(&self.sdo(SdoRequest::UploadSegment { toggle }.encode()));
+                    let Ok(SdoResponse::UploadSegment { toggle: t, chunk, last }) = s else {
+                        panic!("not a segment: {s:?}")
+                    };
+                    assert_eq!(t, toggle, "toggle");
+                    out.extend_from_slice(chunk.data());
+                    if last {
                         break;
                     }
-                    t ^= 1;
+                    toggle = !toggle;
                 }
-                assert_eq!(out.len(), size);
+                assert_eq!(out.len(), size as usize);
                 Ok(out)
             }
-            other => panic!("unexpected SDO answer {other:02X}"),
+            other => panic!("unexpected SDO answer {other:?}"),
         }
     }
 

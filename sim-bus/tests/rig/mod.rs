@@ -83,16 +83,17 @@ impl Rig {
 
     /// Expedited SDO download; Ok or the abort code.
     pub fn sdo_write(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), u32> {
-        let n = data.len();
-        let mut req = [0x23 | (((4 - n) as u8) << 2), index as u8, (index >> 8) as u8, sub, 0, 0, 0, 0];
-        req[4..4 + n].copy_from_slice(data);
+        use myohand_wire::sdo::{Address, Download, Expedited, SdoRequest, SdoResponse};
+        let e = Expedited::sized(data).expect("1 to 4 bytes");
+        let req = SdoRequest::InitiateDownload { at: Address::new(index, sub), download: Download::Expedited(e) };
         let before = self.master().frames_from(0x590).count();
-        self.send(0x610, &req);
+        self.send(0x610, &req.encode());
         self.run_ms(3);
         let r = self.master().frames_from(0x590).nth(before).expect("SDO answer").1;
-        match r.data()[0] {
-            0x60 => Ok(()),
-            _ => Err(u32::from_le_bytes(r.data()[4..8].try_into().unwrap())),
+        match SdoResponse::decode(r.data()) {
+            Ok(SdoResponse::DownloadInitiated { .. }) => Ok(()),
+            Ok(SdoResponse::Abort { code, .. }) => Err(code.0),
+            other => panic!("not a download answer: {other:?}"),
         }
     }
 
@@ -102,7 +103,9 @@ impl Rig {
 
     /// EMCY error codes received by the master, in order.
     pub fn emcy_codes(&mut self) -> Vec<u16> {
-        self.master().frames_from(0x090).map(|(_, f)| u16::from_le_bytes([f.data()[0], f.data()[1]])).collect()
+        let emcys =
+            self.master().frames_from(0x090).filter_map(|(_, f)| myohand_wire::emcy::Emergency::decode(f.data()));
+        emcys.map(|e| e.code).collect()
     }
 
     pub fn aperture_mm(&mut self) -> f64 {
