@@ -64,6 +64,25 @@ impl Values {
         self.raw[const { myohand_od::ordinal(INDEX, SUB) }]
     }
 
+    /// The value at a fixed address in its declared display unit: the raw value, signed as
+    /// its data type, times its declared scale (0x2100:1 of 450 is 45.0 N). The scale is the
+    /// dictionary's, taken when built.
+    #[inline]
+    pub fn physical<const INDEX: u16, const SUB: u8>(&self) -> f32 {
+        let sub = const { myohand_od::declared(INDEX, SUB) };
+        sub.data_type.from_raw_u32(self.of::<INDEX, SUB>()) as f32
+            * const { myohand_od::declared(INDEX, SUB).scale as f32 }
+    }
+
+    /// The value at a fixed address in its unit's SI base (a current in mA as amperes, a
+    /// voltage in mV as volts, a per mille as a ratio; seconds, degrees and newtons as such).
+    #[inline]
+    pub fn si<const INDEX: u16, const SUB: u8>(&self) -> f32 {
+        let sub = const { myohand_od::declared(INDEX, SUB) };
+        sub.data_type.from_raw_u32(self.of::<INDEX, SUB>()) as f32
+            * const { myohand_od::declared(INDEX, SUB).si_scale() as f32 }
+    }
+
     /// Sets the raw value at a fixed address (checked when built, as [`Values::of`]).
     #[inline]
     pub fn set_of<const INDEX: u16, const SUB: u8>(&mut self, raw: u32) {

@@ -145,6 +145,30 @@ impl Sub {
         raw as f64 * self.scale
     }
 
+    /// A value in the entry's display unit as the raw integer, rounded to the nearest count
+    /// (45.04 -> 450 for a 0.1 N force); the inverse of [`Sub::to_physical`]. Not checked
+    /// against the limits: [`Sub::check_raw`] does that.
+    pub fn from_physical(&self, x: f64) -> i64 {
+        let counts = x / self.scale;
+        // Round half away from zero without libm (od is no_std and dependency-free).
+        if counts >= 0.0 {
+            (counts + 0.5) as i64
+        } else {
+            (counts - 0.5) as i64
+        }
+    }
+
+    /// What one count is in the unit's SI base (a 1 mA count is 0.001 A, a 0.1 s count
+    /// 0.1 s, a per mille 0.001): `scale` times the unit's factor to its base.
+    pub const fn si_scale(&self) -> f64 {
+        self.scale * self.unit.factor_to_base()
+    }
+
+    /// A raw value in the unit's SI base (1500 -> 1.5 for a current in mA).
+    pub fn to_si(&self, raw: i64) -> f64 {
+        raw as f64 * self.si_scale()
+    }
+
     /// Parses a user's value with its unit into the raw integer, checked against the limits.
     pub fn parse_value(&self, text: &str, limits: (i64, i64)) -> Result<i64, ValueError> {
         if self.data_type == DataType::VisibleString {

@@ -19,6 +19,7 @@ pub mod stall;
 pub mod supervisor;
 pub mod thermal;
 pub mod trip_test;
+pub mod tuning;
 pub mod usage;
 
 use myohand_od::ordinal;
@@ -31,10 +32,11 @@ use crate::node::{Event, Hooks, Node, Origin};
 use crate::storage::NvmDevice;
 use crate::values::Values;
 use force::{DriveTrain, Estimate, MotorConstant};
-use mechanism::Mechanisms;
-use stall::{Stall, StallState, StallTuning};
+use mechanism::{Mechanisms, Table};
+use stall::{Stall, StallState};
 use supervisor::{sensor, Readings, Supervisor};
 use thermal::{Battery, Thermal, ThermalTuning};
+use tuning::{BatteryTuning, BusCommand, Calibration, GripTuning};
 
 /// EMCY error codes of the hand's faults, declared with the dictionary.
 pub use myohand_od::emcy_code;
@@ -100,64 +102,109 @@ impl Default for Drive {
 macro_rules! slots {
     ($($name:ident = $i:literal : $s:literal;)*) => { $(const $name: usize = ordinal($i, $s);)* };
 }
+// What the hand writes: its status (0x2001) and its usage statistics (0x2700).
 slots! {
-    CMD_CODE = 0x2000:1; CMD_SPEED = 0x2000:2; CMD_APERTURE = 0x2000:3; CMD_FORCE = 0x2000:4;
-    ST_STATE = 0x2001:1; ST_MODE = 0x2001:2; ST_APERTURE = 0x2001:3; ST_FORCE = 0x2001:4;
-    ST_FINGER = 0x2001:5; ST_THUMB = 0x2001:6; ST_CURRENT = 0x2001:7; ST_BATTERY = 0x2001:8;
-    ST_FAULTS = 0x2001:9; ST_ROTOR = 0x2001:10; ST_STATOR = 0x2001:11; ST_STALL = 0x2001:12;
-    MAX_F_OPP = 0x2100:1; MAX_F_LAT = 0x2100:2; MAX_CLOSE = 0x2100:3; MAX_OPEN = 0x2100:4;
-    TIMEOUT = 0x2100:5; ACCEL = 0x2100:6; DECEL = 0x2100:7; END_ZONE = 0x2100:8; SQUEEZE = 0x2100:9;
-    EMG_SRC = 0x2200:1; EMG_DC = 0x2200:2; EMG_DO = 0x2200:3; EMG_FC = 0x2200:4; EMG_FO = 0x2200:5;
-    EMG_SQ = 0x2200:6; EMG_SWAP = 0x2200:7;
-    S_RATIO = 0x2300:1; S_CURRENT = 0x2300:2; S_DETECT = 0x2300:3; S_SHORT = 0x2300:4;
-    S_LONG = 0x2300:5; S_RESTART = 0x2300:6; S_MIN = 0x2300:7; S_R = 0x2300:8;
-    T_RR = 0x2400:1; T_RTAU = 0x2400:2; T_SR = 0x2400:3; T_STAU = 0x2400:4; T_AMB = 0x2400:5;
-    T_SLIM = 0x2400:6; T_RLIM = 0x2400:7; T_DLIM = 0x2400:8; T_HYST = 0x2400:9;
-    B_UNDER = 0x2500:1; B_TAU = 0x2500:2; B_HYST = 0x2500:3; B_FULL = 0x2500:4; B_MIN = 0x2500:5;
-    C_IGAIN = 0x2600:1; C_IOFF = 0x2600:2; C_BGAIN = 0x2600:3; C_TGAIN = 0x2600:4;
-    C_FOFF = 0x2600:5; C_FGAIN = 0x2600:6; C_THOFF = 0x2600:7; C_THGAIN = 0x2600:8;
-    C_OPP = 0x2600:9; C_LAT = 0x2600:10; C_MECH = 0x2600:11;
-    U_CYCLES = 0x2700:1; U_DIRS = 0x2700:2; U_TIME = 0x2700:3; U_STALLS = 0x2700:4;
-    U_THERMAL = 0x2700:5; U_UNDER = 0x2700:6; U_FORCE = 0x2700:7; U_INTERVAL = 0x2700:9; U_WATCHDOG = 0x2700:10;
-    D_KT = 0x2800:1; D_I0 = 0x2800:2; D_RATIO = 0x2800:3; D_ETA_G = 0x2800:4; D_ETA_T = 0x2800:5;
-    D_ETA_TOL = 0x2800:6; D_KT_TOL = 0x2800:7; D_INERTIA = 0x2800:8; D_STIFF = 0x2800:9;
-    HB_MASTER = 0x1016:1;
+    STATUS_STATE = 0x2001:1; STATUS_MODE = 0x2001:2; STATUS_APERTURE = 0x2001:3; STATUS_FORCE = 0x2001:4;
+    STATUS_FINGER = 0x2001:5; STATUS_THUMB = 0x2001:6; STATUS_CURRENT = 0x2001:7; STATUS_BATTERY = 0x2001:8;
+    STATUS_FAULTS = 0x2001:9; STATUS_ROTOR = 0x2001:10; STATUS_STATOR = 0x2001:11; STATUS_STALL = 0x2001:12;
+    USAGE_CYCLES = 0x2700:1; USAGE_REVERSALS = 0x2700:2; USAGE_POWERED_S = 0x2700:3; USAGE_STALLS = 0x2700:4;
+    USAGE_THERMAL = 0x2700:5; USAGE_UNDERVOLTAGE = 0x2700:6; USAGE_PEAK_FORCE = 0x2700:7;
+    USAGE_STORE_INTERVAL = 0x2700:9; USAGE_WATCHDOG_RESETS = 0x2700:10;
 }
 
-fn signed(v: &Values, slot: usize, ty: myohand_od::DataType) -> f32 {
-    ty.from_raw_u32(v.slot(slot)) as f32
-}
-fn u(v: &Values, slot: usize) -> f32 {
-    v.slot(slot) as f32
+/// Everything tuned that a tick reads, in its units (tuning.rs).
+struct Tuning {
+    drive: DriveTrain,
+    grip: GripTuning,
+    battery: BatteryTuning,
+    calibration: Calibration,
+    thermal: ThermalTuning,
+    emg_active: bool,
+    emg: emg::EmgTuning,
 }
 
-/// The stall detection's tuning (0x2300) in its units, with the motor's resistance.
-fn stall_tuning(v: &Values, resistance_ohm: f32) -> StallTuning {
-    StallTuning {
-        ratio_permille: u(v, S_RATIO),
-        current_a: u(v, S_CURRENT) * 1e-3,
-        detect_ms: u(v, S_DETECT),
-        short_ms: u(v, S_SHORT),
-        long_ms: u(v, S_LONG),
-        restart_factor: u(v, S_RESTART) * 1e-3,
-        min_command_permille: u(v, S_MIN),
-        resistance_ohm,
+impl Tuning {
+    fn read(v: &Values) -> Tuning {
+        let (emg_active, emg) = tuning::emg(v);
+        Tuning {
+            drive: tuning::drive_train(v),
+            grip: GripTuning::read(v),
+            battery: BatteryTuning::read(v),
+            calibration: Calibration::read(v),
+            thermal: tuning::thermal(v),
+            emg_active,
+            emg,
+        }
     }
 }
 
-/// The thermal model's tuning (0x2400) in its units.
-fn thermal_tuning(v: &Values) -> ThermalTuning {
-    let i16t = myohand_od::DataType::Integer16;
-    ThermalTuning {
-        rotor_k_per_w: u(v, T_RR) * 0.01,
-        rotor_tau_s: u(v, T_RTAU) * 0.1,
-        stator_k_per_w: u(v, T_SR) * 0.01,
-        stator_tau_s: u(v, T_STAU) * 0.1,
-        ambient_c: signed(v, T_AMB, i16t) * 0.1,
-        stator_limit_c: signed(v, T_SLIM, i16t) * 0.1,
-        rotor_limit_c: signed(v, T_RLIM, i16t) * 0.1,
-        difference_limit_c: signed(v, T_DLIM, i16t) * 0.1,
-        hysteresis_c: signed(v, T_HYST, i16t) * 0.1,
+/// A tick's sensors, through the calibration.
+struct Sense {
+    r: Readings,
+    mode: u8,
+    /// The mechanism's table for the grip mode.
+    table: Table,
+    /// What of the current may be the rotor braking (A), not load.
+    braking_a: f32,
+}
+
+/// A tick's plausibility and protections.
+struct Supervision {
+    sensor_faults: u8,
+    /// The motor constant at the bottom of its tolerance (V.s/rad).
+    ke_low: f32,
+    /// The motor's speed from the finger's (rad/s, > 0 closing).
+    omega_finger: f32,
+    under: bool,
+    over: thermal::Over,
+}
+
+/// A tick's command, after the halts and protections.
+struct Commanded {
+    code: u8,
+    speed: f32,
+    /// From the bus (else from the EMG).
+    can: bool,
+    /// Stop now, not on the deceleration ramp.
+    immediate_stop: bool,
+    bus: BusCommand,
+}
+
+/// A tick's force control.
+struct Control {
+    /// The target duty (per mille, > 0 closing).
+    target: f32,
+    limit_n: f32,
+    est: Estimate,
+    force_n: f32,
+    accel_a: f32,
+    /// Squeezing: the target is the duty itself, not slewed.
+    squeeze_cut: bool,
+    /// Stop at once: the limit, an end stop, a trip or a stall.
+    stop: bool,
+    ends: EndStops,
+}
+
+/// The soft end stops: the speed ramps down over the zone before each stop.
+#[derive(Clone, Copy)]
+struct EndStops {
+    table: Table,
+    finger_deg: f32,
+    zone_deg: f32,
+}
+
+impl EndStops {
+    /// The factor on a drive in `direction`: 0 at the stop it points to (within the position
+    /// sensor's margin: pushing on into a hard stop at the zone's floor speed would stall
+    /// the motor for nothing), 1 away from the zone.
+    fn factor(&self, direction: f32) -> f32 {
+        if direction < 0.0 {
+            motion::end_stop_factor(self.table.open_deg - self.finger_deg - END_MARGIN_DEG, self.zone_deg, 0.15)
+        } else if direction > 0.0 {
+            motion::end_stop_factor(self.finger_deg - self.table.closed_deg - END_MARGIN_DEG, self.zone_deg, 0.15)
+        } else {
+            1.0
+        }
     }
 }
 
@@ -183,22 +230,6 @@ const BACKSTOP_GRIP_MS: f32 = 20.0;
 const BUS_RAMP_MS: f32 = 100.0;
 /// The drive off this long (ms) before the memory may be written: the rotor stopped.
 const IDLE_FOR_STORAGE_MS: f32 = 20.0;
-
-fn drive_train(v: &Values) -> DriveTrain {
-    DriveTrain {
-        kt: u(v, D_KT) * 1e-6,
-        i0: u(v, D_I0) * 1e-3,
-        ratio: u(v, D_RATIO) * 0.01,
-        eta_gear: u(v, D_ETA_G) * 1e-3,
-        eta_trans: u(v, D_ETA_T) * 1e-3,
-        resistance: u(v, S_R) * 1e-3,
-        eta_tol: u(v, D_ETA_TOL) * 1e-3,
-        kt_tol: u(v, D_KT_TOL) * 1e-3,
-        inertia: u(v, D_INERTIA) * 1e-9,
-        stiffness_n_per_mm: u(v, D_STIFF) * 0.1,
-        v_full: u(v, B_FULL) * 1e-3,
-    }
-}
 
 /// The hand's runtime state.
 pub struct Hand {
@@ -263,9 +294,9 @@ impl Hand {
     /// The application for the mechanism stored in the node's dictionary.
     pub fn new<D: NvmDevice>(node: &Node<D>) -> Hand {
         let v = node.values();
-        let ambient = signed(v, T_AMB, myohand_od::DataType::Integer16) * 0.1;
+        let ambient = tuning::thermal(v).ambient_c;
         Hand {
-            mech: Mechanisms::new(v.slot(C_MECH) as u8),
+            mech: Mechanisms::new(v.of::<0x2600, 11>() as u8),
             last_us: None,
             duty: 0.0,
             code: command::STOP,
@@ -328,8 +359,8 @@ impl Hand {
             return;
         }
         node.raise_error(emcy_code::WATCHDOG_RESET, register::GENERIC, [1, 0, 0, 0, 0]);
-        let n = node.values().slot(U_WATCHDOG).saturating_add(1);
-        node.set_slot(U_WATCHDOG, n);
+        let n = node.values().slot(USAGE_WATCHDOG_RESETS).saturating_add(1);
+        node.set_slot(USAGE_WATCHDOG_RESETS, n);
         // Committed before the loop starts: a crash that recurs at once is still counted.
         if node.store_persistent().is_ok() {
             let _ = node.flush_storage(0);
@@ -360,10 +391,11 @@ impl Hand {
 
     /// Handles one event of the node.
     pub fn on_event<D: NvmDevice>(&mut self, now_us: u64, ev: &Event, node: &mut Node<D>) {
-        let master = ((node.values().slot(HB_MASTER) >> 16) & 0x7F) as u8;
+        // The master is the node whose heartbeat the first consumer entry watches.
+        let master = ((node.values().of::<0x1016, 1>() >> 16) & 0x7F) as u8;
         match *ev {
             Event::Written { index: 0x2000, .. } => {
-                let code = node.values().slot(CMD_CODE) as u8;
+                let code = BusCommand::read(node.values()).code;
                 if code != self.code {
                     self.gripping = false;
                     self.code = code;
@@ -379,7 +411,7 @@ impl Hand {
                 }
             }
             Event::Written { index: 0x2600, sub: 11, .. } => {
-                self.mech = Mechanisms::new(node.values().slot(C_MECH) as u8);
+                self.mech = Mechanisms::new(node.values().of::<0x2600, 11>() as u8);
             }
             Event::HeartbeatLost { node: n } if n == master => {
                 self.master_lost = true;
@@ -422,6 +454,11 @@ impl Hand {
     }
 
     /// One control tick: reads the sensors, decides, updates the status, returns the drive.
+    /// Its phases, in order: the sensors through the calibration ([`Hand::sense`]), their
+    /// plausibility and the power and thermal protections ([`Hand::supervise`]), the command
+    /// and what may stop it ([`Hand::command`]), the force control ([`Hand::control`]), the
+    /// stall, the duty with its backstop and the trip's test ([`Hand::drive`]), then the
+    /// faults, EMCYs, statistics and status.
     pub fn tick<D: NvmDevice>(&mut self, now_us: u64, s: &Sensors, node: &mut Node<D>) -> Drive {
         let dt_ms = match self.last_us {
             Some(t) => (now_us.saturating_sub(t) as f32 / 1000.0).clamp(0.0, 100.0),
@@ -429,23 +466,59 @@ impl Hand {
         };
         self.last_us = Some(now_us);
         let v = node.values();
-        let i16t = myohand_od::DataType::Integer16;
-        let dt = drive_train(v);
+        let t = Tuning::read(v);
+        let sense = self.sense(&t, s, dt_ms);
+        let sup = self.supervise(&t, &sense, dt_ms);
+        let cmd = self.command(now_us, &t, s, v, &sense, &sup);
+        let mut ctl = self.control(&t, s, &sense, &sup, &cmd);
 
-        // ---- sensors, through the calibration
-        let r = Readings {
-            current_a: ((s.current_counts as f32 - signed(v, C_IOFF, i16t)) * u(v, C_IGAIN) * 1e-6).max(0.0),
-            vbat: s.battery_counts as f32 * u(v, C_BGAIN) * 1e-6,
-            finger_deg: signed(v, C_FOFF, i16t) * 0.01 + s.finger_counts as f32 * u(v, C_FGAIN) * 1e-3,
-            thumb_deg: signed(v, C_THOFF, i16t) * 0.01 + s.thumb_counts as f32 * u(v, C_THGAIN) * 1e-3,
-            temperature_c: s.temperature_counts as f32 * u(v, C_TGAIN) * 1e-3,
-            current_counts: s.current_counts,
-            finger_counts: s.finger_counts,
-            thumb_counts: s.thumb_counts,
-            temperature_counts: s.temperature_counts,
-            emg: (s.emg_close, s.emg_open),
-        };
-        let (current_a, vbat, finger_deg) = (r.current_a, r.vbat, r.finger_deg);
+        // ---- stall (on the drive actually applied)
+        let st = tuning::stall(v);
+        let (stall_state, stalled_now) = self.stall.update(
+            &st,
+            if self.duty != 0.0 { self.duty } else { ctl.target },
+            sense.r.current_a,
+            sense.r.vbat,
+            dt_ms,
+        );
+        self.stall_state = stall_state;
+        if stalled_now && self.duty > 0.0 {
+            // A stall while closing is a grip: the worm gear holds what the motor squeezed.
+            self.hold_grip(sense.mode, ctl.est.likely_n(ctl.force_n.min(ctl.limit_n)));
+        }
+        ctl.stop |= stall_state != StallState::Running;
+
+        let (applied, test_action) = self.drive(&t, s, &sense, &sup, &cmd, &ctl, dt_ms);
+        node.set_motor_busy(self.idle_ms < IDLE_FOR_STORAGE_MS);
+
+        // ---- faults, EMCYs, statistics, status
+        let faults = self.fault_bits(&sup, stall_state);
+        self.emcys(node, faults);
+        self.statistics(now_us, node, faults, dt_ms);
+        self.faults = faults;
+        self.publish_status(node, &sense, &ctl, stall_state, faults);
+
+        let trip_ma = self.trip_threshold(&t, &sense, &ctl, applied);
+        if let trip_test::Action::Pulse { duty_permille, trip_ma } = test_action {
+            return Drive { duty_permille, brake: false, trip_ma };
+        }
+        // Braked whenever the bridge is not driven, a drive under half a per mille included.
+        let duty_permille = libm::roundf(self.duty) as i16;
+        Drive { duty_permille, brake: duty_permille == 0, trip_ma }
+    }
+
+    /// The grip is made: the worm gear holds it, at this most likely force.
+    fn hold_grip(&mut self, mode: u8, force_n: f32) {
+        self.gripping = true;
+        self.grip_mode_at_grip = mode;
+        self.held_force_n = force_n;
+    }
+
+    /// The sensors through the calibration; the finger's speed and recent travel; the grip
+    /// mode the thumb makes; the current the rotor may be braking with.
+    fn sense(&mut self, t: &Tuning, s: &Sensors, dt_ms: f32) -> Sense {
+        let r = t.calibration.readings(s);
+        let finger_deg = r.finger_deg;
         if let Some(p) = self.prev_finger_deg {
             let raw = (finger_deg - p) / (dt_ms.max(0.001) / 1000.0);
             self.finger_speed_dps += (raw - self.finger_speed_dps) * (dt_ms / (10.0 + dt_ms));
@@ -453,21 +526,15 @@ impl Hand {
         self.prev_finger_deg = Some(finger_deg);
         self.recent_finger_deg.rotate_right(1);
         self.recent_finger_deg[0] = finger_deg;
-
-        let mode = if r.thumb_deg < signed(v, C_OPP, i16t) * 0.01 {
-            grip_mode::OPPOSED
-        } else if r.thumb_deg > signed(v, C_LAT, i16t) * 0.01 {
-            grip_mode::LATERAL
-        } else {
-            grip_mode::UNKNOWN
-        };
+        let mode = t.calibration.grip_mode(r.thumb_deg);
         let table = *self.mech.table(mode);
 
         // The current sense gives a magnitude: while the rotor brakes (its back-EMF above the
         // voltage, after a cut) it flows backwards and is no load. It can only do so after the
         // voltage fell, and by at most (back-EMF - V) / R; that much is not counted. (Both
         // signed as the drive; a reversal plugs the motor, which is no braking.)
-        let v_applied = self.duty.abs() / 1000.0 * vbat;
+        let dt = &t.drive;
+        let v_applied = self.duty.abs() / 1000.0 * r.vbat;
         let decay = libm::expf(-dt_ms / 1000.0 / (1.5 * dt.tau_m_s()));
         if self.duty.signum() != self.emf_sign {
             self.emf_upper_v = 0.0;
@@ -477,61 +544,69 @@ impl Hand {
         // and the whole reading may be its braking current.
         let braking_a = if s.tripped {
             self.emf_upper_v = self.emf_upper_v.max(v_applied);
-            current_a
+            r.current_a
         } else {
             self.emf_upper_v = v_applied.max(v_applied + (self.emf_upper_v - v_applied) * decay);
             (self.emf_upper_v - v_applied) / (0.8 * dt.resistance)
         };
+        Sense { r, mode, table, braking_a }
+    }
 
-        // ---- the sensors' plausibility, and the motor constant measured while they hold
-        let ke_low = self.motor.ke_low(&dt);
-        let kt_high = self.motor.kt_high(&dt);
+    /// The sensors' plausibility and the motor constant measured while they hold; the
+    /// battery and the motor's temperatures.
+    fn supervise(&mut self, t: &Tuning, sense: &Sense, dt_ms: f32) -> Supervision {
+        let (dt, r) = (&t.drive, &sense.r);
+        let ke_low = self.motor.ke_low(dt);
+        let kt_high = self.motor.kt_high(dt);
         let ctx = supervisor::Context {
             duty: self.duty,
             dt_ms,
-            finger_range_deg: (table.closed_deg.min(self.mech.opposed.closed_deg), table.open_deg),
+            finger_range_deg: (sense.table.closed_deg.min(self.mech.opposed.closed_deg), sense.table.open_deg),
             resistance: dt.resistance,
             ke_low,
             ke_high: kt_high,
             ratio: dt.ratio,
             i0: dt.i0,
             v_full: dt.v_full,
-            v_min: u(v, B_MIN) * 1e-3,
-            emg_active: v.slot(EMG_SRC) != 0,
-            may_brake: braking_a > 0.05,
+            v_min: t.battery.plausible_min_v,
+            emg_active: t.emg_active,
+            may_brake: sense.braking_a > 0.05,
         };
-        let sensor_faults = self.supervisor.check(&r, &ctx);
+        let sensor_faults = self.supervisor.check(r, &ctx);
         self.sensor_fault = sensor_faults & sensor::FINGER != 0;
         let omega_finger = -self.finger_speed_dps.to_radians() * dt.ratio; // > 0 closing
         if sensor_faults == 0 {
-            self.motor.update(&dt, self.duty, vbat, current_a, finger_deg, dt_ms);
+            self.motor.update(dt, self.duty, r.vbat, r.current_a, r.finger_deg, dt_ms);
         }
-        let aperture_mm = table.aperture_mm(finger_deg);
-
-        // ---- battery and motor temperatures
-        let under =
-            self.battery.update(vbat, u(v, B_TAU) * 0.1, dt_ms / 1000.0, u(v, B_UNDER) * 1e-3, u(v, B_HYST) * 1e-3);
-        let mut tt = thermal_tuning(v);
+        let b = &t.battery;
+        let under = self.battery.update(r.vbat, b.filter_s, dt_ms / 1000.0, b.undervoltage_v, b.hysteresis_v);
+        let mut tt = t.thermal;
         if sensor_faults & sensor::TEMPERATURE == 0 {
             // A warmer room than tuned is taken into account; a colder one is not trusted.
             tt.ambient_c = tt.ambient_c.max(r.temperature_c);
         }
-        let over = self.thermal.update(&tt, dt.resistance * current_a * current_a, dt_ms / 1000.0);
+        let over = self.thermal.update(&tt, dt.resistance * r.current_a * r.current_a, dt_ms / 1000.0);
+        Supervision { sensor_faults, ke_low, omega_finger, under, over }
+    }
 
-        // ---- the command
-        let can = v.slot(EMG_SRC) == 0;
+    /// The command, from the bus or the EMG, and what stops it: the halts (master, RPDO,
+    /// command timeout, NMT stopped), which a release may pass; the protective faults, which
+    /// forbid closing.
+    fn command(
+        &mut self,
+        now_us: u64,
+        t: &Tuning,
+        s: &Sensors,
+        v: &Values,
+        sense: &Sense,
+        sup: &Supervision,
+    ) -> Commanded {
+        let can = !t.emg_active;
+        let bus = BusCommand::read(v);
         let (mut code, speed) = if can {
-            (v.slot(CMD_CODE) as u8, u(v, CMD_SPEED))
+            (bus.code, bus.speed_permille)
         } else {
-            let t = emg::EmgTuning {
-                dead_close: v.slot(EMG_DC) as u16,
-                dead_open: v.slot(EMG_DO) as u16,
-                full_close: v.slot(EMG_FC) as u16,
-                full_open: v.slot(EMG_FO) as u16,
-                squared: v.slot(EMG_SQ) != 0,
-                swap: v.slot(EMG_SWAP) != 0,
-            };
-            let c = emg::command(s.emg_close, s.emg_open, &t);
+            let c = emg::command(s.emg_close, s.emg_open, &t.emg);
             let code = match c.signum() {
                 1 => command::CLOSE,
                 -1 => command::OPEN,
@@ -544,7 +619,7 @@ impl Hand {
             self.code = code;
         }
         let moving = self.duty != 0.0;
-        let timeout_ms = u(v, TIMEOUT);
+        let timeout_ms = t.grip.timeout_ms;
         if can
             && moving
             && timeout_ms > 0.0
@@ -553,8 +628,9 @@ impl Hand {
             self.command_timeout = true;
             self.need_fresh = true;
         }
+        let (finger_deg, mode) = (sense.r.finger_deg, sense.mode);
         let closing_cmd = matches!(code, command::CLOSE | command::FORCE)
-            || code == command::APERTURE && finger_deg > table.angle_for_aperture(u(v, CMD_APERTURE) * 0.1);
+            || code == command::APERTURE && finger_deg > sense.table.angle_for_aperture(bus.aperture_mm);
         self.thumb_invalid = closing_cmd && mode == grip_mode::UNKNOWN && self.mech.mechanism != 0;
         if (self.gripping || self.squeezing)
             && self.grip_mode_at_grip == grip_mode::LATERAL
@@ -567,11 +643,11 @@ impl Hand {
         let halted = can
             && (self.need_fresh || self.master_lost || self.rpdo_timeout || self.command_timeout || self.nmt_stopped);
         // Any sensor fault forbids closing; the finger's forbids everything (below).
-        let protective = over.any()
-            || under
+        let protective = sup.over.any()
+            || sup.under
             || self.thumb_invalid
             || self.thumb_snapped
-            || sensor_faults != 0
+            || sup.sensor_faults != 0
             || self.trip_test.failed();
         let release = code == command::RELEASE || code == command::OPEN;
         let release_allowed = release && (self.release_ok || !halted);
@@ -583,19 +659,25 @@ impl Hand {
             code = command::STOP;
         }
         let immediate_stop = forced || (halted || protective) && self.duty > 0.0;
+        Commanded { code, speed, can, immediate_stop, bus }
+    }
 
-        // ---- the target speed, and the force limit
-        let max_f = match mode {
-            grip_mode::LATERAL => u(v, MAX_F_LAT),
-            _ => u(v, MAX_F_OPP),
-        } * 0.1;
-        let (mut target, limit_n) = match code {
-            command::OPEN | command::RELEASE => (-speed * u(v, MAX_OPEN) / 1000.0, max_f),
-            command::CLOSE => (speed * u(v, MAX_CLOSE) / 1000.0, max_f),
-            command::FORCE => (speed * u(v, MAX_CLOSE) / 1000.0, (u(v, CMD_FORCE) * 0.1).min(max_f)),
+    /// The force control: the target speed of the command, the force the hand can vouch for,
+    /// the slow squeeze from a contact up to the limit, the approach speed an impact allows,
+    /// the stop at the limit, and the soft end stops.
+    fn control(&mut self, t: &Tuning, s: &Sensors, sense: &Sense, sup: &Supervision, cmd: &Commanded) -> Control {
+        let (dt, g) = (&t.drive, &t.grip);
+        let (r, table, mode) = (&sense.r, &sense.table, sense.mode);
+        let (finger_deg, current_a, vbat) = (r.finger_deg, r.current_a, r.vbat);
+        let (speed, ke_low) = (cmd.speed, sup.ke_low);
+        let max_f = g.max_force_n(mode);
+        let (mut target, limit_n) = match cmd.code {
+            command::OPEN | command::RELEASE => (-speed * g.max_open_permille / 1000.0, max_f),
+            command::CLOSE => (speed * g.max_close_permille / 1000.0, max_f),
+            command::FORCE => (speed * g.max_close_permille / 1000.0, cmd.bus.force_n.min(max_f)),
             command::APERTURE => {
-                let err = finger_deg - table.angle_for_aperture(u(v, CMD_APERTURE) * 0.1);
-                let lim = if err > 0.0 { u(v, MAX_CLOSE) } else { u(v, MAX_OPEN) };
+                let err = finger_deg - table.angle_for_aperture(cmd.bus.aperture_mm);
+                let lim = if err > 0.0 { g.max_close_permille } else { g.max_open_permille };
                 let t = if err.abs() < 0.3 { 0.0 } else { (err * 60.0).clamp(-lim, lim) };
                 ((t.abs().min(speed * lim / 1000.0)) * t.signum(), max_f)
             }
@@ -603,13 +685,13 @@ impl Hand {
         };
 
         // ---- the force the hand can vouch for (force::Estimate: every tolerance high)
-        let est = Estimate::new(&dt, &self.motor, &table, finger_deg, FINGER_WINDOW_DEG);
+        let est = Estimate::new(dt, &self.motor, table, finger_deg, FINGER_WINDOW_DEG);
         let accel_a = dt.accel_current_a(self.ramp_v_per_s);
         // Squeezing, the fingers are on the object: a step of the drive raises the current
         // against it, which is load, not a rotor taking up speed (the squeeze's duty steps took
         // 1.10 x off a plant at its tolerance edge so, the estimate low by what it took off).
         let accel_taken = if self.squeezing { 0.0 } else { accel_a };
-        let force_n = if self.duty > 0.0 { est.force_n(&dt, current_a - braking_a, accel_taken) } else { 0.0 };
+        let force_n = if self.duty > 0.0 { est.force_n(dt, current_a - sense.braking_a, accel_taken) } else { 0.0 };
         if target > 0.0 && self.gripping {
             target = 0.0; // the grip holds; a new command starts a new one
         }
@@ -625,17 +707,18 @@ impl Hand {
         if target <= 0.0 {
             self.squeezing = false;
         }
-        let g = force::motor_rad_per_mm(&dt, &table, finger_deg);
-        let v_drive = vbat.max(dt.v_full); // what a speed limit must assume: a full pack
-                                           // Squeezing is force control: the duty that drives the current of the force limit, at
-                                           // a motor speed capped so that the stop at the limit overshoots by little.
+        let rad_per_mm = force::motor_rad_per_mm(dt, table, finger_deg);
+        // What a speed limit must assume: a full pack.
+        let v_drive = vbat.max(dt.v_full);
+        // Squeezing is force control: the duty that drives the current of the force limit, at
+        // a motor speed capped so that the stop at the limit overshoots by little.
         let mut squeeze_cut = false;
         if self.squeezing && target > 0.0 {
             let budget = (force::BOUND - force::STOP_FRACTION - 0.03) * limit_n;
-            let omega_sq =
-                (u(v, SQUEEZE) / 1000.0 * dt.v_full / dt.kt).min(force::impact_omega(&dt, ke_low, budget, g));
-            let omega = omega_finger.abs().min(omega_sq);
-            let i_max = est.current_for(&dt, limit_n);
+            let omega_sq = (g.squeeze_permille / 1000.0 * dt.v_full / dt.kt)
+                .min(force::impact_omega(dt, ke_low, budget, rad_per_mm));
+            let omega = sup.omega_finger.abs().min(omega_sq);
+            let i_max = est.current_for(dt, limit_n);
             let by_current = (i_max * dt.resistance + ke_low * omega) / vbat.max(0.5) * 1000.0;
             let by_speed = (omega_sq * ke_low + current_a * dt.resistance) / v_drive * 1000.0;
             target = by_current.min(by_speed).clamp(0.0, target);
@@ -645,62 +728,53 @@ impl Hand {
         // reaction time, by at most the budget between the contact and the bound.
         if target > 0.0 && !self.squeezing {
             let budget = force::BOUND * limit_n - force::contact_n(limit_n) - 0.05 * limit_n;
-            let omega = force::impact_omega(&dt, ke_low, budget, g);
+            let omega = force::impact_omega(dt, ke_low, budget, rad_per_mm);
             target = target.min(omega * ke_low / v_drive * 1000.0);
         }
-        let mut force_stop = false;
+        let mut stop = false;
         // A contact while the drive still closes but the command no longer does (a stop or a
         // release ramping the closing down): stop now rather than ramp on into the object.
         let contact_unwanted = self.duty > 0.0 && target <= 0.0 && force_n > force::contact_n(limit_n);
         let tripped_at_stop = tripped && !tripped_at_contact;
         if self.duty > 0.0 && force_n >= force::STOP_FRACTION * limit_n || contact_unwanted || tripped_at_stop {
-            force_stop = true;
-            self.gripping = true;
-            self.grip_mode_at_grip = mode;
+            stop = true;
             let at = if tripped_at_stop { force::STOP_FRACTION * limit_n } else { force_n.min(limit_n) };
-            self.held_force_n = est.likely_n(at);
+            self.hold_grip(mode, est.likely_n(at));
             target = 0.0;
         }
         if target < 0.0 {
             self.gripping = false;
             self.held_force_n = 0.0;
         }
-        // Soft end stops.
-        // A stop counts as reached within the position sensor's margin: pushing on into a
-        // hard stop at the zone's floor speed would stall the motor for nothing.
-        let zone = u(v, END_ZONE) * 0.01;
-        let towards = |direction: f32| {
-            if direction < 0.0 {
-                motion::end_stop_factor(table.open_deg - finger_deg - END_MARGIN_DEG, zone, 0.15)
-            } else if direction > 0.0 {
-                motion::end_stop_factor(finger_deg - table.closed_deg - END_MARGIN_DEG, zone, 0.15)
-            } else {
-                1.0
-            }
-        };
-        let end_factor = towards(target);
+        // Soft end stops: at an end stop, stop now, not on the ramp.
+        let ends = EndStops { table: *table, finger_deg, zone_deg: g.end_zone_deg };
+        let end_factor = ends.factor(target);
         target *= end_factor;
-        let arrived = end_factor == 0.0; // at an end stop: stop now, not on the ramp
+        stop |= end_factor == 0.0 || tripped;
+        Control { target, limit_n, est, force_n, accel_a, squeeze_cut, stop, ends }
+    }
 
-        // ---- stall (on the drive actually applied)
-        let st = stall_tuning(v, dt.resistance);
-        let (stall_state, stalled_now) =
-            self.stall.update(&st, if self.duty != 0.0 { self.duty } else { target }, current_a, vbat, dt_ms);
-        self.stall_state = stall_state;
-        if stalled_now && self.duty > 0.0 {
-            // A stall while closing is a grip: the worm gear holds what the motor squeezed.
-            self.gripping = true;
-            self.grip_mode_at_grip = mode;
-            self.held_force_n = est.likely_n(force_n.min(limit_n));
-        }
-
-        // ---- the duty: slew-limited, safety stops at once, current-limited when closing
+    /// The duty: slew-limited, safety stops at once, bounded near the end stops and by the
+    /// backstop's current cap when closing; the trip's test before a closing from rest.
+    /// Returns the duty the tick's current flowed under, and the trip test's action.
+    #[allow(clippy::too_many_arguments)]
+    fn drive(
+        &mut self,
+        t: &Tuning,
+        s: &Sensors,
+        sense: &Sense,
+        sup: &Supervision,
+        cmd: &Commanded,
+        ctl: &Control,
+        dt_ms: f32,
+    ) -> (f32, trip_test::Action) {
+        let (dt, r) = (&t.drive, &sense.r);
         // (After a trip the drive is off for a tick, which re-arms it.)
         let applied = self.duty; // what the current measured this tick flowed under
-        if immediate_stop || force_stop || arrived || tripped || stall_state != StallState::Running {
+        if cmd.immediate_stop || ctl.stop {
             self.duty = 0.0;
-        } else if squeeze_cut {
-            self.duty = target; // braking down to the squeeze speed is immediate, not slewed
+        } else if ctl.squeeze_cut {
+            self.duty = ctl.target; // braking down to the squeeze speed is immediate, not slewed
         } else {
             // The tuned acceleration limit smooths EMG, whose commands are noisy; a command
             // from the bus is deliberate and reaches speed within BUS_RAMP_MS, except once the
@@ -708,8 +782,9 @@ impl Hand {
             // jitters with the finger's quantisation, it would sit at the cap's peaks (with
             // the current sense stuck, the force-limit property measured 1.10 of the limit
             // so, 1.00 this way, as with the slow ramp).
-            let accel = if can && !self.backstop_bound { 10_000.0 / BUS_RAMP_MS } else { u(v, ACCEL) };
-            self.duty = motion::slew(self.duty, target, accel, u(v, DECEL), dt_ms);
+            let accel =
+                if cmd.can && !self.backstop_bound { 10_000.0 / BUS_RAMP_MS } else { t.grip.accel_permille_per_10ms };
+            self.duty = motion::slew(self.duty, ctl.target, accel, t.grip.decel_permille_per_10ms, dt_ms);
         }
         // The zone also bounds the drive itself, whichever way the command points, at once
         // (not on the deceleration slew): at the default slew (5 per mille a ms) a full-speed
@@ -717,96 +792,104 @@ impl Hand {
         // and a reversal decelerating through zero is still driving into the stop behind it.
         // Both met the open stop at 64 to 87 % and stalled a worn pack into a false battery
         // fault (tests/scenarios/regressions/lateral_release_into_the_open_stop.toml).
-        let zone_cap = 1000.0 * towards(self.duty);
+        let zone_cap = 1000.0 * ctl.ends.factor(self.duty);
         self.duty = self.duty.clamp(-zone_cap, zone_cap);
         if self.duty > 0.0 {
-            // The backstop, which does not rest on the current sense: the motor equation's
-            // current cap for the limit (the declared drive train, BACKSTOP over it). The
-            // back-EMF credit from the measured speed, never more than the motor can turn at
-            // this voltage (a glitching position sensor must not unlock a larger current), and
-            // never more than the motor equation says from the current it draws (omega =
-            // (V - I R) / ke: zero as soon as the motor stalls, with no lag).
-            let from_current = ((applied.max(0.0) / 1000.0 * vbat - current_a * dt.resistance) / dt.kt).max(0.0);
-            // What the finger moved in the last three ticks, a count either way: the speed's
-            // bound at an impact, before the filtered speed sees it.
-            // What the finger moved in the last 3, 10 and 20 ticks, and a count (two readings'
-            // quantisation): bounds on its speed at an impact, before the filtered speed sees
-            // it, and at a slow creep, finer than a tick's resolution (0.1 deg a tick is
-            // 100 deg/s).
-            let bound = |n: usize| {
-                let moved = (self.recent_finger_deg[0] - self.recent_finger_deg[n]).abs();
-                if moved.is_nan() {
-                    f32::MAX
-                } else {
-                    (moved + 0.1).to_radians() / (0.001 * n as f32 * dt_ms) * dt.ratio
-                }
-            };
-            let lately = bound(3).min(bound(10)).min(bound(20));
-            let omega = omega_finger.abs().min(lately).min(self.duty / 1000.0 * vbat / ke_low).min(from_current);
-            let i_cap = dt.nominal_current_for(BACKSTOP * limit_n, est.force_per_nm);
-            let cap = (i_cap * dt.resistance + ke_low * omega) / vbat.max(0.5) * 1000.0;
-            // Held at the cap with the rotor all but still: the motor can push no more, and
-            // the grip is made (rather than a stall ground out at the backstop's current).
-            let held = cap < self.duty && omega < 0.05 * dt.v_full / ke_low;
-            self.backstop_ms = if held { self.backstop_ms + dt_ms } else { 0.0 };
-            self.backstop_bound |= cap < self.duty;
-            self.duty = self.duty.min(cap.max(0.0));
-            if self.backstop_ms >= BACKSTOP_GRIP_MS {
-                self.duty = 0.0;
-                self.gripping = true;
-                self.grip_mode_at_grip = mode;
-                self.held_force_n = est.likely_n(force_n.min(limit_n));
-            }
+            self.backstop(dt, sense, sup, ctl, applied, dt_ms);
         } else {
             self.backstop_ms = 0.0;
             self.backstop_bound = false;
         }
         // The trip's test: a closing from rest starts with its pulse, then a tick off.
         let starting = applied == 0.0 && self.duty > 0.0 && self.idle_ms >= IDLE_FOR_STORAGE_MS;
-        let test_ma = trip_test::threshold_ma(u(v, B_UNDER) * 1e-3, dt.resistance);
+        let test_ma = trip_test::threshold_ma(t.battery.undervoltage_v, dt.resistance);
         let (test_action, _) = self.trip_test.tick(starting, s.tripped, test_ma);
         if test_action != trip_test::Action::Drive {
             self.duty = 0.0;
         }
         // The rotor takes up a step of the drive over tau_m (a hot winding's, the longest):
         // its acceleration current follows the ramp through that lag, not the tick's step.
-        let step_ramp = (self.duty - applied).max(0.0) / 1000.0 * vbat / (dt_ms.max(0.1) / 1000.0);
+        let step_ramp = (self.duty - applied).max(0.0) / 1000.0 * r.vbat / (dt_ms.max(0.1) / 1000.0);
         let lag = 1.0 - libm::expf(-dt_ms / 1000.0 / (force::HOT_WINDING * dt.tau_m_s()));
         self.ramp_v_per_s = if step_ramp > self.ramp_v_per_s { step_ramp } else { self.ramp_v_per_s * (1.0 - lag) };
         // Storage waits for the rotor to have stopped (a few mechanical time constants).
         // (A test pulse counts as a drive.)
         let driven = self.duty != 0.0 || test_action != trip_test::Action::Drive;
         self.idle_ms = if driven { 0.0 } else { self.idle_ms + dt_ms };
-        node.set_motor_busy(self.idle_ms < IDLE_FOR_STORAGE_MS);
+        (applied, test_action)
+    }
 
-        // ---- faults, EMCYs, statistics, status
-        let mut faults = 0;
-        let set = |on: bool, bit: u32, f: &mut u32| {
-            if on {
-                *f |= bit
+    /// The backstop, which does not rest on the current sense: the motor equation's current
+    /// cap for the limit (the declared drive train, BACKSTOP over it). The back-EMF credit
+    /// from the measured speed, never more than the motor can turn at this voltage (a
+    /// glitching position sensor must not unlock a larger current), and never more than the
+    /// motor equation says from the current it draws (omega = (V - I R) / ke: zero as soon as
+    /// the motor stalls, with no lag).
+    fn backstop(&mut self, dt: &DriveTrain, sense: &Sense, sup: &Supervision, ctl: &Control, applied: f32, dt_ms: f32) {
+        let (current_a, vbat, ke_low) = (sense.r.current_a, sense.r.vbat, sup.ke_low);
+        let from_current = ((applied.max(0.0) / 1000.0 * vbat - current_a * dt.resistance) / dt.kt).max(0.0);
+        // What the finger moved in the last 3, 10 and 20 ticks, and a count (two readings'
+        // quantisation): bounds on its speed at an impact, before the filtered speed sees it,
+        // and at a slow creep, finer than a tick's resolution (0.1 deg a tick is 100 deg/s).
+        let bound = |n: usize| {
+            let moved = (self.recent_finger_deg[0] - self.recent_finger_deg[n]).abs();
+            if moved.is_nan() {
+                f32::MAX
+            } else {
+                (moved + 0.1).to_radians() / (0.001 * n as f32 * dt_ms) * dt.ratio
             }
         };
-        set(self.master_lost, fault::MASTER_LOST, &mut faults);
-        set(self.command_timeout, fault::COMMAND_TIMEOUT, &mut faults);
-        set(stall_state != StallState::Running, fault::STALL, &mut faults);
-        set(over.rotor, fault::ROTOR_HOT, &mut faults);
-        set(over.stator, fault::STATOR_HOT, &mut faults);
-        set(over.difference, fault::THERMAL_GRADIENT, &mut faults);
-        set(under, fault::UNDERVOLTAGE, &mut faults);
-        set(self.thumb_invalid, fault::THUMB_INVALID, &mut faults);
-        set(self.sensor_fault, fault::SENSOR, &mut faults);
-        set(sensor_faults & sensor::CURRENT != 0, fault::CURRENT_SENSOR, &mut faults);
-        set(sensor_faults & sensor::BATTERY != 0, fault::BATTERY_SENSOR, &mut faults);
-        set(sensor_faults & sensor::THUMB != 0, fault::THUMB_SENSOR, &mut faults);
-        set(sensor_faults & sensor::TEMPERATURE != 0, fault::TEMPERATURE_SENSOR, &mut faults);
-        set(sensor_faults & sensor::EMG != 0, fault::EMG_SENSOR, &mut faults);
-        set(self.thumb_snapped, fault::THUMB_SNAPPED, &mut faults);
-        set(self.rpdo_timeout, fault::RPDO_TIMEOUT, &mut faults);
-        set(self.trip_test.failed(), fault::TRIP_TEST, &mut faults);
-        self.emcys(node, faults);
-        self.statistics(now_us, node, faults, dt_ms);
-        self.faults = faults;
+        let lately = bound(3).min(bound(10)).min(bound(20));
+        let omega = sup.omega_finger.abs().min(lately).min(self.duty / 1000.0 * vbat / ke_low).min(from_current);
+        let i_cap = dt.nominal_current_for(BACKSTOP * ctl.limit_n, ctl.est.force_per_nm);
+        let cap = (i_cap * dt.resistance + ke_low * omega) / vbat.max(0.5) * 1000.0;
+        // Held at the cap with the rotor all but still: the motor can push no more, and the
+        // grip is made (rather than a stall ground out at the backstop's current).
+        let held = cap < self.duty && omega < 0.05 * dt.v_full / ke_low;
+        self.backstop_ms = if held { self.backstop_ms + dt_ms } else { 0.0 };
+        self.backstop_bound |= cap < self.duty;
+        self.duty = self.duty.min(cap.max(0.0));
+        if self.backstop_ms >= BACKSTOP_GRIP_MS {
+            self.duty = 0.0;
+            self.hold_grip(sense.mode, ctl.est.likely_n(ctl.force_n.min(ctl.limit_n)));
+        }
+    }
 
+    /// The fault flags of this tick (0x2001:9).
+    fn fault_bits(&self, sup: &Supervision, stall_state: StallState) -> u32 {
+        let sensor_faults = sup.sensor_faults;
+        let flags = [
+            (self.master_lost, fault::MASTER_LOST),
+            (self.command_timeout, fault::COMMAND_TIMEOUT),
+            (stall_state != StallState::Running, fault::STALL),
+            (sup.over.rotor, fault::ROTOR_HOT),
+            (sup.over.stator, fault::STATOR_HOT),
+            (sup.over.difference, fault::THERMAL_GRADIENT),
+            (sup.under, fault::UNDERVOLTAGE),
+            (self.thumb_invalid, fault::THUMB_INVALID),
+            (self.sensor_fault, fault::SENSOR),
+            (sensor_faults & sensor::CURRENT != 0, fault::CURRENT_SENSOR),
+            (sensor_faults & sensor::BATTERY != 0, fault::BATTERY_SENSOR),
+            (sensor_faults & sensor::THUMB != 0, fault::THUMB_SENSOR),
+            (sensor_faults & sensor::TEMPERATURE != 0, fault::TEMPERATURE_SENSOR),
+            (sensor_faults & sensor::EMG != 0, fault::EMG_SENSOR),
+            (self.thumb_snapped, fault::THUMB_SNAPPED),
+            (self.rpdo_timeout, fault::RPDO_TIMEOUT),
+            (self.trip_test.failed(), fault::TRIP_TEST),
+        ];
+        flags.iter().filter(|(on, _)| *on).fold(0, |f, (_, bit)| f | bit)
+    }
+
+    /// The hand status (0x2001): state, mode, aperture, force, angles, current, battery,
+    /// faults, temperatures, stall.
+    fn publish_status<D: NvmDevice>(
+        &self,
+        node: &mut Node<D>,
+        sense: &Sense,
+        ctl: &Control,
+        stall_state: StallState,
+        faults: u32,
+    ) {
         let st_code = if self.duty < 0.0 {
             state::OPENING
         } else if self.duty > 0.0 {
@@ -821,50 +904,47 @@ impl Hand {
             state::HOLDING
         };
         // The status shows the most likely force; the limit acts on the estimate's top.
-        let shown_force = if self.gripping { self.held_force_n } else { est.likely_n(force_n) };
+        let shown_force = if self.gripping { self.held_force_n } else { ctl.est.likely_n(ctl.force_n) };
+        let r = &sense.r;
+        let aperture_mm = sense.table.aperture_mm(r.finger_deg);
         let clamp16 = |x: f32| x.clamp(i16::MIN as f32, i16::MAX as f32) as i16 as u16 as u32;
-        node.set_slot(ST_STATE, st_code as u32);
-        node.set_slot(ST_MODE, mode as u32);
-        node.set_slot(ST_APERTURE, (aperture_mm * 10.0).clamp(0.0, 65535.0) as u32);
-        node.set_slot(ST_FORCE, (shown_force * 10.0).clamp(0.0, 65535.0) as u32);
-        node.set_slot(ST_FINGER, clamp16(finger_deg * 100.0));
-        node.set_slot(ST_THUMB, clamp16(r.thumb_deg * 100.0));
-        node.set_slot(ST_CURRENT, clamp16(current_a * 1000.0 * if self.duty < 0.0 { -1.0 } else { 1.0 }));
-        node.set_slot(ST_BATTERY, (self.battery.filtered_v.unwrap_or(0.0) * 1000.0).clamp(0.0, 65535.0) as u32);
-        node.set_slot(ST_FAULTS, faults);
-        node.set_slot(ST_ROTOR, clamp16(self.thermal.rotor_c * 10.0));
-        node.set_slot(ST_STATOR, clamp16(self.thermal.stator_c * 10.0));
-        node.set_slot(
-            ST_STALL,
-            match stall_state {
-                StallState::Running => 0,
-                StallState::Short => 1,
-                StallState::Long => 2,
-            },
-        );
-        // The trip: where the estimate, its acceleration current taken off, shows a contact
-        // while approaching, and the stop while squeezing. The comparator sees the current
-        // itself, not a tick's sample. On top of the earlier ramps' acceleration current (at
-        // its largest at the tick's start), a step up of the drive adds its step over the
-        // winding (a cold one, 20 % under the declared resistance) at once, which only dies
-        // from there as the rotor takes it up: at no instant of the tick is the step's own
-        // acceleration current above that. (An allowance for the next tick's ramp current,
-        // added here before, counted the same step twice.)
-        let trip_ma = if self.duty > 0.0 {
-            let step_a = (self.duty - applied).max(0.0) / 1000.0 * vbat / (0.8 * dt.resistance);
-            self.trip_at_stop = self.squeezing;
-            let at_n = if self.squeezing { force::STOP_FRACTION * limit_n } else { force::contact_n(limit_n) };
-            let trip_a = est.current_for(&dt, at_n) + accel_a + step_a;
-            (trip_a * 1000.0).clamp(0.0, (Drive::NO_TRIP - 1) as f32) as u16
-        } else {
-            Drive::NO_TRIP
+        node.set_slot(STATUS_STATE, st_code as u32);
+        node.set_slot(STATUS_MODE, sense.mode as u32);
+        node.set_slot(STATUS_APERTURE, (aperture_mm * 10.0).clamp(0.0, 65535.0) as u32);
+        node.set_slot(STATUS_FORCE, (shown_force * 10.0).clamp(0.0, 65535.0) as u32);
+        node.set_slot(STATUS_FINGER, clamp16(r.finger_deg * 100.0));
+        node.set_slot(STATUS_THUMB, clamp16(r.thumb_deg * 100.0));
+        node.set_slot(STATUS_CURRENT, clamp16(r.current_a * 1000.0 * if self.duty < 0.0 { -1.0 } else { 1.0 }));
+        node.set_slot(STATUS_BATTERY, (self.battery.filtered_v.unwrap_or(0.0) * 1000.0).clamp(0.0, 65535.0) as u32);
+        node.set_slot(STATUS_FAULTS, faults);
+        node.set_slot(STATUS_ROTOR, clamp16(self.thermal.rotor_c * 10.0));
+        node.set_slot(STATUS_STATOR, clamp16(self.thermal.stator_c * 10.0));
+        let stall = match stall_state {
+            StallState::Running => 0,
+            StallState::Short => 1,
+            StallState::Long => 2,
         };
-        if let trip_test::Action::Pulse { duty_permille, trip_ma } = test_action {
-            return Drive { duty_permille, brake: false, trip_ma };
+        node.set_slot(STATUS_STALL, stall);
+    }
+
+    /// The over-current trip's threshold for the next tick (mA): where the estimate, its
+    /// acceleration current taken off, shows a contact while approaching, and the stop while
+    /// squeezing. The comparator sees the current itself, not a tick's sample. On top of the
+    /// earlier ramps' acceleration current (at its largest at the tick's start), a step up of
+    /// the drive adds its step over the winding (a cold one, 20 % under the declared
+    /// resistance) at once, which only dies from there as the rotor takes it up: at no instant
+    /// of the tick is the step's own acceleration current above that. (An allowance for the
+    /// next tick's ramp current, added here before, counted the same step twice.)
+    fn trip_threshold(&mut self, t: &Tuning, sense: &Sense, ctl: &Control, applied: f32) -> u16 {
+        if self.duty <= 0.0 {
+            return Drive::NO_TRIP;
         }
-        // Braked whenever the bridge is not driven, a drive under half a per mille included.
-        let duty_permille = libm::roundf(self.duty) as i16;
-        Drive { duty_permille, brake: duty_permille == 0, trip_ma }
+        let dt = &t.drive;
+        let step_a = (self.duty - applied).max(0.0) / 1000.0 * sense.r.vbat / (0.8 * dt.resistance);
+        self.trip_at_stop = self.squeezing;
+        let at_n = if self.squeezing { force::STOP_FRACTION * ctl.limit_n } else { force::contact_n(ctl.limit_n) };
+        let trip_a = ctl.est.current_for(dt, at_n) + ctl.accel_a + step_a;
+        (trip_a * 1000.0).clamp(0.0, (Drive::NO_TRIP - 1) as f32) as u16
     }
 
     fn emcys<D: NvmDevice>(&mut self, node: &mut Node<D>, faults: u32) {
@@ -914,15 +994,15 @@ impl Hand {
         let mut dirty = false;
         let rose = faults & !self.faults;
         if rose & fault::STALL != 0 {
-            dirty |= bump(U_STALLS, node);
+            dirty |= bump(USAGE_STALLS, node);
         }
         if rose & (fault::ROTOR_HOT | fault::STATOR_HOT | fault::THERMAL_GRADIENT) != 0
             && self.faults & (fault::ROTOR_HOT | fault::STATOR_HOT | fault::THERMAL_GRADIENT) == 0
         {
-            dirty |= bump(U_THERMAL, node);
+            dirty |= bump(USAGE_THERMAL, node);
         }
         if rose & fault::UNDERVOLTAGE != 0 {
-            dirty |= bump(U_UNDER, node);
+            dirty |= bump(USAGE_UNDERVOLTAGE, node);
         }
         let dir = if self.duty > 0.0 {
             1
@@ -932,14 +1012,14 @@ impl Hand {
             0
         };
         if dir != 0 && self.last_dir != 0 && dir != self.last_dir {
-            dirty |= bump(U_DIRS, node);
+            dirty |= bump(USAGE_REVERSALS, node);
         }
         if dir == 1 {
             self.closing_seen = true;
         }
         if dir == -1 && self.closing_seen {
             self.closing_seen = false;
-            dirty |= bump(U_CYCLES, node);
+            dirty |= bump(USAGE_CYCLES, node);
         }
         if dir != 0 {
             self.last_dir = dir;
@@ -947,16 +1027,16 @@ impl Hand {
         self.powered_ms += dt_ms;
         if self.powered_ms >= 1000.0 {
             self.powered_ms -= 1000.0;
-            let t = node.values().slot(U_TIME).saturating_add(1);
-            node.set_slot(U_TIME, t);
+            let t = node.values().slot(USAGE_POWERED_S).saturating_add(1);
+            node.set_slot(USAGE_POWERED_S, t);
         }
         let f = (self.held_force_n * 10.0) as u32;
-        if self.gripping && f > node.values().slot(U_FORCE) {
-            node.set_slot(U_FORCE, f.min(65535));
+        if self.gripping && f > node.values().slot(USAGE_PEAK_FORCE) {
+            node.set_slot(USAGE_PEAK_FORCE, f.min(65535));
             dirty = true;
         }
         self.stats_dirty |= dirty;
-        let interval_us = node.values().slot(U_INTERVAL) as u64 * 1_000_000;
+        let interval_us = node.values().slot(USAGE_STORE_INTERVAL) as u64 * 1_000_000;
         if self.stats_dirty && now_us.saturating_sub(self.last_store_us) >= interval_us {
             // Rate-limited: a day of heavy use writes at most 24 h / interval records. A failing
             // store is tried again one interval later, not on every tick.
@@ -975,17 +1055,18 @@ pub struct HandHooks;
 impl Hooks for HandHooks {
     fn check_write(&mut self, v: &Values, e: &EntryRef, raw: u32, _origin: Origin) -> Result<(), AbortCode> {
         let inconsistent = AbortCode(0x0609_0036); // "maximum value is less than minimum value"
-        let i16t = myohand_od::DataType::Integer16;
-        let x = raw as f32;
+                                                   // Raw against raw: each pair shares its type and scale.
+        let signed = |raw: u32| myohand_od::DataType::Integer16.from_raw_u32(raw);
+        let (x, sx) = (raw, signed(raw));
         match (e.index(), e.subindex()) {
-            (0x2200, 2) if x >= u(v, EMG_FC) => Err(inconsistent),
-            (0x2200, 3) if x >= u(v, EMG_FO) => Err(inconsistent),
-            (0x2200, 4) if x <= u(v, EMG_DC) => Err(inconsistent),
-            (0x2200, 5) if x <= u(v, EMG_DO) => Err(inconsistent),
-            (0x2600, 9) if i16t.from_raw_u32(raw) as f32 >= signed(v, C_LAT, i16t) => Err(inconsistent),
-            (0x2600, 10) if i16t.from_raw_u32(raw) as f32 <= signed(v, C_OPP, i16t) => Err(inconsistent),
-            (0x2400, 7) if i16t.from_raw_u32(raw) as f32 <= signed(v, T_AMB, i16t) => Err(inconsistent),
-            (0x2400, 6) if i16t.from_raw_u32(raw) as f32 <= signed(v, T_AMB, i16t) => Err(inconsistent),
+            (0x2200, 2) if x >= v.of::<0x2200, 4>() => Err(inconsistent),
+            (0x2200, 3) if x >= v.of::<0x2200, 5>() => Err(inconsistent),
+            (0x2200, 4) if x <= v.of::<0x2200, 2>() => Err(inconsistent),
+            (0x2200, 5) if x <= v.of::<0x2200, 3>() => Err(inconsistent),
+            (0x2600, 9) if sx >= signed(v.of::<0x2600, 10>()) => Err(inconsistent),
+            (0x2600, 10) if sx <= signed(v.of::<0x2600, 9>()) => Err(inconsistent),
+            (0x2400, 7) if sx <= signed(v.of::<0x2400, 5>()) => Err(inconsistent),
+            (0x2400, 6) if sx <= signed(v.of::<0x2400, 5>()) => Err(inconsistent),
             _ => Ok(()),
         }
     }
@@ -995,82 +1076,6 @@ impl Hooks for HandHooks {
 mod tests {
     use super::*;
     use crate::RamNvm;
-
-    #[test]
-    fn the_stall_tuning_is_in_the_units_the_dictionary_declares() {
-        use myohand_od::Unit;
-        let mut node = Node::new(16, RamNvm::default(), 0);
-        let raws: [(u8, u32); 7] = [(1, 812), (2, 2345), (3, 61), (4, 432), (5, 1789), (6, 1234), (7, 97)];
-        for (sub, raw) in raws {
-            node.set_slot(ordinal(0x2300, sub), raw);
-        }
-        let t = stall_tuning(node.values(), 0.7);
-        let got = [
-            t.ratio_permille,
-            t.current_a,
-            t.detect_ms,
-            t.short_ms,
-            t.long_ms,
-            t.restart_factor,
-            t.min_command_permille,
-        ];
-        // What each field holds, in the dictionary's unit: per mille as such, milliamperes as
-        // amperes, milliseconds as such, and the restart factor (per mille) as a ratio.
-        let as_field = [1.0, 1e-3, 1.0, 1.0, 1.0, 1e-3, 1.0];
-        let units = [
-            Unit::PerMille,
-            Unit::MilliAmpere,
-            Unit::Millisecond,
-            Unit::Millisecond,
-            Unit::Millisecond,
-            Unit::PerMille,
-            Unit::PerMille,
-        ];
-        for (i, ((sub, raw), got)) in raws.iter().zip(got).enumerate() {
-            let e = myohand_od::entry(0x2300, *sub).unwrap();
-            assert_eq!(e.sub.unit, units[i], "0x2300:{sub}");
-            let want = *raw as f64 * e.sub.scale * as_field[i];
-            assert!(
-                (got as f64 - want).abs() < 1e-6 * want.abs().max(1.0),
-                "0x2300:{sub} ({}): {got}, not {want}",
-                e.sub.name
-            );
-        }
-        assert_eq!(t.resistance_ohm, 0.7);
-    }
-
-    #[test]
-    fn the_thermal_tuning_is_in_the_units_the_dictionary_declares() {
-        // Each entry of 0x2400 set to a value of its own, then read back in the unit and
-        // scale od/ declares for it (the oracle: the dictionary, not these literals).
-        let mut node = Node::new(16, RamNvm::default(), 0);
-        let raws: [(u8, u32); 9] =
-            [(1, 612), (2, 93), (3, 705), (4, 7321), (5, 233), (6, 654), (7, 876), (8, 345), (9, 47)];
-        for (sub, raw) in raws {
-            node.set_slot(ordinal(0x2400, sub), raw);
-        }
-        let t = thermal_tuning(node.values());
-        let got = [
-            t.rotor_k_per_w,
-            t.rotor_tau_s,
-            t.stator_k_per_w,
-            t.stator_tau_s,
-            t.ambient_c,
-            t.stator_limit_c,
-            t.rotor_limit_c,
-            t.difference_limit_c,
-            t.hysteresis_c,
-        ];
-        for ((sub, raw), got) in raws.iter().zip(got) {
-            let e = myohand_od::entry(0x2400, *sub).unwrap();
-            let want = *raw as f64 * e.sub.scale;
-            assert!(
-                (got as f64 - want).abs() < 1e-3 * want.abs().max(1.0),
-                "0x2400:{sub} ({}): {got}, not {want}",
-                e.sub.name
-            );
-        }
-    }
 
     #[test]
     fn the_watchdog_monitor_refuses_a_drive_that_breaks_a_fault_rule() {
