@@ -224,7 +224,28 @@ fn integers_read_as_decimal_or_0x_hex_and_nothing_else() {
     }
 }
 
+#[test]
+fn physical_and_si_values_follow_the_declared_unit() {
+    let force = declared(0x2100, 1); // 0.1 N
+    assert_eq!(force.to_physical(450), 45.0);
+    assert_eq!((force.from_physical(45.04), force.from_physical(45.06), force.from_physical(-0.06)), (450, 451, -1));
+    let current = declared(0x2300, 2); // mA
+    assert_eq!(current.si_scale(), 1e-3);
+    assert_eq!(current.to_si(1500), 1.5);
+    let filter = declared(0x2500, 2); // 0.1 s
+    assert_eq!(filter.to_si(300), 30.0);
+    let resistance = declared(0x2300, 8); // mOhm as 0.001 Ohm
+    assert_eq!(resistance.to_si(650), 0.65);
+}
+
 proptest! {
+    #[test]
+    fn from_physical_inverts_to_physical(raw in -100_000i64..100_000) {
+        for e in entries().filter(|e| e.sub.scale != 1.0) {
+            prop_assert_eq!(e.sub.from_physical(e.sub.to_physical(raw)), raw, "{}", e.sub.name);
+        }
+    }
+
     #[test]
     fn parse_never_panics(s in "\\PC{0,24}") {
         for e in entries() {
