@@ -1,13 +1,16 @@
 //! `myohand test`: the hand's closing time and grip force, measured from its own status
 //! stream (TPDO1: state, grip mode, aperture, force, current).
 
+use crate::report::{ClosingTime, GripForce};
+
+/// The paper's closing time: under 0.4 s from open to contact.
+const PAPER_CLOSING_S: f64 = 0.4;
 use std::path::Path;
 
 use anyhow::bail;
 use myohand_od::pdo::{rpdo1_cob_id, tpdo_cob_id, GripCommand, HandHealth, HandStatus};
 use myohand_od::table::command;
 use myohand_wire::CanFrame;
-use serde_json::json;
 
 use crate::client::Client;
 
@@ -72,7 +75,7 @@ fn start(c: &mut Client) -> anyhow::Result<()> {
 }
 
 /// Opens fully, then closes at full speed: the time from the command to contact.
-pub fn closing_time(c: &mut Client) -> anyhow::Result<serde_json::Value> {
+pub fn closing_time(c: &mut Client) -> anyhow::Result<ClosingTime> {
     start(c)?;
     let opened = stream(c, command::RELEASE, 0, 1200, "opening")?;
     let open_mm = opened.last().map(|s| s.aperture_mm).unwrap_or(0.0);
@@ -85,17 +88,17 @@ pub fn closing_time(c: &mut Client) -> anyhow::Result<serde_json::Value> {
         bail!("the hand did not close to contact within 1.2 s (remove any object between the fingers)");
     };
     let t = (contact.t_us - t0) as f64 / 1e6;
-    Ok(json!({
-        "closing_time_s": t,
-        "from_aperture_mm": open_mm,
-        "paper_target_s": 0.4,
-        "meets_paper": t < 0.4,
-        "note": "from the command to contact: the motor's acceleration (a bus command reaches full speed within 100 ms; grip.accel shapes EMG commands only) and the end-stop zone",
-    }))
+    Ok(ClosingTime {
+        closing_time_s: t,
+        from_aperture_mm: open_mm,
+        paper_target_s: PAPER_CLOSING_S,
+        meets_paper: t < PAPER_CLOSING_S,
+        note: "from the command to contact: the motor's acceleration (a bus command reaches full speed within 100 ms; grip.accel shapes EMG commands only) and the end-stop zone",
+    })
 }
 
 /// Closes on an object (a force gauge) at full force; force and current along the stroke.
-pub fn grip_force(c: &mut Client, out: Option<&Path>) -> anyhow::Result<serde_json::Value> {
+pub fn grip_force(c: &mut Client, out: Option<&Path>) -> anyhow::Result<GripForce> {
     start(c)?;
     if let Some(h) = c.link()?.sim_hand() {
         // The simulated prosthetist holds a force gauge: 40 mm, 10 N/mm.
@@ -125,9 +128,14 @@ pub fn grip_force(c: &mut Client, out: Option<&Path>) -> anyhow::Result<serde_js
         .collect();
     }
     let state = samples.last().map(|s| crate::commands::state_name(s.state as i64)).unwrap_or("?");
-    Ok(
-        json!({ "peak_force_n": peak, "held_force_n": held, "peak_current_a": peak_current, "final_state": state, "samples": samples.len(), "plots": files }),
-    )
+    Ok(GripForce {
+        peak_force_n: peak,
+        held_force_n: held,
+        peak_current_a: peak_current,
+        final_state: state,
+        samples: samples.len(),
+        plots: files,
+    })
 }
 
 /// `monitor`: the hand's live status from its TPDOs (and EMCYs), for `ms`; every sample into
@@ -212,32 +220,30 @@ fn monitor_by_sdo(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) ->
     while c.now_us() - t0 < ms * 1000 && !screen.quit_requested() {
         let s = crate::commands::status(c)?;
         let t = (c.now_us() - t0) as f64 / 1e6;
-        let f = |k: &str| s[k].as_f64().unwrap_or(0.0);
-        let faults: Vec<&str> =
-            s["faults"].as_array().map(|a| a.iter().filter_map(|v| v.as_str()).collect()).unwrap_or_default();
+        let current_a = s.current_ma as f64 / 1000.0;
         if let Some(w) = file.as_mut() {
             writeln!(
                 w,
                 "{t:.3},{},{},{:.1},{:.1},{:.3},{},{:.3}",
-                s["state"].as_str().unwrap_or(""),
-                s["grip_mode"].as_str().unwrap_or(""),
-                f("aperture_mm"),
-                f("force_n"),
-                f("current_ma") / 1000.0,
-                faults.join("|"),
-                f("battery_v")
+                s.state,
+                s.grip_mode,
+                s.aperture_mm,
+                s.force_n,
+                current_a,
+                s.faults.join("|"),
+                s.battery_v
             )?;
         }
         rows += 1;
         screen.show(crate::dashboard::Snapshot {
             t_s: t,
-            state: s["state"].as_str().unwrap_or("").to_string(),
-            mode: s["grip_mode"].as_str().unwrap_or("").to_string(),
-            aperture_mm: f("aperture_mm"),
-            force_n: f("force_n"),
-            current_a: f("current_ma") / 1000.0,
-            battery_v: f("battery_v"),
-            faults: faults.iter().map(|s| s.to_string()).collect(),
+            state: s.state.to_string(),
+            mode: s.grip_mode.to_string(),
+            aperture_mm: s.aperture_mm,
+            force_n: s.force_n,
+            current_a,
+            battery_v: s.battery_v,
+            faults: s.faults.iter().map(|f| f.to_string()).collect(),
         })?;
         c.wait(every_ms);
     }

@@ -7,10 +7,10 @@ use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
 use myohand_od::table::{command, fault, grip_mode, state};
 use myohand_od::{by_name, suggest, EntryRef};
 use myohand_wire::CanFrame;
-use serde_json::json;
 
 use crate::client::{cli, Client, Sdo, Value};
 use crate::dictionary;
+use crate::report::{Identity, Info, ScanRow, Status, Usage};
 use myohand_gateway::ascii_client::AsciiClient;
 use myohand_gateway::sdo_client::SdoError;
 
@@ -116,49 +116,65 @@ pub fn fault_names(bits: i64) -> Vec<&'static str> {
     fault::NAMES.iter().enumerate().filter(|(i, _)| bits & (1 << i) != 0).map(|(_, n)| *n).collect()
 }
 
-/// The hand's status (0x2001) as JSON.
-pub fn status(c: &mut Client) -> anyhow::Result<serde_json::Value> {
-    let st = status_u(c, 1)?;
-    let mode = status_u(c, 2)?;
-    let faults = status_u(c, 9)?;
-    Ok(json!({
-        "state": state_name(st),
-        "grip_mode": mode_name(mode),
-        "aperture_mm": status_u(c, 3)? as f64 / 10.0,
-        "force_n": status_u(c, 4)? as f64 / 10.0,
-        "finger_deg": status_u(c, 5)? as f64 / 100.0,
-        "thumb_deg": status_u(c, 6)? as f64 / 100.0,
-        "current_ma": status_u(c, 7)?,
-        "battery_v": status_u(c, 8)? as f64 / 1000.0,
-        "faults": fault_names(faults),
-        "rotor_c": status_u(c, 10)? as f64 / 10.0,
-        "stator_c": status_u(c, 11)? as f64 / 10.0,
-    }))
+/// The value of a status entry (0x2001) in its declared unit.
+fn status_physical(c: &mut Client, sub: u8) -> anyhow::Result<f64> {
+    Ok(myohand_od::declared(0x2001, sub).to_physical(status_u(c, sub)?))
+}
+
+/// The hand's status (0x2001).
+pub fn status(c: &mut Client) -> anyhow::Result<Status> {
+    Ok(Status {
+        state: state_name(status_u(c, 1)?),
+        grip_mode: mode_name(status_u(c, 2)?),
+        aperture_mm: status_physical(c, 3)?,
+        force_n: status_physical(c, 4)?,
+        finger_deg: status_physical(c, 5)?,
+        thumb_deg: status_physical(c, 6)?,
+        current_ma: status_u(c, 7)?,
+        battery_v: myohand_od::declared(0x2001, 8).to_si(status_u(c, 8)?),
+        faults: fault_names(status_u(c, 9)?),
+        rotor_c: status_physical(c, 10)?,
+        stator_c: status_physical(c, 11)?,
+    })
 }
 
 /// `info`: identity, firmware, status, usage statistics.
-pub fn info(c: &mut Client) -> anyhow::Result<serde_json::Value> {
-    let mut read = |n: &str| -> anyhow::Result<serde_json::Value> { Ok(c.read(&entry(n)?)?.json()) };
-    let identity = json!({
-        "device": read("device-name")?,
-        "hardware": read("hardware-version")?,
-        "firmware": read("software-version")?,
-        "vendor_id": read("identity.vendor-id")?,
-        "product_code": read("identity.product-code")?,
-        "revision": read("identity.revision")?,
-        "serial": read("identity.serial")?,
-        "label": read("label")?,
-    });
-    let usage = json!({
-        "grip_cycles": read("usage.grip-cycles")?,
-        "direction_changes": read("usage.direction-changes")?,
-        "operating_time_s": read("usage.operating-time")?,
-        "stalls": read("usage.stalls")?,
-        "thermal_alerts": read("usage.thermal-alerts")?,
-        "undervoltage_events": read("usage.undervoltage-events")?,
-        "highest_force_n": c.read(&entry("usage.highest-force")?)?.json().as_f64().map(|v| v / 10.0),
-    });
-    Ok(json!({ "node": c.node, "identity": identity, "status": status(c)?, "usage": usage }))
+pub fn info(c: &mut Client) -> anyhow::Result<Info> {
+    let mut text = |n: &str| -> anyhow::Result<String> {
+        Ok(match c.read(&entry(n)?)? {
+            Value::Text(t) => t,
+            Value::Int(v) => v.to_string(),
+        })
+    };
+    let identity = Identity {
+        device: text("device-name")?,
+        hardware: text("hardware-version")?,
+        firmware: text("software-version")?,
+        label: text("label")?,
+        vendor_id: int(c, "identity.vendor-id")?,
+        product_code: int(c, "identity.product-code")?,
+        revision: int(c, "identity.revision")?,
+        serial: int(c, "identity.serial")?,
+    };
+    let highest = entry("usage.highest-force")?;
+    let usage = Usage {
+        grip_cycles: int(c, "usage.grip-cycles")?,
+        direction_changes: int(c, "usage.direction-changes")?,
+        operating_time_s: int(c, "usage.operating-time")?,
+        stalls: int(c, "usage.stalls")?,
+        thermal_alerts: int(c, "usage.thermal-alerts")?,
+        undervoltage_events: int(c, "usage.undervoltage-events")?,
+        highest_force_n: highest.sub.to_physical(int(c, "usage.highest-force")?),
+    };
+    Ok(Info { node: c.node, identity, status: status(c)?, usage })
+}
+
+/// A number entry by its CLI name.
+fn int(c: &mut Client, name: &str) -> anyhow::Result<i64> {
+    match c.read(&entry(name)?)? {
+        Value::Int(v) => Ok(v),
+        Value::Text(_) => bail!("`{name}` is text, not a number"),
+    }
 }
 
 /// The grip command codes by name.
@@ -217,36 +233,43 @@ pub fn grip(
 }
 
 /// What a node says of itself: device type (0x1000) and identity (0x1018:1-4).
-struct Identity {
+struct NodeIdentity {
     device_type: u32,
     ids: [Option<u32>; 4],
 }
 
 /// Reads a node's identity by SDO; `None` when it does not answer 0x1000 (no such node).
-fn identity(upload: &mut dyn FnMut(u16, u8) -> Result<Vec<u8>, SdoError>) -> Option<Identity> {
+fn identity(upload: &mut dyn FnMut(u16, u8) -> Result<Vec<u8>, SdoError>) -> Option<NodeIdentity> {
     use myohand_gateway::od_client::le_u32;
     let device_type = le_u32(&upload(0x1000, 0).ok()?);
     let mut ids = [None; 4];
     for (sub, v) in (1u8..).zip(ids.iter_mut()) {
         *v = upload(0x1018, sub).ok().map(|b| le_u32(&b));
     }
-    Some(Identity { device_type, ids })
+    Some(NodeIdentity { device_type, ids })
 }
 
-fn scan_row(node: u8, state: &str, i: &Identity) -> serde_json::Value {
-    let [vendor, product, revision, serial] = i.ids;
-    let myohand = vendor == Some(myohand_od::table::VENDOR_ID) && product == Some(myohand_od::table::PRODUCT_CODE);
-    json!({
-        "node": node, "state": state, "device_type": i.device_type,
-        "vendor_id": vendor, "product_code": product, "revision": revision, "serial": serial, "myohand": myohand,
-    })
+fn scan_row(node: u8, state: &str, i: &NodeIdentity) -> ScanRow {
+    let [vendor_id, product_code, revision, serial] = i.ids;
+    let myohand =
+        vendor_id == Some(myohand_od::table::VENDOR_ID) && product_code == Some(myohand_od::table::PRODUCT_CODE);
+    ScanRow {
+        node,
+        state: state.to_string(),
+        device_type: i.device_type,
+        vendor_id,
+        product_code,
+        revision,
+        serial,
+        myohand,
+    }
 }
 
 /// SDO timeout of a scan's probes: a node on the bus answers within a few milliseconds.
 const PROBE_TIMEOUT_MS: u64 = 30;
 
 /// `scan`: asks every node id for its device type and identity (short SDO timeouts).
-pub fn scan(c: &mut Client, up_to: u8) -> anyhow::Result<serde_json::Value> {
+pub fn scan(c: &mut Client, up_to: u8) -> anyhow::Result<Vec<ScanRow>> {
     if let Some(ascii) = c.gateway_session() {
         return scan_via_gateway(ascii, up_to);
     }
@@ -270,12 +293,12 @@ pub fn scan(c: &mut Client, up_to: u8) -> anyhow::Result<serde_json::Value> {
     }
     c.retarget(node);
     c.set_timeout_ms(timeout);
-    Ok(serde_json::Value::Array(found))
+    Ok(found)
 }
 
 /// One scanning session's ids: the nodes that answer. A broken session (the gateway's
 /// connection failed) is an error, not silence.
-fn probe(mut s: AsciiClient, ids: &[u8]) -> anyhow::Result<Vec<(u8, Identity)>> {
+fn probe(mut s: AsciiClient, ids: &[u8]) -> anyhow::Result<Vec<(u8, NodeIdentity)>> {
     let mut found = Vec::new();
     for &id in ids {
         s.node = id;
@@ -297,7 +320,7 @@ fn probe(mut s: AsciiClient, ids: &[u8]) -> anyhow::Result<Vec<(u8, Identity)>> 
 
 /// Through the gateway: the states are the gateway's (`_nodes`), and the ids are probed in
 /// parallel over several sessions (the gateway runs transfers to different nodes at once).
-fn scan_via_gateway(a: &mut AsciiClient, up_to: u8) -> anyhow::Result<serde_json::Value> {
+fn scan_via_gateway(a: &mut AsciiClient, up_to: u8) -> anyhow::Result<Vec<ScanRow>> {
     const SESSIONS: usize = 8;
     // Another 309-3 gateway (CANopenLinux's canopend) does not know `_nodes`: states unknown.
     let states: std::collections::BTreeMap<u8, String> = match a.nodes() {
@@ -312,7 +335,7 @@ fn scan_via_gateway(a: &mut AsciiClient, up_to: u8) -> anyhow::Result<serde_json
         sessions.push(s);
     }
     let ids: Vec<u8> = (2..=up_to).collect();
-    let mut found: Vec<(u8, Identity)> = std::thread::scope(|scope| {
+    let mut found: Vec<(u8, NodeIdentity)> = std::thread::scope(|scope| {
         let workers: Vec<_> = sessions
             .into_iter()
             .enumerate()
@@ -329,5 +352,5 @@ fn scan_via_gateway(a: &mut AsciiClient, up_to: u8) -> anyhow::Result<serde_json
     })?;
     found.sort_by_key(|(id, _)| *id);
     let rows = found.iter().map(|(id, i)| scan_row(*id, states.get(id).map_or("unknown", String::as_str), i));
-    Ok(serde_json::Value::Array(rows.collect()))
+    Ok(rows.collect())
 }

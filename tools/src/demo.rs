@@ -1,5 +1,4 @@
-//! `myohand demo`: a guided tour on the simulated hand, and the human output of `info` and
-//! `grip`.
+//! `myohand demo`: a guided tour on the simulated hand.
 
 use std::path::Path;
 
@@ -9,60 +8,10 @@ use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
 use myohand_od::table::command;
 use myohand_sim::plant::Object;
 use myohand_wire::CanFrame;
-use serde_json::Value;
 
 use crate::client::Client;
 use crate::commands;
 use crate::link::SimLink;
-
-pub fn print_status(s: &Value) {
-    let f = |k: &str| s[k].as_f64().unwrap_or(f64::NAN);
-    println!(
-        "  {:<18} {}\n  {:<18} {}\n  {:<18} {:.1} mm\n  {:<18} {:.1} N\n  {:<18} {} mA, battery {:.2} V, motor {:.1}/{:.1} degC\n  {:<18} {}",
-        "state",
-        s["state"].as_str().unwrap_or("?"),
-        "grip mode",
-        s["grip_mode"].as_str().unwrap_or("?"),
-        "aperture",
-        f("aperture_mm"),
-        "force",
-        f("force_n"),
-        "current",
-        s["current_ma"],
-        f("battery_v"),
-        f("rotor_c"),
-        f("stator_c"),
-        "faults",
-        match s["faults"].as_array() {
-            Some(a) if !a.is_empty() => a.iter().filter_map(|x| x.as_str()).collect::<Vec<_>>().join(", "),
-            _ => "none".into(),
-        }
-    );
-}
-
-pub fn print_info(v: &Value) {
-    let id = &v["identity"];
-    println!("myohand node {}", v["node"]);
-    println!(
-        "  {} ({}), firmware {}, serial {}, label {}",
-        id["device"].as_str().unwrap_or("?"),
-        id["hardware"].as_str().unwrap_or("?"),
-        id["firmware"].as_str().unwrap_or("?"),
-        id["serial"],
-        id["label"]
-    );
-    print_status(&v["status"]);
-    let u = &v["usage"];
-    println!(
-        "  usage: {} grip cycles, {} direction changes, {} s, {} stalls, {} thermal alerts, highest force {} N",
-        u["grip_cycles"],
-        u["direction_changes"],
-        u["operating_time_s"],
-        u["stalls"],
-        u["thermal_alerts"],
-        u["highest_force_n"]
-    );
-}
 
 struct Tour {
     c: Client,
@@ -107,8 +56,7 @@ impl Tour {
     }
 
     fn show(&mut self) -> anyhow::Result<()> {
-        let s = commands::status(&mut self.c)?;
-        print_status(&s);
+        print!("{}", commands::status(&mut self.c)?);
         Ok(())
     }
 }
@@ -121,8 +69,7 @@ pub fn run(node: u8, out: &Path) -> anyhow::Result<()> {
     t.t0 = t.c.link()?.now_us();
     t.hand().trace = Some(Vec::new());
     println!("== The simulated hand boots (node {node}); this tool is the master (node 1).");
-    let info = commands::info(&mut t.c)?;
-    print_info(&info);
+    print!("{}", commands::info(&mut t.c)?);
     t.c.link()?.send(CanFrame::new(0, &[0x01, node]).expect("NMT"));
     t.idle(10);
 
@@ -130,8 +77,7 @@ pub fn run(node: u8, out: &Path) -> anyhow::Result<()> {
     let ct = crate::bench::closing_time(&mut t.c)?;
     println!(
         "  {:.3} s from {:.0} mm (a bus command reaches full speed within 100 ms; grip.accel smooths EMG only)",
-        ct["closing_time_s"].as_f64().unwrap_or(f64::NAN),
-        ct["from_aperture_mm"].as_f64().unwrap_or(f64::NAN)
+        ct.closing_time_s, ct.from_aperture_mm
     );
     t.stream(command::OPEN, 1000, 0, 1200);
 

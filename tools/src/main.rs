@@ -21,6 +21,7 @@ mod link;
 mod log;
 mod plot;
 mod profile;
+mod report;
 
 #[derive(Parser)]
 #[command(name = "myohand", version, about = "Tune, test and inspect a myohand prosthetic hand over CANopen")]
@@ -282,6 +283,17 @@ fn print_rows(rows: &[dictionary::Row], json: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A command's result: its JSON for scripts, else its text (ending in one newline).
+fn print_result<T: serde::Serialize + std::fmt::Display>(result: &T, json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(result)?);
+    } else {
+        let text = result.to_string();
+        println!("{}", text.trim_end_matches('\n'));
+    }
+    Ok(())
+}
+
 /// `1500ms`, `1.5s` as milliseconds (a CLI value, checked like the dictionary's).
 fn duration_ms(text: &str) -> anyhow::Result<u64> {
     let e = myohand_od::by_name("grip.timeout").expect("a time entry");
@@ -293,12 +305,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     match &cli.command {
         Command::Info { json } => {
             let mut c = connect(&cli)?;
-            let v = commands::info(&mut c)?;
-            if *json {
-                println!("{}", serde_json::to_string_pretty(&v)?);
-            } else {
-                demo::print_info(&v);
-            }
+            print_result(&commands::info(&mut c)?, *json)?;
         }
         Command::Params { group, json } => {
             let entries = dictionary::select(group.as_deref())?;
@@ -325,21 +332,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let found = commands::scan(&mut c, *up_to)?;
             if *json {
                 println!("{}", serde_json::to_string_pretty(&found)?);
-            } else if found.as_array().is_none_or(|a| a.is_empty()) {
+            } else if found.is_empty() {
                 println!("no node answered (ids 1..={up_to})");
             } else {
-                for n in found.as_array().into_iter().flatten() {
-                    println!(
-                        "node {:>3}  {:<15} vendor 0x{:08X} product 0x{:08X} rev 0x{:08X} serial {}{}",
-                        n["node"],
-                        n["state"].as_str().unwrap_or("?"),
-                        n["vendor_id"].as_u64().unwrap_or(0),
-                        n["product_code"].as_u64().unwrap_or(0),
-                        n["revision"].as_u64().unwrap_or(0),
-                        n["serial"],
-                        if n["myohand"] == true { "  myohand (od/myohand.eds)" } else { "" }
-                    );
-                }
+                found.iter().for_each(|row| println!("{row}"));
             }
         }
         Command::RestoreDefaults { yes } => {
@@ -366,34 +362,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             match which {
                 TestCommand::ClosingTime { json } => {
                     let v = bench::closing_time(&mut c)?;
-                    if *json {
-                        println!("{}", serde_json::to_string_pretty(&v)?);
-                    } else {
-                        println!(
-                            "closing time {:.3} s from {:.0} mm to contact ({} the paper's < 0.4 s; {})",
-                            v["closing_time_s"].as_f64().unwrap_or(0.0),
-                            v["from_aperture_mm"].as_f64().unwrap_or(0.0),
-                            if v["meets_paper"] == true { "meets" } else { "misses" },
-                            v["note"].as_str().unwrap_or("")
-                        );
-                    }
+                    print_result(&v, *json)?;
                 }
                 TestCommand::GripForce { plot, json } => {
                     let v = bench::grip_force(&mut c, plot.as_deref())?;
-                    if *json {
-                        println!("{}", serde_json::to_string_pretty(&v)?);
-                    } else {
-                        println!(
-                            "peak force {:.1} N, held {:.1} N, peak current {:.2} A ({} samples)",
-                            v["peak_force_n"].as_f64().unwrap_or(0.0),
-                            v["held_force_n"].as_f64().unwrap_or(0.0),
-                            v["peak_current_a"].as_f64().unwrap_or(0.0),
-                            v["samples"]
-                        );
-                        for f in v["plots"].as_array().into_iter().flatten() {
-                            println!("  {}", f.as_str().unwrap_or(""));
-                        }
-                    }
+                    print_result(&v, *json)?;
                 }
             }
         }
@@ -451,12 +424,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let ms = duration_ms(duration)?;
             let mut c = connect(&cli)?;
             commands::grip(&mut c, code, speed, ap, force, ms)?;
-            let st = commands::status(&mut c)?;
-            if *json {
-                println!("{}", serde_json::to_string_pretty(&st)?);
-            } else {
-                demo::print_status(&st);
-            }
+            print_result(&commands::status(&mut c)?, *json)?;
         }
         Command::Demo { out } => demo::run(cli.node, out)?,
         Command::Log { action } => match action {
