@@ -11,9 +11,9 @@ mod common;
 use std::sync::Arc;
 
 use libfuzzer_sys::fuzz_target;
-use myohand_gateway::ascii_server::{serve_connection, Limits, Session};
+use myohand_gateway::cia309_server::{serve_connection, Limits, Session};
 use myohand_gateway::auth::{Auth, Token};
-use myohand_gateway::gateway_ascii::MAX_LINE;
+use myohand_master::cia309::MAX_LINE;
 use myohand_gateway::shell::Gateway;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 

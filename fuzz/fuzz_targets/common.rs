@@ -41,6 +41,6 @@ pub fn gateway() -> (tokio::runtime::Runtime, Gateway) {
 /// request that timed out before it went out once stayed queued, and the queue grew).
 pub fn assert_bounded(rt: &tokio::runtime::Runtime, gw: &Gateway) {
     let queued = rt.block_on(gw.stats()).expect("the core runs").core.queued;
-    let max = myohand_gateway::master::Core::MAX_QUEUED;
+    let max = myohand_master::master::Core::MAX_QUEUED;
     assert!(queued <= max, "{queued} client frames queued, past the bound of {max}");
 }

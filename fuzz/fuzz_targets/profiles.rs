@@ -3,7 +3,7 @@
 //! reads back as the same values.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use myohand_gateway::{eds::Eds, profile};
+use myohand_master::{eds::Eds, profile};
 
 fuzz_target!(|data: &[u8]| {
     let Some((&which, rest)) = data.split_first() else { return };

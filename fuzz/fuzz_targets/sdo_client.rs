@@ -4,7 +4,7 @@
 //! request of its own node's channel.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use myohand_gateway::sdo_client::{SdoClient, SdoError, Step};
+use myohand_master::sdo_client::{SdoClient, SdoError, Step};
 
 fuzz_target!(|data: &[u8]| {
     if data.len() < 4 {

@@ -34,7 +34,7 @@ use std::time::{Duration, Instant};
 use myohand_bus::canbus::{CanBus, Hub};
 use myohand_gateway::auth::Auth;
 use myohand_gateway::shell::{Gateway, Options};
-use myohand_gateway::{ascii_server, http};
+use myohand_gateway::{cia309_server, http};
 use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
 
 const PHASE: Duration = Duration::from_secs(6);
@@ -225,10 +225,10 @@ fn run(isolated: bool, rt_priority: Option<u8>) -> Run {
         let open = move || Ok(first.take().unwrap_or_else(|| h.async_port()));
         let gw = if isolated { Gateway::spawn(opts, open) } else { Gateway::spawn_shared(opts, open) };
         let auth = Arc::new(Auth::open());
-        let limits = ascii_server::Limits { max_connections: 512, ..ascii_server::Limits::default() };
+        let limits = cia309_server::Limits { max_connections: 512, ..cia309_server::Limits::default() };
         let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let ascii = l.local_addr().unwrap();
-        tokio::spawn(ascii_server::serve_tcp(gw.clone(), l, auth.clone(), limits));
+        tokio::spawn(cia309_server::serve_tcp(gw.clone(), l, auth.clone(), limits));
         let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let web = l.local_addr().unwrap();
         let app = http::router(gw.clone(), auth, vec![16, 17]);

@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 
 use myohand_bus::canbus::{CanBus, Hub};
 use myohand_device::CanFrame;
-use myohand_gateway::master::Core;
 use myohand_gateway::shell::{Gateway, GwEvent, Options};
+use myohand_master::master::Core;
 
 /// CPU time (s) of this process, and of the calling thread.
 fn cpu_s(path: &str) -> f64 {

@@ -10,9 +10,9 @@
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
-use crate::od_client::{Sdo, Value};
-use crate::profile;
 use crate::shell::{BlockingSdo, Gateway, GwEvent};
+use myohand_master::od_client::{Sdo, Value};
+use myohand_master::profile;
 
 /// The profile file of a node: its DCF if there is one, else its TOML profile.
 pub fn profile_path(dir: &Path, node: u8) -> PathBuf {

@@ -36,9 +36,9 @@ use futures_util::StreamExt;
 use serde_json::{json, Value as Json_};
 
 use crate::auth::{Auth, Verdict};
-use crate::gateway_ascii::number;
-use crate::sdo_client::SdoError;
 use crate::shell::{Gateway, GatewayError};
+use myohand_master::cia309::number;
+use myohand_master::sdo_client::SdoError;
 
 #[derive(Clone)]
 struct AppState {
@@ -137,24 +137,24 @@ async fn sdo_read(
     };
     let block = q.get("block").is_some_and(|b| b == "1" || b == "true");
     let req = if block {
-        crate::master::SdoRequest::BlockUpload { index, sub }
+        myohand_master::master::SdoRequest::BlockUpload { index, sub }
     } else {
-        crate::master::SdoRequest::Upload { index, sub }
+        myohand_master::master::SdoRequest::Upload { index, sub }
     };
     let bytes = s.gw.sdo(node, req, None).await?;
     let mut out =
         json!({ "node": node, "index": format!("0x{index:04X}"), "subindex": sub, "raw": hex::encode(&bytes) });
     let entry = if s.hands.contains(&node) { myohand_od::entry(index, sub).ok() } else { None };
     if let Some(e) = entry {
-        let v = crate::od_client::decode(e.sub.data_type, &bytes);
-        out["name"] = crate::od_client::cli(&e).into();
+        let v = myohand_master::od_client::decode(e.sub.data_type, &bytes);
+        out["name"] = myohand_master::od_client::cli(&e).into();
         out["value"] = v.json();
         out["unit"] = e.sub.unit.symbol().into();
-        if let crate::od_client::Value::Int(raw) = v {
+        if let myohand_master::od_client::Value::Int(raw) = v {
             out["text"] = e.display(raw).to_string().into();
         }
     } else if let Some(t) = ty {
-        out["value"] = crate::od_client::decode(t, &bytes).json();
+        out["value"] = myohand_master::od_client::decode(t, &bytes).json();
     }
     Ok(Json(out))
 }
@@ -188,9 +188,9 @@ async fn sdo_write(
         }
     };
     let req = if body.get("block").and_then(|b| b.as_bool()) == Some(true) {
-        crate::master::SdoRequest::BlockDownload { index, sub, data }
+        myohand_master::master::SdoRequest::BlockDownload { index, sub, data }
     } else {
-        crate::master::SdoRequest::Download { index, sub, data }
+        myohand_master::master::SdoRequest::Download { index, sub, data }
     };
     s.gw.sdo(node, req, None).await?;
     Ok(Json(json!({ "ok": true })))

@@ -16,7 +16,8 @@ use clap::Parser;
 use myohand_bus::canbus::AsyncSocketCan;
 use myohand_bus::record::{Recorded, Recording, RotatingLog};
 use myohand_gateway::auth::{Auth, Token};
-use myohand_gateway::{ascii_server, config, eds::Eds, http, shell};
+use myohand_gateway::{cia309_server, config, http, shell};
+use myohand_master::eds::Eds;
 
 #[derive(Parser)]
 #[command(name = "myohand-gateway", version, about = "The CANopen master of the modular prosthesis bus")]
@@ -242,7 +243,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
         let text = std::fs::read_to_string(file).with_context(|| format!("cannot read {file}"))?;
         eds.push((node, Eds::parse(&text).with_context(|| file.to_string())?));
     }
-    let key = myohand_gateway::od_client::given_key(args.key_file.as_deref())?;
+    let key = myohand_master::od_client::given_key(args.key_file.as_deref())?;
     let recording = match &args.record {
         Some(p) => Recording::file(
             RotatingLog::create(
@@ -288,16 +289,16 @@ async fn run(args: Args) -> anyhow::Result<()> {
         .await
         .with_context(|| format!("cannot listen on {}", args.listen))?;
     tracing::info!("CiA 309-3 gateway on {}", tcp.local_addr()?);
-    let limits = ascii_server::Limits {
+    let limits = cia309_server::Limits {
         max_connections: args.max_connections as usize,
         idle_timeout: std::time::Duration::from_secs(args.idle_timeout_s),
         auth_timeout: std::time::Duration::from_secs(args.auth_timeout_s),
     };
-    tokio::spawn(ascii_server::serve_tcp(gw.clone(), tcp, auth.clone(), limits));
+    tokio::spawn(cia309_server::serve_tcp(gw.clone(), tcp, auth.clone(), limits));
     if let Some(path) = &args.unix {
         let l = unix_listener(path, args.unix_group.as_deref())?;
         tracing::info!("CiA 309-3 gateway on {}", path.display());
-        tokio::spawn(ascii_server::serve_unix(gw.clone(), l, limits));
+        tokio::spawn(cia309_server::serve_unix(gw.clone(), l, limits));
     }
     if let Some(addr) = args.http {
         let l = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("cannot listen on {addr}"))?;

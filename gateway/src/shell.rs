@@ -13,11 +13,11 @@ use myohand_wire::CanFrame;
 use serde::Serialize;
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 
-use crate::master::{Core, Event, RequestId, SdoRequest, SubmitError};
-use crate::nmt_master::{MasterEvent, State};
-use crate::pdo::Signal;
-use crate::sdo_client::SdoError;
 use crate::timer::Deadline;
+use myohand_master::master::{Core, Event, RequestId, SdoRequest, SubmitError};
+use myohand_master::nmt_master::MasterEvent;
+use myohand_master::pdo::Signal;
+use myohand_master::sdo_client::SdoError;
 
 /// Why a request through the gateway failed.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
@@ -27,7 +27,7 @@ pub enum GatewayError {
     #[error(transparent)]
     Submit(#[from] SubmitError),
     #[error(transparent)]
-    Held(#[from] crate::nmt_master::Held),
+    Held(#[from] myohand_master::nmt_master::Held),
     #[error("node {0} is not held")]
     NotHeld(u8),
     #[error("the gateway is shutting down")]
@@ -113,19 +113,10 @@ pub enum GwEvent {
     },
 }
 
-pub fn state_name(s: State) -> &'static str {
-    match s {
-        State::Booting => "booting",
-        State::Stopped => "stopped",
-        State::Operational => "operational",
-        State::PreOperational => "pre-operational",
-    }
-}
-
 /// Counters of the shell and the core.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct GwStats {
-    pub core: crate::master::Stats,
+    pub core: myohand_master::master::Stats,
     /// Frames the writer could not queue (the bus was full for too long).
     pub tx_dropped: u64,
     pub reconnects: u64,
@@ -143,7 +134,7 @@ enum Cmd {
     Nmt {
         cs: u8,
         node: u8,
-        reply: oneshot::Sender<Result<(), crate::nmt_master::Held>>,
+        reply: oneshot::Sender<Result<(), myohand_master::nmt_master::Held>>,
     },
     /// The configuration manager: where checks are asked for, which nodes have an approved
     /// configuration, and each check's outcome.
@@ -172,7 +163,7 @@ enum Cmd {
     SdoTimeout(u64),
     Publish(GwEvent),
     Lss {
-        ex: crate::lss::Exchange,
+        ex: myohand_master::lss::Exchange,
         reply: oneshot::Sender<Option<[u8; 8]>>,
     },
 }
@@ -190,7 +181,7 @@ pub struct Options {
     pub heartbeat_ms: u16,
     /// Nodes whose PDOs decode by the hand's dictionary.
     pub hands: Vec<u8>,
-    pub eds: Vec<(u8, crate::eds::Eds)>,
+    pub eds: Vec<(u8, myohand_master::eds::Eds)>,
     pub sdo_timeout_ms: u64,
     /// A node silent this long is down.
     pub node_timeout_ms: u64,
@@ -201,7 +192,7 @@ pub struct Options {
     /// The bus core thread's real-time priority (SCHED_FIFO), if any ([`Gateway::spawn`]).
     pub rt_priority: Option<u8>,
     /// The bus's bit rate, and the share of it the clients' frames may take
-    /// ([`crate::budget::Budget`]).
+    /// ([`myohand_master::budget::Budget`]).
     pub bitrate: u32,
     pub client_bus_share: f64,
     /// The core's timers on tokio's clock (millisecond resolution) instead of the real one
@@ -240,7 +231,7 @@ pub fn set_realtime(priority: u8) -> std::io::Result<()> {
     }
 }
 
-fn emcy_row(at_us: u64, e: &crate::emcy::Emcy) -> EmcyRow {
+fn emcy_row(at_us: u64, e: &myohand_master::emcy::Emcy) -> EmcyRow {
     EmcyRow {
         at_ms: at_us / 1000,
         node: e.node,
@@ -391,7 +382,7 @@ impl Gateway {
     }
 
     /// One LSS exchange: the answer, or `None`.
-    pub async fn lss(&self, ex: crate::lss::Exchange) -> Result<Option<[u8; 8]>, GatewayError> {
+    pub async fn lss(&self, ex: myohand_master::lss::Exchange) -> Result<Option<[u8; 8]>, GatewayError> {
         self.ask(|reply| Cmd::Lss { ex, reply }).await
     }
 
@@ -399,8 +390,8 @@ impl Gateway {
     pub async fn lss_fastscan(
         &self,
         timeout_ms: u64,
-    ) -> Result<Result<canopen_rs::lss::LssAddress, crate::lss::ScanError>, GatewayError> {
-        let mut scan = crate::lss::Fastscan::new(timeout_ms * 1000);
+    ) -> Result<Result<canopen_rs::lss::LssAddress, myohand_master::lss::ScanError>, GatewayError> {
+        let mut scan = myohand_master::lss::Fastscan::new(timeout_ms * 1000);
         loop {
             match scan.next_exchange() {
                 Ok(Some(ex)) => {
@@ -420,7 +411,7 @@ impl Gateway {
         request: [u8; 8],
         answered: bool,
     ) -> Result<Result<Option<[u8; 8]>, String>, GatewayError> {
-        let ex = crate::lss::Exchange { request, answered, timeout_us: 100_000 };
+        let ex = myohand_master::lss::Exchange { request, answered, timeout_us: 100_000 };
         let a = self.lss(ex).await?;
         Ok(match (answered, a) {
             (false, _) => Ok(None),
@@ -445,7 +436,7 @@ impl Gateway {
                         gw.sdo(node, SdoRequest::Upload { index, sub }, Some(timeout_ms))
                             .await
                             .ok()
-                            .map(|b| crate::od_client::le_u32(&b))
+                            .map(|b| myohand_master::od_client::le_u32(&b))
                     }
                 };
                 let device_type = read(0, 0x1000).await?;
@@ -474,13 +465,13 @@ impl Gateway {
     }
 }
 
-/// A blocking [`crate::od_client::Sdo`] on one node through the gateway.
+/// A blocking [`myohand_master::od_client::Sdo`] on one node through the gateway.
 pub struct BlockingSdo {
     pub gw: Gateway,
     pub node: u8,
 }
 
-impl crate::od_client::Sdo for BlockingSdo {
+impl myohand_master::od_client::Sdo for BlockingSdo {
     fn upload(&mut self, index: u16, sub: u8) -> Result<Vec<u8>, SdoError> {
         flatten(self.gw.blocking_sdo(self.node, SdoRequest::Upload { index, sub }))
     }
@@ -606,7 +597,7 @@ async fn core_task<B, F>(
     core.nmt.heartbeat_ms = opts.heartbeat_ms;
     core.nmt.timeout_ms = opts.node_timeout_ms;
     core.sdo_timeout_ms = opts.sdo_timeout_ms;
-    core.budget = crate::budget::Budget::new(opts.bitrate, opts.client_bus_share);
+    core.budget = myohand_master::budget::Budget::new(opts.bitrate, opts.client_bus_share);
     for &h in &opts.hands {
         core.pdo.add_hand(h);
     }
@@ -749,7 +740,7 @@ async fn core_task<B, F>(
                     let now = now_us();
                     let rows = core.nmt.nodes().iter().map(|(&node, n)| NodeRow {
                         node,
-                        state: state_name(n.state),
+                        state: n.state.name(),
                         alive: n.alive,
                         boots: n.boots,
                         last_seen_ms: now.saturating_sub(n.last_seen_us) / 1000,
@@ -808,7 +799,7 @@ async fn core_task<B, F>(
                     MasterEvent::Up { node } => GwEvent::NodeUp { node },
                     MasterEvent::Down { node } => GwEvent::NodeDown { node },
                     MasterEvent::StateChanged { node, from, to } => {
-                        GwEvent::StateChanged { node, from: state_name(from), to: state_name(to) }
+                        GwEvent::StateChanged { node, from: from.name(), to: to.name() }
                     }
                     MasterEvent::Rebooted { node } => GwEvent::Rebooted { node },
                     MasterEvent::VerifyNeeded { node, boot } => GwEvent::Held { node, boot },

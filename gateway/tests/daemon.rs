@@ -13,7 +13,7 @@ use myohand_bus::fault::{FaultControl, Faults, Faulty};
 use myohand_device::{CanFrame, RamNvm};
 use myohand_gateway::auth::{Auth, Token};
 use myohand_gateway::shell::{Gateway, GwEvent, Options};
-use myohand_gateway::{ascii_server, config, http};
+use myohand_gateway::{cia309_server, config, http};
 use myohand_sim::plant::PlantParams;
 use myohand_sim::serve::{run_on_bus, Options as SimOptions};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -187,7 +187,7 @@ async fn rig(token: Option<&str>) -> Rig {
         Some(t) => Auth::with_token(Token::new(t).unwrap()),
         None => Auth::open(),
     });
-    tokio::spawn(ascii_server::serve_tcp(gw.clone(), l, auth.clone(), ascii_server::Limits::default()));
+    tokio::spawn(cia309_server::serve_tcp(gw.clone(), l, auth.clone(), cia309_server::Limits::default()));
     let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let http_addr = l.local_addr().unwrap();
     tokio::spawn(http::serve(l, http::router(gw.clone(), auth, vec![16])));
@@ -490,12 +490,12 @@ async fn approve_a_fitted_hand(r: &Rig, dir: &std::path::Path, format: &str) -> 
     let path = dir.join(format!("node-16.{format}"));
     let p2 = path.clone();
     tokio::task::spawn_blocking(move || {
-        use myohand_gateway::od_client::Sdo;
+        use myohand_master::od_client::Sdo;
         let mut sdo = myohand_gateway::shell::BlockingSdo { gw, node: 16 };
         sdo.unlock(myohand_od::table::FACTORY_KEY).unwrap();
         sdo.write(&myohand_od::by_name("grip.max-force.opposed").unwrap(), 450).unwrap();
-        let p = myohand_gateway::profile::read(&mut sdo, "patient A").unwrap();
-        myohand_gateway::profile::save(&p2, &p, 16, "approved").unwrap();
+        let p = myohand_master::profile::read(&mut sdo, "patient A").unwrap();
+        myohand_master::profile::save(&p2, &p, 16, "approved").unwrap();
     })
     .await
     .unwrap();
@@ -553,7 +553,7 @@ async fn replacement_hand_restored(format: &str) {
     started_only_after_the_restore(&sniffer.frames_once_operational());
     assert_eq!(node_state(&r.gw, 16).await, Some(("operational", true)));
     assert_eq!(force_n(&r.gw).await, 45.0, "the approved force is back");
-    let p = myohand_gateway::profile::load(path).unwrap();
+    let p = myohand_master::profile::load(path).unwrap();
     assert_eq!(p.profile.serial, 2, "the file follows the new hand");
     assert_eq!(p.profile.comment, "patient A");
     assert!(std::fs::read_dir(dir).unwrap().all(|f| !f.unwrap().file_name().to_string_lossy().contains(".tmp")));
@@ -700,7 +700,7 @@ async fn a_unix_socket_session_and_a_client_that_never_reads_do_not_hold_up_othe
     let path = std::env::temp_dir().join(format!("myohand-gw-{}.sock", std::process::id()));
     let _ = std::fs::remove_file(&path);
     let l = tokio::net::UnixListener::bind(&path).unwrap();
-    tokio::spawn(ascii_server::serve_unix(r.gw.clone(), l, ascii_server::Limits::default()));
+    tokio::spawn(cia309_server::serve_unix(r.gw.clone(), l, cia309_server::Limits::default()));
     let mut s = tokio::net::UnixStream::connect(&path).await.unwrap();
     s.write_all(b"[1] 16 read 0x1018 4 u32\n").await.unwrap();
     let mut b = [0u8; 64];
@@ -857,14 +857,14 @@ async fn a_corrupt_or_foreign_profile_is_refused_and_nothing_is_written() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_interface_is_bounded() {
     let r = rig(None).await;
-    let limits = ascii_server::Limits {
+    let limits = cia309_server::Limits {
         max_connections: 2,
         idle_timeout: Duration::from_millis(400),
         auth_timeout: Duration::from_millis(200),
     };
     let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let capped = l.local_addr().unwrap();
-    tokio::spawn(ascii_server::serve_tcp(r.gw.clone(), l, Arc::new(Auth::open()), limits));
+    tokio::spawn(cia309_server::serve_tcp(r.gw.clone(), l, Arc::new(Auth::open()), limits));
     let read_line = |mut s: tokio::net::TcpStream| async move {
         let mut out = Vec::new();
         let _ = tokio::time::timeout(Duration::from_secs(3), s.read_to_end(&mut out)).await;
@@ -886,7 +886,7 @@ async fn every_interface_is_bounded() {
     let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let locked = l.local_addr().unwrap();
     let auth = Arc::new(Auth::with_token(Token::new("s3cret-token").unwrap()));
-    tokio::spawn(ascii_server::serve_tcp(r.gw.clone(), l, auth, limits));
+    tokio::spawn(cia309_server::serve_tcp(r.gw.clone(), l, auth, limits));
     let mut s = tokio::net::TcpStream::connect(locked).await.unwrap();
     s.write_all(b"[1] help\n").await.unwrap();
     let out = read_line(s).await;

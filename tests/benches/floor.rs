@@ -33,8 +33,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use myohand_bus::canbus::{CanBus, Hub, Port};
-use myohand_gateway::ascii_server;
 use myohand_gateway::auth::Auth;
+use myohand_gateway::cia309_server;
 use myohand_gateway::shell::{Gateway, Options};
 use myohand_od::pdo::tpdo_cob_id;
 use myohand_tests::{echo, SdoReader};
@@ -254,9 +254,9 @@ fn main() {
                 let mut first = Some(gw_port);
                 let gw = Gateway::spawn(opts, move || Ok(first.take().expect("the bus does not fail here")));
                 let l = tokio::net::TcpListener::bind("127.0.0.1:60310").await.unwrap();
-                tokio::spawn(ascii_server::serve_tcp(gw.clone(), l, Arc::new(Auth::open()), Default::default()));
+                tokio::spawn(cia309_server::serve_tcp(gw.clone(), l, Arc::new(Auth::open()), Default::default()));
                 let l = tokio::net::UnixListener::bind(&gw_unix2).unwrap();
-                tokio::spawn(ascii_server::serve_unix(gw.clone(), l, Default::default()));
+                tokio::spawn(cia309_server::serve_unix(gw.clone(), l, Default::default()));
                 n.notified().await;
             })
         })

@@ -98,11 +98,11 @@ impl ServedGateway {
                         Ok(first_port.lock().expect("port").take().unwrap_or_else(|| h.async_port()))
                     });
                 let l = tokio::net::TcpListener::from_std(listener).expect("tokio listener");
-                tokio::spawn(myohand_gateway::ascii_server::serve_tcp(
+                tokio::spawn(myohand_gateway::cia309_server::serve_tcp(
                     gw,
                     l,
                     auth,
-                    myohand_gateway::ascii_server::Limits::default(),
+                    myohand_gateway::cia309_server::Limits::default(),
                 ));
                 let _ = rx.await;
             });
@@ -181,7 +181,7 @@ impl<B: myohand_bus::canbus::CanBus> SdoReader<B> {
     /// One read of `node`'s 0x1018:4, timed from the request to the answer.
     pub fn read(&mut self, node: u8) -> std::time::Duration {
         use myohand_device::CanFrame;
-        use myohand_gateway::sdo_client::{SdoClient, Step};
+        use myohand_master::sdo_client::{SdoClient, Step};
         let mut sdo = SdoClient::new(node);
         let (req, resp) = (myohand_wire::cob::sdo_rx(node), myohand_wire::cob::sdo_tx(node));
         let t = std::time::Instant::now();

@@ -160,7 +160,7 @@ pub fn monitor(c: &mut Client, ms: u64, every_ms: u64, csv: Option<&Path>) -> an
             if let Some(h) = HandHealth::decode(d).filter(|_| f.id() == tpdo_cob_id(2, node)) {
                 faults = h.faults;
                 battery_v = h.battery_mv() / 1000.0;
-            } else if let Some(e) = myohand_gateway::emcy::Emcy::decode(f.id(), d).filter(|e| e.node == node) {
+            } else if let Some(e) = myohand_master::emcy::Emcy::decode(f.id(), d).filter(|e| e.node == node) {
                 screen.emcy((t - t0) as f64 / 1e6, format!("0x{:04X} {}", e.code, e.meaning()))?;
             } else if let Some((s, grip_mode)) = tpdo1(node, t, &f) {
                 mode = grip_mode;

@@ -3,13 +3,13 @@
 //! interface (`--gateway HOST:PORT`: SDO and NMT only, the gateway owns the bus).
 
 use anyhow::anyhow;
-use myohand_gateway::ascii_client::AsciiClient;
-use myohand_gateway::sdo_client::{SdoClient, SdoError, Step};
+use myohand_master::cia309_client::AsciiClient;
+use myohand_master::sdo_client::{SdoClient, SdoError, Step};
 use myohand_wire::CanFrame;
 
 use crate::link::Link;
 
-pub use myohand_gateway::od_client::{cli, Sdo, Value};
+pub use myohand_master::od_client::{cli, Sdo, Value};
 
 enum Transport {
     Bus { link: Box<dyn Link>, sdo: SdoClient },

@@ -11,8 +11,8 @@ use myohand_wire::CanFrame;
 use crate::client::{cli, Client, Sdo, Value};
 use crate::dictionary;
 use crate::report::{Identity, Info, ScanRow, Status, Usage};
-use myohand_gateway::ascii_client::AsciiClient;
-use myohand_gateway::sdo_client::SdoError;
+use myohand_master::cia309_client::AsciiClient;
+use myohand_master::sdo_client::SdoError;
 
 /// Looks up a CLI name, with the nearest name as a hint when it does not exist.
 pub fn entry(name: &str) -> anyhow::Result<EntryRef> {
@@ -24,7 +24,7 @@ pub fn entry(name: &str) -> anyhow::Result<EntryRef> {
 
 /// Where the access key comes from: `--key-file`, `MYOHAND_KEY`, or a prompt on a terminal.
 pub fn access_key(key_file: Option<&Path>) -> anyhow::Result<u32> {
-    if let Some(k) = myohand_gateway::od_client::given_key(key_file)? {
+    if let Some(k) = myohand_master::od_client::given_key(key_file)? {
         return Ok(k);
     }
     if !std::io::IsTerminal::is_terminal(&std::io::stdin()) {
@@ -33,7 +33,7 @@ pub fn access_key(key_file: Option<&Path>) -> anyhow::Result<u32> {
              (the built-in simulated hand has the factory key 0x4D594F48)"
         );
     }
-    myohand_gateway::od_client::parse_key(&rpassword::prompt_password("access key: ").context("reading the key")?)
+    myohand_master::od_client::parse_key(&rpassword::prompt_password("access key: ").context("reading the key")?)
 }
 
 /// Asks `question` on a terminal and goes on only on a yes; `--yes` skips it. Off a
@@ -240,7 +240,7 @@ struct NodeIdentity {
 
 /// Reads a node's identity by SDO; `None` when it does not answer 0x1000 (no such node).
 fn identity(upload: &mut dyn FnMut(u16, u8) -> Result<Vec<u8>, SdoError>) -> Option<NodeIdentity> {
-    use myohand_gateway::od_client::le_u32;
+    use myohand_master::od_client::le_u32;
     let device_type = le_u32(&upload(0x1000, 0).ok()?);
     let mut ids = [None; 4];
     for (sub, v) in (1u8..).zip(ids.iter_mut()) {
@@ -274,7 +274,7 @@ pub fn scan(c: &mut Client, up_to: u8) -> anyhow::Result<Vec<ScanRow>> {
         return scan_via_gateway(ascii, up_to);
     }
     // Heartbeats tell the states: a little over one default period (1 s) collects them.
-    use myohand_gateway::{nmt_master::State, shell::state_name};
+    use myohand_master::nmt_master::State;
     let mut states = std::collections::BTreeMap::new();
     for (_, f) in c.wait(1100) {
         if let Some(h) = myohand_wire::nmt::Heartbeat::decode(&f) {
@@ -288,7 +288,7 @@ pub fn scan(c: &mut Client, up_to: u8) -> anyhow::Result<Vec<ScanRow>> {
         // (1 is this tool.)
         c.retarget(id);
         let Some(ident) = identity(&mut |i, sub| c.upload(i, sub)) else { continue };
-        let state = states.get(&id).copied().flatten().map_or("unknown", state_name);
+        let state = states.get(&id).copied().flatten().map_or("unknown", State::name);
         found.push(scan_row(id, state, &ident));
     }
     c.retarget(node);
@@ -325,7 +325,7 @@ fn scan_via_gateway(a: &mut AsciiClient, up_to: u8) -> anyhow::Result<Vec<ScanRo
     // Another 309-3 gateway (CANopenLinux's canopend) does not know `_nodes`: states unknown.
     let states: std::collections::BTreeMap<u8, String> = match a.nodes() {
         Ok(v) => v.into_iter().collect(),
-        Err(myohand_gateway::ascii_client::AsciiError::Refused(_)) => Default::default(),
+        Err(myohand_master::cia309_client::AsciiError::Refused(_)) => Default::default(),
         Err(e) => return Err(e.into()),
     };
     let mut sessions = Vec::new();

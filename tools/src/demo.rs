@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use anyhow::Context;
-use myohand_gateway::emcy::Emcy;
+use myohand_master::emcy::Emcy;
 use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
 use myohand_od::table::command;
 use myohand_sim::plant::Object;
@@ -105,7 +105,7 @@ pub fn run(node: u8, out: &Path) -> anyhow::Result<()> {
     println!("\n== Squeezing harder in lateral: the glove and the grip force push the thumb out of its detent");
     println!("   (the paper's user saw it snap back to opposed); the hand detects it and stops");
     // The prosthetist allows a stronger key grip (45 N): past about 27 N the detent gives.
-    use myohand_gateway::od_client::Sdo;
+    use myohand_master::od_client::Sdo;
     let lateral = myohand_od::by_name("grip.max-force.lateral").expect("entry");
     t.c.unlock(myohand_od::table::FACTORY_KEY)?;
     t.c.write(&lateral, 450)?;

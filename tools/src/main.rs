@@ -263,7 +263,7 @@ fn write_out(output: Option<PathBuf>, text: &str) -> anyhow::Result<()> {
 
 fn connect(cli: &Cli) -> anyhow::Result<client::Client> {
     if let Some(addr) = &cli.gateway {
-        let ascii = myohand_gateway::ascii_client::AsciiClient::connect(addr, cli.node, cli.token.as_deref())?;
+        let ascii = myohand_master::cia309_client::AsciiClient::connect(addr, cli.node, cli.token.as_deref())?;
         return Ok(client::Client::gateway(ascii));
     }
     let link: Box<dyn link::Link> = match (&cli.socketcand, &cli.bus) {

@@ -181,14 +181,14 @@ impl crate::od_client::Sdo for AsciiClient {
             e => e,
         })?;
         match ty.size_bytes() {
-            None => Ok(crate::gateway_ascii::unquote_vs(v).into_bytes()),
+            None => Ok(crate::cia309::unquote_vs(v).into_bytes()),
             Some(n) => {
                 // Decimal (ours), or hex as other 309-3 gateways may answer.
                 let t = v.trim();
                 let x: i64 = t
                     .parse()
                     .ok()
-                    .or_else(|| crate::gateway_ascii::number(t).map(|u| u as i64))
+                    .or_else(|| crate::cia309::number(t).map(|u| u as i64))
                     .ok_or(SdoError::Protocol("the gateway's answer is not a number"))?;
                 Ok((x as u32).to_le_bytes()[..n].to_vec())
             }

@@ -3,7 +3,7 @@
 //! reboot.
 
 use myohand_device::{CanFrame, RamNvm};
-use myohand_gateway::nmt_master::{MasterEvent, NmtMaster, State};
+use myohand_master::nmt_master::{MasterEvent, NmtMaster, State};
 use myohand_sim::hand::SimHand;
 use myohand_sim::plant::PlantParams;
 use myohand_sim::sim::{Device, Sim};

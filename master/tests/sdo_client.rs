@@ -2,7 +2,7 @@
 //! bug 4, each a regression test.
 
 use myohand_device::{AbortCode, CanFrame, Node, RamNvm};
-use myohand_gateway::sdo_client::{SdoClient, SdoError, Step};
+use myohand_master::sdo_client::{SdoClient, SdoError, Step};
 
 fn transfer(node: &mut Node<RamNvm>, client: &mut SdoClient, first: [u8; 8]) -> Result<Vec<u8>, SdoError> {
     transfer_dropping(node, client, first, &mut |_| false)
@@ -249,7 +249,7 @@ fn an_upload_past_the_clients_cap_is_aborted_not_held() {
     // A size announced over the cap: refused at once.
     let mut c = SdoClient::new(16);
     c.upload(0, 0x1008, 0);
-    let big = (myohand_gateway::sdo_client::MAX_UPLOAD as u32 + 1).to_le_bytes();
+    let big = (myohand_master::sdo_client::MAX_UPLOAD as u32 + 1).to_le_bytes();
     assert_eq!(
         abort_code(c.handle_response(0, &[0x41, 0x08, 0x10, 0x00, big[0], big[1], big[2], big[3]])),
         0x0504_0005

@@ -34,6 +34,16 @@ impl State {
             _ => return None,
         })
     }
+
+    /// The state in words, as the 309-3 `_nodes` command, the API and the CLI show it.
+    pub const fn name(self) -> &'static str {
+        match self {
+            State::Booting => "booting",
+            State::Stopped => "stopped",
+            State::Operational => "operational",
+            State::PreOperational => "pre-operational",
+        }
+    }
 }
 
 /// What the master saw.

@@ -1,6 +1,6 @@
 //! The CiA 309-3 ASCII gateway over TCP and a Unix socket, as CANopenLinux's `canopend`
 //! offers it to `cocomm`: one request per line, answers `[seq] ...\r\n`. Lines longer than
-//! [`MAX_LINE`](crate::gateway_ascii::MAX_LINE) are refused (and discarded up to their end), a client that does not read its
+//! [`MAX_LINE`](myohand_master::cia309::MAX_LINE) are refused (and discarded up to their end), a client that does not read its
 //! answers is dropped after a timeout, and with a token (non-loopback listeners) a session
 //! must begin with `auth TOKEN`.
 
@@ -11,8 +11,8 @@ use std::time::{Duration, Instant};
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 
 use crate::auth::{Auth, Verdict};
-use crate::gateway_ascii::{self as ascii, Command, RequestError};
 use crate::shell::{Gateway, GatewayError};
+use myohand_master::cia309::{self as ascii, Command, RequestError};
 
 const HELP: &str = "Commands (CiA 309-3, cocomm syntax): [seq] NODE read INDEX SUB TYPE | [seq] NODE write INDEX SUB TYPE VALUE | [seq] NODE start|stop|preop|reset node|reset comm | [seq] set sdo_timeout MS | lss_switch_glob 0|1 | lss_set_node NODE | lss_store | lss_get_node | _lss_fastscan [MS] | _nodes (NODE:STATE of each node heard, `lost` when its heartbeat stopped, `held` while its approved configuration is not verified) | NODE _override (start a held node anyway; logged) | help; TYPE: b i8 i16 i32 u8 u16 u32 vs";
 
@@ -53,7 +53,7 @@ impl Session {
 }
 
 fn gateway_error(seq: Option<u32>, e: GatewayError) -> String {
-    use crate::sdo_client::SdoError;
+    use myohand_master::sdo_client::SdoError;
     match e {
         GatewayError::Sdo(SdoError::Aborted(code)) => ascii::abort_error(seq, code),
         GatewayError::Sdo(SdoError::Timeout(_)) => ascii::request_error(seq, RequestError::Timeout),
@@ -175,14 +175,14 @@ pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> String {
             Err(e) => gateway_error(seq, e),
         },
         Command::Read { node, index, sub, ty } => {
-            let req = crate::master::SdoRequest::Upload { index, sub };
+            let req = myohand_master::master::SdoRequest::Upload { index, sub };
             match gw.sdo(node, req, session.sdo_timeout_ms).await {
                 Ok(bytes) => ascii::value_answer(seq, ty, &bytes),
                 Err(e) => gateway_error(seq, e),
             }
         }
         Command::Write { node, index, sub, data, .. } => {
-            let req = crate::master::SdoRequest::Download { index, sub, data };
+            let req = myohand_master::master::SdoRequest::Download { index, sub, data };
             match gw.sdo(node, req, session.sdo_timeout_ms).await {
                 Ok(_) => ascii::ok(seq),
                 Err(e) => gateway_error(seq, e),

@@ -1,0 +1,31 @@
+//! # myohand-master: the CANopen master, as a library
+//!
+//! Sans-I/O cores, one module per service, driven by frames and time; no clock, socket or
+//! thread here (the daemon, `myohand-gateway`, and the CLI, `myohand`, bring those):
+//! - [`sdo_client`]: SDO client, expedited, segmented and block, strict on what it accepts.
+//! - [`nmt_master`]: NMT master and heartbeat monitor (node table, events, auto-start).
+//! - [`lss`]: LSS master (one channel, Fastscan that fails cleanly).
+//! - [`pdo`]: PDOs decoded into named signals (the hand's by `od/`, others' by [`eds`]).
+//! - [`emcy`]: EMCY decoding into words.
+//! - [`budget`]: the clients' share of the bus, fair by node.
+//! - [`master`]: all of them behind one [`master::Core`] (per-node SDO queues, EMCY log,
+//!   events): a frame enters at `Core::handle_frame`, which hands it to its service by
+//!   identifier (`myohand_wire::cob::classify`); frames leave at `Core::poll_transmit`.
+//! - [`cia309`]: CiA 309-3 ASCII requests and answers (cocomm-compatible syntax);
+//!   [`cia309_client`]: a blocking client of a 309-3 gateway.
+//! - [`od_client`], [`profile`]: dictionary entries by SDO, patient profiles (export, diff,
+//!   all-or-nothing import), shared by the CLI and the daemon's configuration manager.
+#![deny(unsafe_code)]
+
+pub mod budget;
+pub mod cia309;
+pub mod cia309_client;
+pub mod eds;
+pub mod emcy;
+pub mod lss;
+pub mod master;
+pub mod nmt_master;
+pub mod od_client;
+pub mod pdo;
+pub mod profile;
+pub mod sdo_client;
