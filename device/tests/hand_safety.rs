@@ -13,11 +13,12 @@
 
 use myohand_device::hand::{emcy_code, Drive, Hand, HandHooks, Sensors};
 use myohand_device::{CanFrame, Event, Node, RamNvm};
+
+mod common;
+use common::{Bench, ID};
 use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
 use myohand_od::table::{command, fault, state};
 use proptest::prelude::*;
-
-const ID: u8 = 16;
 
 fn counts_finger(deg: f32) -> u16 {
     ((deg - 40.0) / 0.1).clamp(0.0, 1023.0) as u16
@@ -51,10 +52,11 @@ fn step() -> impl Strategy<Value = Step> {
         })
 }
 
+/// The hand on the device tests' bench (`common::Bench`), with an over-current trip that
+/// fires as the bridge's comparator would.
 struct Run {
-    node: Node<RamNvm>,
+    b: Bench<HandHooks>,
     hand: Hand,
-    now_us: u64,
     /// The temperature sensor's reading (43 counts: 21 degC at the default gain).
     temperature_counts: u16,
     /// The over-current trip's flag the next tick reads, and the last drive.
@@ -68,41 +70,38 @@ struct Run {
 
 impl Run {
     fn new() -> Run {
-        let mut node = Node::new(ID, RamNvm::default(), 0);
-        let hand = Hand::new(&node);
-        node.handle_frame(0, &CanFrame::new(0, &[0x01, ID]).unwrap(), &mut HandHooks);
-        node.handle_frame(0, &CanFrame::new(0x701, &[0x05]).unwrap(), &mut HandHooks);
-        let mut r = Run {
-            node,
-            hand,
-            now_us: 0,
-            temperature_counts: 43,
-            tripped: false,
-            last_drive: Drive::default(),
-            fired: false,
-        };
+        let mut b = Bench::with_hooks(HandHooks);
+        let hand = Hand::new(&b.node);
+        b.rx(0, &[0x01, ID]);
+        b.rx(0x701, &[0x05]);
+        let mut r = Run { b, hand, temperature_counts: 43, tripped: false, last_drive: Drive::default(), fired: false };
         r.pump();
         r
     }
+    /// The node's events to the application (and those it causes); its frames dropped.
     fn pump(&mut self) -> Vec<Event> {
         let mut evs = vec![];
-        while let Some(e) = self.node.poll_event() {
-            self.hand.on_event(self.now_us, &e, &mut self.node);
-            evs.push(e);
+        loop {
+            self.b.drain();
+            if self.b.events.is_empty() {
+                break;
+            }
+            for e in std::mem::take(&mut self.b.events) {
+                self.hand.on_event(self.b.now_us, &e, &mut self.b.node);
+                evs.push(e);
+            }
         }
-        while self.node.poll_transmit().is_some() {}
+        self.b.sent.clear();
         evs
     }
     /// The master's heartbeat (node 1), as it sends one every period.
     fn heartbeat(&mut self) {
-        self.node.handle_frame(self.now_us, &CanFrame::new(0x701, &[0x05]).unwrap(), &mut HandHooks);
+        self.b.rx(0x701, &[0x05]);
         self.pump();
     }
+    /// An expedited write the node accepts (a refusal fails the test).
     fn sdo_write(&mut self, index: u16, sub: u8, data: &[u8]) {
-        let n = data.len();
-        let mut req = [0x23 | (((4 - n) as u8) << 2), index as u8, (index >> 8) as u8, sub, 0, 0, 0, 0];
-        req[4..4 + n].copy_from_slice(data);
-        self.node.handle_frame(self.now_us, &CanFrame::new(0x610, &req).unwrap(), &mut HandHooks);
+        self.b.write(index, sub, data).unwrap_or_else(|code| panic!("0x{index:04X}:{sub} refused: 0x{code:08X}"));
         self.pump();
     }
     fn set_command_timeout(&mut self, ms: u16) {
@@ -112,17 +111,16 @@ impl Run {
     /// NMT reset node then start: the faults of the random prefix (sensor faults hold until
     /// a reset) are gone; the reset reloads the stored settings, so the timeout is set again.
     fn reset_faults_by_nmt(&mut self) {
-        let timeout = self.node.of::<0x2100, 5>() as u16;
-        self.node.handle_frame(self.now_us, &CanFrame::new(0, &[0x81, ID]).unwrap(), &mut HandHooks);
-        self.node.handle_frame(self.now_us, &CanFrame::new(0, &[0x01, ID]).unwrap(), &mut HandHooks);
+        let timeout = self.b.node.of::<0x2100, 5>() as u16;
+        self.b.rx(0, &[0x81, ID]);
+        self.b.rx(0, &[0x01, ID]);
         self.pump();
         self.set_command_timeout(timeout);
         self.heartbeat();
     }
     fn command(&mut self, s: &Step) {
         let cmd = GripCommand { code: s.code, speed_permille: s.speed, aperture_dmm: 512, force_dn: s.force_dn };
-        let frame = CanFrame::new(rpdo1_cob_id(ID), &cmd.encode()).unwrap();
-        self.node.handle_frame(self.now_us, &frame, &mut HandHooks);
+        self.b.rx(rpdo1_cob_id(ID), &cmd.encode());
         self.pump();
     }
     /// `ms` ticks of 1 ms with the master's heartbeat every 100 ms, the command `s` sent
@@ -148,11 +146,11 @@ impl Run {
         (duties, events)
     }
     fn faults(&self) -> u32 {
-        self.node.of::<0x2001, 9>()
+        self.b.node.of::<0x2001, 9>()
     }
     fn tick(&mut self, s: &Step) -> (i16, Vec<Event>) {
-        self.now_us += s.dt_ms * 1000;
-        self.node.handle_timeout(self.now_us);
+        self.b.now_us += s.dt_ms * 1000;
+        self.b.node.handle_timeout(self.b.now_us);
         let evs = self.pump();
         let sensors = Sensors {
             current_counts: s.current_counts,
@@ -164,7 +162,7 @@ impl Run {
             emg_open: 0,
             tripped: self.tripped || self.fired,
         };
-        let d = self.hand.tick(self.now_us, &sensors, &mut self.node);
+        let d = self.hand.tick(self.b.now_us, &sensors, &mut self.b.node);
         let from_rest_ma = d.duty_permille as f32 / 1000.0 * s.battery_counts as f32 * 9.775e-3 / 0.65 * 1000.0;
         self.fired =
             self.last_drive.duty_permille == 0 && d.trip_ma != Drive::NO_TRIP && from_rest_ma > d.trip_ma as f32;
@@ -196,8 +194,8 @@ proptest! {
             r.command(s);
             let (duty, _) = r.tick(s);
             prop_assert!(r.hand.last_drive_is_safe(), "the watchdog's monitor agrees with the hand");
-            let st = r.node.of::<0x2001, 1>() as u8;
-            let faults = r.node.of::<0x2001, 9>();
+            let st = r.b.node.of::<0x2001, 1>() as u8;
+            let faults = r.b.node.of::<0x2001, 9>();
             if st == state::FAULT || faults & !(fault::STALL | fault::MASTER_LOST) != 0 {
                 let releasing = (s.code == command::RELEASE || s.code == command::OPEN) && faults & fault::SENSOR == 0;
                 prop_assert!(duty <= 0, "faults {faults:x}: closing drive {duty}");
@@ -259,13 +257,13 @@ proptest! {
             let s = Step { dt_ms: 1, code: command::CLOSE, ..steps[0].clone() };
             let (duty, evs) = r.tick(&s);
             if evs.iter().any(|e| matches!(e, Event::HeartbeatLost { node: 1 })) {
-                lost_at = Some(r.now_us);
+                lost_at = Some(r.b.now_us);
             }
             if let Some(t) = lost_at {
-                if r.now_us >= t {
-                    prop_assert!(duty <= 0, "closing {duty} at {} after the loss at {t}", r.now_us);
+                if r.b.now_us >= t {
+                    prop_assert!(duty <= 0, "closing {duty} at {} after the loss at {t}", r.b.now_us);
                     prop_assert!(duty == 0 || s.code == command::RELEASE);
-                    prop_assert_ne!(r.node.of::<0x2001, 9>() & fault::MASTER_LOST, 0);
+                    prop_assert_ne!(r.b.node.of::<0x2001, 9>() & fault::MASTER_LOST, 0);
                 }
             }
         }
@@ -295,12 +293,12 @@ proptest! {
             finger_deg: 87.0, thumb_counts: 50, force_dn: 0 };
         r.reset_faults_by_nmt();
         r.command(&s);
-        let t0 = r.now_us;
+        let t0 = r.b.now_us;
         let mut stopped = None;
         let mut moved = false;
         let mut finger = 87.0f32;
         for k in 0..(timeout_ms as u64 + 200) {
-            if (r.now_us - t0) % 100_000 < 1000 {
+            if (r.b.now_us - t0) % 100_000 < 1000 {
                 r.heartbeat();
             }
             // A live current sense: its no-load reading with the ripple of a turning motor.
@@ -308,10 +306,10 @@ proptest! {
             let (duty, _) = r.tick(&Step { finger_deg: finger, current_counts, ..s.clone() });
             finger = (finger - duty as f32 / 1000.0 * 0.16).max(43.0);
             moved |= duty > 0;
-            let late_us = r.now_us - t0;
+            let late_us = r.b.now_us - t0;
             if late_us > timeout_ms as u64 * 1000 + 1000 {
                 prop_assert_eq!(duty, 0, "still driving {} us after the last command", late_us);
-                prop_assert_ne!(r.node.of::<0x2001, 9>() & fault::COMMAND_TIMEOUT, 0);
+                prop_assert_ne!(r.b.node.of::<0x2001, 9>() & fault::COMMAND_TIMEOUT, 0);
                 stopped.get_or_insert(late_us);
             }
         }
@@ -357,7 +355,7 @@ fn a_release_in_a_fault_state_stops_a_closing_drive_at_once() {
         let (speed, current) = if code == command::RELEASE { (0, 0) } else { (1000, 40) };
         let s = at(code, speed, current, thumb);
         r.command(&s);
-        last = (r.tick(&s).0, r.node.of::<0x2001, 9>());
+        last = (r.tick(&s).0, r.b.node.of::<0x2001, 9>());
     }
     let (duty, faults) = last;
     assert_eq!(faults & fault::THUMB_SNAPPED, fault::THUMB_SNAPPED, "faults {faults:x}");
@@ -444,7 +442,7 @@ fn a_finger_sensor_fault_stops_an_opening_drive_at_once() {
     };
     r.command(&s);
     let (duty, _) = r.tick(&s);
-    assert_ne!(r.node.of::<0x2001, 9>() & fault::SENSOR, 0);
+    assert_ne!(r.b.node.of::<0x2001, 9>() & fault::SENSOR, 0);
     assert_eq!(duty, 0, "stopped in the same tick");
 }
 
@@ -476,13 +474,13 @@ fn a_mechanism_written_over_sdo_takes_effect_at_once() {
     };
     let mut r = Run::new();
     r.tick(&step);
-    let reported = |r: &Run| r.node.of::<0x2001, 3>() as f64 / 10.0;
+    let reported = |r: &Run| r.b.node.of::<0x2001, 3>() as f64 / 10.0;
     let (cable_mm, four_bar_mm) = (aperture_at(&cable, reading), aperture_at(&four_bar, reading));
     assert!((cable_mm - four_bar_mm).abs() > 2.0, "the two mechanisms differ here: {cable_mm} {four_bar_mm}");
     assert!((reported(&r) - cable_mm).abs() < 0.5, "cable hand: {} mm, not {cable_mm}", reported(&r));
     r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
     r.sdo_write(0x2600, 11, &[0]);
-    assert_eq!(r.node.of::<0x2600, 11>(), 0, "the write was accepted");
+    assert_eq!(r.b.node.of::<0x2600, 11>(), 0, "the write was accepted");
     r.heartbeat();
     r.tick(&step);
     assert!((reported(&r) - four_bar_mm).abs() < 0.5, "four-bar: {} mm, not {four_bar_mm}", reported(&r));
@@ -510,7 +508,7 @@ fn an_rpdo_timeout_stops_the_hand_and_a_fresh_rpdo_lets_it_move_again() {
     let mut r = Run::new();
     r.set_command_timeout(0);
     r.sdo_write(0x1400, 5, &50u16.to_le_bytes());
-    assert_eq!((r.node.of::<0x2100, 5>(), r.node.of::<0x1400, 5>()), (0, 50), "set up");
+    assert_eq!((r.b.node.of::<0x2100, 5>(), r.b.node.of::<0x1400, 5>()), (0, 50), "set up");
     let mut s = Step { speed: 300, ..closing() };
     let (duties, _) = r.run(&mut s, 200, Some(20), true);
     assert!(*duties.last().unwrap() > 0, "closing while the stream lasts: faults {:x} {duties:?}", r.faults());
@@ -540,8 +538,8 @@ fn only_the_masters_heartbeat_decides_the_master_is_lost_or_back() {
     let mut r = Run::new();
     r.sdo_write(0x1029, 1, &[1]);
     r.sdo_write(0x1016, 2, &((5u32 << 16) | 100).to_le_bytes());
-    assert_eq!((r.node.of::<0x1029, 1>(), r.node.of::<0x1016, 2>()), (1, (5 << 16) | 100), "set up");
-    r.node.handle_frame(r.now_us, &CanFrame::new(0x705, &[0x05]).unwrap(), &mut HandHooks);
+    assert_eq!((r.b.node.of::<0x1029, 1>(), r.b.node.of::<0x1016, 2>()), (1, (5 << 16) | 100), "set up");
+    r.b.rx(0x705, &[0x05]);
     r.pump();
     let mut s = closing();
     let (duties, events) = r.run(&mut s, 300, Some(20), true);
@@ -554,7 +552,7 @@ fn only_the_masters_heartbeat_decides_the_master_is_lost_or_back() {
     }
     assert_ne!(r.faults() & fault::MASTER_LOST, 0, "faults {:x}", r.faults());
     // Node 5 boots: not the master.
-    r.node.handle_frame(r.now_us, &CanFrame::new(0x705, &[0x00]).unwrap(), &mut HandHooks);
+    r.b.rx(0x705, &[0x00]);
     let events = r.pump();
     assert!(events.contains(&Event::RemoteBoot { node: 5 }), "{events:?}");
     r.tick(&s);
@@ -568,12 +566,12 @@ fn a_save_stores_the_usage_statistics_too() {
     let mut r = Run::new();
     let mut s = Step { code: command::STOP, speed: 0, ..closing() };
     r.run(&mut s, 3_000, Some(50), false);
-    assert_eq!(r.node.of::<0x2700, 3>(), 3, "three seconds powered");
+    assert_eq!(r.b.node.of::<0x2700, 3>(), 3, "three seconds powered");
     r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
     r.sdo_write(0x1010, 1, &0x6576_6173u32.to_le_bytes()); // "save"
     r.run(&mut s, 500, Some(50), false); // the motor idle: the commit runs
-    assert_eq!(r.node.storage().pending(), 0, "committed");
-    let nvm = r.node.storage().device.clone();
+    assert_eq!(r.b.node.storage().pending(), 0, "committed");
+    let nvm = r.b.node.storage().device.clone();
     let node = Node::new(ID, nvm, 0);
     assert_eq!(node.of::<0x2700, 3>(), 3, "the powered time survived the power cut");
 }
@@ -586,7 +584,7 @@ fn a_save_stores_the_usage_statistics_too() {
 fn a_command_received_while_the_master_is_lost_does_not_restart_the_hand() {
     let mut r = Run::new();
     r.sdo_write(0x1029, 1, &[1]);
-    assert_eq!(r.node.of::<0x1029, 1>(), 1);
+    assert_eq!(r.b.node.of::<0x1029, 1>(), 1);
     let mut s = Step { speed: 300, ..closing() };
     r.run(&mut s, 200, Some(20), true);
     // No heartbeat for 600 ms (the consumer time is 500 ms), commands still streaming.
@@ -637,7 +635,7 @@ fn idle_in_a_room(room_c: f64, stator_limit_c: i16) -> Run {
     let mut r = Run::new();
     r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
     r.sdo_write(0x2400, 6, &(stator_limit_c * 10).to_le_bytes());
-    assert_eq!(r.node.of::<0x2400, 6>() as i16, stator_limit_c * 10, "the limit was accepted");
+    assert_eq!(r.b.node.of::<0x2400, 6>() as i16, stator_limit_c * 10, "the limit was accepted");
     r.temperature_counts = (room_c / 0.488).round() as u16; // the default gain, mdegC a count
     let mut s = Step { code: command::STOP, speed: 0, dt_ms: 20, ..closing() };
     for t in 0..200_000u64 {
@@ -657,7 +655,7 @@ fn idle_in_a_room(room_c: f64, stator_limit_c: i16) -> Run {
 fn a_warm_room_read_by_the_temperature_sensor_warms_the_motor_model() {
     let r = idle_in_a_room(45.0, 70);
     let room = r.temperature_counts as f64 * 0.488;
-    let stator = r.node.of::<0x2001, 11>() as i16 as f64 / 10.0;
+    let stator = r.b.node.of::<0x2001, 11>() as i16 as f64 / 10.0;
     assert!((stator - room).abs() < 1.0, "4,000 s: the stator model at {stator} degC in a {room:.1} degC room");
     assert_eq!(r.faults() & (fault::STATOR_HOT | fault::ROTOR_HOT), 0);
 }
@@ -667,14 +665,14 @@ fn a_warm_room_read_by_the_temperature_sensor_warms_the_motor_model() {
 #[test]
 fn a_stator_over_its_limit_alone_is_a_fault() {
     let r = idle_in_a_room(45.0, 40);
-    let stator = r.node.of::<0x2001, 11>() as i16 as f64 / 10.0;
+    let stator = r.b.node.of::<0x2001, 11>() as i16 as f64 / 10.0;
     assert_eq!(
         r.faults() & (fault::STATOR_HOT | fault::ROTOR_HOT | fault::THERMAL_GRADIENT),
         fault::STATOR_HOT,
         "faults {:x}, stator {stator} degC",
         r.faults()
     );
-    assert!(r.node.error_active(emcy_code::TEMPERATURE), "reported: EMCY 0x4210");
+    assert!(r.b.node.error_active(emcy_code::TEMPERATURE), "reported: EMCY 0x4210");
 }
 
 /// The current sense's offset calibration (0x2600:2, counts) is taken off every reading.
@@ -683,12 +681,12 @@ fn the_current_offset_calibration_is_taken_off_the_reading() {
     let mut r = Run::new();
     let mut s = Step { code: command::STOP, speed: 0, current_counts: 30, ..closing() };
     r.run(&mut s, 10, Some(50), false);
-    let gain_ua = r.node.of::<0x2600, 1>() as f64;
-    let reported = |r: &Run| r.node.of::<0x2001, 7>() as i16 as f64;
+    let gain_ua = r.b.node.of::<0x2600, 1>() as f64;
+    let reported = |r: &Run| r.b.node.of::<0x2001, 7>() as i16 as f64;
     assert!((reported(&r) - 30.0 * gain_ua / 1000.0).abs() <= 1.0, "{} mA", reported(&r));
     r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
     r.sdo_write(0x2600, 2, &10i16.to_le_bytes());
-    assert_eq!(r.node.of::<0x2600, 2>(), 10, "the offset was accepted");
+    assert_eq!(r.b.node.of::<0x2600, 2>(), 10, "the offset was accepted");
     r.run(&mut s, 10, Some(50), false);
     assert!((reported(&r) - 20.0 * gain_ua / 1000.0).abs() <= 1.0, "{} mA after a 10-count offset", reported(&r));
 }
@@ -715,13 +713,13 @@ fn undervoltage_clears_only_above_its_hysteresis() {
         r.faults() & (fault::UNDERVOLTAGE | fault::BATTERY_SENSOR)
     };
     assert_eq!(hold(&mut r, &mut s, 6.8, 120), fault::UNDERVOLTAGE, "under 7.0 V");
-    assert!(r.node.error_active(emcy_code::UNDERVOLTAGE), "reported: EMCY 0x3100");
-    assert_ne!(r.node.of::<0x1001, 0>(), 0, "the error register shows it");
+    assert!(r.b.node.error_active(emcy_code::UNDERVOLTAGE), "reported: EMCY 0x3100");
+    assert_ne!(r.b.node.of::<0x1001, 0>(), 0, "the error register shows it");
     assert_eq!(hold(&mut r, &mut s, 7.15, 120), fault::UNDERVOLTAGE, "7.15 V is within the hysteresis");
-    assert!(r.node.error_active(emcy_code::UNDERVOLTAGE));
+    assert!(r.b.node.error_active(emcy_code::UNDERVOLTAGE));
     assert_eq!(hold(&mut r, &mut s, 7.5, 120), 0, "cleared above 7.3 V");
-    assert!(!r.node.error_active(emcy_code::UNDERVOLTAGE), "its error cleared with it");
-    assert_eq!(r.node.of::<0x1001, 0>(), 0, "the error register empty again");
+    assert!(!r.b.node.error_active(emcy_code::UNDERVOLTAGE), "its error cleared with it");
+    assert_eq!(r.b.node.of::<0x1001, 0>(), 0, "the error register empty again");
 }
 
 /// The over-current trip on the bridge's own shunt (Drive::trip_ma) is armed only while
@@ -750,7 +748,7 @@ fn the_over_current_trip_turns_an_approach_into_a_squeeze_and_a_squeeze_into_a_g
     r.tripped = false;
     let (duties, _) = r.run(&mut s, 200, Some(50), true);
     assert!(duties.iter().all(|&d| d == 0), "the grip holds under the repeated command: {duties:?}");
-    assert_eq!(r.node.of::<0x2001, 1>(), state::GRIPPING as u32);
+    assert_eq!(r.b.node.of::<0x2001, 1>(), state::GRIPPING as u32);
     assert_eq!(r.faults(), 0, "a trip is no fault");
     assert_eq!(r.last_drive.trip_ma, Drive::NO_TRIP, "held: no trip");
 }
@@ -767,7 +765,7 @@ fn the_trip_stays_armed_when_its_threshold_is_beyond_its_range() {
     r.sdo_write(0x2800, 5, &50u16.to_le_bytes());
     r.sdo_write(0x2100, 1, &1000u16.to_le_bytes());
     assert_eq!(
-        (r.node.of::<0x2800, 4>(), r.node.of::<0x2800, 5>(), r.node.of::<0x2100, 1>()),
+        (r.b.node.of::<0x2800, 4>(), r.b.node.of::<0x2800, 5>(), r.b.node.of::<0x2100, 1>()),
         (50, 50, 1000),
         "accepted"
     );

@@ -7,9 +7,9 @@
 use std::time::{Duration, Instant};
 
 use myohand_bus::canbus::{CanBus, Hub};
-use myohand_device::CanFrame;
 use myohand_gateway::shell::{Gateway, GwEvent, Options};
 use myohand_master::master::Core;
+use myohand_wire::CanFrame;
 
 /// CPU time (s) of this process, and of the calling thread.
 fn cpu_s(path: &str) -> f64 {

@@ -8,7 +8,6 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use anyhow::{bail, Context};
@@ -269,10 +268,9 @@ async fn run(args: Args) -> anyhow::Result<()> {
         verify: args.profiles.as_deref().map(config::profiled_nodes).unwrap_or_default(),
         ..shell::Options::default()
     };
-    let stop = Arc::new(AtomicBool::new(false));
     let mut sim_thread = None;
     let gw = if args.sim {
-        let (gw, t) = spawn_simulated(&args, opts, recording.clone(), stop.clone())?;
+        let (gw, t) = spawn_simulated(&args, opts, recording.clone())?;
         sim_thread = Some(t);
         gw
     } else {
@@ -334,9 +332,8 @@ async fn run(args: Args) -> anyhow::Result<()> {
         tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?;
     }
     tracing::info!("stopping");
-    stop.store(true, Ordering::SeqCst);
-    if let Some(t) = sim_thread {
-        let _ = t.join();
+    if let Some(hand) = sim_thread {
+        stop_simulated(hand);
     }
     recording.flush()?;
     if let Some(path) = &args.unix {
@@ -345,41 +342,36 @@ async fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The thread of the simulated hand (`--sim`).
-type SimThread = std::thread::JoinHandle<()>;
+/// The simulated hand (`--sim`), served in a thread of its own.
+#[cfg(feature = "sim")]
+type SimThread = myohand_sim::serve::Background;
+#[cfg(not(feature = "sim"))]
+type SimThread = ();
+
+#[cfg(feature = "sim")]
+fn stop_simulated(hand: SimThread) {
+    if let Err(e) = hand.stop() {
+        tracing::error!("the simulated hand stopped: {e}");
+    }
+}
+#[cfg(not(feature = "sim"))]
+fn stop_simulated(_: SimThread) {}
 
 /// `--sim`: the gateway on an in-process bus with a simulated hand on it, in a thread of its
-/// own until `stop`.
+/// own until stopped.
 #[cfg(feature = "sim")]
 fn spawn_simulated(
     args: &Args,
     opts: shell::Options,
     recording: Recording,
-    stop: Arc<AtomicBool>,
 ) -> anyhow::Result<(shell::Gateway, SimThread)> {
     use myohand_bus::canbus::Hub;
     let hub = Hub::new(1_000_000);
     let gw_port = hub.async_port();
-    let port = hub.port();
-    let sim_opts = myohand_sim::serve::Options {
-        node_id: args.sim_node,
-        serial: args.sim_serial,
-        bitrate: 1_000_000,
-        plant: myohand_sim::plant::PlantParams::default(),
-        reset_after_downloads: None,
-    };
-    let thread = std::thread::spawn(move || {
-        let served = myohand_sim::serve::run_on_bus::<_, _, myohand_bus::canbus::Port>(
-            &sim_opts,
-            myohand_device::RamNvm::default(),
-            port,
-            None,
-            stop,
-        );
-        if let Err(e) = served {
-            tracing::error!("the simulated hand stopped: {e}");
-        }
-    });
+    let thread = myohand_sim::serve::Background::on_bus(
+        myohand_sim::serve::Options::hand(args.sim_node, args.sim_serial),
+        hub.port(),
+    );
     tracing::info!("simulated hand node {} (serial {}) on the in-process bus", args.sim_node, args.sim_serial);
     // The gateway's endpoint exists before the hand starts, so its boot-up is seen.
     let mut first = Some(gw_port);
@@ -391,11 +383,6 @@ fn spawn_simulated(
 
 /// A daemon built for a socket board, without the simulator (`--no-default-features`).
 #[cfg(not(feature = "sim"))]
-fn spawn_simulated(
-    _: &Args,
-    _: shell::Options,
-    _: Recording,
-    _: Arc<AtomicBool>,
-) -> anyhow::Result<(shell::Gateway, SimThread)> {
+fn spawn_simulated(_: &Args, _: shell::Options, _: Recording) -> anyhow::Result<(shell::Gateway, SimThread)> {
     bail!("this myohand-gateway is built without the simulator (cargo feature `sim`): give --bus IFACE")
 }

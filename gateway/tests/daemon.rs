@@ -8,19 +8,18 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use myohand_bus::canbus::{CanBus, Hub, Port};
+use myohand_bus::canbus::{CanBus, Hub};
 use myohand_bus::fault::{FaultControl, Faults, Faulty};
-use myohand_device::{CanFrame, RamNvm};
 use myohand_gateway::auth::{Auth, Token};
 use myohand_gateway::shell::{Gateway, GwEvent, Options};
 use myohand_gateway::{cia309_server, config, http};
-use myohand_sim::plant::PlantParams;
-use myohand_sim::serve::{run_on_bus, Options as SimOptions};
+use myohand_sim::serve::{Background, Options as SimOptions};
+use myohand_wire::CanFrame;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
+/// A simulated hand on the hub, behind a fault injector the test controls.
 struct SimHand {
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
+    _hand: Background,
     faults: FaultControl,
 }
 
@@ -37,28 +36,8 @@ impl SimHand {
     fn with_glitch(hub: &Hub, serial: u32, node_id: u8, reset_after: Option<u32>) -> SimHand {
         let port = Faulty::new(hub.port(), Faults::default());
         let faults = port.control();
-        let stop = Arc::new(AtomicBool::new(false));
-        let s = stop.clone();
-        let opts = SimOptions {
-            node_id,
-            serial,
-            bitrate: 1_000_000,
-            plant: PlantParams::default(),
-            reset_after_downloads: reset_after,
-        };
-        let thread = std::thread::spawn(move || {
-            run_on_bus::<_, _, Port>(&opts, RamNvm::default(), port, None, s).expect("the hand runs");
-        });
-        SimHand { stop, thread: Some(thread), faults }
-    }
-}
-
-impl Drop for SimHand {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+        let opts = SimOptions { reset_after_downloads: reset_after, ..SimOptions::hand(node_id, serial) };
+        SimHand { _hand: Background::on_bus(opts, port), faults }
     }
 }
 

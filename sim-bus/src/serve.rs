@@ -28,6 +28,13 @@ pub struct Options {
     pub reset_after_downloads: Option<u32>,
 }
 
+impl Options {
+    /// A hand at 1 Mbit/s with the default plant and no injected glitch.
+    pub fn hand(node_id: u8, serial: u32) -> Options {
+        Options { node_id, serial, bitrate: 1_000_000, plant: PlantParams::default(), reset_after_downloads: None }
+    }
+}
+
 /// The injected power glitch of `Options::reset_after_downloads`: counts the SDO download
 /// requests to the hand and gives the NMT reset to deliver right after the N-th.
 struct Glitch {
@@ -383,4 +390,57 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
     }
     let summary = master.map(|_| crate::scenario::Summary::of(&hand.node, hand.observed.take().unwrap_or_default()));
     Ok((served, summary))
+}
+
+/// A simulated hand served in real time on a thread of its own until dropped (or
+/// [`Background::stop`]ped): the one way tests, benches and `myohand-gateway --sim` run a
+/// hand beside their code, on a bus port or behind socketcand.
+pub struct Background {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<Result<Served, String>>>,
+}
+
+impl Background {
+    /// On a bus port (a `Hub`'s, a SocketCAN interface, a fault injector around either),
+    /// with a RAM parameter memory.
+    pub fn on_bus<B: CanBus + Send + 'static>(opts: Options, port: B) -> Background {
+        Background::spawn(move |stop| {
+            run_on_bus::<_, _, B>(&opts, myohand_device::RamNvm::default(), port, None, stop)
+                .map(|(served, _)| served)
+                .map_err(|e| e.to_string())
+        })
+    }
+
+    /// On a real-time virtual bus of its own, served to socketcand clients on `listener`
+    /// (from [`bind`]).
+    pub fn on_socketcand(opts: Options, listener: TcpListener) -> Background {
+        Background::spawn(move |stop| {
+            run(&opts, myohand_device::RamNvm::default(), listener, stop).map_err(|e| e.to_string())
+        })
+    }
+
+    fn spawn(f: impl FnOnce(Arc<AtomicBool>) -> Result<Served, String> + Send + 'static) -> Background {
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = stop.clone();
+        Background { stop, thread: Some(std::thread::spawn(move || f(s))) }
+    }
+
+    /// Stops the hand; what it served, or why it ended early.
+    pub fn stop(mut self) -> Result<Served, String> {
+        self.stop.store(true, Ordering::SeqCst);
+        match self.thread.take().map(|t| t.join()) {
+            Some(Ok(served)) => served,
+            Some(Err(_)) => Err("the simulated hand's thread panicked".into()),
+            None => Err("already stopped".into()),
+        }
+    }
+}
+
+impl Drop for Background {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
 }

@@ -3,19 +3,14 @@
 #![deny(unsafe_code)]
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::thread::JoinHandle;
 
-use myohand_device::RamNvm;
-use myohand_sim::plant::PlantParams;
 use myohand_sim::serve;
 
 /// A simulated hand on a real-time virtual bus, served over socketcand on a free port.
 pub struct ServedHand {
     pub port: u16,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<std::io::Result<serve::Served>>>,
+    _hand: serve::Background,
 }
 
 impl ServedHand {
@@ -27,26 +22,8 @@ impl ServedHand {
     pub fn with_fault(node_id: u8, reset_after_downloads: Option<u32>) -> ServedHand {
         let listener = serve::bind("127.0.0.1:0").expect("a free loopback port");
         let port = listener.local_addr().expect("bound").port();
-        let stop = Arc::new(AtomicBool::new(false));
-        let s = stop.clone();
-        let opts = serve::Options {
-            node_id,
-            serial: 7,
-            bitrate: 1_000_000,
-            plant: PlantParams::default(),
-            reset_after_downloads,
-        };
-        let thread = std::thread::spawn(move || serve::run(&opts, RamNvm::default(), listener, s));
-        ServedHand { port, stop, thread: Some(thread) }
-    }
-}
-
-impl Drop for ServedHand {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+        let opts = serve::Options { reset_after_downloads, ..serve::Options::hand(node_id, 7) };
+        ServedHand { port, _hand: serve::Background::on_socketcand(opts, listener) }
     }
 }
 
@@ -54,31 +31,18 @@ impl Drop for ServedHand {
 /// real-time hub), with the CiA 309-3 interface on a free port.
 pub struct ServedGateway {
     pub port: u16,
-    stop: Arc<AtomicBool>,
-    hand: Option<JoinHandle<()>>,
+    hand: Option<serve::Background>,
     shell: Option<(JoinHandle<()>, tokio::sync::oneshot::Sender<()>)>,
 }
 
 impl ServedGateway {
     pub fn start(token: Option<&str>, reset_after_downloads: Option<u32>) -> ServedGateway {
         let hub = myohand_bus::canbus::Hub::new(1_000_000);
-        let stop = Arc::new(AtomicBool::new(false));
-        let s = stop.clone();
-        let port = hub.port();
-        let opts = serve::Options {
-            node_id: 16,
-            serial: 7,
-            bitrate: 1_000_000,
-            plant: PlantParams::default(),
-            reset_after_downloads,
-        };
+        let opts = serve::Options { reset_after_downloads, ..serve::Options::hand(16, 7) };
         // The gateway's endpoint is on the bus before the hand boots: it hears the boot-up
         // (attached later, under load, it missed it and knew no state until a heartbeat).
         let first_port = std::sync::Mutex::new(Some(hub.async_port()));
-        let hand = std::thread::spawn(move || {
-            serve::run_on_bus::<_, _, myohand_bus::canbus::Port>(&opts, RamNvm::default(), port, None, s)
-                .expect("the hand runs");
-        });
+        let hand = serve::Background::on_bus(opts, hub.port());
         let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("a free loopback port");
         let port = listener.local_addr().expect("bound").port();
         listener.set_nonblocking(true).expect("nonblocking");
@@ -109,16 +73,14 @@ impl ServedGateway {
         });
         // Let the hand boot and the gateway start it.
         std::thread::sleep(std::time::Duration::from_millis(300));
-        ServedGateway { port, stop, hand: Some(hand), shell: Some((shell, tx)) }
+        ServedGateway { port, hand: Some(hand), shell: Some((shell, tx)) }
     }
 }
 
 impl Drop for ServedGateway {
     fn drop(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.hand.take() {
-            let _ = t.join();
-        }
+        // The hand first (its thread joined), then the gateway's shell.
+        drop(self.hand.take());
         if let Some((t, tx)) = self.shell.take() {
             let _ = tx.send(());
             let _ = t.join();
