@@ -15,7 +15,9 @@
 //! Sans-I/O, as the other services: [`Lss::handle`] takes a master frame and returns what
 //! the node must do.
 
-use canopen_rs::lss::{LssAddress, LssSlave, LssState};
+use canopen_rs::lss::{LssSlave, LssState};
+pub use myohand_wire::lss::LssAddress;
+use myohand_wire::lss::{cs, LssAnswer, LssRequest};
 
 /// Node id of a hand that has none yet (configured by LSS).
 pub const UNCONFIGURED: u8 = 0xFF;
@@ -27,13 +29,11 @@ pub const SLAVE_COB: u16 = myohand_wire::cob::LSS_SLAVE;
 pub const BIT_RATES: [Option<u16>; 9] =
     [Some(1000), Some(800), Some(500), Some(250), Some(125), None, Some(50), Some(20), Some(10)];
 
-const CS_SWITCH_GLOBAL: u8 = 0x04;
-const CS_CONFIGURE_BIT_TIMING: u8 = 0x13;
-const CS_ACTIVATE_BIT_TIMING: u8 = 0x15;
-const CS_STORE: u8 = 0x17;
-/// Store configuration answer: "implementation-specific error" (CiA 305), with our
-/// specific error 1: the access key was not entered.
-const STORE_LOCKED: [u8; 2] = [255, 1];
+/// Store configuration's specific error (under CiA 305's 255): the access key was not
+/// entered.
+const STORE_LOCKED: u8 = 1;
+/// Store configuration's error: storage media access error.
+const STORE_FAILED: u8 = 2;
 
 /// What the node does about one LSS frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -61,12 +61,12 @@ pub struct Lss {
 
 impl Lss {
     pub fn new(address: LssAddress, node_id: u8, bit_rate_kbit: u16) -> Lss {
-        Lss { slave: LssSlave::new(address, node_id), bit_rate_kbit, pending_bit_rate: None }
+        Lss { slave: LssSlave::new(address.into(), node_id), bit_rate_kbit, pending_bit_rate: None }
     }
 
     /// The same service with a new identity (the serial number is set at production).
     pub fn readdress(&mut self, address: LssAddress) {
-        self.slave = LssSlave::new(address, self.slave.node_id());
+        self.slave = LssSlave::new(address.into(), self.slave.node_id());
     }
 
     pub fn bit_rate_kbit(&self) -> u16 {
@@ -89,52 +89,56 @@ impl Lss {
 
     /// The answer to a store request, once the store's outcome is known.
     pub fn stored(ok: bool) -> [u8; 8] {
-        let mut f = [CS_STORE, 0, 0, 0, 0, 0, 0, 0];
-        if !ok {
-            f[1] = 2; // storage media access error
-        }
-        f
+        let answer = if ok {
+            LssAnswer::ok(cs::STORE_CONFIGURATION)
+        } else {
+            LssAnswer::error(cs::STORE_CONFIGURATION, STORE_FAILED)
+        };
+        answer.encode()
     }
 
     /// One frame from the LSS master. `node_id` is the node's active id, `unlocked` whether
     /// the access key is entered.
     pub fn handle(&mut self, data: &[u8], node_id: u8, unlocked: bool) -> Actions {
         let mut out = Actions::default();
-        let Ok(req) = <[u8; 8]>::try_from(data) else { return out };
+        let Some(req) = LssRequest::decode(data) else { return out };
         let configuring = self.configuring();
-        match req[0] {
+        match req {
             // Configure bit timing (canopen-rs has none): table 0 is CiA 305's standard one.
-            CS_CONFIGURE_BIT_TIMING if configuring => {
-                let ok = req[1] == 0 && BIT_RATES.get(req[2] as usize).copied().flatten().is_some();
+            LssRequest::ConfigureBitTiming { table, index } if configuring => {
+                let ok = table == 0 && BIT_RATES.get(index as usize).copied().flatten().is_some();
                 if ok {
-                    self.pending_bit_rate = Some(req[2]);
+                    self.pending_bit_rate = Some(index);
                 }
-                out.respond = Some([CS_CONFIGURE_BIT_TIMING, if ok { 0 } else { 1 }, 0, 0, 0, 0, 0, 0]);
+                let c = cs::CONFIGURE_BIT_TIMING;
+                out.respond = Some(if ok { LssAnswer::ok(c) } else { LssAnswer::error(c, 1) }.encode());
             }
             // Activate bit timing: no answer; consumed.
-            CS_ACTIVATE_BIT_TIMING if configuring => {
+            LssRequest::ActivateBitTiming { delay_ms } if configuring => {
                 if let Some(kbit) = self.pending_bit_rate.take().and_then(|i| BIT_RATES[i as usize]) {
                     self.bit_rate_kbit = kbit;
-                    out.activate = Some((kbit, u16::from_le_bytes([req[1], req[2]])));
+                    out.activate = Some((kbit, delay_ms));
                 }
             }
-            CS_STORE if configuring => {
+            LssRequest::StoreConfiguration if configuring => {
                 if unlocked || node_id == UNCONFIGURED {
                     let rate = self.pending_bit_rate.unwrap_or_else(|| {
                         BIT_RATES.iter().position(|r| *r == Some(self.bit_rate_kbit)).unwrap_or(0) as u8
                     });
                     out.store = Some((self.slave.pending_node_id(), rate));
                 } else {
-                    out.respond = Some([CS_STORE, STORE_LOCKED[0], STORE_LOCKED[1], 0, 0, 0, 0, 0]);
+                    out.respond = Some(LssAnswer::specific(cs::STORE_CONFIGURATION, STORE_LOCKED).encode());
                 }
             }
-            CS_CONFIGURE_BIT_TIMING | CS_ACTIVATE_BIT_TIMING | CS_STORE => {}
-            _ => {
+            LssRequest::ConfigureBitTiming { .. }
+            | LssRequest::ActivateBitTiming { .. }
+            | LssRequest::StoreConfiguration => {}
+            other => {
                 let before = self.slave.pending_node_id();
-                out.respond = self.slave.handle(&req);
+                out.respond = self.slave.handle(&other.encode());
                 // Back to waiting with a new id: an unconfigured node starts (CiA 305 8.3.2).
-                out.boot =
-                    req[0] == CS_SWITCH_GLOBAL && req[1] == 0 && node_id == UNCONFIGURED && before != UNCONFIGURED;
+                let to_waiting = other == LssRequest::SwitchGlobal { configuration: false };
+                out.boot = to_waiting && node_id == UNCONFIGURED && before != UNCONFIGURED;
             }
         }
         out
@@ -145,7 +149,7 @@ impl Lss {
 mod tests {
     use super::*;
 
-    const ADDRESS: LssAddress = LssAddress { vendor_id: 1, product_code: 2, revision_number: 3, serial_number: 4 };
+    const ADDRESS: LssAddress = LssAddress { vendor_id: 1, product_code: 2, revision: 3, serial: 4 };
 
     fn frame(cs: u8, b1: u8, b2: u8) -> [u8; 8] {
         [cs, b1, b2, 0, 0, 0, 0, 0]

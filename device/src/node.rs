@@ -11,7 +11,6 @@
 //! (range, lock, the service's own check, the application's [`Hooks`], then the side
 //! effect), errors into [`crate::emcy`].
 
-use canopen_rs::lss::LssAddress;
 use heapless::Deque;
 use myohand_od::{EntryRef, WriteHook};
 
@@ -21,7 +20,7 @@ use crate::emcy::{self, history, Emcy};
 use crate::frame::CanFrame;
 use crate::hand::usage;
 use crate::heartbeat::{ConsumerEvent, Consumers, Producer, Verdict};
-use crate::lss::Lss;
+use crate::lss::{Lss, LssAddress};
 pub use crate::lss::{BIT_RATES as LSS_BIT_RATES, UNCONFIGURED};
 use crate::nmt::{self, Heartbeat, NmtCommand, NmtState, Service};
 use crate::pdo::{self, Pdos};
@@ -157,8 +156,8 @@ impl<D: NvmDevice> Node<D> {
         let address = LssAddress {
             vendor_id: myohand_od::table::VENDOR_ID,
             product_code: myohand_od::table::PRODUCT_CODE,
-            revision_number: myohand_od::table::REVISION,
-            serial_number: 0,
+            revision: myohand_od::table::REVISION,
+            serial: 0,
         };
         let mut node = Node {
             node_id: id,
@@ -189,8 +188,8 @@ impl<D: NvmDevice> Node<D> {
         LssAddress {
             vendor_id: self.values.of::<0x1018, 1>(),
             product_code: self.values.of::<0x1018, 2>(),
-            revision_number: self.values.of::<0x1018, 3>(),
-            serial_number: self.values.of::<0x1018, 4>(),
+            revision: self.values.of::<0x1018, 3>(),
+            serial: self.values.of::<0x1018, 4>(),
         }
     }
 

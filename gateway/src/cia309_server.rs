@@ -4,6 +4,7 @@
 //! answers is dropped after a timeout, and with a token (non-loopback listeners) a session
 //! must begin with `auth TOKEN`.
 
+use myohand_wire::lss::LssRequest;
 use std::net::IpAddr;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -143,25 +144,25 @@ pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> String {
             ascii::ok(seq)
         }
         Command::LssSwitchGlobal { configuration } => {
-            lss_answer(seq, gw.lss_command(canopen_rs::lss::encode_switch_global(configuration), false).await, |_| None)
+            lss_answer(seq, gw.lss_command(LssRequest::SwitchGlobal { configuration }.encode(), false).await, |_| None)
         }
         Command::LssSetNode { node } => {
-            lss_answer(seq, gw.lss_command(canopen_rs::lss::encode_configure_node_id(node), true).await, |_| None)
+            lss_answer(seq, gw.lss_command(LssRequest::ConfigureNodeId { node }.encode(), true).await, |_| None)
         }
-        Command::LssStore => lss_answer(seq, gw.lss_command(canopen_rs::lss::encode_store(), true).await, |_| None),
-        Command::LssGetNode => {
-            lss_answer(seq, gw.lss_command(canopen_rs::lss::encode_inquire_node_id(), true).await, |f| {
-                f.map(|f| f[1].to_string())
-            })
+        Command::LssStore => {
+            lss_answer(seq, gw.lss_command(LssRequest::StoreConfiguration.encode(), true).await, |_| None)
         }
+        Command::LssGetNode => lss_answer(seq, gw.lss_command(LssRequest::InquireNodeId.encode(), true).await, |f| {
+            f.map(|f| f[1].to_string())
+        }),
         Command::LssFastscan { timeout_ms } => match gw.lss_fastscan(timeout_ms).await {
             Ok(Ok(a)) => format!(
                 "{}0x{:08X} 0x{:08X} 0x{:08X} 0x{:08X}",
                 ascii::prefix(seq),
                 a.vendor_id,
                 a.product_code,
-                a.revision_number,
-                a.serial_number
+                a.revision,
+                a.serial
             ),
             Ok(Err(_)) => ascii::request_error(seq, RequestError::Timeout),
             Err(e) => gateway_error(seq, e),

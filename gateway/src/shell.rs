@@ -390,7 +390,7 @@ impl Gateway {
     pub async fn lss_fastscan(
         &self,
         timeout_ms: u64,
-    ) -> Result<Result<canopen_rs::lss::LssAddress, myohand_master::lss::ScanError>, GatewayError> {
+    ) -> Result<Result<myohand_master::lss::LssAddress, myohand_master::lss::ScanError>, GatewayError> {
         let mut scan = myohand_master::lss::Fastscan::new(timeout_ms * 1000);
         loop {
             match scan.next_exchange() {

@@ -6,7 +6,8 @@
 
 use std::collections::VecDeque;
 
-use canopen_rs::lss::{FastscanMaster, LssAddress};
+use canopen_rs::lss::FastscanMaster;
+pub use myohand_wire::lss::LssAddress;
 use myohand_wire::CanFrame;
 
 pub const MASTER_ID: u16 = myohand_wire::cob::LSS_MASTER;
@@ -138,7 +139,7 @@ impl Fastscan {
     }
 
     pub fn address(&self) -> LssAddress {
-        self.inner.address()
+        self.inner.address().into()
     }
 }
 
@@ -163,18 +164,14 @@ mod tests {
 
     #[test]
     fn fastscan_finds_an_unconfigured_node_and_fails_cleanly_when_it_leaves() {
-        let address = LssAddress {
-            vendor_id: 0x4D59_4F00,
-            product_code: 1,
-            revision_number: 0x0001_0000,
-            serial_number: 0xDEAD_BEEF,
-        };
-        let mut slave = Some(LssSlave::new(address, 0xFF));
+        let address =
+            LssAddress { vendor_id: 0x4D59_4F00, product_code: 1, revision: 0x0001_0000, serial: 0xDEAD_BEEF };
+        let mut slave = Some(LssSlave::new(address.into(), 0xFF));
         assert_eq!(scan(&mut slave, None), Ok(address));
         assert_eq!(slave.unwrap().state(), canopen_rs::lss::LssState::Configuration);
         assert_eq!(scan(&mut None, None), Err(ScanError::NoneFound));
         // The node goes away during the vendor-id bisection: the confirmation fails.
-        let mut slave = Some(LssSlave::new(address, 0xFF));
+        let mut slave = Some(LssSlave::new(address.into(), 0xFF));
         assert_eq!(scan(&mut slave, Some(20)), Err(ScanError::Lost(0)));
     }
 

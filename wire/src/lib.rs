@@ -11,7 +11,8 @@
 //! - [`sdo`]: SDO requests and responses, block segments, the block CRC;
 //! - [`abort`]: SDO abort codes, with their meaning in words;
 //! - [`nmt`]: NMT commands, states and the error-control (heartbeat, boot-up) frame;
-//! - [`emcy`]: the emergency message.
+//! - [`emcy`]: the emergency message;
+//! - [`lss`]: LSS addresses and the configuration services a slave handles itself.
 //!
 //! The hand's own PDOs (grip command, status) are declared with the dictionary, in
 //! `myohand_od::pdo`. `canopen-rs` stays behind this crate: no type of it is in an API here.
@@ -22,6 +23,7 @@ pub mod abort;
 pub mod cob;
 pub mod emcy;
 pub mod frame;
+pub mod lss;
 pub mod nmt;
 pub mod sdo;
 
