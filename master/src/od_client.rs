@@ -2,10 +2,10 @@
 //! with every failure in words. One trait ([`Sdo`]) over whatever carries the transfers: the
 //! CLI's client on a bus, the gateway's core, the 309-3 client of the gateway.
 
-use anyhow::{anyhow, bail, Context};
 use myohand_od::{DataType, EntryRef};
 
 use crate::sdo_client::SdoError;
+use myohand_wire::AbortCode;
 
 /// A value read from the hand.
 #[derive(Clone, Debug, PartialEq)]
@@ -23,25 +23,47 @@ impl Value {
     }
 }
 
+/// Why reading or writing the dictionary of a node failed.
+#[derive(Debug, thiserror::Error)]
+pub enum OdError {
+    /// The transfer of an entry failed (the node's abort, a timeout, a protocol error).
+    #[error("{name} (0x{index:04X}:{sub}): {source}")]
+    Transfer { name: String, index: u16, sub: u8, source: SdoError },
+    #[error("{0} is text, not a number")]
+    Text(String),
+    #[error("the hand refused to store: the access key is needed")]
+    StoreLocked,
+    #[error("storing: {0}")]
+    Store(SdoError),
+    #[error("the hand refused the access key (wrong key; attempts are counted)")]
+    KeyRefused,
+    #[error("unlocking: {0}")]
+    Unlock(SdoError),
+    #[error("cannot read the key file {path}: {source}")]
+    KeyFile { path: std::path::PathBuf, source: std::io::Error },
+    #[error("the access key must be a number (decimal or 0x hex), not `{0}`")]
+    BadKey(String),
+}
+
 /// SDO transfers to one node.
 pub trait Sdo {
     fn upload(&mut self, index: u16, sub: u8) -> Result<Vec<u8>, SdoError>;
     fn download(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), SdoError>;
 
     /// Reads an entry and decodes it by its type.
-    fn read(&mut self, e: &EntryRef) -> anyhow::Result<Value> {
+    fn read(&mut self, e: &EntryRef) -> Result<Value, OdError> {
         let bytes = self.upload(e.index(), e.subindex()).map_err(|err| explain(e, err))?;
         Ok(decode(e.sub.data_type, &bytes))
     }
 
     /// Writes a raw value (already checked against the entry's limits).
-    fn write(&mut self, e: &EntryRef, raw: i64) -> anyhow::Result<()> {
-        let n = e.sub.data_type.size_bytes().ok_or_else(|| anyhow!("{} is text", cli(e)))?;
+    fn write(&mut self, e: &EntryRef, raw: i64) -> Result<(), OdError> {
+        let n = e.sub.data_type.size_bytes().ok_or_else(|| OdError::Text(cli(e)))?;
         let bytes = (raw as u32).to_le_bytes();
         self.download(e.index(), e.subindex(), &bytes[..n]).map_err(|err| explain(e, err))
     }
 
-    fn write_text(&mut self, e: &EntryRef, text: &str) -> anyhow::Result<()> {
+    fn write_text(&mut self, e: &EntryRef, text: &str) -> Result<(), OdError> {
         self.download(e.index(), e.subindex(), text.as_bytes()).map_err(|err| explain(e, err))
     }
 
@@ -49,12 +71,10 @@ pub trait Sdo {
     /// has committed it to its memory (0x2900:1 back to 0: it commits while the motor is
     /// idle, a group at most every 10 s), up to `wait`. `Ok(false)`: still pending then; a
     /// device without 0x2900 counts as committed.
-    fn store(&mut self, sub: u8, wait: std::time::Duration) -> anyhow::Result<bool> {
+    fn store(&mut self, sub: u8, wait: std::time::Duration) -> Result<bool, OdError> {
         self.download(0x1010, sub, &myohand_od::table::STORE_SIGNATURE.to_le_bytes()).map_err(|e| match e {
-            SdoError::Aborted(c) if c.0 == 0x0800_0020 => {
-                anyhow!("the hand refused to store: the access key is needed")
-            }
-            e => anyhow!("storing: {e}"),
+            SdoError::Aborted(c) if c == AbortCode::CANNOT_STORE => OdError::StoreLocked,
+            e => OdError::Store(e),
         })?;
         let end = std::time::Instant::now() + wait;
         loop {
@@ -68,13 +88,11 @@ pub trait Sdo {
     }
 
     /// Enters the access key (0x2F00:1).
-    fn unlock(&mut self, key: u32) -> anyhow::Result<()> {
+    fn unlock(&mut self, key: u32) -> Result<(), OdError> {
         match self.download(0x2F00, 1, &key.to_le_bytes()) {
             Ok(()) => Ok(()),
-            Err(SdoError::Aborted(c)) if c.0 == 0x0800_0020 => {
-                bail!("the hand refused the access key (wrong key; attempts are counted)")
-            }
-            Err(e) => Err(e).context("unlocking"),
+            Err(SdoError::Aborted(c)) if c == AbortCode::CANNOT_STORE => Err(OdError::KeyRefused),
+            Err(e) => Err(OdError::Unlock(e)),
         }
     }
 }
@@ -82,20 +100,18 @@ pub trait Sdo {
 /// The access key given without a prompt: `key_file`'s contents, else `MYOHAND_KEY`, else
 /// none. The one place the daemon and the CLI source it (the CLI then prompts on a
 /// terminal).
-pub fn given_key(key_file: Option<&std::path::Path>) -> anyhow::Result<Option<u32>> {
+pub fn given_key(key_file: Option<&std::path::Path>) -> Result<Option<u32>, OdError> {
     if let Some(p) = key_file {
-        let text = std::fs::read_to_string(p).with_context(|| format!("cannot read the key file {}", p.display()))?;
+        let text = std::fs::read_to_string(p).map_err(|source| OdError::KeyFile { path: p.to_path_buf(), source })?;
         return parse_key(&text).map(Some);
     }
     std::env::var("MYOHAND_KEY").ok().map(|k| parse_key(&k)).transpose()
 }
 
 /// An access key as typed or stored in a key file: decimal or `0x` hex.
-pub fn parse_key(text: &str) -> anyhow::Result<u32> {
+pub fn parse_key(text: &str) -> Result<u32, OdError> {
     let t = text.trim();
-    myohand_od::parse_integer(t)
-        .and_then(|v| u32::try_from(v).ok())
-        .ok_or_else(|| anyhow!("the access key must be a number (decimal or 0x hex), not `{t}`"))
+    myohand_od::parse_integer(t).and_then(|v| u32::try_from(v).ok()).ok_or_else(|| OdError::BadKey(t.to_string()))
 }
 
 pub fn cli(e: &EntryRef) -> String {
@@ -103,8 +119,8 @@ pub fn cli(e: &EntryRef) -> String {
     e.cli_name(&mut buf).to_string()
 }
 
-pub fn explain(e: &EntryRef, err: SdoError) -> anyhow::Error {
-    anyhow!("{} (0x{:04X}:{}): {err}", cli(e), e.index(), e.subindex())
+pub fn explain(e: &EntryRef, err: SdoError) -> OdError {
+    OdError::Transfer { name: cli(e), index: e.index(), sub: e.subindex(), source: err }
 }
 
 pub fn decode(t: DataType, bytes: &[u8]) -> Value {

@@ -28,11 +28,52 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::Path;
 
-use anyhow::{anyhow, bail, Context};
 use myohand_od::{by_name, entries, EntryRef, Storage};
 use serde::{Deserialize, Serialize};
 
-use crate::od_client::{cli, Sdo, Value};
+use crate::od_client::{cli, OdError, Sdo, Value};
+
+/// Why a profile could not be read, written, checked or imported. Every problem a file has
+/// is listed, not only the first.
+#[derive(Debug, thiserror::Error)]
+pub enum ProfileError {
+    #[error(transparent)]
+    Od(#[from] OdError),
+    /// A file operation failed (its cause is the error's source).
+    #[error("cannot {action} {}", path.display())]
+    Io { action: &'static str, path: std::path::PathBuf, source: std::io::Error },
+    #[error("formatting the profile: {0}")]
+    Format(#[from] toml::ser::Error),
+    #[error("{} is not a valid profile: {reason}", path.display())]
+    Invalid { path: std::path::PathBuf, reason: String },
+    #[error("{} is not a valid DCF profile: {}", path.display(), problems.join("\n  "))]
+    InvalidDcf { path: std::path::PathBuf, problems: Vec<String> },
+    /// A DCF's problems, before it is named by its path.
+    #[error("{}", .0.join("\n  "))]
+    Dcf(Vec<String>),
+    #[error("the profile has bad values:\n  {}", .0.join("\n  "))]
+    BadValues(Vec<String>),
+    #[error("the profile cannot be imported, nothing was written:\n  {}", .0.join("\n  "))]
+    NotImportable(Vec<String>),
+    #[error("stored, but the hand had not committed it to memory after 15 s (0x2900:1): check again")]
+    NotCommitted,
+    #[error("{name} reads back {got}, not {want}")]
+    ReadBack { name: String, got: String, want: String },
+    #[error("{cause}; the import was undone: the hand has its previous settings")]
+    Undone { cause: Box<ProfileError> },
+    #[error(
+        "{cause}; undoing failed for {} (the hand may have been reset: unstored values are gone \
+         at a reset, the stored previous settings are what it runs)",
+        failed.join(", ")
+    )]
+    NotUndone { cause: Box<ProfileError>, failed: Vec<String> },
+}
+
+/// A file operation's error, with what it was doing and to which path.
+fn io(action: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> ProfileError {
+    let path = path.to_path_buf();
+    move |source| ProfileError::Io { action, path, source }
+}
 
 #[derive(Debug, Serialize, Deserialize)]
 pub struct Header {
@@ -62,14 +103,14 @@ fn text_of(e: &EntryRef, v: &Value) -> String {
     }
 }
 
-fn int(c: &mut dyn Sdo, name: &str) -> anyhow::Result<i64> {
+fn int(c: &mut dyn Sdo, name: &str) -> Result<i64, OdError> {
     match c.read(&by_name(name).expect("identity entry"))? {
         Value::Int(v) => Ok(v),
         Value::Text(_) => Ok(0),
     }
 }
 
-fn firmware(c: &mut dyn Sdo) -> anyhow::Result<String> {
+fn firmware(c: &mut dyn Sdo) -> Result<String, OdError> {
     match c.read(&by_name("software-version").expect("entry"))? {
         Value::Text(t) => Ok(t),
         Value::Int(v) => Ok(v.to_string()),
@@ -77,7 +118,7 @@ fn firmware(c: &mut dyn Sdo) -> anyhow::Result<String> {
 }
 
 /// Reads the hand's profile.
-pub fn read(c: &mut dyn Sdo, comment: &str) -> anyhow::Result<Profile> {
+pub fn read(c: &mut dyn Sdo, comment: &str) -> Result<Profile, ProfileError> {
     let mut values = BTreeMap::new();
     for e in profile_entries() {
         let v = c.read(&e)?;
@@ -98,21 +139,20 @@ pub fn read(c: &mut dyn Sdo, comment: &str) -> anyhow::Result<Profile> {
 /// Writes a file atomically: a temporary file beside it (a unique name, created exclusively,
 /// removed on any failure), synced, renamed over it, then the directory synced so that the
 /// rename itself survives a power cut. The old file stays whole until the rename.
-pub fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
+pub fn write_atomic(path: &Path, text: &str) -> Result<(), ProfileError> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("profile");
     let mut tmp = tempfile::Builder::new()
         .prefix(&format!(".{name}."))
         .suffix(".tmp")
         .tempfile_in(dir)
-        .with_context(|| format!("cannot write a temporary file in {}", dir.display()))?;
-    tmp.write_all(text.as_bytes()).with_context(|| format!("cannot write {}", tmp.path().display()))?;
-    tmp.as_file().sync_all().with_context(|| format!("cannot sync {}", tmp.path().display()))?;
+        .map_err(io("write a temporary file in", dir))?;
+    let tmp_path = tmp.path().to_path_buf();
+    tmp.write_all(text.as_bytes()).map_err(io("write", &tmp_path))?;
+    tmp.as_file().sync_all().map_err(io("sync", &tmp_path))?;
     // On failure the temporary file is deleted (tempfile's drop), never left behind.
-    tmp.persist(path).map_err(|e| e.error).with_context(|| format!("cannot replace {}", path.display()))?;
-    std::fs::File::open(dir)
-        .and_then(|d| d.sync_all())
-        .with_context(|| format!("cannot sync the directory {}", dir.display()))?;
+    tmp.persist(path).map_err(|e| e.error).map_err(io("replace", path))?;
+    std::fs::File::open(dir).and_then(|d| d.sync_all()).map_err(io("sync the directory", dir))?;
     Ok(())
 }
 
@@ -123,17 +163,17 @@ pub fn is_dcf(path: &Path) -> bool {
 
 /// Writes a profile to `path` atomically, as a DCF for `*.dcf` (for node `node`), else TOML
 /// under the `title` comment line.
-pub fn save(path: &Path, p: &Profile, node: u8, title: &str) -> anyhow::Result<()> {
+pub fn save(path: &Path, p: &Profile, node: u8, title: &str) -> Result<(), ProfileError> {
     let text = if is_dcf(path) {
         to_dcf(p, node, path.file_name().and_then(|n| n.to_str()).unwrap_or("myohand.dcf"))?
     } else {
-        format!("# {title}\n{}", toml::to_string_pretty(p).context("formatting the profile")?)
+        format!("# {title}\n{}", toml::to_string_pretty(p)?)
     };
     write_atomic(path, &text)
 }
 
 /// Reads the hand's profile into `path` (TOML, or a DCF for `*.dcf`).
-pub fn export(c: &mut dyn Sdo, path: &Path, comment: &str, node: u8) -> anyhow::Result<usize> {
+pub fn export(c: &mut dyn Sdo, path: &Path, comment: &str, node: u8) -> Result<usize, ProfileError> {
     let p = read(c, comment)?;
     let title = format!("myohand patient profile: `myohand profile import {}` restores it", path.display());
     save(path, &p, node, &title)?;
@@ -142,12 +182,15 @@ pub fn export(c: &mut dyn Sdo, path: &Path, comment: &str, node: u8) -> anyhow::
 
 /// Reads and checks a profile file (TOML, or a DCF for `*.dcf`); every problem is listed,
 /// none is written.
-pub fn load(path: &Path) -> anyhow::Result<Profile> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+pub fn load(path: &Path) -> Result<Profile, ProfileError> {
+    let text = std::fs::read_to_string(path).map_err(io("read", path))?;
     if is_dcf(path) {
-        return from_dcf(&text).map_err(|e| anyhow!("{} is not a valid DCF profile: {e:#}", path.display()));
+        return from_dcf(&text).map_err(|e| match e {
+            ProfileError::Dcf(problems) => ProfileError::InvalidDcf { path: path.to_path_buf(), problems },
+            other => other,
+        });
     }
-    toml::from_str(&text).map_err(|e| anyhow!("{} is not a valid profile: {e}", path.display()))
+    toml::from_str(&text).map_err(|e| ProfileError::Invalid { path: path.to_path_buf(), reason: e.to_string() })
 }
 
 const PRODUCT_CODE: (u16, u8) = (0x1018, 2);
@@ -155,7 +198,7 @@ const SERIAL: (u16, u8) = (0x1018, 4);
 const FIRMWARE: (u16, u8) = (0x100A, 0);
 
 /// The profile as a DCF: the hand's EDS with the values of the profile.
-pub fn to_dcf(p: &Profile, node: u8, file_name: &str) -> anyhow::Result<String> {
+pub fn to_dcf(p: &Profile, node: u8, file_name: &str) -> Result<String, ProfileError> {
     let mut values = BTreeMap::new();
     values.insert(PRODUCT_CODE, p.profile.product_code.to_string());
     values.insert(SERIAL, p.profile.serial.to_string());
@@ -176,7 +219,7 @@ pub fn to_dcf(p: &Profile, node: u8, file_name: &str) -> anyhow::Result<String> 
         }
     }
     if !errors.is_empty() {
-        bail!("the profile has bad values:\n  {}", errors.join("\n  "));
+        return Err(ProfileError::BadValues(errors));
     }
     let mut out = String::new();
     let mut in_comments = false;
@@ -221,8 +264,8 @@ fn dcf_raw(data_type: myohand_od::DataType, text: &str) -> Option<i64> {
 }
 
 /// Reads a DCF as a profile; every problem is listed.
-pub fn from_dcf(text: &str) -> anyhow::Result<Profile> {
-    let dcf = crate::eds::Eds::parse(text)?;
+pub fn from_dcf(text: &str) -> Result<Profile, ProfileError> {
+    let dcf = crate::eds::Eds::parse(text).map_err(|e| ProfileError::Dcf(vec![e.to_string()]))?;
     let mut errors = Vec::new();
     let mut values = BTreeMap::new();
     let (mut code, mut serial, mut firmware) = (None, None, None);
@@ -267,7 +310,7 @@ pub fn from_dcf(text: &str) -> anyhow::Result<Profile> {
         errors.push("no ParameterValue for the firmware version (0x100A)".into());
     }
     if !errors.is_empty() {
-        bail!("{}", errors.join("\n  "));
+        return Err(ProfileError::Dcf(errors));
     }
     Ok(Profile {
         profile: Header {
@@ -290,7 +333,7 @@ pub struct Change {
 }
 
 /// Validates a profile against the hand and the dictionary; returns the changes.
-pub fn plan(c: &mut dyn Sdo, p: &Profile) -> anyhow::Result<Vec<Change>> {
+pub fn plan(c: &mut dyn Sdo, p: &Profile) -> Result<Vec<Change>, ProfileError> {
     let mut errors = Vec::new();
     if p.profile.product != "myohand" {
         errors.push(format!("the profile is for `{}`, not a myohand", p.profile.product));
@@ -328,7 +371,7 @@ pub fn plan(c: &mut dyn Sdo, p: &Profile) -> anyhow::Result<Vec<Change>> {
         }
     }
     if !errors.is_empty() {
-        bail!("the profile cannot be imported, nothing was written:\n  {}", errors.join("\n  "));
+        return Err(ProfileError::NotImportable(errors));
     }
     let mut changes = Vec::new();
     for (e, new) in wanted {
@@ -349,7 +392,7 @@ pub fn describe(changes: &[Change]) -> String {
     out
 }
 
-fn put(c: &mut dyn Sdo, e: &EntryRef, v: &Value) -> anyhow::Result<()> {
+fn put(c: &mut dyn Sdo, e: &EntryRef, v: &Value) -> Result<(), OdError> {
     match v {
         Value::Int(raw) => c.write(e, *raw),
         Value::Text(t) => c.write_text(e, t),
@@ -357,7 +400,7 @@ fn put(c: &mut dyn Sdo, e: &EntryRef, v: &Value) -> anyhow::Result<()> {
 }
 
 /// Writes the changes all or nothing, stores them and reads them back.
-pub fn apply(c: &mut dyn Sdo, changes: &[Change], key: u32) -> anyhow::Result<()> {
+pub fn apply(c: &mut dyn Sdo, changes: &[Change], key: u32) -> Result<(), ProfileError> {
     c.unlock(key)?;
     // Consistency rules between entries (a dead zone below its full scale...) can need an
     // order: writes the hand refuses are retried after the others while a round progresses.
@@ -377,25 +420,26 @@ pub fn apply(c: &mut dyn Sdo, changes: &[Change], key: u32) -> anyhow::Result<()
             }
         }
         if let Some(err) = last_err.filter(|_| refused.len() == before) {
-            return Err(rollback(c, &done, key, err));
+            return Err(rollback(c, &done, key, err.into()));
         }
         todo = refused;
     }
     match c.store(3, std::time::Duration::from_secs(15)) {
         Ok(true) => {}
-        Ok(false) => bail!("stored, but the hand had not committed it to memory after 15 s (0x2900:1): check again"),
-        Err(e) => return Err(rollback(c, &done, key, e)),
+        Ok(false) => return Err(ProfileError::NotCommitted),
+        Err(e) => return Err(rollback(c, &done, key, e.into())),
     }
     for ch in changes {
         let back = c.read(&ch.entry)?;
         if back != ch.new {
-            bail!("{} reads back {}, not {}", cli(&ch.entry), text_of(&ch.entry, &back), text_of(&ch.entry, &ch.new));
+            let (got, want) = (text_of(&ch.entry, &back), text_of(&ch.entry, &ch.new));
+            return Err(ProfileError::ReadBack { name: cli(&ch.entry), got, want });
         }
     }
     Ok(())
 }
 
-fn rollback(c: &mut dyn Sdo, done: &[&Change], key: u32, cause: anyhow::Error) -> anyhow::Error {
+fn rollback(c: &mut dyn Sdo, done: &[&Change], key: u32, cause: ProfileError) -> ProfileError {
     let _ = c.unlock(key);
     let mut failed = Vec::new();
     for ch in done.iter().rev() {
@@ -403,14 +447,11 @@ fn rollback(c: &mut dyn Sdo, done: &[&Change], key: u32, cause: anyhow::Error) -
             failed.push(cli(&ch.entry));
         }
     }
+    let cause = Box::new(cause);
     if failed.is_empty() {
-        anyhow!("{cause:#}; the import was undone: the hand has its previous settings")
+        ProfileError::Undone { cause }
     } else {
-        anyhow!(
-            "{cause:#}; undoing failed for {} (the hand may have been reset: unstored values are gone \
-             at a reset, the stored previous settings are what it runs)",
-            failed.join(", ")
-        )
+        ProfileError::NotUndone { cause, failed }
     }
 }
 

@@ -33,7 +33,7 @@ pub fn access_key(key_file: Option<&Path>) -> anyhow::Result<u32> {
              (the built-in simulated hand has the factory key 0x4D594F48)"
         );
     }
-    myohand_master::od_client::parse_key(&rpassword::prompt_password("access key: ").context("reading the key")?)
+    Ok(myohand_master::od_client::parse_key(&rpassword::prompt_password("access key: ").context("reading the key")?)?)
 }
 
 /// Asks `question` on a terminal and goes on only on a yes; `--yes` skips it. Off a
@@ -206,7 +206,7 @@ pub fn grip(
         // command timeout watches writes of it, by RPDO or SDO alike).
         let w = |c: &mut Client, sub: u8, v: u16| -> anyhow::Result<()> {
             let e = myohand_od::entry(0x2000, sub).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            c.write(&e, v as i64)
+            Ok(c.write(&e, v as i64)?)
         };
         w(c, 2, speed_permille)?;
         w(c, 3, aperture_dmm)?;
