@@ -113,6 +113,21 @@ pub enum GwEvent {
     },
 }
 
+/// The NMT master's events as the daemon publishes them (states in words).
+impl From<MasterEvent> for GwEvent {
+    fn from(m: MasterEvent) -> GwEvent {
+        match m {
+            MasterEvent::Up { node } => GwEvent::NodeUp { node },
+            MasterEvent::Down { node } => GwEvent::NodeDown { node },
+            MasterEvent::StateChanged { node, from, to } => {
+                GwEvent::StateChanged { node, from: from.name(), to: to.name() }
+            }
+            MasterEvent::Rebooted { node } => GwEvent::Rebooted { node },
+            MasterEvent::VerifyNeeded { node, boot } => GwEvent::Held { node, boot },
+        }
+    }
+}
+
 /// Counters of the shell and the core.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct GwStats {
@@ -795,15 +810,7 @@ async fn core_task<B, F>(
                         let _ = reply.send(result.map_err(GatewayError::from));
                     }
                 }
-                Event::Nmt(m) => publish(match m {
-                    MasterEvent::Up { node } => GwEvent::NodeUp { node },
-                    MasterEvent::Down { node } => GwEvent::NodeDown { node },
-                    MasterEvent::StateChanged { node, from, to } => {
-                        GwEvent::StateChanged { node, from: from.name(), to: to.name() }
-                    }
-                    MasterEvent::Rebooted { node } => GwEvent::Rebooted { node },
-                    MasterEvent::VerifyNeeded { node, boot } => GwEvent::Held { node, boot },
-                }),
+                Event::Nmt(m) => publish(m.into()),
                 Event::Emcy { at_us, emcy } => publish(GwEvent::Emcy(emcy_row(at_us, &emcy))),
                 Event::LssDone { id, answer } => {
                     if let Some(reply) = lss_pending.remove(&id) {
