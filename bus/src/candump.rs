@@ -1,8 +1,11 @@
 //! can-utils' `candump -l` log format: `(1436509052.249713) vcan0 123#DEADBEEF`. Logs written
 //! here replay with `canplayer`; logs from `candump -l` (or `-L`) replay here with their
 //! timing. Parsing is strict: a malformed line is an error naming the line, never a guess.
+//! The format itself is the `socketcan` crate's (`socketcan::dump`); this module keeps the
+//! CANopen view (standard data frames) and the line numbers of errors.
 
 use myohand_wire::CanFrame;
+use socketcan::dump::CanDumpRecord;
 
 /// One logged frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -21,54 +24,57 @@ pub struct ParseError {
     pub text: String,
 }
 
-/// Formats one line (interface name as given, `vcan0` by default in the tools).
+/// Formats one line (interface name as given, `vcan0` by default in the tools), by the
+/// `socketcan` crate's candump record.
 pub fn format_line(e: &Entry, iface: &str) -> String {
-    let (t, id, data) = (e.t_us, e.frame.id(), hex::encode_upper(e.frame.data()));
-    format!("({}.{:06}) {iface} {id:03X}#{data}", t / 1_000_000, t % 1_000_000)
+    use socketcan::{EmbeddedFrame, StandardId};
+    let id = StandardId::new(e.frame.id()).expect("a CanFrame's identifier is 11 bits");
+    let frame = socketcan::CanDataFrame::new(id, e.frame.data()).expect("a CanFrame has 0 to 8 bytes");
+    let record = CanDumpRecord {
+        t_us: e.t_us,
+        device: iface.to_string(),
+        frame: socketcan::CanAnyFrame::Normal(frame),
+        direction: None,
+    };
+    record.to_string()
 }
 
-/// Parses one line. Extended-id, remote and CAN FD frames are reported as not supported
-/// (`Ok(None)`): they are not CANopen traffic of this bus.
+/// What a line's error is, in words.
+fn why(e: &socketcan::dump::ParseError) -> &'static str {
+    use socketcan::dump::ParseError as P;
+    match e {
+        P::UnexpectedEndOfLine => "the line ends before its interface name and frame",
+        P::InvalidTimestamp => "the time is not `(seconds.microseconds)`",
+        P::InvalidDeviceName => "the interface name is not valid",
+        P::InvalidFrameDirection => "the direction is not R or T",
+        P::ConstructionError(_) => "the frame cannot be built (its identifier or length)",
+        P::InvalidCanFrame | P::Io(_) => "the frame is not ID#DATA (3 or 8 hex digits, 0 to 8 bytes of hex)",
+    }
+}
+
+/// Parses one line, by the `socketcan` crate's candump reader (can-utils' format, strictly).
+/// Blank lines and `#` comments are skipped; extended-id, remote, error and CAN FD frames
+/// are reported as not supported (`Ok(None)`): they are not CANopen traffic of this bus.
 pub fn parse_line(text: &str, line: usize) -> Result<Option<Entry>, ParseError> {
+    use socketcan::{EmbeddedFrame, Frame};
     let err = |why| ParseError { line, why, text: text.chars().take(80).collect() };
     let t = text.trim();
     if t.is_empty() || t.starts_with('#') {
         return Ok(None);
     }
-    let rest = t.strip_prefix('(').ok_or_else(|| err("no `(time)` at the start"))?;
-    let (time, rest) = rest.split_once(')').ok_or_else(|| err("the time is not closed by `)`"))?;
-    let (secs, micros) = time.split_once('.').ok_or_else(|| err("the time has no `.`"))?;
-    if micros.len() != 6
-        || !micros.bytes().all(|b| b.is_ascii_digit())
-        || secs.is_empty()
-        || !secs.bytes().all(|b| b.is_ascii_digit())
-    {
-        return Err(err("the time is not seconds.microseconds"));
+    if t.contains('\n') {
+        return Err(err("more than one line"));
     }
-    let secs: u64 = secs.parse().map_err(|_| err("the time is out of range"))?;
-    let t_us = secs
-        .checked_mul(1_000_000)
-        .and_then(|s| s.checked_add(micros.parse::<u64>().unwrap_or(0)))
-        .ok_or_else(|| err("the time is out of range"))?;
-    let mut words = rest.split_whitespace();
-    let _iface = words.next().ok_or_else(|| err("no interface name"))?;
-    let frame = words.next().ok_or_else(|| err("no frame"))?;
-    let (id, data) = frame.split_once('#').ok_or_else(|| err("the frame has no `#`"))?;
-    if data.starts_with('#') || data.starts_with('R') || id.len() == 8 {
-        return Ok(None); // CAN FD, remote or extended: not this bus's traffic
+    let record = socketcan::dump::Reader::from_reader(t.as_bytes())
+        .next_record()
+        .map_err(|e| err(why(&e)))?
+        .ok_or_else(|| err("no frame"))?;
+    let socketcan::CanAnyFrame::Normal(f) = record.frame else { return Ok(None) };
+    if f.is_extended() {
+        return Ok(None);
     }
-    if id.len() != 3 {
-        return Err(err("the identifier is not 3 (or 8) hex digits"));
-    }
-    let id = u16::from_str_radix(id, 16).map_err(|_| err("the identifier is not hexadecimal"))?;
-    if data.len() % 2 != 0 || data.len() > 16 {
-        return Err(err("the data is not 0 to 8 bytes of hex"));
-    }
-    // (A character of more than one byte once cut inside by a hand-written slicing in twos:
-    // found by fuzz/candump, it panicked.)
-    let bytes = hex::decode(data).map_err(|_| err("the data is not hexadecimal"))?;
-    let frame = CanFrame::new(id, &bytes).ok_or_else(|| err("the identifier is above 0x7FF"))?;
-    Ok(Some(Entry { t_us, frame }))
+    let frame = CanFrame::new(f.raw_id() as u16, f.data()).ok_or_else(|| err("the identifier is above 0x7FF"))?;
+    Ok(Some(Entry { t_us: record.t_us, frame }))
 }
 
 /// Parses a whole log.
@@ -92,7 +98,8 @@ mod tests {
     #[test]
     fn data_that_is_not_ascii_hex_is_an_error_not_a_panic() {
         let e = parse_line("(1.000000) vcan0 123#DEADB\u{13a}F", 4).unwrap_err();
-        assert_eq!((e.line, e.why), (4, "the data is not hexadecimal"));
+        assert_eq!(e.line, 4);
+        assert!(e.why.contains("ID#DATA"), "{}", e.why);
         assert!(parse("(1.000000) vcan0 123#DEADBEEF\n(1.000001) vcan0 123#\u{e9}\u{e9}").is_err());
     }
 

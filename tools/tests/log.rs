@@ -29,7 +29,7 @@ fn a_corrupt_log_is_refused_with_its_line() {
     let f = std::env::temp_dir().join(format!("myohand-badlog-{}.log", std::process::id()));
     std::fs::write(&f, "(1436509052.249713) vcan0 123#DEADBEEF\n(1436509052.249714) vcan0 123#DEADBEE\n").unwrap();
     let (ok, _, err) = run(&["log", "check", f.to_str().unwrap()]);
-    assert!(!ok && err.contains("line 2") && err.contains("not 0 to 8 bytes"), "{err}");
+    assert!(!ok && err.contains("line 2") && err.contains("0 to 8 bytes of hex"), "{err}");
     let (ok, _, err) = run(&["log", "replay", f.to_str().unwrap(), "--speed", "0"]);
     assert!(!ok && err.contains("--speed"), "{err}");
     let _ = std::fs::remove_file(f);
