@@ -35,6 +35,10 @@ pub enum OdError {
     StoreLocked,
     #[error("storing: {0}")]
     Store(SdoError),
+    #[error("the hand refused to restore its defaults: the access key is needed")]
+    RestoreLocked,
+    #[error("restoring the defaults: {0}")]
+    Restore(SdoError),
     #[error("the hand refused the access key (wrong key; attempts are counted)")]
     KeyRefused,
     #[error("unlocking: {0}")]
@@ -85,6 +89,14 @@ pub trait Sdo {
                 Err(_) => return Ok(true), // no storage status: nothing to wait for
             }
         }
+    }
+
+    /// Restores the factory defaults (0x1011:1), in force from the hand's next reset.
+    fn restore_defaults(&mut self) -> Result<(), OdError> {
+        self.download(0x1011, 1, &myohand_od::table::RESTORE_SIGNATURE.to_le_bytes()).map_err(|e| match e {
+            SdoError::Aborted(c) if c == AbortCode::CANNOT_STORE => OdError::RestoreLocked,
+            e => OdError::Restore(e),
+        })
     }
 
     /// Enters the access key (0x2F00:1).

@@ -344,8 +344,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let key = commands::access_key(cli.key_file.as_deref())?;
             let mut c = connect(&cli)?;
             c.unlock(key)?;
-            c.download(0x1011, 1, &myohand_od::table::RESTORE_SIGNATURE.to_le_bytes())
-                .context("restoring the defaults")?;
+            c.restore_defaults()?;
             println!("the defaults take effect at the next reset of node {} (the access key is kept)", cli.node);
         }
         Command::Monitor { duration, every, csv } => {
