@@ -7,8 +7,12 @@
 //! - [`serve`]: the simulated hand served in real time on any bus backend.
 //! - [`nvm_file`]: the hand's flash kept in a file.
 //!
-//! The bus itself (backends, the virtual bus, socketcand, middleware, candump) is
-//! `myohand-bus`.
+//! A frame reaches the simulated hand from the bus at [`hand::SimHand`]'s `Device` side,
+//! which gives it to the firmware's node (`myohand_device::Node::handle_frame`); the hand's
+//! frames leave through the node's `poll_transmit` onto the bus, and the application's drive
+//! goes to the plant every control tick. The bus itself (backends, the virtual bus,
+//! socketcand, middleware, candump) is `myohand-bus`; [`serve::Background`] runs a hand beside
+//! a test, a bench or the gateway's `--sim`.
 #![deny(unsafe_code)]
 
 pub mod hand;

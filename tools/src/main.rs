@@ -1,5 +1,10 @@
 //! `myohand`: the prosthetist's command-line tool. See `myohand --help`.
 //!
+//! A command talks to the hand through `client::Client`: over a bus link (SocketCAN,
+//! socketcand, or the built-in simulated hand, `link.rs`) with the
+//! master library's SDO client, or through a gateway's CiA 309-3 (`myohand_master::
+//! cia309_client`). Its result is a typed struct (`report.rs`) printed as text or `--json`.
+//!
 //! Exit codes: 0 success; 1 an error (the message says what happened and what to do);
 //! 2 a usage error (clap).
 #![deny(unsafe_code)]
