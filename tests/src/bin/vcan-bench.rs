@@ -289,7 +289,7 @@ fn spawn_bare_node(id: u8) -> Proc {
     let t = Instant::now();
     while t.elapsed() < Duration::from_secs(20) {
         if let Ok(Some(got)) = bus.recv(Duration::from_millis(100)) {
-            if got.frame().is_some_and(|f| f.id() == 0x700 + id as u16) {
+            if got.frame().is_some_and(|f| f.id() == myohand_wire::cob::error_control(id)) {
                 return p;
             }
         }
@@ -367,7 +367,7 @@ fn sim_hand_latency(bare_pid: u32, reads: usize, timer_s: u64) -> bool {
     loop {
         assert!(t.elapsed() < Duration::from_secs(20), "the simulated hand did not boot on vcan0");
         if let Ok(Some(got)) = r.bus.recv(Duration::from_millis(100)) {
-            if got.frame().is_some_and(|f| f.id() == 0x700 + 18) {
+            if got.frame().is_some_and(|f| f.id() == myohand_wire::cob::error_control(18)) {
                 break;
             }
         }
