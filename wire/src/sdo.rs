@@ -257,8 +257,10 @@ fn n_valid(f: &[u8; 8]) -> bool {
 /// The bytes past an indicated size are padding, not data: they are dropped.
 fn expedited(f: &[u8; 8]) -> Expedited {
     let size = bit(f, 0x01).then(|| 4 - ((f[0] >> 2) & 3));
-    let mut bytes = tail(f);
-    bytes[size.unwrap_or(4) as usize..].fill(0);
+    // A mask rather than a fill of a computed range: this runs for every expedited frame
+    // (measured: 47 instructions a frame with the fill, tools/budget).
+    let keep = u32::MAX >> (8 * (4 - size.unwrap_or(4) as u32));
+    let bytes = (u32::from_le_bytes(tail(f)) & keep).to_le_bytes();
     Expedited { bytes, size }
 }
 
@@ -303,6 +305,9 @@ impl SdoRequest {
 
     /// A request frame's data (exactly 8 bytes). Block download data segments are not
     /// requests: a server in a block download reads them with [`BlockSegment::decode`].
+    // Inlined into the server's match: the enum is then never built in memory (tools/budget:
+    // 646 instructions a served frame called, 517 inlined, and a smaller image).
+    #[inline(always)]
     pub fn decode(data: &[u8]) -> Result<SdoRequest, Malformed> {
         let f = frame8(data)?;
         let at = address(f);
@@ -354,6 +359,8 @@ impl SdoRequest {
 }
 
 impl SdoResponse {
+    // Inlined where the server builds each answer (see SdoRequest::decode).
+    #[inline(always)]
     pub fn encode(&self) -> [u8; 8] {
         match *self {
             SdoResponse::DownloadInitiated { at } => addressed(0x60, at, [0; 4]),
