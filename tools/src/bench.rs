@@ -1,10 +1,6 @@
 //! `myohand test`: the hand's closing time and grip force, measured from its own status
 //! stream (TPDO1: state, grip mode, aperture, force, current).
 
-use crate::report::{ClosingTime, GripForce};
-
-/// The paper's closing time: under 0.4 s from open to contact.
-const PAPER_CLOSING_S: f64 = 0.4;
 use std::path::Path;
 
 use anyhow::bail;
@@ -13,6 +9,10 @@ use myohand_od::table::command;
 use myohand_wire::CanFrame;
 
 use crate::client::Client;
+use crate::report::{ClosingTime, GripForce};
+
+/// The paper's closing time: under 0.4 s from open to contact.
+const PAPER_CLOSING_S: f64 = 0.4;
 
 /// One TPDO1 sample.
 #[derive(Clone, Copy, Debug)]
