@@ -145,6 +145,20 @@ pdo_codec! {
     }
 }
 
+pdo_codec! {
+    /// TPDO4, off by default and switched on by the fitting tools: the EMG levels (0x2002).
+    HandEmg, map TPDO4_MAP {
+        /// 0x2002:1, ADC counts.
+        close_level: u16 = 0x2002:1,
+        /// 0x2002:2, ADC counts.
+        open_level: u16 = 0x2002:2,
+        /// 0x2002:3, per mille, + closes.
+        command_permille: i16 = 0x2002:3,
+        /// 0x2002:4: bit 0 close above its dead zone, bit 1 open, bit 2 both.
+        flags: u8 = 0x2002:4,
+    }
+}
+
 /// Physical values, in the units and scales the dictionary declares for each field.
 impl HandStatus {
     pub fn aperture_mm(&self) -> f64 {
@@ -224,6 +238,7 @@ mod tests {
             stator_ddeg_c: 0x0506,
             error_register: 7,
         });
+        follows_its_mapping(HandEmg { close_level: 0x0102, open_level: 0x0304, command_permille: -0x0506, flags: 5 });
     }
 
     #[test]

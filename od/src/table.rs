@@ -247,6 +247,8 @@ pub(crate) const RPDO1_MAP: [u32; 8] = [0x2000_0108, 0x2000_0210, 0x2000_0310, 0
 pub(crate) const TPDO1_MAP: [u32; 8] = [0x2001_0108, 0x2001_0208, 0x2001_0310, 0x2001_0410, 0x2001_0710, 0, 0, 0];
 pub(crate) const TPDO2_MAP: [u32; 8] = [0x2001_0920, 0x2001_0810, 0x2001_0510, 0, 0, 0, 0, 0];
 pub(crate) const TPDO3_MAP: [u32; 8] = [0x2001_0610, 0x2001_0A10, 0x2001_0B10, 0x1001_0008, 0, 0, 0, 0];
+/// TPDO4 (off by default, switched on by the fitting tools): the EMG levels (0x2002).
+pub(crate) const TPDO4_MAP: [u32; 8] = [0x2002_0110, 0x2002_0210, 0x2002_0310, 0x2002_0408, 0, 0, 0, 0];
 const NONE_MAP: [u32; 8] = [0; 8];
 
 /// The whole dictionary, sorted by index.
@@ -322,11 +324,11 @@ pub const OBJECTS: &[Object] = &[
     Object::record(0x1800, "TPDO1 communication parameter", "tpdo1", &tpdo_comm(0x180, true, 50, 20)).hook(WriteHook::PdoCommunication),
     Object::record(0x1801, "TPDO2 communication parameter", "tpdo2", &tpdo_comm(0x280, true, 100, 100)).hook(WriteHook::PdoCommunication),
     Object::record(0x1802, "TPDO3 communication parameter", "tpdo3", &tpdo_comm(0x380, false, 100, 500)).hook(WriteHook::PdoCommunication),
-    Object::record(0x1803, "TPDO4 communication parameter", "tpdo4", &tpdo_comm(0x480, false, 0, 0)).hook(WriteHook::PdoCommunication),
+    Object::record(0x1803, "TPDO4 communication parameter", "tpdo4", &tpdo_comm(0x480, false, 0, 10)).hook(WriteHook::PdoCommunication),
     Object::record(0x1A00, "TPDO1 mapping parameter", "tpdo1.map", &mapping(5, TPDO1_MAP)).hook(WriteHook::PdoMapping),
     Object::record(0x1A01, "TPDO2 mapping parameter", "tpdo2.map", &mapping(3, TPDO2_MAP)).hook(WriteHook::PdoMapping),
     Object::record(0x1A02, "TPDO3 mapping parameter", "tpdo3.map", &mapping(4, TPDO3_MAP)).hook(WriteHook::PdoMapping),
-    Object::record(0x1A03, "TPDO4 mapping parameter", "tpdo4.map", &mapping(0, NONE_MAP)).hook(WriteHook::PdoMapping),
+    Object::record(0x1A03, "TPDO4 mapping parameter", "tpdo4.map", &mapping(4, TPDO4_MAP)).hook(WriteHook::PdoMapping),
     // ---------------------------------------------------------------- the hand profile
     Object::record(0x2000, "Grip command", "command", &[
         Sub::highest(4),
@@ -361,6 +363,17 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(11, "Stator temperature", "stator-temperature", Integer16).ro().pdo().unit(Unit::DegreeCelsius, 0.1),
         Sub::new(12, "Stall state", "stall", Unsigned8).ro().pdo().range(0, 2)
             .desc("0 none, 1 short stall (motor off), 2 long stall (restart on reversal or a stronger command)."),
+    ]),
+    Object::record(0x2002, "EMG levels", "emg-levels", &[
+        Sub::highest(4),
+        Sub::new(1, "Close channel level", "close", Unsigned16).ro().pdo().unit(Unit::Count, 1.0).range(0, 1023)
+            .desc("The close channel's envelope (the front end's ADC counts, 0..1023), after the electrode swap (0x2200:7)."),
+        Sub::new(2, "Open channel level", "open", Unsigned16).ro().pdo().unit(Unit::Count, 1.0).range(0, 1023)
+            .desc("The open channel's envelope, after the electrode swap."),
+        Sub::new(3, "EMG command", "command", Integer16).ro().pdo().unit(Unit::PerMille, 1.0).range(-1000, 1000)
+            .desc("The command the two levels produce through the dead zones, full scales and response curve (0x2200); + closes. Shown whether or not the EMG drives the hand (0x2200:1)."),
+        Sub::new(4, "EMG flags", "flags", Unsigned8).ro().pdo()
+            .desc("Bit 0 the close level above its dead zone, bit 1 the open level above its dead zone, bit 2 both (co-contraction)."),
     ]),
     Object::record(0x2100, "Grip tuning", "grip", &tuning([
         Sub::highest(9),

@@ -110,6 +110,7 @@ slots! {
     USAGE_CYCLES = 0x2700:1; USAGE_REVERSALS = 0x2700:2; USAGE_POWERED_S = 0x2700:3; USAGE_STALLS = 0x2700:4;
     USAGE_THERMAL = 0x2700:5; USAGE_UNDERVOLTAGE = 0x2700:6; USAGE_PEAK_FORCE = 0x2700:7;
     USAGE_STORE_INTERVAL = 0x2700:9; USAGE_WATCHDOG_RESETS = 0x2700:10;
+    EMG_CLOSE_LEVEL = 0x2002:1; EMG_OPEN_LEVEL = 0x2002:2; EMG_COMMAND = 0x2002:3; EMG_FLAGS = 0x2002:4;
 }
 
 /// Everything tuned that a tick reads, in its units (tuning.rs).
@@ -497,6 +498,7 @@ impl Hand {
         self.statistics(now_us, node, faults, dt_ms);
         self.faults = faults;
         self.publish_status(node, &sense, &ctl, stall_state, faults);
+        publish_emg(node, &t.emg, s);
 
         let trip_ma = self.trip_threshold(&t, &sense, &ctl, applied);
         if let trip_test::Action::Pulse { duty_permille, trip_ma } = test_action {
@@ -1046,6 +1048,20 @@ impl Hand {
             }
         }
     }
+}
+
+/// The EMG levels (0x2002), for the fitting tools: each channel after the electrode swap,
+/// the command they make, and which are above their dead zones. Published whichever source
+/// drives the hand, so that a prosthetist can watch the signals before switching to them.
+fn publish_emg<D: NvmDevice>(node: &mut Node<D>, t: &emg::EmgTuning, s: &Sensors) {
+    let (close, open) = if t.swap { (s.emg_open, s.emg_close) } else { (s.emg_close, s.emg_open) };
+    let command = emg::command(s.emg_close, s.emg_open, t).clamp(-1000, 1000) as i16;
+    let (close_on, open_on) = (close > t.dead_close, open > t.dead_open);
+    let flags = u32::from(close_on) | u32::from(open_on) << 1 | u32::from(close_on && open_on) << 2;
+    node.set_slot(EMG_CLOSE_LEVEL, close as u32);
+    node.set_slot(EMG_OPEN_LEVEL, open as u32);
+    node.set_slot(EMG_COMMAND, command as u16 as u32);
+    node.set_slot(EMG_FLAGS, flags);
 }
 
 /// The hand's checks on every write: consistency between entries (beyond each one's range).
