@@ -93,3 +93,27 @@ fn tpdo4_is_off_by_default_and_sends_every_10_ms_once_switched_on() {
     b.write_u32(0x1803, 1, 0x8000_0000 | TPDO4 as u32).unwrap();
     assert!(run(&mut b, &mut hand, 340, 100, 50).is_empty(), "and off again");
 }
+
+#[test]
+fn the_controller_format_chosen_in_0x2200_8_makes_the_command() {
+    // One site: a moderate contraction (between the dead zone and 600) opens at full speed,
+    // a strong one closes; the open input is ignored.
+    let (mut b, mut hand) = hand(false);
+    b.write_u8(0x2200, 8, 1).unwrap();
+    run(&mut b, &mut hand, 300, 900, 2);
+    assert_eq!(b.read_u32(0x2002, 3) as u16 as i16, -1000);
+    run(&mut b, &mut hand, 700, 0, 2);
+    assert_eq!(b.read_u32(0x2002, 3) as u16 as i16, 1000);
+    // First wins: the close site started, so a stronger open contraction does not reverse
+    // the hand until the close site relaxes (the state is kept from tick to tick).
+    b.write_u8(0x2200, 8, 2).unwrap();
+    run(&mut b, &mut hand, 0, 0, 2);
+    run(&mut b, &mut hand, 340, 0, 2);
+    run(&mut b, &mut hand, 340, 500, 2);
+    assert_eq!(b.read_u32(0x2002, 3) as u16 as i16, 500, "close keeps it: (340 - 80) / 520");
+    run(&mut b, &mut hand, 0, 500, 2);
+    assert_eq!(b.read_u32(0x2002, 3) as u16 as i16, -1000, "then open takes over");
+    // A format the dictionary does not declare is refused, and the last one stays.
+    assert_eq!(b.write_u8(0x2200, 8, 3), Err(0x0609_0031));
+    assert_eq!(b.read_u32(0x2200, 8), 2);
+}

@@ -396,19 +396,21 @@ pub const OBJECTS: &[Object] = &[
             .desc("Speed once a contact force appears: the rotor's momentum must not squeeze past the force limit."),
     ])),
     Object::record(0x2200, "EMG input", "emg", &tuning([
-        Sub::highest(7),
+        Sub::highest(8),
         Sub::new(1, "Input source", "source", Unsigned8).range(0, 1)
-            .desc("0 CAN commands (0x2000), 1 local two-site EMG."),
+            .desc("0 CAN commands (0x2000), 1 local EMG (its controller format in sub 8)."),
         Sub::new(2, "Close dead zone", "dead-zone.close", Unsigned16).unit(Unit::Count, 1.0).range(0, 1023).default(80)
             .desc("Close-channel level below which the command is 0; must stay below the full scale."),
         Sub::new(3, "Open dead zone", "dead-zone.open", Unsigned16).unit(Unit::Count, 1.0).range(0, 1023).default(80),
         Sub::new(4, "Close full scale", "full-scale.close", Unsigned16).unit(Unit::Count, 1.0).range(1, 1023).default(600)
-            .desc("Close-channel level giving the full command."),
+            .desc("Close-channel level giving the full command; in the one-site format, the level at and above which the hand closes (below it, above the dead zone, it opens)."),
         Sub::new(5, "Open full scale", "full-scale.open", Unsigned16).unit(Unit::Count, 1.0).range(1, 1023).default(500),
         Sub::new(6, "Response curve", "response", Unsigned8).range(0, 1).default(1)
             .desc("0 linear, 1 squared (finer control at low effort)."),
         Sub::new(7, "Swap electrodes", "swap", Unsigned8).range(0, 1)
             .desc("1 swaps the open and close channels."),
+        Sub::new(8, "Controller format", "format", Unsigned8).range(0, 2)
+            .desc("0 two-site proportional (the stronger site wins, a tie opens), 1 one-site three-state (the close input: rest holds, a moderate contraction opens, a strong one closes), 2 first-wins (two sites; the one that left its dead zone first keeps the command until it relaxes)."),
     ])),
     Object::record(0x2300, "Stall detection", "stall", &tuning([
         Sub::highest(8),

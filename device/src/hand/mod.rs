@@ -251,6 +251,8 @@ pub struct Hand {
     /// The finger sensor failed: nothing moves, not even a release.
     sensor_fault: bool,
     supervisor: Supervisor,
+    /// The EMG controller's state (the first-wins format's holder).
+    emg: emg::Controller,
     motor: MotorConstant,
     /// Time the drive has been held at the backstop's cap with the rotor still (ms).
     backstop_ms: f32,
@@ -312,6 +314,7 @@ impl Hand {
             thumb_snapped: false,
             sensor_fault: false,
             supervisor: Supervisor::default(),
+            emg: emg::Controller::default(),
             motor: MotorConstant::default(),
             backstop_ms: 0.0,
             backstop_bound: false,
@@ -470,7 +473,10 @@ impl Hand {
         let t = Tuning::read(v);
         let sense = self.sense(&t, s, dt_ms);
         let sup = self.supervise(&t, &sense, dt_ms);
-        let cmd = self.command(now_us, &t, s, v, &sense, &sup);
+        // The EMG controller steps once a tick, whichever source drives the hand (0x2002
+        // shows its command to the fitting tools).
+        let emg_command = self.emg.step(s.emg_close, s.emg_open, &t.emg);
+        let cmd = self.command(now_us, &t, emg_command, v, &sense, &sup);
         let mut ctl = self.control(&t, s, &sense, &sup, &cmd);
 
         // ---- stall (on the drive actually applied)
@@ -498,7 +504,7 @@ impl Hand {
         self.statistics(now_us, node, faults, dt_ms);
         self.faults = faults;
         self.publish_status(node, &sense, &ctl, stall_state, faults);
-        publish_emg(node, &t.emg, s);
+        publish_emg(node, &t.emg, s, emg_command);
 
         let trip_ma = self.trip_threshold(&t, &sense, &ctl, applied);
         if let trip_test::Action::Pulse { duty_permille, trip_ma } = test_action {
@@ -598,7 +604,7 @@ impl Hand {
         &mut self,
         now_us: u64,
         t: &Tuning,
-        s: &Sensors,
+        emg_command: i32,
         v: &Values,
         sense: &Sense,
         sup: &Supervision,
@@ -608,7 +614,7 @@ impl Hand {
         let (mut code, speed) = if can {
             (bus.code, bus.speed_permille)
         } else {
-            let c = emg::command(s.emg_close, s.emg_open, &t.emg);
+            let c = emg_command;
             let code = match c.signum() {
                 1 => command::CLOSE,
                 -1 => command::OPEN,
@@ -1053,9 +1059,9 @@ impl Hand {
 /// The EMG levels (0x2002), for the fitting tools: each channel after the electrode swap,
 /// the command they make, and which are above their dead zones. Published whichever source
 /// drives the hand, so that a prosthetist can watch the signals before switching to them.
-fn publish_emg<D: NvmDevice>(node: &mut Node<D>, t: &emg::EmgTuning, s: &Sensors) {
-    let (close, open) = if t.swap { (s.emg_open, s.emg_close) } else { (s.emg_close, s.emg_open) };
-    let command = emg::command(s.emg_close, s.emg_open, t).clamp(-1000, 1000) as i16;
+fn publish_emg<D: NvmDevice>(node: &mut Node<D>, t: &emg::EmgTuning, s: &Sensors, command: i32) {
+    let (close, open) = emg::channels(s.emg_close, s.emg_open, t);
+    let command = command.clamp(-1000, 1000) as i16;
     let (close_on, open_on) = (close > t.dead_close, open > t.dead_open);
     let flags = u32::from(close_on) | u32::from(open_on) << 1 | u32::from(close_on && open_on) << 2;
     node.set_slot(EMG_CLOSE_LEVEL, close as u32);

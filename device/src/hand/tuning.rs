@@ -88,6 +88,7 @@ pub fn emg(v: &Values) -> (bool, EmgTuning) {
         full_open: v.of::<0x2200, 5>() as u16,
         squared: v.of::<0x2200, 6>() != 0,
         swap: v.of::<0x2200, 7>() != 0,
+        format: super::emg::Format::from_raw(v.of::<0x2200, 8>()),
     };
     (v.of::<0x2200, 1>() != 0, t)
 }
