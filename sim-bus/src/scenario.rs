@@ -261,7 +261,9 @@ impl Scenario {
         let mut out = Vec::new();
         for st in &self.steps {
             if st.at_ms == t_ms && st.nmt_start {
-                out.push(CanFrame::new(0, &[0x01, node]).expect("NMT"));
+                out.push(
+                    myohand_wire::nmt::NmtFrame::new(myohand_wire::nmt::NmtCommand::StartRemoteNode, node).to_frame(),
+                );
             }
             if let (true, Some(w)) = (st.at_ms == t_ms, &st.sdo_write) {
                 if let Ok(e) = w.check() {

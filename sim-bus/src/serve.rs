@@ -56,8 +56,9 @@ impl Glitch {
             return None;
         }
         self.downloads += 1;
-        (self.after == Some(self.downloads))
-            .then(|| myohand_device::CanFrame::new(0, &[0x81, self.node_id]).expect("NMT"))
+        (self.after == Some(self.downloads)).then(|| {
+            myohand_wire::nmt::NmtFrame::new(myohand_wire::nmt::NmtCommand::ResetNode, self.node_id).to_frame()
+        })
     }
 }
 

@@ -68,7 +68,9 @@ impl Client {
         let node = self.node;
         match &mut self.transport {
             Transport::Bus { link, .. } => {
-                link.send(CanFrame::new(0, &[0x01, node]).expect("NMT frame"));
+                link.send(
+                    myohand_wire::nmt::NmtFrame::new(myohand_wire::nmt::NmtCommand::StartRemoteNode, node).to_frame(),
+                );
                 Ok(())
             }
             Transport::Gateway { ascii, .. } => Ok(ascii.nmt(node, "start")?),

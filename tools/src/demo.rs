@@ -7,6 +7,7 @@ use myohand_master::emcy::Emcy;
 use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
 use myohand_od::table::command;
 use myohand_sim::plant::Object;
+use myohand_wire::nmt::{NmtCommand, NmtFrame};
 use myohand_wire::CanFrame;
 
 use crate::client::Client;
@@ -70,7 +71,7 @@ pub fn run(node: u8, out: &Path) -> anyhow::Result<()> {
     t.hand().trace = Some(Vec::new());
     println!("== The simulated hand boots (node {node}); this tool is the master (node 1).");
     print!("{}", commands::info(&mut t.c)?);
-    t.c.link()?.send(CanFrame::new(0, &[0x01, node]).expect("NMT"));
+    t.c.link()?.send(NmtFrame::new(NmtCommand::StartRemoteNode, node).to_frame());
     t.idle(10);
 
     println!("\n== Closing time: fully open, then close at full speed to contact (the paper: under 0.4 s)");
@@ -132,7 +133,7 @@ pub fn run(node: u8, out: &Path) -> anyhow::Result<()> {
     println!("\n== The master comes back and sends a fresh command: the hand opens again");
     t.c.link()?.set_heartbeat(Some(100));
     t.idle(300);
-    t.c.link()?.send(CanFrame::new(0, &[0x01, node]).expect("NMT"));
+    t.c.link()?.send(NmtFrame::new(NmtCommand::StartRemoteNode, node).to_frame());
     t.stream(command::OPEN, 1000, 0, 1200);
     t.show()?;
 

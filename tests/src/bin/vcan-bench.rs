@@ -129,7 +129,7 @@ fn line_to_frame(addr: &str, http: bool) {
                 line.clear();
                 continue;
             }
-            bus.send(&CanFrame::new(0x000, &[0x01, 17]).unwrap()).unwrap();
+            bus.send(&start(17)).unwrap();
             let answer: &[u8] =
                 if http { b"HTTP/1.1 200 OK\r\ncontent-length: 11\r\n\r\n{\"ok\":true}" } else { b"OK\n" };
             if r.get_mut().write_all(answer).is_err() {
@@ -401,8 +401,8 @@ fn sim_hand_latency(bare_pid: u32, reads: usize, timer_s: u64) -> bool {
         percentile(&mut bare, 0.99),
     );
     // Both operational; TPDO1 of each (0x190 + id).
-    r.bus.send(&CanFrame::new(0x000, &[0x01, 16]).unwrap()).unwrap();
-    r.bus.send(&CanFrame::new(0x000, &[0x01, 18]).unwrap()).unwrap();
+    r.bus.send(&start(16)).unwrap();
+    r.bus.send(&start(18)).unwrap();
     let (stamped, woken) = tpdo_deviations(&[0x190, 0x192], timer_s);
     let row = |m: &std::collections::HashMap<u16, Vec<f64>>, id: u16| {
         let mut v = m.get(&id).cloned().unwrap_or_default();
@@ -743,4 +743,9 @@ fn sdo_and_load(only_sdo: bool) {
         share / peer_share.max(0.01)
     );
     println!("| of {pdo_frames} frames: decoded by the gateway / streamed to the SSE client (curl) | {decoded} / {streamed} | | |");
+}
+
+/// The NMT start of one node.
+fn start(node: u8) -> CanFrame {
+    myohand_wire::nmt::NmtFrame::new(myohand_wire::nmt::NmtCommand::StartRemoteNode, node).to_frame()
 }
