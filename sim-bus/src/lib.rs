@@ -6,6 +6,7 @@
 //! - [`scenario`]: the scenario files (`tests/scenarios/*.toml`) and their runner.
 //! - [`serve`]: the simulated hand served in real time on any bus backend.
 //! - [`nvm_file`]: the hand's flash kept in a file.
+//! - [`patient`]: the simulated patient's two muscle sites and the EMG they give.
 //!
 //! A frame reaches the simulated hand from the bus at [`hand::SimHand`]'s `Device` side,
 //! which gives it to the firmware's node (`myohand_device::Node::handle_frame`); the hand's
@@ -17,6 +18,7 @@
 
 pub mod hand;
 pub mod nvm_file;
+pub mod patient;
 pub mod plant;
 pub mod scenario;
 pub mod serve;

@@ -333,8 +333,10 @@ pub struct Plant {
     pub peak_in_lateral: bool,
     /// Force on the sensors' finger channel: a broken wire reads 0.
     pub finger_sensor_broken: bool,
-    /// The two EMG electrodes (close, open), ADC counts.
+    /// The two EMG electrodes (close, open), ADC counts, when no patient is simulated.
     pub emg: (u16, u16),
+    /// The simulated patient whose muscles give the EMG, if any (then `emg` is unused).
+    pub patient: Option<crate::patient::Patient>,
     faults: [Option<SensorFault>; 8],
     /// The over-current trip's threshold (A) for this tick, and whether it has fired (latched
     /// until the drive is off).
@@ -380,6 +382,7 @@ impl Plant {
             peak_in_lateral: false,
             finger_sensor_broken: false,
             emg: (0, 0),
+            patient: None,
             faults: [None; 8],
             trip_a: f64::INFINITY,
             tripped: false,
@@ -577,6 +580,9 @@ impl Plant {
 
     /// The end of a tick's step of `dt_s`: the contact force at its end, the thumb.
     pub fn end_step(&mut self, dt_s: f64) {
+        if let Some(patient) = self.patient.as_mut() {
+            patient.step(dt_s);
+        }
         let p = self.p;
         let (fin, s) = (self.clamped_finger(), self.stroke());
         let force = self.contact_force_n(s.at(&s.aperture_mm, fin), s.at(&s.transmission_n_per_mm, fin));
@@ -621,8 +627,9 @@ impl Plant {
         };
         let thumb_counts = self.reading(Sensor::Thumb, self.thumb_rad.to_degrees(), |d| (d + 5.0) / 0.1);
         let temperature_counts = self.reading(Sensor::Temperature, self.p.ambient_c, |c| c / 0.488);
-        let emg_close = self.reading(Sensor::EmgClose, self.emg.0 as f64, |c| c);
-        let emg_open = self.reading(Sensor::EmgOpen, self.emg.1 as f64, |c| c);
+        let emg = self.patient.as_mut().map_or(self.emg, |p| p.envelopes());
+        let emg_close = self.reading(Sensor::EmgClose, emg.0 as f64, |c| c);
+        let emg_open = self.reading(Sensor::EmgOpen, emg.1 as f64, |c| c);
         Sensors {
             current_counts,
             battery_counts,

@@ -29,6 +29,9 @@
 //! [[step]]
 //! at_ms = 1500
 //! sensor_clear = "battery"
+//! [[step]]
+//! at_ms = 1600
+//! emg = { close = 0.6, open = 0.0, ramp_ms = 200 }  # the simulated patient contracts
 //! ```
 //!
 //! A sensor is one of battery (V), current (A), finger (deg), thumb (deg), temperature
@@ -43,6 +46,7 @@ use myohand_device::CanFrame;
 use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
 use myohand_od::table::FACTORY_KEY;
 
+use crate::patient::{Patient, PatientParams};
 use crate::plant::{Object, Plant, PlantParams, Sensor, SensorFault};
 
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
@@ -163,6 +167,19 @@ pub struct Step {
     pub sensor: Option<SensorSpec>,
     pub sensor_clear: Option<String>,
     pub sdo_write: Option<SdoWriteSpec>,
+    /// The simulated patient contracts (the first such step puts a patient on the plant).
+    pub emg: Option<EmgSpec>,
+}
+
+/// What the simulated patient's two sites do: fractions of their maximal contraction,
+/// reached over `ramp_ms`.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct EmgSpec {
+    pub close: f64,
+    pub open: f64,
+    #[serde(default)]
+    pub ramp_ms: u64,
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
@@ -246,6 +263,11 @@ impl Scenario {
             if let Some(w) = &st.sdo_write {
                 w.check().map_err(|e| format!("step {n}: {e}"))?;
             }
+            if let Some(e) = &st.emg {
+                if ![e.close, e.open].iter().all(|x| (0.0..=1.0).contains(x)) {
+                    return Err(format!("step {n}: emg close and open are fractions of a maximal contraction, 0 to 1"));
+                }
+            }
         }
         Ok(())
     }
@@ -317,6 +339,10 @@ impl Scenario {
             }
             if let Some(sensor) = st.sensor_clear.as_deref().and_then(Sensor::from_name) {
                 plant.set_sensor_fault(sensor, None);
+            }
+            if let Some(e) = &st.emg {
+                let patient = plant.patient.get_or_insert_with(|| Patient::new(PatientParams::default(), 1));
+                patient.contract(e.close, e.open, e.ramp_ms);
             }
         }
     }

@@ -108,3 +108,26 @@ fn the_force_limit_regressions_stay_within_the_bound() {
     }
     assert!(n >= 4, "the regressions are there: {n}");
 }
+
+/// The simulated patient drives the hand through the EMG input (issue 16, item 3): a
+/// contraction of the close site grips the ball, rest holds it, one of the open site releases
+/// it. The oracle is the plant's trace (its true aperture and contact force), not the firmware.
+#[test]
+fn the_simulated_patient_grips_holds_and_releases_by_emg() {
+    let text = "name = \"emg\"\nduration_ms = 3000\n\
+        [[step]]\nat_ms = 0\nnmt_start = true\nsdo_write = { index = 0x2200, sub = 1, value = 1 }\n\
+        [[step]]\nat_ms = 100\nobject = { size_mm = 70.0, stiffness_n_per_mm = 3.0 }\n\
+        emg = { close = 0.6, open = 0.0, ramp_ms = 200 }\n\
+        [[step]]\nat_ms = 1500\nemg = { close = 0.0, open = 0.0, ramp_ms = 100 }\n\
+        [[step]]\nat_ms = 2000\nemg = { close = 0.0, open = 0.7, ramp_ms = 100 }\n";
+    let s = Scenario::parse(text).unwrap();
+    let (summary, trace) = myohand_sim::scenario::run_in_process_traced(&s);
+    let at = |ms: u64| *trace.iter().find(|p| p.t_us >= ms * 1000).expect("traced");
+    let (gripped, held, released) = (at(1400), at(1950), at(2990));
+    assert!(gripped.force_n > 10.0 && gripped.aperture_mm < 70.0, "the close site gripped: {gripped:?}");
+    assert!((held.aperture_mm - gripped.aperture_mm).abs() < 0.5 && held.force_n > 10.0, "rest holds: {held:?}");
+    assert!(released.aperture_mm > 90.0 && released.force_n == 0.0, "the open site released: {released:?}");
+    let peak = trace.iter().map(|p| p.force_n).fold(0.0, f64::max);
+    assert!(peak <= 1.10 * summary.observed.max_force_setting_n, "within the force limit: {peak:.1} N");
+    assert!(Scenario::parse(&text.replace("close = 0.6", "close = 1.6")).is_err(), "a fraction above 1 is refused");
+}
