@@ -1,4 +1,4 @@
-//! A CiA 309-3 session (`ascii_server::serve_connection`: the line framer, the parser and
+//! A CiA 309-3 session (`cia309_server::serve_connection`: the line framer, the parser and
 //! every command) fed any bytes, against a running gateway core with no node on its bus, on
 //! the paused clock (an SDO or LSS timeout passes at once; a session that stopped answering
 //! would meet its idle timeout and close, which the count below then catches). Invariants:
