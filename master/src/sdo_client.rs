@@ -214,15 +214,15 @@ impl SdoClient {
         Address::new(self.index, self.sub)
     }
 
-    /// Is `r` the initiate answer the transfer waits for?
-    fn expects(&self, r: &SdoResponse) -> bool {
-        matches!(
-            (&self.state, r),
-            (State::BlockDownInit { .. }, SdoResponse::BlockDownloadInitiated { .. })
-                | (State::BlockUpInit, SdoResponse::BlockUploadInitiated { .. })
-                | (State::UploadInit, SdoResponse::UploadExpedited { .. } | SdoResponse::UploadSegmented { .. })
-                | (State::DownloadInit { .. }, SdoResponse::DownloadInitiated { .. })
-        )
+    /// The object `r` names, if it is the initiate answer the transfer waits for.
+    fn expected_initiate(&self, r: &SdoResponse) -> Option<Address> {
+        match (&self.state, *r) {
+            (State::BlockDownInit { .. }, SdoResponse::BlockDownloadInitiated { at, .. })
+            | (State::BlockUpInit, SdoResponse::BlockUploadInitiated { at, .. })
+            | (State::UploadInit, SdoResponse::UploadExpedited { at, .. } | SdoResponse::UploadSegmented { at, .. })
+            | (State::DownloadInit { .. }, SdoResponse::DownloadInitiated { at }) => Some(at),
+            _ => None,
+        }
     }
 
     /// A frame received on the node's SDO response identifier.
@@ -253,7 +253,7 @@ impl SdoClient {
         }
         // canopen-rs accepted 0x9999:9 while reading 0x2000:0: the initiate answer the
         // transfer waits for must name the object asked for.
-        if self.expects(&r) && initiated(&r).is_some_and(|at| at != self.at()) {
+        if self.expected_initiate(&r).is_some_and(|at| at != self.at()) {
             return self.protocol("the response is for another object", AbortCode::GENERAL);
         }
         match (std::mem::replace(&mut self.state, State::Idle), r) {
@@ -400,17 +400,5 @@ impl SdoClient {
         let f = SdoRequest::DownloadSegment { toggle: toggle == 1, chunk, last }.encode();
         self.state = State::Downloading { data, pos: pos + chunk.len(), toggle };
         Step::Send(f)
-    }
-}
-
-/// The object an initiate response names (the others name none).
-fn initiated(r: &SdoResponse) -> Option<Address> {
-    match *r {
-        SdoResponse::DownloadInitiated { at }
-        | SdoResponse::UploadExpedited { at, .. }
-        | SdoResponse::UploadSegmented { at, .. }
-        | SdoResponse::BlockDownloadInitiated { at, .. }
-        | SdoResponse::BlockUploadInitiated { at, .. } => Some(at),
-        _ => None,
     }
 }

@@ -105,9 +105,6 @@ impl Heartbeat {
     pub const fn nmt_state(&self) -> Option<NmtState> {
         NmtState::from_wire(self.state)
     }
-    pub const fn is_boot_up(&self) -> bool {
-        self.state == 0
-    }
 }
 
 #[cfg(test)]

@@ -344,18 +344,6 @@ impl SdoRequest {
             _ => return Err(Malformed { at }),
         })
     }
-
-    /// The object a request names, for requests that name one.
-    pub fn address(&self) -> Option<Address> {
-        match *self {
-            SdoRequest::InitiateDownload { at, .. }
-            | SdoRequest::InitiateUpload { at }
-            | SdoRequest::BlockDownloadInitiate { at, .. }
-            | SdoRequest::BlockUploadInitiate { at, .. }
-            | SdoRequest::Abort { at, .. } => Some(at),
-            _ => None,
-        }
-    }
 }
 
 impl SdoResponse {
