@@ -13,6 +13,9 @@
 //!   reaches a bus on a machine without CAN.
 //! - Middleware over any backend: [`fault::Faulty`] (drop, corrupt, duplicate, delay,
 //!   bus-off; seeded) and [`record::Recorded`] (a `candump -l` log of both directions).
+//! - [`slcan`]: SLCAN (Lawicel ASCII), what USB-CAN adapters and python-can's `slcan`
+//!   speak: the adapter's and the host's sides, and the host's side as a bus over a serial
+//!   device, a pty or TCP.
 //! - [`candump`]: the `candump -l` log format, read and written.
 #![deny(unsafe_code)]
 
@@ -20,6 +23,7 @@ pub mod canbus;
 pub mod candump;
 pub mod fault;
 pub mod record;
+pub mod slcan;
 pub mod socketcand;
 pub mod timing;
 pub mod virtual_bus;

@@ -90,6 +90,10 @@ fn tpdo4_is_off_by_default_and_sends_every_10_ms_once_switched_on() {
     assert!((9..=11).contains(&frames.len()), "every 10 ms: {} frames in 100 ms", frames.len());
     // Little-endian, in the mapping's order: close 340, open 100, command +500, flags 7.
     assert_eq!(frames.last().unwrap().data(), &[0x54, 0x01, 0x64, 0x00, 0xF4, 0x01, 0x07]);
+    // Real EMG changes at every tick: the inhibit time keeps it to one frame per 10 ms
+    // still, not one per change (1 kHz: 13 % of a 1 Mbit/s bus).
+    let noisy: usize = (0..100u16).map(|i| run(&mut b, &mut hand, 340 + i % 7, 100 + i % 3, 1).len()).sum();
+    assert!((9..=11).contains(&noisy), "every 10 ms with changing levels: {noisy} frames in 100 ms");
     b.write_u32(0x1803, 1, 0x8000_0000 | TPDO4 as u32).unwrap();
     assert!(run(&mut b, &mut hand, 340, 100, 50).is_empty(), "and off again");
 }

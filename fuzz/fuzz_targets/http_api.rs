@@ -1,4 +1,5 @@
-//! The HTTP API (`http::router`, with its authentication, body limit and timeout layers) fed
+//! The HTTP API (`http::router_with` and the fitting page's API, `app::api`, with the
+//! authentication, body limit and timeout layers) fed
 //! any method, path, query, headers and body, against a running gateway core with no node on
 //! its bus, on the paused clock. Invariants: no panic and never a 500 (every bad request is
 //! the client's 4xx, a node that does not answer a 504 or the like); with a token set,
@@ -14,7 +15,7 @@ use axum::extract::ConnectInfo;
 use http_body_util::BodyExt;
 use libfuzzer_sys::fuzz_target;
 use myohand_gateway::auth::{Auth, Token};
-use myohand_gateway::http::{router, PeerAddr};
+use myohand_gateway::http::{router_with, PeerAddr};
 use tower::ServiceExt;
 
 /// The gateway and the API with each access mode, built once: a fresh peer address for each
@@ -31,8 +32,12 @@ struct Rig {
 thread_local! {
     static RIG: Rig = {
         let (rt, gw) = common::gateway();
-        let open = router(gw.clone(), Arc::new(Auth::open()), vec![16]);
-        let guarded = router(gw.clone(), Arc::new(Auth::with_token(Token::new(TOKEN).unwrap())), vec![16]);
+        let app = || {
+            let config = myohand_gateway::app::Config { key: Some(myohand_od::table::FACTORY_KEY), profiles: None };
+            rt.block_on(async { myohand_gateway::app::api(gw.clone(), vec![16], config) })
+        };
+        let open = router_with(gw.clone(), Arc::new(Auth::open()), vec![16], app());
+        let guarded = router_with(gw.clone(), Arc::new(Auth::with_token(Token::new(TOKEN).unwrap())), vec![16], app());
         Rig { rt, open, guarded, gw, next_peer: std::cell::Cell::new(0) }
     };
 }

@@ -79,13 +79,7 @@ fn sim_hand(hub: &Hub, node: u8, stop: Arc<AtomicBool>) -> std::thread::JoinHand
     let port = hub.port();
     std::thread::spawn(move || {
         realtime(60);
-        let opts = myohand_sim::serve::Options {
-            node_id: node,
-            serial: 1000 + node as u32,
-            bitrate: 1_000_000,
-            plant: myohand_sim::plant::PlantParams::default(),
-            reset_after_downloads: None,
-        };
+        let opts = myohand_sim::serve::Options::hand(node, 1000 + node as u32);
         let _ = myohand_sim::serve::run_on_bus::<_, _, myohand_bus::canbus::Port>(
             &opts,
             myohand_device::RamNvm::default(),

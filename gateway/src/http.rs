@@ -279,6 +279,12 @@ async fn ticket(State(s): State<AppState>) -> Result<Json<Json_>, ApiError> {
 
 /// The API's routes.
 pub fn router(gw: Gateway, auth: Arc<Auth>, hands: Vec<u8>) -> Router {
+    router_with(gw, auth, hands, Router::new())
+}
+
+/// The API's routes and `extra` ones (the sim-only endpoint), all behind the same token,
+/// throttle, timeout and body limit.
+pub fn router_with(gw: Gateway, auth: Arc<Auth>, hands: Vec<u8>, extra: Router) -> Router {
     let state = AppState { gw, auth, hands };
     Router::new()
         .route("/api/nodes", get(nodes))
@@ -290,10 +296,13 @@ pub fn router(gw: Gateway, auth: Arc<Auth>, hands: Vec<u8>) -> Router {
         .route("/api/nodes/{node}/sdo/{index}/{sub}", get(sdo_read).put(sdo_write))
         .route("/api/nodes/{node}/nmt/{cmd}", post(nmt))
         .route("/api/nodes/{node}/override", post(override_hold))
-        .layer(axum::middleware::from_fn_with_state(state.clone(), require_auth))
+        .with_state(state.clone())
+        .merge(extra)
+        .layer(axum::middleware::from_fn_with_state(state, require_auth))
+        // The fitting page's files carry no data: no token (the API it calls asks for it).
+        .merge(crate::app::page())
         .layer(tower_http::timeout::TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, REQUEST_TIMEOUT))
         .layer(tower_http::limit::RequestBodyLimitLayer::new(MAX_BODY))
-        .with_state(state)
 }
 
 /// Serves the API on a bound listener, with the default cap on connections (64).

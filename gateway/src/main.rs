@@ -22,8 +22,15 @@ use myohand_master::eds::Eds;
 #[command(name = "myohand-gateway", version, about = "The CANopen master of the modular prosthesis bus")]
 struct Args {
     /// The SocketCAN interface (can0, vcan0); reopened when it goes down and comes back.
-    #[arg(long, value_name = "IFACE", conflicts_with = "sim", required_unless_present = "sim")]
+    #[arg(long, value_name = "IFACE", conflicts_with_all = ["sim", "slcan"], required_unless_present_any = ["sim", "slcan"])]
     bus: Option<String>,
+    /// A USB-CAN adapter speaking SLCAN instead: its serial device (/dev/ttyACM0), a pty, or
+    /// tcp:HOST:PORT; opened at --bitrate, reopened when it comes back.
+    #[arg(long, value_name = "PORT", conflicts_with = "sim")]
+    slcan: Option<String>,
+    /// The SLCAN serial line's baud rate (a USB adapter ignores it).
+    #[arg(long, default_value_t = 115_200)]
+    slcan_baud: u32,
     /// The built-in simulated bus with a simulated hand on it.
     #[arg(long)]
     sim: bool,
@@ -95,7 +102,8 @@ struct Args {
     /// pre-operational at each boot until it matches, or is restored, stored and read back.
     #[arg(long, value_name = "DIR")]
     profiles: Option<PathBuf>,
-    /// The hands' access key for restores (a file with the key); or MYOHAND_KEY.
+    /// The hands' access key for restores and the fitting page's locked writes (a file with
+    /// the key); or MYOHAND_KEY.
     #[arg(long, value_name = "FILE")]
     key_file: Option<PathBuf>,
     /// Record the bus (candump -l format), rotated by size.
@@ -273,8 +281,18 @@ async fn run(args: Args) -> anyhow::Result<()> {
         let (gw, t) = spawn_simulated(&args, opts, recording.clone())?;
         sim_thread = Some(t);
         gw
+    } else if let Some(spec) = args.slcan.clone() {
+        use myohand_bus::slcan::{AsyncSlcan, Port};
+        let port = Port::parse(&spec, args.slcan_baud);
+        let bitrate = args.bitrate;
+        // Fail early with the reason when the adapter is not there at start.
+        drop(AsyncSlcan::open(port.clone(), bitrate).with_context(|| format!("cannot open the SLCAN adapter {spec}"))?);
+        let rec = recording.clone();
+        shell::Gateway::spawn(opts, move || {
+            AsyncSlcan::open(port.clone(), bitrate).map(|b| Recorded::new(b, rec.clone()))
+        })
     } else {
-        let iface = args.bus.clone().expect("clap requires --bus or --sim");
+        let iface = args.bus.clone().expect("clap requires --bus, --slcan or --sim");
         // Fail early with a hint when the interface does not exist at start.
         drop(AsyncSocketCan::open(&iface).with_context(|| {
             format!("cannot open SocketCAN {iface} (is it up? on a machine without CAN: tools/vcan-vm -- myohand-gateway ...)")
@@ -301,7 +319,15 @@ async fn run(args: Args) -> anyhow::Result<()> {
     if let Some(addr) = args.http {
         let l = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("cannot listen on {addr}"))?;
         tracing::info!("HTTP API on http://{}", l.local_addr()?);
-        let app = http::router(gw.clone(), auth.clone(), args.hands.clone());
+        // The fitting page's API; the simulated hand has the factory key.
+        let app_config = myohand_gateway::app::Config {
+            key: key.or(args.sim.then_some(myohand_od::table::FACTORY_KEY)),
+            profiles: args.profiles.clone(),
+        };
+        let extra = myohand_gateway::app::api(gw.clone(), args.hands.clone(), app_config)
+            .merge(sim_routes(sim_thread.as_ref()));
+        let app = http::router_with(gw.clone(), auth.clone(), args.hands.clone(), extra);
+        tracing::info!("the fitting page on http://{}/", l.local_addr()?);
         let max = args.max_connections as usize;
         tokio::spawn(async move { http::serve_capped(l, app, max).await });
     }
@@ -344,12 +370,22 @@ async fn run(args: Args) -> anyhow::Result<()> {
 
 /// The simulated hand (`--sim`), served in a thread of its own.
 #[cfg(feature = "sim")]
-type SimThread = myohand_sim::serve::Background;
+type SimThread = (myohand_sim::serve::Background, myohand_sim::patient::Remote);
 #[cfg(not(feature = "sim"))]
 type SimThread = ();
 
+/// The sim-only routes (the simulated patient), with `--sim`.
 #[cfg(feature = "sim")]
-fn stop_simulated(hand: SimThread) {
+fn sim_routes(hand: Option<&SimThread>) -> axum::Router {
+    hand.map_or_else(axum::Router::new, |(_, patient)| myohand_gateway::sim_api::routes(patient.clone()))
+}
+#[cfg(not(feature = "sim"))]
+fn sim_routes(_: Option<&SimThread>) -> axum::Router {
+    axum::Router::new()
+}
+
+#[cfg(feature = "sim")]
+fn stop_simulated((hand, _): SimThread) {
     if let Err(e) = hand.stop() {
         tracing::error!("the simulated hand stopped: {e}");
     }
@@ -368,8 +404,13 @@ fn spawn_simulated(
     use myohand_bus::canbus::Hub;
     let hub = Hub::new(1_000_000);
     let gw_port = hub.async_port();
+    // A simulated patient on the EMG inputs, at rest, driven by the sim-only endpoint.
+    let patient = myohand_sim::patient::Remote::default();
     let thread = myohand_sim::serve::Background::on_bus(
-        myohand_sim::serve::Options::hand(args.sim_node, args.sim_serial),
+        myohand_sim::serve::Options {
+            patient: Some(patient.clone()),
+            ..myohand_sim::serve::Options::hand(args.sim_node, args.sim_serial)
+        },
         hub.port(),
     );
     tracing::info!("simulated hand node {} (serial {}) on the in-process bus", args.sim_node, args.sim_serial);
@@ -378,7 +419,7 @@ fn spawn_simulated(
     let gw = shell::Gateway::spawn(opts, move || {
         Ok(Recorded::new(first.take().unwrap_or_else(|| hub.async_port()), recording.clone()))
     });
-    Ok((gw, thread))
+    Ok((gw, (thread, patient)))
 }
 
 /// A daemon built for a socket board, without the simulator (`--no-default-features`).

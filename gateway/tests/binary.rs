@@ -11,6 +11,20 @@ fn gateway() -> Command {
     c
 }
 
+/// Starts the gateway with `args` and waits for the log line with `ready` in it (its
+/// listener is up); the rest of its log is drained in the background.
+fn started(args: &[&str], ready: &str) -> std::process::Child {
+    let mut child = gateway().args(args).stderr(Stdio::piped()).spawn().unwrap();
+    let mut err = BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    while !line.contains(ready) {
+        line.clear();
+        assert!(err.read_line(&mut line).unwrap() > 0, "the gateway ended before \"{ready}\"");
+    }
+    std::thread::spawn(move || std::io::copy(&mut err, &mut std::io::sink()));
+    child
+}
+
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
@@ -73,8 +87,8 @@ fn the_simulated_bus_and_hand_answer_on_309_3_and_http() {
     let (a, h) = (free_port(), free_port());
     let sock = std::env::temp_dir().join(format!("myohand-gw-{}.sock", std::process::id()));
     let gid = std::fs::metadata(std::env::temp_dir()).map(|m| std::os::unix::fs::MetadataExt::gid(&m)).unwrap();
-    let mut child = gateway()
-        .args([
+    let mut child = started(
+        &[
             "--sim",
             "--sim-serial",
             "77",
@@ -86,18 +100,11 @@ fn the_simulated_bus_and_hand_answer_on_309_3_and_http() {
             sock.to_str().unwrap(),
             "--unix-group",
             &gid.to_string(),
-        ])
-        .args(["--seconds", "20"])
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut err = BufReader::new(child.stderr.take().unwrap());
-    let mut line = String::new();
-    let end = Instant::now() + Duration::from_secs(10);
-    while !line.contains("HTTP API") && Instant::now() < end {
-        line.clear();
-        err.read_line(&mut line).unwrap();
-    }
+            "--seconds",
+            "20",
+        ],
+        "HTTP API",
+    );
     std::thread::sleep(Duration::from_millis(300));
     let mut s = std::net::TcpStream::connect(("127.0.0.1", a)).unwrap();
     s.write_all(b"[1] 16 read 0x1018 4 u32\n").unwrap();
@@ -132,4 +139,170 @@ fn the_simulated_bus_and_hand_answer_on_309_3_and_http() {
     child.kill().unwrap();
     child.wait().unwrap();
     let _ = std::fs::remove_file(&sock);
+}
+
+/// One HTTP request to 127.0.0.1:`port`: the status and the body.
+fn http(port: u16, method: &str, path: &str, body: &str) -> (u16, String) {
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: t\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    )
+    .unwrap();
+    let mut answer = String::new();
+    s.read_to_string(&mut answer).unwrap();
+    let status = answer.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
+    let body = answer.split_once("\r\n\r\n").map_or("", |(_, b)| b).to_string();
+    (status, body)
+}
+
+/// The close channel's level (0x2002:1) read through the gateway's HTTP API.
+fn close_level(port: u16) -> i64 {
+    let (status, body) = http(port, "GET", "/api/nodes/16/sdo/0x2002/1", "");
+    assert_eq!(status, 200, "{body}");
+    let v: serde_json::Value = serde_json::from_str(&body).unwrap();
+    v["value"].as_i64().unwrap_or_else(|| panic!("{body}"))
+}
+
+#[test]
+fn with_sim_an_endpoint_drives_the_simulated_patient_and_refuses_impossible_efforts() {
+    let h = free_port();
+    let mut child = started(
+        &["--sim", "--listen", "127.0.0.1:0", "--http", &format!("127.0.0.1:{h}"), "--seconds", "20"],
+        "HTTP API",
+    );
+    let until = |what: &str, ok: &dyn Fn(i64) -> bool| {
+        let mut seen = vec![];
+        for _ in 0..50 {
+            let v = close_level(h);
+            if ok(v) {
+                return;
+            }
+            seen.push(v);
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        panic!("{what}: the close channel read {seen:?}");
+    };
+    // The patient at rest: the close site's noise floor (25 counts, 5 % noise).
+    until("at rest", &|v| (20..=30).contains(&v));
+
+    let (status, body) = http(h, "POST", "/api/sim/patient/effort", r#"{"close": 1.5, "open": 0}"#);
+    assert_eq!(status, 400, "{body}");
+    assert!(body.contains("fractions of a maximal contraction, 0 to 1"), "{body}");
+    let (status, body) = http(h, "POST", "/api/sim/patient/effort", r#"{"close": 0.5, "elbow": 1}"#);
+    assert!(status == 400 && body.contains("unknown field"), "{status} {body}");
+    let (_, body) = http(h, "GET", "/api/sim/patient", "");
+    assert!(body.contains(r#""close":0.0"#), "nothing changed: {body}");
+
+    // 80 % of a maximal contraction: 25 + 0.8 x 800 = 665 counts, give or take 5 % of noise,
+    // less what a few seconds of fatigue take (0.8 % a second).
+    let (status, body) = http(h, "POST", "/api/sim/patient/effort", r#"{"close": 0.8, "open": 0, "ramp_ms": 100}"#);
+    assert_eq!(status, 200, "{body}");
+    until("at 80 % of MVC", &|v| (580..=700).contains(&v));
+    let (status, _) = http(h, "POST", "/api/sim/patient/lift-off", r#"{"close": true, "open": false}"#);
+    assert_eq!(status, 200);
+    until("the electrode off the skin", &|v| v == 1023);
+    let (_, body) = http(h, "GET", "/api/sim/patient", "");
+    assert!(body.contains(r#""close_lifted_off":true"#), "{body}");
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
+
+#[test]
+fn the_fitting_pages_api_refuses_bad_requests_in_words_and_changes_nothing() {
+    let h = free_port();
+    let mut child = started(
+        &["--sim", "--listen", "127.0.0.1:0", "--http", &format!("127.0.0.1:{h}"), "--seconds", "30"],
+        "the fitting page on",
+    );
+    let force = || {
+        let (_, b) = http(h, "GET", "/api/nodes/16/sdo/0x2100/1", "");
+        serde_json::from_str::<serde_json::Value>(&b).unwrap()["value"].as_i64().unwrap()
+    };
+    let before = force();
+    for (method, path, body, status, words) in [
+        (
+            "PUT",
+            "/api/nodes/16/params/grip.max-force.opposd",
+            r#"{"value": 40}"#,
+            404,
+            "did you mean `grip.max-force.opposed`",
+        ),
+        (
+            "PUT",
+            "/api/nodes/16/params/grip.max-force.opposed",
+            r#"{"value": "40 mm"}"#,
+            400,
+            "grip.max-force.opposed = 40 mm",
+        ),
+        ("PUT", "/api/nodes/16/params/grip.max-force.opposed", r#"{"value": 150}"#, 400, "allowed 5 to 100 N"),
+        ("PUT", "/api/nodes/16/params/grip.max-force.opposed", r#"{"valu": 40}"#, 400, "give `value`"),
+        ("PUT", "/api/nodes/16/params/grip.max-force.opposed", "not json", 400, "not JSON"),
+        ("PUT", "/api/nodes/16/params/status.force", r#"{"value": 1}"#, 400, "read-only"),
+        ("PUT", "/api/nodes/99/params/grip.max-force.opposed", r#"{"value": 40}"#, 404, "not a myohand"),
+        ("PUT", "/api/nodes/16/profile", "[profile]\nproduct = 7", 400, "not a valid profile"),
+        ("POST", "/api/nodes/16/profile/diff", "\u{0}\u{1}", 400, "not a valid profile"),
+        ("POST", "/api/nodes/16/calibration/write", "{}", 409, "no calibration with a proposal"),
+        ("POST", "/api/nodes/16/calibration", r#"{"positions": 5}"#, 400, "2 or 3 arm positions"),
+        ("POST", "/api/nodes/16/calibration", r#"{"rest_ms": 10}"#, 400, "rest_ms is 1000..30000 ms"),
+        ("POST", "/api/nodes/16/training", r#"{"site": "elbow"}"#, 400, "close or open"),
+        ("POST", "/api/nodes/16/training", r#"{"target": 2}"#, 400, "a share of the span"),
+        ("POST", "/api/nodes/16/tests/jump", "{}", 404, "closing-time or grip-force"),
+        ("POST", "/api/nodes/16/emg", r#"{"on": "yes"}"#, 400, "true|false}"),
+        ("POST", "/api/sim/object", r#"{"size_mm": 500, "stiffness_n_per_mm": 10}"#, 400, "5 to 110 mm"),
+    ] {
+        let (got, text) = http(h, method, path, body);
+        assert_eq!(got, status, "{method} {path} {body}: {text}");
+        assert!(text.contains(words), "{method} {path} {body}: {text}");
+    }
+    assert_eq!(force(), before, "nothing was changed");
+    // The page's files need no token and say where they may load from.
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", h)).unwrap();
+    s.write_all(b"GET / HTTP/1.1\r\nHost: t\r\nConnection: close\r\n\r\n").unwrap();
+    let mut page = String::new();
+    s.read_to_string(&mut page).unwrap();
+    assert!(page.starts_with("HTTP/1.1 200"), "{page}");
+    assert!(page.to_lowercase().contains("content-security-policy: default-src 'self'"), "{page}");
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
+
+#[test]
+fn through_an_slcan_adapter_the_gateway_masters_the_hand() {
+    // The simulated hand behind an SLCAN adapter on a pty; the gateway opens its other end.
+    let bus = myohand_bus::slcan::AdapterBus::pty().unwrap();
+    let path = bus.slave_path.clone().unwrap();
+    let _hand = myohand_sim::serve::Background::on_bus(myohand_sim::serve::Options::hand(16, 77), bus);
+    let a = free_port();
+    let mut child =
+        started(&["--slcan", &path, "--listen", &format!("127.0.0.1:{a}"), "--seconds", "20"], "CiA 309-3 gateway on");
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", a)).unwrap();
+    s.write_all(b"[1] 16 read 0x1018 4 u32\n").unwrap();
+    let mut r = BufReader::new(s.try_clone().unwrap());
+    let mut answer = String::new();
+    r.read_line(&mut answer).unwrap();
+    assert_eq!(answer, "[1] 77\r\n");
+    // The node table: the hand heard (its heartbeats over the adapter), started.
+    let end = Instant::now() + Duration::from_secs(5);
+    loop {
+        s.write_all(b"[2] _nodes\n").unwrap();
+        answer.clear();
+        r.read_line(&mut answer).unwrap();
+        if answer.contains("16:operational") || Instant::now() > end {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert!(answer.contains("16:operational"), "{answer}");
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
+
+#[test]
+fn an_slcan_adapter_that_is_not_there_is_a_clear_error() {
+    let o = gateway().args(["--slcan", "/dev/nonexistent-slcan", "--seconds", "1"]).output().unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("cannot open the SLCAN adapter /dev/nonexistent-slcan"), "{err}");
 }

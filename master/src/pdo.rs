@@ -53,13 +53,15 @@ impl PdoDecoder {
         PdoDecoder::default()
     }
 
-    /// The hand's TPDOs at `node`, with the dictionary's default mapping.
+    /// The hand's four TPDOs at `node`, with the dictionary's default mapping.
     pub fn add_hand(&mut self, node: u8) {
         for pdo in 0..4u16 {
             let cob = myohand_od::entry(0x1800 + pdo, 1).map(|e| e.sub.default.resolve(node));
             let count = myohand_od::entry(0x1A00 + pdo, 0).map(|e| e.sub.default.resolve(node));
             let (Ok(cob), Ok(count)) = (cob, count) else { continue };
-            if cob & 0x8000_0000 != 0 || count == 0 {
+            // A PDO off by default (TPDO3, TPDO4) is still decoded: a tool may switch it on
+            // (its COB-ID's bit 31), and a frame on its identifier from the hand is it.
+            if count == 0 {
                 continue;
             }
             let mut fields = Vec::new();

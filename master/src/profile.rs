@@ -89,6 +89,11 @@ pub struct Header {
 pub struct Profile {
     pub profile: Header,
     pub values: BTreeMap<String, String>,
+    /// The last EMG fitting (`myohand fit`, the fitting page): its date, figures, what was
+    /// written and the training scores. The clinical record's, not a setting: import
+    /// ignores it, a DCF does not carry it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fitting: Option<crate::fitting::Record>,
 }
 
 /// The entries a profile carries: the stored application settings a prosthetist tunes.
@@ -133,6 +138,7 @@ pub fn read(c: &mut dyn Sdo, comment: &str) -> Result<Profile, ProfileError> {
             comment: comment.into(),
         },
         values,
+        fitting: None,
     })
 }
 
@@ -167,7 +173,7 @@ pub fn save(path: &Path, p: &Profile, node: u8, title: &str) -> Result<(), Profi
     let text = if is_dcf(path) {
         to_dcf(p, node, path.file_name().and_then(|n| n.to_str()).unwrap_or("myohand.dcf"))?
     } else {
-        format!("# {title}\n{}", toml::to_string_pretty(p)?)
+        to_toml(p, title)?
     };
     write_atomic(path, &text)
 }
@@ -178,6 +184,19 @@ pub fn export(c: &mut dyn Sdo, path: &Path, comment: &str, node: u8) -> Result<u
     let title = format!("myohand patient profile: `myohand profile import {}` restores it", path.display());
     save(path, &p, node, &title)?;
     Ok(p.values.len())
+}
+
+/// Parses a profile's text (TOML, or a DCF), as uploaded rather than read from a file.
+pub fn parse(text: &str, dcf: bool) -> Result<Profile, ProfileError> {
+    if dcf {
+        return from_dcf(text);
+    }
+    toml::from_str(text).map_err(|e| ProfileError::Invalid { path: "the upload".into(), reason: e.to_string() })
+}
+
+/// The profile as TOML text, under a comment line.
+pub fn to_toml(p: &Profile, title: &str) -> Result<String, ProfileError> {
+    Ok(format!("# {title}\n{}", toml::to_string_pretty(p)?))
 }
 
 /// Reads and checks a profile file (TOML, or a DCF for `*.dcf`); every problem is listed,
@@ -321,6 +340,7 @@ pub fn from_dcf(text: &str) -> Result<Profile, ProfileError> {
             comment: dcf.comments.join("\n"),
         },
         values,
+        fitting: None,
     })
 }
 
@@ -477,7 +497,7 @@ mod tests {
             serial: 7,
             comment: "left hand\nfitted 2026-12-13".into(),
         };
-        Profile { profile: header, values }
+        Profile { profile: header, values, fitting: None }
     }
 
     #[test]

@@ -50,6 +50,19 @@ pub mod state {
     pub const GRIPPING: u8 = 3;
     pub const STALLED: u8 = 4;
     pub const FAULT: u8 = 5;
+
+    /// A state in words, for people.
+    pub const fn name(s: u8) -> &'static str {
+        match s {
+            HOLDING => "idle / holding",
+            OPENING => "opening",
+            CLOSING => "closing",
+            GRIPPING => "gripping at force",
+            STALLED => "stalled",
+            FAULT => "fault",
+            _ => "?",
+        }
+    }
 }
 
 /// Grip modes (0x2001:2), from the passive thumb retropulsion sensor.
@@ -57,6 +70,15 @@ pub mod grip_mode {
     pub const UNKNOWN: u8 = 0;
     pub const OPPOSED: u8 = 1;
     pub const LATERAL: u8 = 2;
+
+    /// A grip mode in words, for people.
+    pub const fn name(m: u8) -> &'static str {
+        match m {
+            OPPOSED => "opposed (tripod)",
+            LATERAL => "lateral (key)",
+            _ => "thumb between positions",
+        }
+    }
 }
 
 /// Fault flags (0x2001:9), one bit per fault.
@@ -324,7 +346,7 @@ pub const OBJECTS: &[Object] = &[
     Object::record(0x1800, "TPDO1 communication parameter", "tpdo1", &tpdo_comm(0x180, true, 50, 20)).hook(WriteHook::PdoCommunication),
     Object::record(0x1801, "TPDO2 communication parameter", "tpdo2", &tpdo_comm(0x280, true, 100, 100)).hook(WriteHook::PdoCommunication),
     Object::record(0x1802, "TPDO3 communication parameter", "tpdo3", &tpdo_comm(0x380, false, 100, 500)).hook(WriteHook::PdoCommunication),
-    Object::record(0x1803, "TPDO4 communication parameter", "tpdo4", &tpdo_comm(0x480, false, 0, 10)).hook(WriteHook::PdoCommunication),
+    Object::record(0x1803, "TPDO4 communication parameter", "tpdo4", &tpdo_comm(0x480, false, 100, 10)).hook(WriteHook::PdoCommunication),
     Object::record(0x1A00, "TPDO1 mapping parameter", "tpdo1.map", &mapping(5, TPDO1_MAP)).hook(WriteHook::PdoMapping),
     Object::record(0x1A01, "TPDO2 mapping parameter", "tpdo2.map", &mapping(3, TPDO2_MAP)).hook(WriteHook::PdoMapping),
     Object::record(0x1A02, "TPDO3 mapping parameter", "tpdo3.map", &mapping(4, TPDO3_MAP)).hook(WriteHook::PdoMapping),

@@ -45,6 +45,8 @@ pub struct SimHand<D: NvmDevice> {
     pub defer_physics: bool,
     /// The physics still to run for the last tick: its time, the drive, steps left.
     physics: Option<(u64, i16, bool, u32)>,
+    /// Drives the plant's simulated patient from another thread ([`SimHand::attach_patient`]).
+    patient_remote: Option<crate::patient::Remote>,
 }
 
 impl<D: NvmDevice> SimHand<D> {
@@ -64,7 +66,18 @@ impl<D: NvmDevice> SimHand<D> {
             hooks: HandHooks,
             defer_physics: false,
             physics: None,
+            patient_remote: None,
         }
+    }
+
+    /// Puts a simulated patient (typical parameters, noise seeded by `seed`) on the EMG
+    /// inputs, driven through `remote` from now on: at each tick the hand's sensors read
+    /// what the patient does after the last effort asked.
+    pub fn attach_patient(&mut self, remote: crate::patient::Remote, seed: u64) {
+        use crate::patient::{Patient, PatientParams};
+        let patient = self.plant.patient.get_or_insert_with(|| Patient::new(PatientParams::default(), seed));
+        remote.apply(patient);
+        self.patient_remote = Some(remote);
     }
 
     fn pump_events(&mut self, now_us: u64) {
@@ -134,6 +147,12 @@ impl<D: NvmDevice + 'static> Device for SimHand<D> {
             // The last tick's physics first: the sensors read its end.
             self.advance_physics(SUBSTEPS);
             let t = self.next_tick_us;
+            if let (Some(r), Some(p)) = (&self.patient_remote, self.plant.patient.as_mut()) {
+                r.apply(p);
+            }
+            if let Some(o) = self.patient_remote.as_ref().and_then(|r| r.take_object()) {
+                self.plant.set_object(o.map(|(size, k)| crate::plant::Object::soft(size, k)));
+            }
             self.node.handle_timeout(t);
             self.pump_events(t);
             let s = self.plant.sensors();

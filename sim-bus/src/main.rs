@@ -27,6 +27,14 @@ struct Args {
     /// Put the hand on this SocketCAN interface instead (vcan0, can0): real SocketCAN.
     #[arg(long, value_name = "IFACE")]
     bus: Option<String>,
+    /// Serve the hand over SLCAN, as a USB-CAN adapter with the hand behind it would:
+    /// `pty` (a new pseudo-terminal; its path is printed: python-can's `slcan` interface, or
+    /// `myohand --slcan PATH`, opens it) or a serial device (a null-modem line to the host).
+    #[arg(long, value_name = "pty|DEVICE", conflicts_with = "bus")]
+    slcan: Option<String>,
+    /// The serial device's baud rate (--slcan DEVICE).
+    #[arg(long, default_value_t = 115_200)]
+    slcan_baud: u32,
     /// Non-volatile memory file: parameters stored with 0x1010 survive restarts.
     #[arg(long)]
     nvm: Option<PathBuf>,
@@ -50,6 +58,18 @@ struct Args {
     /// force, current, duty, state, faults) into this file.
     #[arg(long, value_name = "FILE", requires = "in_process")]
     trace: Option<PathBuf>,
+    /// A simulated patient on the EMG inputs (two muscle sites with noise, crosstalk and
+    /// fatigue), at rest; without one the inputs read 0.
+    #[arg(long)]
+    patient: bool,
+    /// The patient's effort at the start: CLOSE,OPEN[,RAMP_MS], fractions of a maximal
+    /// contraction (e.g. 0.6,0,200). Implies --patient.
+    #[arg(long, value_name = "CLOSE,OPEN[,RAMP_MS]", value_parser = myohand_sim::patient::Effort::parse)]
+    emg: Option<myohand_sim::patient::Effort>,
+    /// Read the patient's efforts from standard input, a line each: CLOSE,OPEN[,RAMP_MS],
+    /// `rest`, or `lift-off close|open|both|none`. Implies --patient.
+    #[arg(long)]
+    emg_stdin: bool,
     /// Stop after this many seconds (0: run until Ctrl-C).
     #[arg(long, default_value_t = 0)]
     seconds: u64,
@@ -115,6 +135,34 @@ fn write_trace(path: &std::path::Path, trace: &[myohand_sim::hand::TracePoint]) 
     w.flush()
 }
 
+/// The simulated patient of --patient, --emg and --emg-stdin, if any.
+fn patient(args: &Args) -> anyhow::Result<Option<myohand_sim::patient::Remote>> {
+    use myohand_sim::patient::{Command, Remote};
+    if !(args.patient || args.emg.is_some() || args.emg_stdin) {
+        return Ok(None);
+    }
+    let remote = Remote::default();
+    if let Some(e) = args.emg {
+        remote.contract(e)?;
+    }
+    if args.emg_stdin {
+        let r = remote.clone();
+        std::thread::spawn(move || {
+            for line in std::io::stdin().lines().map_while(Result::ok) {
+                if line.trim().is_empty() {
+                    continue;
+                }
+                // A bad line is refused in words and changes nothing; the patient goes on.
+                match Command::parse(&line).and_then(|c| r.send(c).map_err(|e| e.to_string())) {
+                    Ok(()) => eprintln!("myohand-sim: patient: {}", line.trim()),
+                    Err(e) => eprintln!("myohand-sim: patient: {e}"),
+                }
+            }
+        });
+    }
+    Ok(Some(remote))
+}
+
 /// A scenario's outcome: one JSON object, or lines for a person.
 fn print_summary(s: &myohand_sim::scenario::Summary, json: bool) -> anyhow::Result<()> {
     if json {
@@ -160,16 +208,29 @@ fn go<D: NvmDevice + 'static>(
         });
     }
     let opts = serve::Options {
-        node_id: args.node_id,
-        serial: args.serial,
-        bitrate: args.bitrate,
         plant: scenario.map_or_else(PlantParams::default, |s| s.plant_params()),
-        reset_after_downloads: None,
+        bitrate: args.bitrate,
+        patient: patient(args)?,
+        ..serve::Options::hand(args.node_id, args.serial)
     };
     if let (Some(iface), Some(s)) = (&args.bus, scenario) {
         let (_, summary) = serve::run_socketcan_scenario(&opts, nvm, iface, stop, Some(s))?;
         let summary = summary.context("the scenario's summary")?;
         return print_summary(&summary, args.json);
+    }
+    if let Some(spec) = &args.slcan {
+        use myohand_bus::slcan::AdapterBus;
+        let bus = if spec == "pty" { AdapterBus::pty() } else { AdapterBus::serial(spec, args.slcan_baud) }
+            .with_context(|| format!("opening SLCAN {spec}"))?;
+        let path = bus.slave_path.clone().unwrap_or_else(|| spec.clone());
+        eprintln!(
+            "myohand-sim: hand node {} behind an SLCAN adapter on {path} (python-can: interface='slcan', channel='{path}'; myohand --slcan {path})",
+            args.node_id
+        );
+        let (served, _) =
+            serve::run_on_bus(&opts, nvm, bus, None::<(AdapterBus, &myohand_sim::scenario::Scenario)>, stop)?;
+        eprintln!("myohand-sim: stopped ({} frames over SLCAN)", served.frames);
+        return Ok(());
     }
     if let Some(iface) = &args.bus {
         eprintln!("myohand-sim: hand node {} on SocketCAN {iface}", args.node_id);

@@ -168,18 +168,7 @@ pub struct Step {
     pub sensor_clear: Option<String>,
     pub sdo_write: Option<SdoWriteSpec>,
     /// The simulated patient contracts (the first such step puts a patient on the plant).
-    pub emg: Option<EmgSpec>,
-}
-
-/// What the simulated patient's two sites do: fractions of their maximal contraction,
-/// reached over `ramp_ms`.
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct EmgSpec {
-    pub close: f64,
-    pub open: f64,
-    #[serde(default)]
-    pub ramp_ms: u64,
+    pub emg: Option<crate::patient::Effort>,
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
@@ -263,10 +252,8 @@ impl Scenario {
             if let Some(w) = &st.sdo_write {
                 w.check().map_err(|e| format!("step {n}: {e}"))?;
             }
-            if let Some(e) = &st.emg {
-                if ![e.close, e.open].iter().all(|x| (0.0..=1.0).contains(x)) {
-                    return Err(format!("step {n}: emg close and open are fractions of a maximal contraction, 0 to 1"));
-                }
+            if let Some(e) = st.emg {
+                e.check().map_err(|e| format!("step {n}: {e}"))?;
             }
         }
         Ok(())

@@ -26,12 +26,22 @@ pub struct Options {
     /// Fault injection: an NMT reset of the hand right after this many SDO downloads (a
     /// power glitch in the middle of a configuration), for tests of interrupted imports.
     pub reset_after_downloads: Option<u32>,
+    /// A simulated patient on the EMG inputs, driven through this handle (the gateway's
+    /// sim-only endpoint, `myohand-sim --emg`); none: the inputs read 0.
+    pub patient: Option<crate::patient::Remote>,
 }
 
 impl Options {
     /// A hand at 1 Mbit/s with the default plant and no injected glitch.
     pub fn hand(node_id: u8, serial: u32) -> Options {
-        Options { node_id, serial, bitrate: 1_000_000, plant: PlantParams::default(), reset_after_downloads: None }
+        Options {
+            node_id,
+            serial,
+            bitrate: 1_000_000,
+            plant: PlantParams::default(),
+            reset_after_downloads: None,
+            patient: None,
+        }
     }
 }
 
@@ -96,6 +106,9 @@ pub fn run<D: NvmDevice + 'static>(
     let hand_ep = bus.attach();
     let mut hand = SimHand::new(opts.node_id, nvm, opts.plant, opts.serial as u64);
     hand.node.set_serial(opts.serial);
+    if let Some(r) = &opts.patient {
+        hand.attach_patient(r.clone(), opts.serial as u64);
+    }
     let mut clients: Vec<Client> = Vec::new();
     let mut buf = [0u8; 4096];
     let mut glitch = Glitch::new(opts);
@@ -306,6 +319,9 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
     let mut next_ms = 0u64;
     let mut hand = SimHand::new(opts.node_id, nvm, opts.plant, opts.serial as u64);
     hand.node.set_serial(opts.serial);
+    if let Some(r) = &opts.patient {
+        hand.attach_patient(r.clone(), opts.serial as u64);
+    }
     hand.defer_physics = true;
     if master.is_some() {
         hand.observed = Some(Default::default());

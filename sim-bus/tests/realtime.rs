@@ -8,17 +8,10 @@ use std::time::{Duration, Instant};
 use myohand_bus::canbus::{CanBus, Hub, Port};
 use myohand_bus::fault::{Faults, Faulty};
 use myohand_device::{CanFrame, RamNvm};
-use myohand_sim::plant::PlantParams;
 use myohand_sim::serve::{run_on_bus, Options};
 
 fn opts() -> Options {
-    Options {
-        node_id: 16,
-        serial: 4242,
-        bitrate: 1_000_000,
-        plant: PlantParams::default(),
-        reset_after_downloads: None,
-    }
+    Options::hand(16, 4242)
 }
 
 /// Frames with this id seen by `port` within `ms`.

@@ -197,13 +197,7 @@ fn main() {
         let (port, stop, tids) = (hub.port(), stop.clone(), tids.clone());
         std::thread::spawn(move || {
             tids.lock().unwrap().push(unsafe { libc::gettid() });
-            let opts = myohand_sim::serve::Options {
-                node_id: SIM,
-                serial: SERIAL,
-                bitrate: 1_000_000,
-                plant: myohand_sim::plant::PlantParams::default(),
-                reset_after_downloads: None,
-            };
+            let opts = myohand_sim::serve::Options::hand(SIM, SERIAL);
             let _ = myohand_sim::serve::run_on_bus::<_, _, Port>(
                 &opts,
                 myohand_device::RamNvm::default(),

@@ -3,6 +3,7 @@
 
 Usage: interop_node.py EDS --interface socketcand --host H --port P [--channel vcan0]
        interop_node.py EDS --interface socketcan --channel vcan0
+       interop_node.py EDS --interface slcan --channel /dev/pts/N (an SLCAN adapter, or a pty)
 Prints one line per scenario and "N passed, N failed"; exit 1 on any failure.
 """
 import argparse
@@ -51,6 +52,8 @@ def main():
     kw = dict(interface=a.interface, channel=a.channel)
     if a.interface == "socketcand":
         kw.update(host=a.host, port=a.port)
+    if a.interface == "slcan":
+        kw.update(bitrate=1000000, sleep_after_open=0)
     net.connect(**kw)
     node = net.add_node(NODE, a.eds)
     node.sdo.RESPONSE_TIMEOUT = 2.0

@@ -10,6 +10,8 @@ use myohand_sim::serve;
 /// A simulated hand on a real-time virtual bus, served over socketcand on a free port.
 pub struct ServedHand {
     pub port: u16,
+    /// The simulated patient on its EMG inputs (at rest until asked).
+    pub patient: myohand_sim::patient::Remote,
     _hand: serve::Background,
 }
 
@@ -22,8 +24,28 @@ impl ServedHand {
     pub fn with_fault(node_id: u8, reset_after_downloads: Option<u32>) -> ServedHand {
         let listener = serve::bind("127.0.0.1:0").expect("a free loopback port");
         let port = listener.local_addr().expect("bound").port();
-        let opts = serve::Options { reset_after_downloads, ..serve::Options::hand(node_id, 7) };
-        ServedHand { port, _hand: serve::Background::on_socketcand(opts, listener) }
+        let patient = myohand_sim::patient::Remote::default();
+        let opts = serve::Options {
+            reset_after_downloads,
+            patient: Some(patient.clone()),
+            ..serve::Options::hand(node_id, 7)
+        };
+        ServedHand { port, patient, _hand: serve::Background::on_socketcand(opts, listener) }
+    }
+}
+
+/// A simulated hand behind an SLCAN adapter on a pty (as `myohand-sim --slcan pty`): the
+/// host opens `path` (python-can's `slcan` interface, `myohand --slcan`).
+pub struct SlcanHand {
+    pub path: String,
+    _hand: serve::Background,
+}
+
+impl SlcanHand {
+    pub fn start(node_id: u8) -> SlcanHand {
+        let bus = myohand_bus::slcan::AdapterBus::pty().expect("a pty");
+        let path = bus.slave_path.clone().expect("a pty has a path");
+        SlcanHand { path, _hand: serve::Background::on_bus(serve::Options::hand(node_id, 7), bus) }
     }
 }
 
@@ -31,6 +53,8 @@ impl ServedHand {
 /// real-time hub), with the CiA 309-3 interface on a free port.
 pub struct ServedGateway {
     pub port: u16,
+    /// The simulated patient on the hand's EMG inputs (at rest until asked).
+    pub patient: myohand_sim::patient::Remote,
     hand: Option<serve::Background>,
     shell: Option<(JoinHandle<()>, tokio::sync::oneshot::Sender<()>)>,
 }
@@ -38,7 +62,9 @@ pub struct ServedGateway {
 impl ServedGateway {
     pub fn start(token: Option<&str>, reset_after_downloads: Option<u32>) -> ServedGateway {
         let hub = myohand_bus::canbus::Hub::new(1_000_000);
-        let opts = serve::Options { reset_after_downloads, ..serve::Options::hand(16, 7) };
+        let patient = myohand_sim::patient::Remote::default();
+        let opts =
+            serve::Options { reset_after_downloads, patient: Some(patient.clone()), ..serve::Options::hand(16, 7) };
         // The gateway's endpoint is on the bus before the hand boots: it hears the boot-up
         // (attached later, under load, it missed it and knew no state until a heartbeat).
         let first_port = std::sync::Mutex::new(Some(hub.async_port()));
@@ -73,7 +99,7 @@ impl ServedGateway {
         });
         // Let the hand boot and the gateway start it.
         std::thread::sleep(std::time::Duration::from_millis(300));
-        ServedGateway { port, hand: Some(hand), shell: Some((shell, tx)) }
+        ServedGateway { port, patient, hand: Some(hand), shell: Some((shell, tx)) }
     }
 }
 
@@ -161,5 +187,113 @@ impl<B: myohand_bus::canbus::CanBus> SdoReader<B> {
                 other => panic!("{other:?}"),
             }
         }
+    }
+}
+
+/// Runs a binary (the `myohand` CLI) with `before` (its connection) and `args`, the factory
+/// access key in its environment: success, standard output, standard error.
+pub fn run_cli(bin: &str, before: &[&str], args: &[&str]) -> (bool, String, String) {
+    let o = std::process::Command::new(bin)
+        .args(before)
+        .args(args)
+        .env("MYOHAND_KEY", "0x4D594F48")
+        .output()
+        .expect("the binary runs");
+    (o.status.success(), String::from_utf8_lossy(&o.stdout).into(), String::from_utf8_lossy(&o.stderr).into())
+}
+
+/// The (close, open) levels of `myohand fit`'s lines in a pipe (`  1.23 s  close  425  open
+/// 22  command ...`).
+pub fn fit_levels(out: &str) -> Vec<(u16, u16)> {
+    out.lines()
+        .filter_map(|l| {
+            let w: Vec<&str> = l.split_whitespace().collect();
+            match w.as_slice() {
+                [_, "s", "close", c, "open", o, "command", ..] => Some((c.parse().ok()?, o.parse().ok()?)),
+                _ => None,
+            }
+        })
+        .collect()
+}
+
+/// A command on a real pseudo-terminal (util-linux `script`), 30 rows by 100 columns: what
+/// it draws, keys sent to it, its end. For the full-screen tools (ratatui moves the cursor
+/// over blanks: look for words, not phrases, in what it draws).
+pub struct Pty {
+    child: std::process::Child,
+    rx: std::sync::mpsc::Receiver<Vec<u8>>,
+    pub seen: Vec<u8>,
+}
+
+impl Pty {
+    pub fn spawn(command: &str, env: &[(&str, &str)]) -> Pty {
+        use std::io::Read;
+        let cmd = format!("stty rows 30 cols 100; exec {command}");
+        let mut child = std::process::Command::new("script")
+            .args(["-qefc", &cmd, "/dev/null"])
+            .env("TERM", "xterm-256color")
+            .envs(env.iter().copied())
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .expect("util-linux `script` (bsdutils)");
+        let mut out = child.stdout.take().expect("piped");
+        let (tx, rx) = std::sync::mpsc::channel::<Vec<u8>>();
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = out.read(&mut buf) {
+                if n == 0 || tx.send(buf[..n].to_vec()).is_err() {
+                    break;
+                }
+            }
+        });
+        Pty { child, rx, seen: Vec::new() }
+    }
+
+    pub fn text(&self) -> String {
+        String::from_utf8_lossy(&self.seen).to_string()
+    }
+
+    /// Waits until what was drawn since `from` (a byte offset into `seen`) holds every word.
+    pub fn wait_for(&mut self, from: usize, words: &[&str], secs: u64) {
+        let end = std::time::Instant::now() + std::time::Duration::from_secs(secs);
+        loop {
+            let since = String::from_utf8_lossy(&self.seen[from.min(self.seen.len())..]).to_string();
+            if words.iter().all(|w| since.contains(w)) {
+                return;
+            }
+            assert!(std::time::Instant::now() < end, "never drew {words:?}:\n{since}");
+            if let Ok(b) = self.rx.recv_timeout(std::time::Duration::from_millis(100)) {
+                self.seen.extend(b);
+            }
+        }
+    }
+
+    pub fn send(&mut self, keys: &[u8]) {
+        use std::io::Write;
+        self.child.stdin.as_mut().expect("piped").write_all(keys).expect("the terminal takes keys");
+    }
+
+    /// Waits for the command's end (within `secs`), then for the rest of what it drew.
+    pub fn wait_exit(&mut self, secs: u64) -> std::process::ExitStatus {
+        let end = std::time::Instant::now() + std::time::Duration::from_secs(secs);
+        let status = loop {
+            if let Some(s) = self.child.try_wait().expect("waiting") {
+                break s;
+            }
+            assert!(std::time::Instant::now() < end, "it did not end:\n{}", self.text());
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        };
+        while let Ok(b) = self.rx.recv_timeout(std::time::Duration::from_millis(300)) {
+            self.seen.extend(b);
+        }
+        status
+    }
+}
+
+impl Drop for Pty {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
     }
 }

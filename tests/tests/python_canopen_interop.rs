@@ -20,3 +20,19 @@ fn python_canopen_drives_the_hand_nmt_heartbeat_sdo_block_pdo_emcy_store() {
     assert!(out.status.success(), "python-canopen scenario failed (is canopen installed? tools/setup):\n{text}");
     assert!(text.contains("9 passed, 0 failed"), "{text}");
 }
+
+#[test]
+fn python_canopen_drives_the_hand_through_python_cans_slcan_interface() {
+    // The hand behind an SLCAN adapter on a pty; python-can's slcan (over pyserial) is the
+    // peer, python-canopen on top of it, the same nine checks.
+    let hand = myohand_tests::SlcanHand::start(16);
+    let out = Command::new(python())
+        .arg(root().join("tests/python/interop_node.py"))
+        .arg(root().join("od/myohand.eds"))
+        .args(["--interface", "slcan", "--channel", &hand.path])
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {}: {e}; run tools/setup", python()));
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "python-canopen over slcan failed (pyserial installed? tools/setup):\n{text}");
+    assert!(text.contains("9 passed, 0 failed"), "{text}");
+}

@@ -21,7 +21,7 @@ run() {
 }
 fresh_hand() {
   [ -n "${simpid:-}" ] && kill "$simpid" 2>/dev/null && wait "$simpid" 2>/dev/null
-  "$sim" --bus vcan0 --seconds 300 2>/tmp/vcan-sim.log &
+  "$sim" --bus vcan0 --seconds 300 "$@" 2>/tmp/vcan-sim.log &
   simpid=$!
   sleep 1
 }
@@ -55,6 +55,13 @@ run "myohand over SocketCAN: info, params, scan, monitor, test closing-time, pro
    $tool --bus vcan0 profile export /tmp/vcan-profile.dcf > /dev/null && \
    $tool --bus vcan0 profile diff /tmp/vcan-profile.dcf | grep -q 'already has every setting' && \
    $tool --bus vcan0 store > /dev/null"
+# A simulated patient at 60 % of a maximal contraction on the close site: 25 + 480 = 505
+# counts (5 % noise, a little fatigue); fit switches TPDO4 on and prints a line per sample.
+fresh_hand --emg 0.6,0
+run "myohand fit over SocketCAN: the simulated patient's contraction, a line per TPDO4 sample" sh -c \
+  "$tool --bus vcan0 fit --duration 1s > /tmp/vcan-fit.txt; \
+   n=\$(awk '\$3 == \"close\" && \$4 >= 430 && \$4 <= 560' /tmp/vcan-fit.txt | wc -l); \
+   [ \"\$n\" -ge 30 ] || { echo \"\$n samples at the contraction's level\"; cat /tmp/vcan-fit.txt; false; }"
 kill "$simpid" 2>/dev/null
 wait "$simpid" 2>/dev/null
 simpid=

@@ -3,26 +3,14 @@
 
 use std::path::Path;
 
-use anyhow::bail;
 use myohand_od::pdo::{rpdo1_cob_id, tpdo_cob_id, GripCommand, HandHealth, HandStatus};
-use myohand_od::table::command;
 use myohand_wire::CanFrame;
 
 use crate::client::Client;
 use crate::report::{ClosingTime, GripForce};
 
-/// The paper's closing time: under 0.4 s from open to contact.
-const PAPER_CLOSING_S: f64 = 0.4;
-
-/// One TPDO1 sample.
-#[derive(Clone, Copy, Debug)]
-pub struct Sample {
-    pub t_us: u64,
-    pub state: u8,
-    pub aperture_mm: f64,
-    pub force_n: f64,
-    pub current_a: f64,
-}
+use myohand_master::bench::Procedure;
+pub use myohand_master::bench::Sample;
 
 /// A TPDO1 of `node` as a sample, with its grip mode.
 fn tpdo1(node: u8, t_us: u64, f: &CanFrame) -> Option<(Sample, u8)> {
@@ -37,35 +25,42 @@ fn tpdo1(node: u8, t_us: u64, f: &CanFrame) -> Option<(Sample, u8)> {
     Some((sample, s.grip_mode))
 }
 
-/// Streams a command every 100 ms for `ms`, collecting TPDO1 samples; a progress bar when
-/// the terminal shows one.
-fn stream(c: &mut Client, code: u8, force_dn: u16, ms: u64, label: &str) -> anyhow::Result<Vec<Sample>> {
+/// Runs a test procedure ([`myohand_master::bench`]): its command streamed every 100 ms
+/// (and at once at each new phase), the TPDO1 samples fed to it; a progress bar when the
+/// terminal shows one.
+fn run(c: &mut Client, mut p: Procedure) -> anyhow::Result<Procedure> {
     let node = c.node;
-    let cmd = GripCommand { force_dn, ..GripCommand::new(code) };
-    let frame = CanFrame::new(rpdo1_cob_id(node), &cmd.encode()).expect("RPDO1");
-    let bar = indicatif::ProgressBar::new(ms);
+    let (_, _, all) = p.progress();
+    let bar = indicatif::ProgressBar::new(all);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} ms")
             .expect("style")
             .progress_chars("=> "),
     );
-    bar.set_message(label.to_string());
     if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let mut out = Vec::new();
-    let mut left = ms;
-    while left > 0 {
-        c.link()?.send(frame);
-        let step = left.min(100);
-        for (t, f) in c.wait(step) {
-            out.extend(tpdo1(node, t, &f).map(|(s, _)| s));
+    let mut next_send = 0u64;
+    loop {
+        let now = c.link()?.now_us();
+        let phase_before = p.phase();
+        let Some(phase) = p.due(now) else { break };
+        if now >= next_send || p.phase() != phase_before {
+            let cmd = GripCommand { force_dn: phase.force_dn, ..GripCommand::new(phase.code) };
+            c.link()?.send(CanFrame::new(rpdo1_cob_id(node), &cmd.encode()).expect("RPDO1"));
+            next_send = now + 100_000;
         }
-        left -= step;
-        bar.inc(step);
+        for (t, f) in c.wait(10) {
+            if let Some((s, _)) = tpdo1(node, t, &f) {
+                p.sample(s);
+            }
+        }
+        let (label, done, _) = p.progress();
+        bar.set_message(label.unwrap_or("").to_string());
+        bar.set_position(done);
     }
     bar.finish_and_clear();
-    Ok(out)
+    Ok(p)
 }
 
 fn start(c: &mut Client) -> anyhow::Result<()> {
@@ -77,24 +72,7 @@ fn start(c: &mut Client) -> anyhow::Result<()> {
 /// Opens fully, then closes at full speed: the time from the command to contact.
 pub fn closing_time(c: &mut Client) -> anyhow::Result<ClosingTime> {
     start(c)?;
-    let opened = stream(c, command::RELEASE, 0, 1200, "opening")?;
-    let open_mm = opened.last().map(|s| s.aperture_mm).unwrap_or(0.0);
-    if open_mm < 90.0 {
-        bail!("the hand did not open (aperture {open_mm:.1} mm): is something in the way, or a fault active? (myohand info)");
-    }
-    let t0 = c.link()?.now_us();
-    let closing = stream(c, command::CLOSE, 0, 1200, "closing")?;
-    let Some(contact) = closing.iter().find(|s| s.aperture_mm < 1.0) else {
-        bail!("the hand did not close to contact within 1.2 s (remove any object between the fingers)");
-    };
-    let t = (contact.t_us - t0) as f64 / 1e6;
-    Ok(ClosingTime {
-        closing_time_s: t,
-        from_aperture_mm: open_mm,
-        paper_target_s: PAPER_CLOSING_S,
-        meets_paper: t < PAPER_CLOSING_S,
-        note: "from the command to contact: the motor's acceleration (a bus command reaches full speed within 100 ms; grip.accel shapes EMG commands only) and the end-stop zone",
-    })
+    Ok(run(c, Procedure::closing_time())?.closing_time_result()?)
 }
 
 /// Closes on an object (a force gauge) at full force; force and current along the stroke.
@@ -104,18 +82,13 @@ pub fn grip_force(c: &mut Client, out: Option<&Path>) -> anyhow::Result<GripForc
         // The simulated prosthetist holds a force gauge: 40 mm, 10 N/mm.
         h.plant.set_object(Some(myohand_sim::plant::Object::soft(40.0, 10.0)));
     }
-    stream(c, command::RELEASE, 0, 1200, "opening")?;
-    let samples = stream(c, command::FORCE, 1500, 2000, "gripping")?;
-    let peak = samples.iter().map(|s| s.force_n).fold(0.0, f64::max);
-    let held = samples.last().map(|s| s.force_n).unwrap_or(0.0);
-    let peak_current = samples.iter().map(|s| s.current_a.abs()).fold(0.0, f64::max);
-    let mut files = Vec::new();
+    let mut r = run(c, Procedure::grip_force())?.grip_force_result()?;
     if let Some(dir) = out {
         std::fs::create_dir_all(dir)?;
         crate::plot::register_font()?;
-        let force: Vec<(f64, f64)> = samples.iter().map(|s| (s.aperture_mm, s.force_n)).collect();
-        let current: Vec<(f64, f64)> = samples.iter().map(|s| (s.aperture_mm, s.current_a * 10.0)).collect();
-        files = crate::plot::lines(
+        let force: Vec<(f64, f64)> = r.stroke.iter().map(|s| (s.0, s.1)).collect();
+        let current: Vec<(f64, f64)> = r.stroke.iter().map(|s| (s.0, s.2 * 10.0)).collect();
+        r.plots = crate::plot::lines(
             dir,
             "grip_force",
             "Grip force and motor current along the stroke",
@@ -127,15 +100,7 @@ pub fn grip_force(c: &mut Client, out: Option<&Path>) -> anyhow::Result<GripForc
         .map(|p| p.display().to_string())
         .collect();
     }
-    let state = samples.last().map(|s| crate::commands::state_name(s.state as i64)).unwrap_or("?");
-    Ok(GripForce {
-        peak_force_n: peak,
-        held_force_n: held,
-        peak_current_a: peak_current,
-        final_state: state,
-        samples: samples.len(),
-        plots: files,
-    })
+    Ok(r)
 }
 
 /// `monitor`: the hand's live status from its TPDOs (and EMCYs), for `ms`; every sample into

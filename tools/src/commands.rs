@@ -93,23 +93,11 @@ fn status_u(c: &mut Client, sub: u8) -> anyhow::Result<i64> {
 }
 
 pub fn state_name(s: i64) -> &'static str {
-    match s as u8 {
-        state::HOLDING => "idle / holding",
-        state::OPENING => "opening",
-        state::CLOSING => "closing",
-        state::GRIPPING => "gripping at force",
-        state::STALLED => "stalled",
-        state::FAULT => "fault",
-        _ => "?",
-    }
+    state::name(s as u8)
 }
 
 pub fn mode_name(m: i64) -> &'static str {
-    match m as u8 {
-        grip_mode::OPPOSED => "opposed (tripod)",
-        grip_mode::LATERAL => "lateral (key)",
-        _ => "thumb between positions",
-    }
+    grip_mode::name(m as u8)
 }
 
 pub fn fault_names(bits: i64) -> Vec<&'static str> {

@@ -52,8 +52,25 @@ const BATTERY_FULL_V: f64 = 8.4;
 const EMCYS_SHOWN: usize = 6;
 
 /// The terminal in full-screen mode; restored when dropped (and on a panic, by ratatui).
-struct Tui {
-    terminal: ratatui::DefaultTerminal,
+pub struct Tui {
+    pub terminal: ratatui::DefaultTerminal,
+}
+
+impl Tui {
+    /// Whether standard output is a terminal that tells its size (some consoles, a bare pty,
+    /// do not: they get lines).
+    pub fn available() -> bool {
+        std::io::IsTerminal::is_terminal(&std::io::stdout())
+            && ratatui::crossterm::terminal::size().is_ok_and(|(w, h)| w > 0 && h > 0)
+    }
+
+    /// The full screen, when [`Tui::available`].
+    pub fn start() -> anyhow::Result<Option<Tui>> {
+        if !Tui::available() {
+            return Ok(None);
+        }
+        Ok(Some(Tui { terminal: ratatui::try_init()? }))
+    }
 }
 
 impl Drop for Tui {

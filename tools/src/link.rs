@@ -115,6 +115,17 @@ impl BusLink<socketcand::Client> {
     }
 }
 
+impl BusLink<myohand_bus::slcan::SlcanBus> {
+    /// A USB-CAN adapter speaking SLCAN, opened at 1 Mbit/s.
+    pub fn slcan(port: &str, baud: u32) -> anyhow::Result<Self> {
+        let p = myohand_bus::slcan::Port::parse(port, baud);
+        let bus = myohand_bus::slcan::SlcanBus::open(p, 1_000_000).map_err(|e| {
+            anyhow::anyhow!("cannot open the SLCAN adapter {port}: {e} (its device, a pty, or tcp:HOST:PORT)")
+        })?;
+        Ok(BusLink::new(bus))
+    }
+}
+
 impl BusLink<Reconnecting> {
     pub fn socketcan(iface: &str) -> anyhow::Result<Self> {
         let bus = Reconnecting::open(iface).map_err(|e| {

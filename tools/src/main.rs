@@ -21,6 +21,7 @@ mod commands;
 mod dashboard;
 mod demo;
 mod dictionary;
+mod fit;
 mod kinematics;
 mod link;
 mod log;
@@ -43,9 +44,16 @@ struct Cli {
     /// Talk on a SocketCAN interface (vcan0, can0) directly.
     #[arg(long, global = true, value_name = "IFACE", conflicts_with_all = ["sim", "socketcand"])]
     bus: Option<String>,
+    /// Talk through a USB-CAN adapter speaking SLCAN (CANable, USBtin, CANUSB): its serial
+    /// device (/dev/ttyACM0), a pty (`myohand-sim --slcan pty` prints one), or tcp:HOST:PORT.
+    #[arg(long, global = true, value_name = "PORT", conflicts_with_all = ["sim", "socketcand", "bus"])]
+    slcan: Option<String>,
+    /// The SLCAN serial line's baud rate (a USB adapter ignores it).
+    #[arg(long, global = true, default_value_t = 115_200)]
+    slcan_baud: u32,
     /// Talk through `myohand-gateway` (its CiA 309-3 port, HOST:PORT): SDO and NMT, the
     /// gateway keeps the bus.
-    #[arg(long, global = true, value_name = "HOST:PORT", conflicts_with_all = ["sim", "socketcand", "bus"])]
+    #[arg(long, global = true, value_name = "HOST:PORT", conflicts_with_all = ["sim", "socketcand", "bus", "slcan"])]
     gateway: Option<String>,
     /// The gateway's token (when it listens beyond loopback); or MYOHAND_GATEWAY_TOKEN.
     #[arg(long, global = true, env = "MYOHAND_GATEWAY_TOKEN", hide_env_values = true)]
@@ -139,6 +147,44 @@ enum Command {
     Demo {
         #[arg(long, default_value = "myohand-demo")]
         out: PathBuf,
+    },
+    /// EMG fitting, full screen: both channels live with their thresholds (keys move them,
+    /// each change written), the guided calibration (`c`), training (`t`), saved into the
+    /// patient's profile. In a pipe: a line per sample; `--calibrate` or `--train` run
+    /// without keys (`--yes` writes the proposal).
+    Fit {
+        /// Run the guided calibration at once.
+        #[arg(long, conflicts_with = "train")]
+        calibrate: bool,
+        /// Run the training on this site (close or open) at once.
+        #[arg(long, value_name = "SITE", value_parser = parse_site)]
+        train: Option<myohand_master::fitting::Site>,
+        /// Arm positions to calibrate in (2 or 3).
+        #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u8).range(2..=3))]
+        positions: u8,
+        /// The rest at the start of each position (the noise floor).
+        #[arg(long, default_value = "5s")]
+        rest: String,
+        /// Each contraction (and the relaxation after it).
+        #[arg(long, default_value = "2s")]
+        contraction: String,
+        /// The training's target, a share of the span from dead zone to full scale.
+        #[arg(long, default_value = "50%")]
+        target: String,
+        /// The training's length.
+        #[arg(long, default_value = "20s")]
+        train_for: String,
+        /// Write the calibration's proposal without asking.
+        #[arg(long)]
+        yes: bool,
+        /// Save the hand's profile with the fitting record here (TOML).
+        #[arg(long, value_name = "FILE")]
+        profile: Option<PathBuf>,
+        /// In a pipe, without --calibrate or --train: how long the live view runs.
+        #[arg(long, default_value = "10s")]
+        duration: String,
+        #[arg(long)]
+        json: bool,
     },
     /// Patient profiles: export, diff, import (validated, confirmed, all or nothing, stored).
     Profile {
@@ -266,14 +312,36 @@ fn write_out(output: Option<PathBuf>, text: &str) -> anyhow::Result<()> {
     }
 }
 
+fn parse_site(s: &str) -> Result<myohand_master::fitting::Site, String> {
+    match s {
+        "close" => Ok(myohand_master::fitting::Site::Close),
+        "open" => Ok(myohand_master::fitting::Site::Open),
+        _ => Err(format!("\"{s}\": the site is close or open")),
+    }
+}
+
+/// A share: `50%` or `0.5`, within 0..1.
+fn parse_share(s: &str) -> anyhow::Result<f64> {
+    let v = match s.strip_suffix('%') {
+        Some(p) => p.trim().parse::<f64>().map(|x| x / 100.0),
+        None => s.trim().parse::<f64>(),
+    }
+    .map_err(|_| anyhow::anyhow!("\"{s}\" is not a share (50% or 0.5)"))?;
+    if !(0.0..=1.0).contains(&v) {
+        anyhow::bail!("{s} is not a share between 0 and 100 %");
+    }
+    Ok(v)
+}
+
 fn connect(cli: &Cli) -> anyhow::Result<client::Client> {
     if let Some(addr) = &cli.gateway {
         let ascii = myohand_master::cia309_client::AsciiClient::connect(addr, cli.node, cli.token.as_deref())?;
         return Ok(client::Client::gateway(ascii));
     }
-    let link: Box<dyn link::Link> = match (&cli.socketcand, &cli.bus) {
-        (Some(addr), _) => Box::new(link::BusLink::socketcand(addr, "vcan0")?),
-        (_, Some(iface)) => Box::new(link::BusLink::socketcan(iface)?),
+    let link: Box<dyn link::Link> = match (&cli.socketcand, &cli.bus, &cli.slcan) {
+        (Some(addr), _, _) => Box::new(link::BusLink::socketcand(addr, "vcan0")?),
+        (_, Some(iface), _) => Box::new(link::BusLink::socketcan(iface)?),
+        (_, _, Some(port)) => Box::new(link::BusLink::slcan(port, cli.slcan_baud)?),
         _ => Box::new(link::SimLink::new(cli.node)),
     };
     Ok(client::Client::new(link, cli.node))
@@ -300,9 +368,9 @@ fn print_result<T: serde::Serialize + std::fmt::Display>(result: &T, json: bool)
 }
 
 /// `1500ms`, `1.5s` as milliseconds (a CLI value, checked like the dictionary's).
-fn duration_ms(text: &str) -> anyhow::Result<u64> {
+fn duration_ms(flag: &str, text: &str) -> anyhow::Result<u64> {
     let e = myohand_od::by_name("grip.timeout").expect("a time entry");
-    let raw = e.sub.parse_value(text, (1, 600_000)).map_err(|err| anyhow::anyhow!("--duration {text}: {err}"))?;
+    let raw = e.sub.parse_value(text, (1, 600_000)).map_err(|err| anyhow::anyhow!("--{flag} {text}: {err}"))?;
     Ok(raw as u64)
 }
 
@@ -353,12 +421,47 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             println!("the defaults take effect at the next reset of node {} (the access key is kept)", cli.node);
         }
         Command::Monitor { duration, every, csv } => {
-            let ms = duration_ms(duration)?;
-            let every_ms = duration_ms(every)?;
+            let ms = duration_ms("duration", duration)?;
+            let every_ms = duration_ms("every", every)?;
             let mut c = connect(&cli)?;
             let n = bench::monitor(&mut c, ms, every_ms, csv.as_deref())?;
             if let Some(p) = csv {
                 eprintln!("recorded {n} samples in {}", p.display());
+            }
+        }
+        Command::Fit {
+            calibrate,
+            train,
+            positions,
+            rest,
+            contraction,
+            target,
+            train_for,
+            yes,
+            profile,
+            duration,
+            json,
+        } => {
+            let target = parse_share(target)?;
+            let o = fit::Options {
+                calibrate: *calibrate,
+                train: *train,
+                positions: *positions as usize,
+                rest_ms: duration_ms("rest", rest)?,
+                contract_ms: duration_ms("contraction", contraction)?,
+                target,
+                train_ms: duration_ms("train-for", train_for)?,
+                yes: *yes,
+                profile: profile.clone(),
+                key_file: cli.key_file.clone(),
+                duration_ms: duration_ms("duration", duration)?,
+                json: *json,
+            };
+            let mut c = connect(&cli)?;
+            let outcome = fit::run(&mut c, &o)?;
+            print_result(&outcome, *json)?;
+            if let Some(why) = &outcome.failure {
+                anyhow::bail!("the calibration gave no proposal: {why}");
             }
         }
         Command::Test { which } => {
@@ -425,7 +528,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 _ if value.is_some() => anyhow::bail!("`grip {action}` takes no value"),
                 _ => {}
             }
-            let ms = duration_ms(duration)?;
+            let ms = duration_ms("duration", duration)?;
             let mut c = connect(&cli)?;
             commands::grip(&mut c, code, speed, ap, force, ms)?;
             print_result(&commands::status(&mut c)?, *json)?;
@@ -433,7 +536,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Demo { out } => demo::run(cli.node, out)?,
         Command::Log { action } => match action {
             LogCommand::Record { file, duration, start } => {
-                let ms = duration_ms(duration)?;
+                let ms = duration_ms("duration", duration)?;
                 let c = connect(&cli)?;
                 let mut rec = log::Recorder::new(c.into_link()?);
                 if *start {

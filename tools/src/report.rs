@@ -121,54 +121,9 @@ impl fmt::Display for ScanRow {
     }
 }
 
-/// `test closing-time`.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct ClosingTime {
-    pub closing_time_s: f64,
-    pub from_aperture_mm: f64,
-    pub paper_target_s: f64,
-    pub meets_paper: bool,
-    pub note: &'static str,
-}
-
-impl fmt::Display for ClosingTime {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(
-            f,
-            "closing time {:.3} s from {:.0} mm to contact ({} the paper's < {} s; {})",
-            self.closing_time_s,
-            self.from_aperture_mm,
-            if self.meets_paper { "meets" } else { "misses" },
-            self.paper_target_s,
-            self.note
-        )
-    }
-}
-
-/// `test grip-force`.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct GripForce {
-    pub peak_force_n: f64,
-    pub held_force_n: f64,
-    pub peak_current_a: f64,
-    pub final_state: &'static str,
-    pub samples: usize,
-    pub plots: Vec<String>,
-}
-
-impl fmt::Display for GripForce {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(
-            f,
-            "peak force {:.1} N, held {:.1} N, peak current {:.2} A ({} samples)",
-            self.peak_force_n, self.held_force_n, self.peak_current_a, self.samples
-        )?;
-        for p in &self.plots {
-            write!(f, "\n  {p}")?;
-        }
-        Ok(())
-    }
-}
+/// `test closing-time` and `test grip-force`: the master library's results (the gateway's
+/// fitting page shows the same).
+pub use myohand_master::bench::{ClosingTime, GripForce};
 
 #[cfg(test)]
 mod tests {

@@ -192,3 +192,16 @@ fn scan_through_another_309_3_gateway_without_our_extension() {
     assert_eq!(found[0]["device_type"], 0x191);
     assert_eq!(found[0]["serial"], 0x104, "hex answers read: {out}");
 }
+
+#[test]
+fn fit_reads_the_levels_through_the_gateway() {
+    let gw = ServedGateway::start(None, None);
+    gw.patient.contract(myohand_sim::patient::Effort { close: 0.0, open: 0.8, ramp_ms: 0 }).unwrap();
+    let (code, out, err) = myohand(&gw, &["fit", "--duration", "1s"], &[]);
+    assert_eq!(code, 0, "{err}");
+    // By SDO through the gateway (it keeps the bus); 80 % on the open site: 20 + 560 = 580,
+    // +/- 5 % of noise, less what a few seconds of fatigue take (0.8 % a second).
+    let levels = myohand_tests::fit_levels(&out);
+    assert!(levels.len() >= 5, "{out}");
+    assert!(levels.iter().all(|&(c, o)| c < 100 && (500..=610).contains(&o)), "{levels:?}");
+}

@@ -204,3 +204,64 @@ fn a_reader_that_stops_early_ends_the_tool_quietly() {
     child.wait().unwrap();
     assert!(!err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn fit_in_a_pipe_prints_a_line_per_sample_and_calibrates_the_simulated_patient() {
+    // The live view: a line per EMG sample (TPDO4, every 10 ms) for its duration.
+    let o = myohand(&["fit", "--duration", "1s"], None);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = String::from_utf8_lossy(&o.stdout);
+    let lines = out.lines().filter(|l| l.contains(" close ") && l.contains("per mille")).count();
+    assert!((80..=120).contains(&lines), "{lines} samples in 1 s:\n{out}");
+
+    // The calibration: each step in the lines, then the figures and the proposal, written
+    // only with --yes (and the key).
+    let o = myohand(&["fit", "--calibrate", "--positions", "2"], None);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.contains("[1 of 26] arm hanging at the side: relax completely"), "{out}");
+    assert!(out.contains("[26 of 26] elbow bent at 90 degrees: relax"), "{out}");
+    assert!(out.contains("proposal: close dead zone"), "{out}");
+    assert!(out.contains("the proposal is NOT written"), "{out}");
+    let e = err(&["fit", "--calibrate", "--positions", "2", "--yes"], None);
+    assert!(e.contains("access key"), "{e}");
+    let v = ok_json(&["fit", "--calibrate", "--positions", "2", "--yes", "--json"], Some("0x4D594F48"));
+    assert_eq!(v["written"], true);
+    let dz = v["figures"]["proposal"]["dead_zone_close"].as_u64().unwrap();
+    let rest = v["figures"]["close"]["rest_max"].as_u64().unwrap();
+    assert!(dz > rest, "{v}");
+}
+
+#[test]
+fn fit_training_scores_the_simulated_patient_and_bad_fit_options_are_refused() {
+    let v = ok_json(&["fit", "--train", "open", "--train-for", "5s", "--json"], None);
+    assert_eq!(v["training"]["site"], "open");
+    let pct = v["training"]["percent"].as_f64().unwrap();
+    assert!(pct > 80.0, "the simulated patient aims at the band's middle: {v}");
+    // Saved with the calibration it belongs to: refused without one, added to the file's.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("patient.toml");
+    let f = file.to_str().unwrap();
+    let e = err(&["fit", "--train", "open", "--train-for", "2s", "--profile", f], None);
+    assert!(e.contains("calibrate first"), "{e}");
+    assert!(!file.exists(), "nothing saved");
+    ok_json(&["fit", "--calibrate", "--positions", "2", "--yes", "--json", "--profile", f], Some("0x4D594F48"));
+    ok_json(&["fit", "--train", "close", "--train-for", "2s", "--json", "--profile", f], None);
+    let text = std::fs::read_to_string(&file).unwrap();
+    let p: toml::Value = toml::from_str(&text).unwrap();
+    let fitting = &p["fitting"];
+    assert_eq!(fitting["written"].as_bool(), Some(true), "{text}");
+    assert_eq!(fitting["training"].as_array().map(|t| t.len()), Some(1), "{text}");
+    assert_eq!(fitting["training"][0]["site"].as_str(), Some("close"));
+    // And the profile imports: the record is the clinical record's, not a setting.
+    let o = myohand(&["profile", "import", f, "--yes"], Some("0x4D594F48"));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(err(&["fit", "--target", "150%"], None).contains("not a share between 0 and 100 %"));
+    assert!(err(&["fit", "--rest", "5 parsecs"], None).contains("--rest 5 parsecs"));
+    for bad in
+        [&["fit", "--positions", "4"][..], &["fit", "--train", "elbow"], &["fit", "--calibrate", "--train", "open"]]
+    {
+        let o = myohand(bad, None);
+        assert_eq!(o.status.code(), Some(2), "{bad:?}: {}", String::from_utf8_lossy(&o.stderr));
+    }
+}

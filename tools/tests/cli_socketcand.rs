@@ -1,19 +1,11 @@
 //! `myohand --socketcand` against a simulated hand served in real time: settings persist
 //! from one command to the next, as on a real hand.
 
-use std::process::Command;
-
 use myohand_tests::ServedHand;
 
 fn myohand(port: u16, args: &[&str]) -> (bool, String, String) {
     let addr = format!("127.0.0.1:{port}");
-    let o = Command::new(env!("CARGO_BIN_EXE_myohand"))
-        .args(["--socketcand", &addr])
-        .args(args)
-        .env("MYOHAND_KEY", "0x4D594F48")
-        .output()
-        .unwrap();
-    (o.status.success(), String::from_utf8_lossy(&o.stdout).into(), String::from_utf8_lossy(&o.stderr).into())
+    myohand_tests::run_cli(env!("CARGO_BIN_EXE_myohand"), &["--socketcand", &addr], args)
 }
 
 #[test]
@@ -50,59 +42,60 @@ fn monitor_on_a_terminal_is_full_screen_and_q_ends_it_with_the_terminal_restored
     // A real pseudo-terminal (util-linux `script`), the hand in real time: the monitor takes
     // the alternate screen, draws the hand, ends at `q` long before its 60 s, and gives the
     // terminal back (leaves the alternate screen, shows the cursor).
-    use std::io::{Read, Write};
-    use std::process::Stdio;
     use std::time::{Duration, Instant};
     let hand = ServedHand::start(16);
     let cmd = format!(
-        "stty rows 30 cols 100; exec {} --socketcand 127.0.0.1:{} monitor --duration 60s --every 100ms",
+        "{} --socketcand 127.0.0.1:{} monitor --duration 60s --every 100ms",
         env!("CARGO_BIN_EXE_myohand"),
         hand.port
     );
-    let mut child = Command::new("script")
-        .args(["-qefc", &cmd, "/dev/null"])
-        .env("TERM", "xterm-256color")
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("util-linux `script` (bsdutils)");
-    let mut out = child.stdout.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel::<Vec<u8>>();
-    std::thread::spawn(move || {
-        let mut buf = [0u8; 4096];
-        while let Ok(n) = out.read(&mut buf) {
-            if n == 0 || tx.send(buf[..n].to_vec()).is_err() {
-                break;
-            }
-        }
-    });
     let start = Instant::now();
-    let mut seen = Vec::new();
-    let text = |b: &[u8]| String::from_utf8_lossy(b).to_string();
-    // (ratatui moves the cursor over blanks: words, not phrases, are in the stream.)
-    while !text(&seen).contains("aperture") {
-        assert!(start.elapsed() < Duration::from_secs(15), "no screen drawn:\n{}", text(&seen));
-        if let Ok(b) = rx.recv_timeout(Duration::from_millis(100)) {
-            seen.extend(b);
-        }
-    }
-    let drawn = text(&seen);
+    let mut pty = myohand_tests::Pty::spawn(&cmd, &[]);
+    pty.wait_for(0, &["aperture"], 15);
+    let drawn = pty.text();
     assert!(drawn.contains("\x1b[?1049h"), "the alternate screen is taken");
     assert!(drawn.contains("myohand node 16") && drawn.contains("aperture"), "{drawn}");
-    child.stdin.as_mut().unwrap().write_all(b"q").unwrap();
-    let asked = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        assert!(asked.elapsed() < Duration::from_secs(10), "`q` did not end the monitor");
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    while let Ok(b) = rx.recv_timeout(Duration::from_millis(300)) {
-        seen.extend(b);
-    }
-    let all = text(&seen);
+    pty.send(b"q");
+    let status = pty.wait_exit(10);
+    let all = pty.text();
     assert!(status.success(), "exit {status}:\n{all}");
     assert!(start.elapsed() < Duration::from_secs(40), "ended by `q`, not by its duration");
     assert!(all.contains("\x1b[?1049l") && all.contains("\x1b[?25h"), "the terminal is given back");
+}
+
+#[test]
+fn fit_shows_the_patients_contraction_live_over_socketcand() {
+    let hand = ServedHand::start(16);
+    hand.patient.contract(myohand_sim::patient::Effort { close: 0.8, open: 0.0, ramp_ms: 0 }).unwrap();
+    let (ok, out, err) = myohand(hand.port, &["fit", "--duration", "1s"]);
+    assert!(ok, "{err}");
+    let levels = myohand_tests::fit_levels(&out);
+    // TPDO4 every 10 ms; 80 % of MVC on the close site: 25 + 640 = 665 counts, +/- 5 % of
+    // noise, less what a few seconds of fatigue take (0.8 % a second).
+    assert!(levels.len() >= 50, "{} samples in 1 s:\n{out}", levels.len());
+    assert!(levels.iter().all(|&(c, o)| (580..=700).contains(&c) && o < 100), "{levels:?}");
+}
+
+#[test]
+fn fit_on_a_terminal_moves_a_threshold_by_key_runs_the_calibration_and_ends_at_q() {
+    // The built-in simulated hand and patient, paced to real time on a terminal.
+    let hand = ServedHand::start(16);
+    let cmd = format!("{} --socketcand 127.0.0.1:{} fit", env!("CARGO_BIN_EXE_myohand"), hand.port);
+    let mut pty = myohand_tests::Pty::spawn(&cmd, &[("MYOHAND_KEY", "0x4D594F48")]);
+    pty.wait_for(0, &["myohand", "fit", "thresholds"], 15);
+    // Up: the close dead zone from 80 to 85 counts, written to the hand with its limits.
+    let at = pty.seen.len();
+    pty.send(b"\x1b[A");
+    pty.wait_for(at, &["85", "limits"], 10);
+    let (ok, out, err) = myohand(hand.port, &["get", "emg.dead-zone.close", "--json"]);
+    assert!(ok, "{err}");
+    assert_eq!(serde_json::from_str::<serde_json::Value>(&out).unwrap()["value"].as_f64(), Some(85.0));
+    // c: the calibration's first step, read out.
+    let at = pty.seen.len();
+    pty.send(b"c");
+    pty.wait_for(at, &["calibration:", "relax", "completely"], 10);
+    pty.send(b"q");
+    let status = pty.wait_exit(10);
+    assert!(status.success(), "exit {status}:\n{}", pty.text());
+    assert!(pty.text().contains("\x1b[?1049l"), "the terminal is given back");
 }
