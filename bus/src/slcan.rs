@@ -78,32 +78,16 @@ fn hex(s: &str) -> Result<u32, LineError> {
     u32::from_str_radix(s, 16).map_err(|_| LineError::Hex(s.into()))
 }
 
-/// A frame line's body after its letter: `IIILDD..[TTTT]`; the frame and its timestamp.
+/// A frame line's body after its letter: `IIILDD..[TTTT]`; the frame and its timestamp
+/// (`myohand_wire::slcan`, which the firmware's PIL link shares).
 fn frame_body(body: &str) -> Result<(CanFrame, Option<u16>), LineError> {
-    if body.len() < 4 || !body.is_ascii() {
-        return Err(LineError::Hex(body.into()));
-    }
-    let id = hex(&body[..3])?;
-    if id > 0x7FF {
-        return Err(LineError::Identifier(id));
-    }
-    let len = hex(&body[3..4])? as u8;
-    if len > 8 {
-        return Err(LineError::Length(len));
-    }
-    let rest = &body[4..];
-    let want = len as usize * 2;
-    let (data, stamp) = match rest.len() {
-        n if n == want => (rest, None),
-        n if n == want + 4 => (&rest[..want], Some(hex(&rest[want..])? as u16)),
-        got => return Err(LineError::Data { got, want }),
-    };
-    let mut bytes = [0u8; 8];
-    for (i, b) in bytes.iter_mut().take(len as usize).enumerate() {
-        *b = hex(&data[2 * i..2 * i + 2])? as u8;
-    }
-    let f = CanFrame::new(id as u16, &bytes[..len as usize]).ok_or(LineError::Identifier(id))?;
-    Ok((f, stamp))
+    use myohand_wire::slcan::{parse_body, FrameLineError};
+    parse_body(body.as_bytes()).map_err(|e| match e {
+        FrameLineError::Hex => LineError::Hex(body.into()),
+        FrameLineError::Identifier(id) => LineError::Identifier(id),
+        FrameLineError::Length(n) => LineError::Length(n),
+        FrameLineError::Data { got, want } => LineError::Data { got, want },
+    })
 }
 
 /// Parses one command line (without its CR).
@@ -137,13 +121,9 @@ pub fn parse(line: &str) -> Result<Command, LineError> {
 
 /// A frame as a line: `tIIILDD..` (and the timestamp, ms modulo 60,000), CR.
 pub fn frame_line(f: &CanFrame, stamp_ms: Option<u64>) -> String {
-    let mut s = format!("t{:03X}{:X}", f.id(), f.len());
-    for b in f.data() {
-        s.push_str(&format!("{b:02X}"));
-    }
-    if let Some(ms) = stamp_ms {
-        s.push_str(&format!("{:04X}", ms % 60_000));
-    }
+    let mut out = [0u8; myohand_wire::slcan::MAX_FRAME_LINE];
+    let n = myohand_wire::slcan::write_line(f, stamp_ms, &mut out);
+    let mut s: String = out[..n].iter().map(|&b| b as char).collect();
     s.push('\r');
     s
 }

@@ -21,6 +21,8 @@
 //! - [`access_key`]: the prosthetist's key (0x2F00) behind which the fitting is locked.
 //! - [`hand`]: the hand application (grip, force, stall, thermal, battery, EMG, watchdog,
 //!   usage statistics 0x2700), kept apart from the CANopen services it runs on.
+//! - [`pil`]: the processor-in-the-loop link to a host plant (the PIL image, `myohand-pil`);
+//!   [`budget`]: the budget workloads both machines run.
 //! - [`values`]: the dictionary's values, derived from `myohand-od`.
 //! - [`frame`], [`abort`]: CAN frames and SDO abort codes, from `myohand-wire`, the typed
 //!   wire layer every frame here is built and read with.
@@ -33,6 +35,7 @@
 
 pub mod access_key;
 pub mod bit_timing;
+pub mod budget;
 pub mod emcy;
 pub mod flash;
 pub mod hand;
@@ -41,6 +44,7 @@ pub mod lss;
 pub mod nmt;
 pub mod node;
 pub mod pdo;
+pub mod pil;
 pub mod sdo;
 pub mod storage;
 pub mod values;

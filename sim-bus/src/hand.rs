@@ -2,6 +2,7 @@
 //! the plant, ticked at 1 kHz.
 
 use myohand_device::hand::{Drive, Hand, HandHooks};
+use myohand_device::pil::Status;
 use myohand_device::{CanFrame, Event, Node, NvmDevice};
 
 use crate::plant::{Plant, PlantParams, SUBSTEPS};
@@ -43,8 +44,8 @@ pub struct SimHand<D: NvmDevice> {
     /// a real-time shell then answers frames between the parts, as a microcontroller's
     /// interrupts would, instead of after the whole of it.
     pub defer_physics: bool,
-    /// The physics still to run for the last tick: its time, the drive, steps left.
-    physics: Option<(u64, i16, bool, u32)>,
+    /// The physics still to run for the last tick.
+    physics: Physics,
     /// Drives the plant's simulated patient from another thread ([`SimHand::attach_patient`]).
     patient_remote: Option<crate::patient::Remote>,
 }
@@ -65,7 +66,7 @@ impl<D: NvmDevice> SimHand<D> {
             next_tick_us: 0,
             hooks: HandHooks,
             defer_physics: false,
-            physics: None,
+            physics: Physics::default(),
             patient_remote: None,
         }
     }
@@ -89,43 +90,14 @@ impl<D: NvmDevice> SimHand<D> {
 
     /// Runs up to `steps` integration steps of the last tick's physics; whether some remain.
     pub fn advance_physics(&mut self, steps: u32) -> bool {
-        let Some((t, duty, brake, left)) = self.physics else { return false };
-        let n = steps.min(left);
-        for _ in 0..n {
-            self.plant.substep(TICK_US as f64 * 1e-6 / SUBSTEPS as f64, duty, brake);
-        }
-        if n < left {
-            self.physics = Some((t, duty, brake, left - n));
-            return true;
-        }
-        self.physics = None;
-        self.plant.end_step(TICK_US as f64 * 1e-6);
-        self.after_physics(t);
-        false
-    }
-
-    /// The tick at `t` fully stepped: the observations and the trace.
-    fn after_physics(&mut self, t: u64) {
-        if let Some(o) = self.observed.as_mut() {
-            let (peak, lateral) = self.plant.take_peak_force_n();
-            if peak > o.peak_true_force_n || o.peak_true_force_n == 0.0 {
-                o.peak_true_force_n = peak;
-                let setting = if lateral { self.node.of::<0x2100, 2>() } else { self.node.of::<0x2100, 1>() };
-                o.max_force_setting_n = setting as f64 / 10.0;
+        match self.physics.advance(&mut self.plant, steps) {
+            Stepped::Pending => true,
+            Stepped::Idle => false,
+            Stepped::Done(t) => {
+                let status = Status::of(&self.node);
+                observe(&mut self.plant, &mut self.observed, &mut self.trace, &self.drive, &status, t);
+                false
             }
-            o.peak_estimated_force_n = o.peak_estimated_force_n.max(self.node.of::<0x2001, 4>() as f64 / 10.0);
-        }
-        if let Some(tr) = self.trace.as_mut() {
-            tr.push(TracePoint {
-                t_us: t,
-                aperture_mm: self.plant.aperture_mm(),
-                force_n: self.plant.grip_force_n,
-                current_a: self.plant.current_a,
-                duty_permille: self.drive.duty_permille,
-                estimated_force_n: self.node.of::<0x2001, 4>() as f64 / 10.0,
-                state: self.node.of::<0x2001, 1>() as u8,
-                faults: self.node.of::<0x2001, 9>(),
-            });
         }
     }
 
@@ -133,6 +105,76 @@ impl<D: NvmDevice> SimHand<D> {
     /// lacks (the test's mistake, not the hand's).
     pub fn status(&self, sub: u8) -> u32 {
         self.node.get(0x2001, sub).unwrap_or_else(|| panic!("0x2001 has no sub {sub}"))
+    }
+}
+
+/// The physics of the last tick, run at once or in parts: its time, the drive, steps left.
+#[derive(Debug, Default)]
+pub(crate) struct Physics(Option<(u64, i16, bool, u32)>);
+
+pub(crate) enum Stepped {
+    /// Nothing to run.
+    Idle,
+    /// Steps remain.
+    Pending,
+    /// The tick at this time is fully stepped.
+    Done(u64),
+}
+
+impl Physics {
+    /// The tick at `t` drives the plant with `drive` (its trip threshold armed).
+    pub(crate) fn start(&mut self, plant: &mut Plant, t: u64, drive: &Drive) {
+        let trip_a = if drive.trip_ma == Drive::NO_TRIP { f64::INFINITY } else { drive.trip_ma as f64 / 1000.0 };
+        plant.set_trip(drive.duty_permille, trip_a);
+        self.0 = Some((t, drive.duty_permille, drive.brake, SUBSTEPS));
+    }
+
+    pub(crate) fn advance(&mut self, plant: &mut Plant, steps: u32) -> Stepped {
+        let Some((t, duty, brake, left)) = self.0 else { return Stepped::Idle };
+        let n = steps.min(left);
+        for _ in 0..n {
+            plant.substep(TICK_US as f64 * 1e-6 / SUBSTEPS as f64, duty, brake);
+        }
+        if n < left {
+            self.0 = Some((t, duty, brake, left - n));
+            return Stepped::Pending;
+        }
+        self.0 = None;
+        plant.end_step(TICK_US as f64 * 1e-6);
+        Stepped::Done(t)
+    }
+}
+
+/// A tick at `t` fully stepped: the observations (the true force's peak against the tuned
+/// maximum of its grip mode, the hand's estimate) and the trace, from the plant and the
+/// hand's status.
+pub(crate) fn observe(
+    plant: &mut Plant,
+    observed: &mut Option<Observed>,
+    trace: &mut Option<Vec<TracePoint>>,
+    drive: &Drive,
+    status: &Status,
+    t: u64,
+) {
+    if let Some(o) = observed.as_mut() {
+        let (peak, lateral) = plant.take_peak_force_n();
+        if peak > o.peak_true_force_n || o.peak_true_force_n == 0.0 {
+            o.peak_true_force_n = peak;
+            o.max_force_setting_n = status.max_force[lateral as usize] as f64 / 10.0;
+        }
+        o.peak_estimated_force_n = o.peak_estimated_force_n.max(status.force as f64 / 10.0);
+    }
+    if let Some(tr) = trace.as_mut() {
+        tr.push(TracePoint {
+            t_us: t,
+            aperture_mm: plant.aperture_mm(),
+            force_n: plant.grip_force_n,
+            current_a: plant.current_a,
+            duty_permille: drive.duty_permille,
+            estimated_force_n: status.force as f64 / 10.0,
+            state: status.state as u8,
+            faults: status.faults,
+        });
     }
 }
 
@@ -157,10 +199,7 @@ impl<D: NvmDevice + 'static> Device for SimHand<D> {
             self.pump_events(t);
             let s = self.plant.sensors();
             self.drive = self.hand.tick(t, &s, &mut self.node);
-            let trip_a =
-                if self.drive.trip_ma == Drive::NO_TRIP { f64::INFINITY } else { self.drive.trip_ma as f64 / 1000.0 };
-            self.plant.set_trip(self.drive.duty_permille, trip_a);
-            self.physics = Some((t, self.drive.duty_permille, self.drive.brake, SUBSTEPS));
+            self.physics.start(&mut self.plant, t, &self.drive);
             if !self.defer_physics {
                 self.advance_physics(SUBSTEPS);
             }

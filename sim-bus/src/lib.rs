@@ -7,6 +7,7 @@
 //! - [`serve`]: the simulated hand served in real time on any bus backend.
 //! - [`nvm_file`]: the hand's flash kept in a file.
 //! - [`patient`]: the simulated patient's two muscle sites and the EMG they give.
+//! - [`pil`]: processor-in-the-loop, the firmware on an emulated Cortex-M4F driving the plant.
 //!
 //! A frame reaches the simulated hand from the bus at [`hand::SimHand`]'s `Device` side,
 //! which gives it to the firmware's node (`myohand_device::Node::handle_frame`); the hand's
@@ -19,6 +20,7 @@
 pub mod hand;
 pub mod nvm_file;
 pub mod patient;
+pub mod pil;
 pub mod plant;
 pub mod scenario;
 pub mod serve;

@@ -32,6 +32,14 @@ struct Args {
     /// `myohand --slcan PATH`, opens it) or a serial device (a null-modem line to the host).
     #[arg(long, value_name = "pty|DEVICE", conflicts_with = "bus")]
     slcan: Option<String>,
+    /// Run the firmware itself on an emulated Cortex-M4F (qemu-system-arm, the PIL image
+    /// `myohand-pil`) driving the simulated plant in lock-step, bridged to --slcan or --bus
+    /// (the image: --pil-image, by default the release build's).
+    #[arg(long)]
+    pil: bool,
+    /// The PIL image (ELF) for --pil.
+    #[arg(long, value_name = "ELF", requires = "pil")]
+    pil_image: Option<PathBuf>,
     /// The serial device's baud rate (--slcan DEVICE).
     #[arg(long, default_value_t = 115_200)]
     slcan_baud: u32,
@@ -135,6 +143,36 @@ fn write_trace(path: &std::path::Path, trace: &[myohand_sim::hand::TracePoint]) 
     w.flush()
 }
 
+/// --pil: the firmware on the emulated target, bridged to --slcan or --bus.
+fn serve_pil(args: &Args, image: &std::path::Path, plant: PlantParams, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
+    use myohand_bus::slcan::AdapterBus;
+    let mut hand = myohand_sim::pil::PilHand::start(image, plant, args.serial as u64)?;
+    let served = match (&args.slcan, &args.bus) {
+        (Some(spec), _) => {
+            let bus = if spec == "pty" { AdapterBus::pty() } else { AdapterBus::serial(spec, args.slcan_baud) }
+                .with_context(|| format!("opening SLCAN {spec}"))?;
+            let path = bus.slave_path.clone().unwrap_or_else(|| spec.clone());
+            eprintln!(
+                "myohand-sim: the firmware on an emulated Cortex-M4F ({}), node 16, behind an SLCAN adapter on {path} (python-can: interface='slcan', channel='{path}'; myohand --slcan {path})",
+                image.display()
+            );
+            serve::run_pil(&mut hand, bus, stop)?
+        }
+        (None, Some(iface)) => {
+            let bus = myohand_bus::canbus::Reconnecting::open(iface)
+                .with_context(|| format!("SocketCAN {iface} (is it up?)"))?;
+            eprintln!(
+                "myohand-sim: the firmware on an emulated Cortex-M4F ({}), node 16, on SocketCAN {iface}",
+                image.display()
+            );
+            serve::run_pil(&mut hand, bus, stop)?
+        }
+        (None, None) => anyhow::bail!("--pil serves on --slcan pty|DEVICE or --bus IFACE"),
+    };
+    eprintln!("myohand-sim: stopped ({} frames; target boots {:?})", served.frames, hand.boots);
+    Ok(())
+}
+
 /// The simulated patient of --patient, --emg and --emg-stdin, if any.
 fn patient(args: &Args) -> anyhow::Result<Option<myohand_sim::patient::Remote>> {
     use myohand_sim::patient::{Command, Remote};
@@ -217,6 +255,10 @@ fn go<D: NvmDevice + 'static>(
         let (_, summary) = serve::run_socketcan_scenario(&opts, nvm, iface, stop, Some(s))?;
         let summary = summary.context("the scenario's summary")?;
         return print_summary(&summary, args.json);
+    }
+    if args.pil {
+        let image = args.pil_image.clone().unwrap_or_else(myohand_sim::pil::default_image);
+        return serve_pil(args, &image, opts.plant, stop);
     }
     if let Some(spec) = &args.slcan {
         use myohand_bus::slcan::AdapterBus;

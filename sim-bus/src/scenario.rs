@@ -375,15 +375,19 @@ const STATE_NAMES: [&str; 6] = ["holding", "opening", "closing", "gripping", "st
 
 impl Summary {
     pub fn of<D: myohand_device::NvmDevice>(node: &myohand_device::Node<D>, observed: Observed) -> Summary {
-        let state = node.of::<0x2001, 1>();
+        Summary::from_status(&myohand_device::pil::Status::of(node), observed)
+    }
+
+    /// The same from the hand's status as a processor-in-the-loop target reports it.
+    pub fn from_status(s: &myohand_device::pil::Status, observed: Observed) -> Summary {
         Summary {
-            state,
-            final_state: STATE_NAMES.get(state as usize).copied().unwrap_or("unknown"),
-            grip_mode: node.of::<0x2001, 2>(),
-            faults: node.of::<0x2001, 9>(),
-            aperture_mm: node.of::<0x2001, 3>() as f64 / 10.0,
-            force_n: node.of::<0x2001, 4>() as f64 / 10.0,
-            grip_cycles: node.of::<0x2700, 1>(),
+            state: s.state,
+            final_state: STATE_NAMES.get(s.state as usize).copied().unwrap_or("unknown"),
+            grip_mode: s.grip_mode,
+            faults: s.faults,
+            aperture_mm: s.aperture as f64 / 10.0,
+            force_n: s.force as f64 / 10.0,
+            grip_cycles: s.grip_cycles,
             observed,
         }
     }
@@ -411,22 +415,52 @@ pub fn run_in_process_traced(s: &Scenario) -> (Summary, Vec<crate::hand::TracePo
 
 fn run(s: &Scenario, traced: bool) -> (Summary, Vec<crate::hand::TracePoint>) {
     use crate::hand::SimHand;
+    let node = s.node_id.unwrap_or(16);
+    let hand = SimHand::new(node, myohand_device::RamNvm::default(), s.plant_params(), 1);
+    run_on(s, hand, traced)
+}
+
+/// A hand a scenario can run on: the firmware in process ([`crate::hand::SimHand`]) or on
+/// the emulated target ([`crate::pil::PilHand`]), on the same plant.
+pub trait ScenarioHand: crate::sim::Device + Sized {
+    fn plant_mut(&mut self) -> &mut Plant;
+    fn observe(&mut self, observed: Observed, traced: bool);
+    /// The summary and the trace of the run so far.
+    fn finish(&mut self) -> (Summary, Vec<crate::hand::TracePoint>);
+}
+
+impl<D: myohand_device::NvmDevice + 'static> ScenarioHand for crate::hand::SimHand<D> {
+    fn plant_mut(&mut self) -> &mut Plant {
+        &mut self.plant
+    }
+    fn observe(&mut self, observed: Observed, traced: bool) {
+        self.observed = Some(observed);
+        self.trace = traced.then(Vec::new);
+    }
+    fn finish(&mut self) -> (Summary, Vec<crate::hand::TracePoint>) {
+        (Summary::of(&self.node, self.observed.take().unwrap_or_default()), self.trace.take().unwrap_or_default())
+    }
+}
+
+/// Runs a scenario on `hand`, on the in-process bus (simulated time), with the master.
+pub fn run_on<H: ScenarioHand>(s: &Scenario, hand: H, traced: bool) -> (Summary, Vec<crate::hand::TracePoint>) {
+    run_on_then(s, hand, traced, |h| h.finish())
+}
+
+/// The same, then `then` on the hand at the run's end (its summary, its own figures).
+pub fn run_on_then<H: ScenarioHand, R>(s: &Scenario, mut hand: H, traced: bool, then: impl FnOnce(&mut H) -> R) -> R {
     use crate::sim::{Master, Sim};
-    type Hand = SimHand<myohand_device::RamNvm>;
     let node = s.node_id.unwrap_or(16);
     let mut sim = Sim::new(1_000_000);
-    let mut hand = SimHand::new(node, myohand_device::RamNvm::default(), s.plant_params(), 1);
-    hand.observed = Some(Observed::default());
-    hand.trace = traced.then(Vec::new);
+    hand.observe(Observed::default(), traced);
     let hand = sim.add(Box::new(hand));
     let master = sim.add(Box::new(Master::new(1, Some(100))));
     for t in 0..=s.duration_ms {
         for f in s.frames_at(t, node) {
             sim.get::<Master>(master).expect("master").send_at(t * 1000, f);
         }
-        s.apply_plant(t, &mut sim.get::<Hand>(hand).expect("hand").plant);
+        s.apply_plant(t, sim.get::<H>(hand).expect("hand").plant_mut());
         sim.run_until((t + 1) * 1000);
     }
-    let h = sim.get::<Hand>(hand).expect("hand");
-    (Summary::of(&h.node, h.observed.take().unwrap_or_default()), h.trace.take().unwrap_or_default())
+    then(sim.get::<H>(hand).expect("hand"))
 }

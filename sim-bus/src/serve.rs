@@ -461,3 +461,59 @@ impl Drop for Background {
         }
     }
 }
+
+/// The hand on the emulated target ([`crate::pil::PilHand`]) bridged to a bus backend (an
+/// SLCAN adapter's pty, SocketCAN) until `stop`: python-canopen and `myohand` talk to the
+/// firmware on the target through it. The hand's time is the lock-step's, one control tick
+/// after another as fast as the emulator serves them and never ahead of real time (under
+/// TCG a tick takes a few ms of real time: the hand's clock runs slower than the wall's,
+/// which the bus's peers see as a slow hand, never as a wrong one). Frames from the bus
+/// reach the target at the hand's time of their arrival.
+pub fn run_pil<B: CanBus>(
+    hand: &mut crate::pil::PilHand,
+    mut bus: B,
+    stop: Arc<AtomicBool>,
+) -> Result<Served, BusError> {
+    let start = Instant::now();
+    let mut now = 0u64;
+    let mut served = Served::default();
+    let mut pending: std::collections::VecDeque<myohand_device::CanFrame> = Default::default();
+    while !stop.load(Ordering::SeqCst) && hand.failure.is_none() {
+        let ahead = now.saturating_sub(start.elapsed().as_micros() as u64);
+        let mut wait = Duration::from_micros(ahead);
+        loop {
+            match bus.recv(wait) {
+                Ok(Some(Received { event: BusEvent::Frame(f), .. })) => {
+                    served.frames += 1;
+                    hand.handle_frame(now, &f);
+                }
+                Ok(Some(Received { event: BusEvent::Error(_), .. })) => {}
+                Ok(None) | Err(BusError::Down(_)) | Err(BusError::BusOff) => break,
+                Err(e) => return Err(e),
+            }
+            wait = Duration::ZERO;
+        }
+        hand.handle_timeout(now);
+        while let Some(f) = hand.poll_transmit() {
+            pending.push_back(f);
+        }
+        while let Some(f) = pending.front() {
+            match bus.send(f) {
+                Ok(()) => {
+                    served.frames += 1;
+                    pending.pop_front();
+                }
+                Err(BusError::QueueFull) => break,
+                Err(BusError::Down(_)) | Err(BusError::BusOff) => {
+                    pending.pop_front();
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        now += crate::hand::TICK_US;
+    }
+    if let Some(f) = &hand.failure {
+        eprintln!("myohand-sim: the target failed: {f}");
+    }
+    Ok(served)
+}

@@ -46,6 +46,7 @@ def main():
     ap.add_argument("--channel", default="vcan0")
     ap.add_argument("--host", default="127.0.0.1")
     ap.add_argument("--port", type=int, default=29536)
+    ap.add_argument("--only", default="", help="comma-separated checks to run (all by default)")
     a = ap.parse_args()
 
     net = canopen.Network()
@@ -159,7 +160,8 @@ def main():
               sdo_block_download_and_upload, sdo_abort_codes, locked_entry_without_key,
               pdo_configuration_of_the_remote_node, emcy_on_master_heartbeat_loss,
               store_with_the_standard_signature]:
-        scenario(s)
+        if not a.only or s.__name__ in a.only.split(","):
+            scenario(s)
     net.disconnect()
     failed = sum(1 for _, e in results if e)
     print(f"python-canopen {canopen.__version__}: {len(results) - failed} passed, {failed} failed")

@@ -49,6 +49,47 @@ impl SlcanHand {
     }
 }
 
+/// The firmware itself on the emulated Cortex-M4F (`myohand-pil` in qemu-system-arm, the
+/// plant here in lock-step) behind an SLCAN adapter on a pty: python-can's `slcan`
+/// interface and `myohand --slcan PATH` reach it through the bridge. Stopped when dropped.
+pub struct PilSlcanHand {
+    pub path: String,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<JoinHandle<Option<String>>>,
+}
+
+impl PilSlcanHand {
+    pub fn start() -> PilSlcanHand {
+        let image = myohand_sim::pil::default_image();
+        let mut hand =
+            myohand_sim::pil::PilHand::start(&image, Default::default(), 7).unwrap_or_else(|e| panic!("{e}"));
+        let bus = myohand_bus::slcan::AdapterBus::pty().expect("a pty");
+        let path = bus.slave_path.clone().expect("a pty has a path");
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let s = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let r = serve::run_pil(&mut hand, bus, s);
+            hand.failure.clone().or_else(|| r.err().map(|e| e.to_string()))
+        });
+        PilSlcanHand { path, stop, thread: Some(thread) }
+    }
+
+    /// Stops the bridge: the target's failure, if it had one.
+    pub fn stop(mut self) -> Option<String> {
+        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        self.thread.take().and_then(|t| t.join().expect("the bridge's thread"))
+    }
+}
+
+impl Drop for PilSlcanHand {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
 /// A simulated hand behind an in-process `myohand-gateway` (its tokio shell on the
 /// real-time hub), with the CiA 309-3 interface on a free port.
 pub struct ServedGateway {

@@ -36,3 +36,20 @@ fn python_canopen_drives_the_hand_through_python_cans_slcan_interface() {
     assert!(out.status.success(), "python-canopen over slcan failed (pyserial installed? tools/setup):\n{text}");
     assert!(text.contains("9 passed, 0 failed"), "{text}");
 }
+
+#[test]
+fn python_canopen_drives_the_firmware_on_the_emulated_target_through_the_bridge() {
+    // Processor-in-the-loop: the firmware on QEMU's Cortex-M4F, the plant on the host in
+    // lock-step, the bus through an SLCAN adapter on a pty. The same nine checks.
+    let hand = myohand_tests::PilSlcanHand::start();
+    let out = Command::new(python())
+        .arg(root().join("tests/python/interop_node.py"))
+        .arg(root().join("od/myohand.eds"))
+        .args(["--interface", "slcan", "--channel", &hand.path])
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {}: {e}; run tools/setup", python()));
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert_eq!(hand.stop(), None, "the target ran throughout");
+    assert!(out.status.success(), "python-canopen against the target failed:\n{text}");
+    assert!(text.contains("9 passed, 0 failed"), "{text}");
+}

@@ -52,3 +52,22 @@ fn an_slcan_port_that_is_not_there_is_a_clear_error() {
     assert!(!ok);
     assert!(err.contains("cannot open the SLCAN adapter /dev/nonexistent-slcan"), "{err}");
 }
+
+#[test]
+fn myohand_tunes_the_firmware_on_the_emulated_target_through_the_bridge() {
+    // The firmware on QEMU's Cortex-M4F behind an SLCAN adapter (myohand_sim::pil): a
+    // setting written, read back by the next command, refused out of range.
+    let hand = myohand_tests::PilSlcanHand::start();
+    let (ok, out, err) = myohand(&hand.path, &["set", "grip.max-force.lateral", "25.5N"]);
+    assert!(ok, "{out}{err}");
+    let (ok, out, err) = myohand(&hand.path, &["get", "grip.max-force.lateral", "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["value"].as_f64(), Some(25.5), "{out}");
+    let (ok, _, err) = myohand(&hand.path, &["set", "grip.max-force.lateral", "900N"]);
+    assert!(!ok, "out of range refused");
+    assert!(err.contains("out of range: allowed 5 to 100 N"), "{err}");
+    let (ok, out, _) = myohand(&hand.path, &["get", "grip.max-force.lateral", "--json"]);
+    assert!(ok && out.contains("25.5"), "unchanged: {out}");
+    assert_eq!(hand.stop(), None, "the target ran throughout");
+}

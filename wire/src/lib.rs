@@ -12,7 +12,8 @@
 //! - [`abort`]: SDO abort codes, with their meaning in words;
 //! - [`nmt`]: NMT commands, states and the error-control (heartbeat, boot-up) frame;
 //! - [`emcy`]: the emergency message;
-//! - [`lss`]: LSS addresses and the configuration services a slave handles itself.
+//! - [`lss`]: LSS addresses and the configuration services a slave handles itself;
+//! - [`slcan`]: SLCAN (Lawicel ASCII) frame lines, for adapters and the PIL link.
 //!
 //! The hand's own PDOs (grip command, status) are declared with the dictionary, in
 //! `myohand_od::pdo`. `canopen-rs` stays behind this crate: no type of it is in an API here.
@@ -26,6 +27,7 @@ pub mod frame;
 pub mod lss;
 pub mod nmt;
 pub mod sdo;
+pub mod slcan;
 
 pub use abort::AbortCode;
 pub use frame::CanFrame;
