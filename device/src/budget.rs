@@ -60,6 +60,11 @@ pub struct Bench {
     pub hand: Hand,
     now: u64,
     i: u32,
+    /// The frames the workloads feed, built once: the master's heartbeat, a close command,
+    /// an SDO read (0x2100:1) and write (0x1017).
+    heartbeat: CanFrame,
+    close: CanFrame,
+    sdo: [CanFrame; 2],
     /// Folds every result in, so that nothing is optimised away.
     pub sink: usize,
 }
@@ -78,7 +83,14 @@ impl Bench {
         while node.poll_transmit().is_some() {}
         while node.poll_event().is_some() {}
         let hand = Hand::new(&node);
-        Bench { node, hand, now: 0, i: 0, sink: 0 }
+        let cmd = GripCommand::new(myohand_od::table::command::CLOSE);
+        let close = CanFrame::new(rpdo1_cob_id(16), &cmd.encode()).expect("8 bytes");
+        let read = CanFrame::full(0x610, SdoRequest::InitiateUpload { at: Address::new(0x2100, 1) }.encode());
+        let heartbeat = Expedited::sized(&1000u16.to_le_bytes()).expect("2 bytes");
+        let write =
+            SdoRequest::InitiateDownload { at: Address::new(0x1017, 0), download: Download::Expedited(heartbeat) };
+        let sdo = [read, CanFrame::full(0x610, write.encode())];
+        Bench { node, hand, now: 0, i: 0, heartbeat: CanFrame::full_len(0x701, [0x05]), close, sdo, sink: 0 }
     }
 
     /// One run of `w`.
@@ -89,7 +101,7 @@ impl Bench {
             Workload::Tick => {
                 self.now += 1000;
                 if i % 100 == 0 {
-                    node.handle_frame(self.now, &CanFrame::full_len(0x701, [0x05]), &mut ());
+                    node.handle_frame(self.now, &self.heartbeat, &mut ());
                 }
                 node.handle_timeout(self.now);
                 while let Some(f) = node.poll_transmit() {
@@ -100,10 +112,8 @@ impl Bench {
             Workload::Control => {
                 self.now += 1000;
                 if i % 50 == 0 {
-                    let cmd = GripCommand::new(myohand_od::table::command::CLOSE);
-                    let close = CanFrame::new(rpdo1_cob_id(16), &cmd.encode()).expect("8 bytes");
-                    node.handle_frame(self.now, &close, &mut HandHooks);
-                    node.handle_frame(self.now, &CanFrame::full_len(0x701, [0x05]), &mut HandHooks);
+                    node.handle_frame(self.now, &self.close, &mut HandHooks);
+                    node.handle_frame(self.now, &self.heartbeat, &mut HandHooks);
                 }
                 node.handle_timeout(self.now);
                 while let Some(e) = node.poll_event() {
@@ -127,17 +137,7 @@ impl Bench {
                 }
             }
             Workload::Sdo => {
-                let f = if i % 2 == 0 {
-                    CanFrame::full(0x610, SdoRequest::InitiateUpload { at: Address::new(0x2100, 1) }.encode())
-                } else {
-                    let heartbeat = Expedited::sized(&1000u16.to_le_bytes()).expect("2 bytes");
-                    let req = SdoRequest::InitiateDownload {
-                        at: Address::new(0x1017, 0),
-                        download: Download::Expedited(heartbeat),
-                    };
-                    CanFrame::full(0x610, req.encode())
-                };
-                node.handle_frame(self.now, &f, &mut ());
+                node.handle_frame(self.now, &self.sdo[i as usize % 2], &mut ());
                 while let Some(f) = node.poll_transmit() {
                     self.sink += f.len();
                 }

@@ -742,6 +742,44 @@ mod tests {
     }
 
     #[test]
+    fn the_target_serves_each_request_with_its_frames_then_one_terminal_line() {
+        use crate::hand::Hand;
+        let mut node = Node::new(16, crate::RamNvm::default(), 0);
+        let mut hand = Hand::new(&node);
+        let mut out = std::vec::Vec::new();
+        let mut t = Target::boot(&mut node, &mut hand, ResetCause::PowerOn, &mut |a| out.push(a));
+        // The boot: its cause, the boot-up frame, done with the first heartbeat's time.
+        assert_eq!(out[0], Answer::Boot(ResetCause::PowerOn));
+        assert_eq!(out[1], Answer::Frame(CanFrame::full_len(0x710, [0])));
+        assert!(matches!(out.last(), Some(Answer::Done { next_timeout: Some(_) })));
+        let serve = |t: &mut Target<'_, crate::RamNvm>, line: &[u8]| {
+            let mut out = std::vec::Vec::new();
+            let action = t.serve(Ok(line), &mut |a| out.push(a));
+            (action, out)
+        };
+        // An SDO read at 1 ms: its answer, then done.
+        assert_eq!(serve(&mut t, b"@3E8").0, Action::None);
+        let (action, out) = serve(&mut t, b"t61084001100000000000");
+        assert_eq!(action, Action::None);
+        assert!(matches!(out[0], Answer::Frame(f) if f.id() == 0x590), "{out:?}");
+        assert!(matches!(out[1], Answer::Done { .. }));
+        // A tick on plausible sensors: the drive (at rest: off) and the watchdog fed.
+        let (action, out) = serve(&mut t, b"k5,352,320,32,2B,0,0,0");
+        assert_eq!(action, Action::Feed);
+        let Some(Answer::Tick(r)) = out.last() else { panic!("{out:?}") };
+        assert_eq!(r.drive.duty_permille, 0);
+        assert_eq!(r.status, Status::of(t.node));
+        // Time going back, and a bad line: refused, counted, nothing served.
+        assert_eq!(serve(&mut t, b"@0"), (Action::None, vec![Answer::Refused]));
+        assert_eq!(serve(&mut t, b"zz"), (Action::None, vec![Answer::Refused]));
+        assert_eq!(t.refused, 2);
+        // The board's own requests come back as actions, unanswered here.
+        assert_eq!(serve(&mut t, b"?"), (Action::Figures, vec![]));
+        assert_eq!(serve(&mut t, b"W2,64"), (Action::Workload(Workload::Control, 100), vec![]));
+        assert_eq!(serve(&mut t, b"!h"), (Action::Inject(Inject::Hang), vec![]));
+    }
+
+    #[test]
     fn refused_lines_name_their_fault() {
         assert_eq!(Request::parse(b""), Err(LinkError::Empty));
         assert_eq!(Request::parse(b"x"), Err(LinkError::Unknown(b'x')));

@@ -220,3 +220,34 @@ fn malformed_lines_on_the_link_are_refused_and_lose_nothing() {
     assert_eq!((hand.status.state, hand.status.faults), (status.state, status.faults));
     assert_eq!(hand.boots, vec![ResetCause::PowerOn], "no reset");
 }
+
+/// Lock-step: the target's time is the host's, so a run is the same tick for tick whatever
+/// the host's load (here both cores kept busy through the second run).
+#[test]
+fn a_run_on_the_target_is_the_same_tick_for_tick_under_load() {
+    let text = "name = \"close on a ball\"\nduration_ms = 800\n[[step]]\nat_ms = 0\nnmt_start = true\n\
+                [[step]]\nat_ms = 50\nobject = { size_mm = 60.0, stiffness_n_per_mm = 3.0 }\n\
+                command = { code = 4, force_dn = 200 }\nrepeat_every_ms = 100\nuntil_ms = 800\n";
+    let s = Scenario::parse(text).unwrap();
+    let quiet = run_on(&s, target(s.plant_params()), true);
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let burners: Vec<_> = (0..2)
+        .map(|_| {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut x = 1u64;
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                }
+                x
+            })
+        })
+        .collect();
+    let loaded = run_on(&s, target(s.plant_params()), true);
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    burners.into_iter().for_each(|b| drop(b.join()));
+    assert!(quiet.1.len() >= 800, "every tick traced: {}", quiet.1.len());
+    assert!(quiet.0.observed.peak_true_force_n > 5.0, "a grip happened: {:?}", quiet.0);
+    assert_eq!(quiet.1, loaded.1, "the same trace, tick for tick");
+    assert_eq!(quiet.0, loaded.0);
+}
