@@ -24,6 +24,40 @@ const BEL: u8 = 0x07;
 /// The bit rates of `S0`-`S8`, bit/s.
 pub const BITRATES: [u32; 9] = [10_000, 20_000, 50_000, 100_000, 125_000, 250_000, 500_000, 800_000, 1_000_000];
 
+/// The status flags an adapter answers `F` with (Lawicel's `Fxx`, read and cleared): bit 0
+/// the receive queue full, 1 the transmit queue full, 2 error warning, 3 data overrun, 5 error
+/// passive, 6 arbitration lost, 7 a bus error.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct StatusFlags(pub u8);
+
+impl StatusFlags {
+    pub const RX_FULL: u8 = 1 << 0;
+    pub const TX_FULL: u8 = 1 << 1;
+    pub const ERROR_WARNING: u8 = 1 << 2;
+    pub const DATA_OVERRUN: u8 = 1 << 3;
+    pub const ERROR_PASSIVE: u8 = 1 << 5;
+    pub const ARBITRATION_LOST: u8 = 1 << 6;
+    pub const BUS_ERROR: u8 = 1 << 7;
+
+    /// What the flags say happened, as the bus's error kinds (arbitration lost is normal
+    /// CAN traffic, not an error): frames lost, the error counters past the warning or the
+    /// passive level, a protocol error on the bus.
+    pub fn kinds(self) -> Vec<crate::canbus::BusErrorKind> {
+        use crate::canbus::BusErrorKind;
+        let mut k = vec![];
+        if self.0 & (Self::RX_FULL | Self::TX_FULL | Self::DATA_OVERRUN) != 0 {
+            k.push(BusErrorKind::Overflow);
+        }
+        if self.0 & (Self::ERROR_WARNING | Self::ERROR_PASSIVE) != 0 {
+            k.push(BusErrorKind::ErrorPassive);
+        }
+        if self.0 & Self::BUS_ERROR != 0 {
+            k.push(BusErrorKind::Protocol);
+        }
+        k
+    }
+}
+
 /// Why a line is refused.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum LineError {
@@ -83,7 +117,7 @@ fn hex(s: &str) -> Result<u32, LineError> {
 fn frame_body(body: &str) -> Result<(CanFrame, Option<u16>), LineError> {
     use myohand_wire::slcan::{parse_body, FrameLineError};
     parse_body(body.as_bytes()).map_err(|e| match e {
-        FrameLineError::Hex => LineError::Hex(body.into()),
+        FrameLineError::Hex { from, to } => LineError::Hex(body.get(from..to).unwrap_or(body).into()),
         FrameLineError::Identifier(id) => LineError::Identifier(id),
         FrameLineError::Length(n) => LineError::Length(n),
         FrameLineError::Data { got, want } => LineError::Data { got, want },
@@ -182,6 +216,8 @@ pub struct Adapter {
     /// Lines refused (BEL answered), for the shell's log.
     pub refused: u64,
     pub last_error: Option<LineError>,
+    /// The status flags since the host last read them (`F`), which clears them.
+    pub flags: StatusFlags,
 }
 
 impl Default for Adapter {
@@ -200,6 +236,7 @@ impl Adapter {
             bitrate: 1_000_000,
             refused: 0,
             last_error: None,
+            flags: StatusFlags::default(),
         }
     }
 
@@ -241,7 +278,10 @@ impl Adapter {
                 return Ok(b"z\r".to_vec());
             }
             Command::Frame(_) => return Err(LineError::Closed),
-            Command::Status => return Ok(b"F00\r".to_vec()),
+            Command::Status => {
+                let f = std::mem::take(&mut self.flags);
+                return Ok(format!("F{:02X}\r", f.0).into_bytes());
+            }
             Command::Version => return Ok(b"V1013\r".to_vec()),
             Command::SerialNumber => return Ok(b"NMYO1\r".to_vec()),
         }
@@ -262,6 +302,8 @@ pub enum HostEvent {
     Done,
     /// A command refused (BEL).
     Refused,
+    /// The adapter's status flags (the answer to `F`).
+    Status(StatusFlags),
     /// A line that is no answer and no frame (the adapter's or the line's fault).
     Bad(LineError),
 }
@@ -288,8 +330,12 @@ impl Host {
                     Ok((f, _)) => HostEvent::Frame(f),
                     Err(e) => HostEvent::Bad(e),
                 },
-                // Version, serial and status answers.
-                Ok(l) if l.starts_with(['V', 'v', 'N', 'F']) => HostEvent::Done,
+                Ok(l) if l.starts_with('F') => match hex(&l[1..]) {
+                    Ok(f) if l.len() == 3 => HostEvent::Status(StatusFlags(f as u8)),
+                    _ => HostEvent::Bad(LineError::Hex(l[1..].into())),
+                },
+                // Version and serial answers.
+                Ok(l) if l.starts_with(['V', 'v', 'N']) => HostEvent::Done,
                 Ok(l) if l.starts_with(['T', 'r', 'R']) => HostEvent::Bad(LineError::Unsupported),
                 Ok(l) => HostEvent::Bad(LineError::Unknown(l.chars().next().unwrap_or('?'))),
                 Err(LineError::Bel) => HostEvent::Refused,
@@ -433,7 +479,15 @@ pub struct SlcanBus {
     t0: std::time::Instant,
     /// Refusals and bad lines from the adapter.
     pub errors: u64,
+    /// The status flags' last poll (`F`, every [`STATUS_POLL`]), whether its answer is still
+    /// due, and whether the adapter answers it at all (one that refuses it is not asked again).
+    polled: std::time::Instant,
+    status_due: bool,
+    status_supported: bool,
 }
+
+/// How often [`SlcanBus`] asks its adapter for the status flags.
+pub const STATUS_POLL: std::time::Duration = std::time::Duration::from_millis(250);
 
 impl SlcanBus {
     pub fn open(port: Port, bitrate: u32) -> Result<SlcanBus, crate::canbus::BusError> {
@@ -446,6 +500,9 @@ impl SlcanBus {
             pending: Default::default(),
             t0: std::time::Instant::now(),
             errors: 0,
+            polled: std::time::Instant::now(),
+            status_due: false,
+            status_supported: true,
         };
         b.connect().map_err(crate::canbus::BusError::Io)?;
         Ok(b)
@@ -456,7 +513,21 @@ impl SlcanBus {
         s.write_all(Host::opening(self.bitrate).expect("checked at open").as_bytes())?;
         self.stream = Some(s);
         self.host = Host::default();
+        self.status_due = false;
         Ok(())
+    }
+
+    /// Asks for the status flags when a poll is due (their answer comes as any line does).
+    fn poll_status(&mut self) -> Result<(), crate::canbus::BusError> {
+        // An answer lost on the line is asked for again after a few polls' time.
+        let waited = self.polled.elapsed();
+        if !self.status_supported || waited < STATUS_POLL || (self.status_due && waited < 4 * STATUS_POLL) {
+            return Ok(());
+        }
+        self.polled = std::time::Instant::now();
+        self.status_due = true;
+        let r = self.stream()?.write_all(b"F\r");
+        r.map_err(|_| self.lost())
     }
 
     fn stream(&mut self) -> Result<&mut Stream, crate::canbus::BusError> {
@@ -492,6 +563,18 @@ impl SlcanBus {
             let event = match e {
                 HostEvent::Frame(f) => BusEvent::Frame(f),
                 HostEvent::Done => continue,
+                HostEvent::Status(flags) => {
+                    self.status_due = false;
+                    for kind in flags.kinds() {
+                        self.pending.push_back(Received { at_us, event: BusEvent::Error(kind) });
+                    }
+                    continue;
+                }
+                // A refusal while the flags are asked for: an adapter without `F`.
+                HostEvent::Refused if std::mem::take(&mut self.status_due) => {
+                    self.status_supported = false;
+                    continue;
+                }
                 HostEvent::Refused | HostEvent::Bad(_) => {
                     self.errors += 1;
                     BusEvent::Error(BusErrorKind::Protocol)
@@ -519,8 +602,9 @@ impl crate::canbus::CanBus for SlcanBus {
             if let Some(r) = self.pending.pop_front() {
                 return Ok(Some(r));
             }
-            let left = end.saturating_duration_since(std::time::Instant::now());
-            if !self.pump(left)? && left.is_zero() {
+            self.poll_status()?;
+            let left = end.saturating_duration_since(std::time::Instant::now()).min(STATUS_POLL);
+            if !self.pump(left)? && std::time::Instant::now() >= end {
                 return Ok(None);
             }
             if std::time::Instant::now() >= end && self.pending.is_empty() {
@@ -665,8 +749,16 @@ impl AdapterBus {
     fn write(&mut self, b: &[u8]) {
         use std::io::Write;
         // A host that does not read (or is not there) loses the line, as a real adapter's
-        // full USB buffer does; the bus side never blocks on it.
-        let _ = self.io.write_all(b);
+        // full USB buffer does, and the status flags say so; the bus side never blocks on it.
+        if self.io.write_all(b).is_err() {
+            self.adapter.flags.0 |= StatusFlags::RX_FULL | StatusFlags::DATA_OVERRUN;
+        }
+    }
+
+    /// Raises status flags, for the host's next `F` (a shell that saw its controller's
+    /// error counters rise, a test).
+    pub fn raise(&mut self, flags: u8) {
+        self.adapter.flags.0 |= flags;
     }
 }
 
@@ -808,7 +900,7 @@ mod tests {
     fn a_host_hears_frames_answers_and_refusals() {
         let mut h = Host::default();
         let mut out = vec![];
-        h.receive(b"\rz\r\x07t71010507D0\rV1013\rT1234567800\rtXYZ\r", &mut out);
+        h.receive(b"\rz\r\x07t71010507D0\rV1013\rT1234567800\rtXYZ\rF24\rFG\r", &mut out);
         assert_eq!(
             out,
             vec![
@@ -819,6 +911,8 @@ mod tests {
                 HostEvent::Done,
                 HostEvent::Bad(LineError::Unsupported),
                 HostEvent::Bad(LineError::Hex("XYZ".into())),
+                HostEvent::Status(StatusFlags(0x24)),
+                HostEvent::Bad(LineError::Hex("G".into())),
             ]
         );
         assert_eq!(Host::opening(1_000_000).unwrap(), "C\rS8\rZ0\rO\r");
@@ -846,6 +940,77 @@ mod tests {
         let got = (0..100).find_map(|_| host.recv(Duration::from_millis(10)).unwrap().and_then(|r| r.frame().copied()));
         assert_eq!(got, Some(f(0x590, &[0x43, 0x18, 0x10, 4, 7, 0, 0, 0])));
         assert_eq!(host.errors, 0);
+    }
+
+    #[test]
+    fn status_flags_are_read_cleared_and_heard_as_the_bus_errors_they_are() {
+        use crate::canbus::{BusErrorKind, BusEvent, CanBus};
+        use std::time::Duration;
+        // The adapter's answer: its flags, cleared by the reading.
+        let mut a = Adapter::new();
+        a.flags = StatusFlags(StatusFlags::ERROR_PASSIVE | StatusFlags::DATA_OVERRUN);
+        let mut out = vec![];
+        a.receive(b"F\rF\r", &mut out);
+        assert_eq!(out, vec![AdapterAction::Reply(b"F28\r".to_vec()), AdapterAction::Reply(b"F00\r".to_vec())]);
+        assert_eq!(StatusFlags(StatusFlags::ARBITRATION_LOST).kinds(), vec![], "arbitration lost is no error");
+        assert_eq!(StatusFlags(StatusFlags::BUS_ERROR).kinds(), vec![BusErrorKind::Protocol]);
+        // Over a pty: the host polls the flags, and hears error passive once, when raised.
+        let mut adapter = AdapterBus::pty().unwrap();
+        let path = adapter.slave_path.clone().unwrap();
+        let mut host = SlcanBus::open(Port::parse(&path, 115_200), 1_000_000).unwrap();
+        let mut heard = vec![];
+        let listen = |adapter: &mut AdapterBus, host: &mut SlcanBus, ms: u64| {
+            let end = std::time::Instant::now() + Duration::from_millis(ms);
+            let mut kinds = vec![];
+            while std::time::Instant::now() < end {
+                adapter.recv(Duration::from_millis(5)).unwrap();
+                if let Some(r) = host.recv(Duration::from_millis(5)).unwrap() {
+                    if let BusEvent::Error(k) = r.event {
+                        kinds.push(k);
+                    }
+                }
+            }
+            kinds
+        };
+        heard.extend(listen(&mut adapter, &mut host, 700));
+        assert_eq!(heard, vec![], "no flags, no errors");
+        adapter.raise(StatusFlags::ERROR_PASSIVE);
+        let heard = listen(&mut adapter, &mut host, 1200);
+        assert_eq!(heard, vec![BusErrorKind::ErrorPassive], "heard once: reading cleared it");
+        assert_eq!(host.errors, 0);
+    }
+
+    #[test]
+    fn a_host_stops_asking_an_adapter_that_refuses_the_status_command() {
+        use crate::canbus::CanBus;
+        use std::io::{Read, Write};
+        use std::time::Duration;
+        // An adapter without `F`: every other command done (CR), `F` refused (BEL).
+        let pty = nix::pty::openpty(None, None).unwrap();
+        raw_mode(&pty.slave, 115_200).unwrap();
+        let path = nix::unistd::ttyname(&pty.slave).unwrap().display().to_string();
+        let mut io = std::fs::File::from(pty.master);
+        set_nonblocking(&io).unwrap();
+        let mut host = SlcanBus::open(Port::parse(&path, 115_200), 1_000_000).unwrap();
+        let mut asked = 0;
+        let end = std::time::Instant::now() + Duration::from_millis(1500);
+        while std::time::Instant::now() < end {
+            let mut buf = [0u8; 256];
+            if let Ok(n) = io.read(&mut buf) {
+                for line in buf[..n].split(|&b| b == b'\r').filter(|l| !l.is_empty()) {
+                    if line == b"F" {
+                        asked += 1;
+                        io.write_all(&[BEL]).unwrap();
+                    } else {
+                        io.write_all(b"\r").unwrap();
+                    }
+                }
+            }
+            assert!(host.recv(Duration::from_millis(5)).unwrap().is_none(), "nothing heard");
+        }
+        assert_eq!(asked, 1, "asked once, then never again");
+        assert_eq!(host.errors, 0, "the refusal is no bus error");
+        drop(pty.slave);
     }
 
     proptest::proptest! {

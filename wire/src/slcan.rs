@@ -11,8 +11,12 @@ pub const MAX_FRAME_LINE: usize = 1 + 3 + 1 + 16 + 4;
 /// Why a frame line's body is not a frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FrameLineError {
-    /// Too short, not ASCII, or a character that is not a hex digit.
-    Hex,
+    /// Too short, not ASCII, or a character that is not a hex digit: the offending digits'
+    /// place in the body, `from..to`.
+    Hex {
+        from: usize,
+        to: usize,
+    },
     Identifier(u32),
     Length(u8),
     /// The data has `got` hex digits where the length says `want` (or `want` + 4 with a
@@ -23,46 +27,50 @@ pub enum FrameLineError {
     },
 }
 
-fn nibble(b: u8) -> Result<u8, FrameLineError> {
+fn nibble(b: u8) -> Option<u8> {
     match b {
-        b'0'..=b'9' => Ok(b - b'0'),
-        b'a'..=b'f' => Ok(b - b'a' + 10),
-        b'A'..=b'F' => Ok(b - b'A' + 10),
-        _ => Err(FrameLineError::Hex),
+        b'0'..=b'9' => Some(b - b'0'),
+        b'a'..=b'f' => Some(b - b'a' + 10),
+        b'A'..=b'F' => Some(b - b'A' + 10),
+        _ => None,
     }
 }
 
-/// A run of hex digits as a number (at most 8 digits).
-pub fn hex(digits: &[u8]) -> Result<u32, FrameLineError> {
+/// A run of hex digits as a number (1 to 8 digits).
+pub fn hex(digits: &[u8]) -> Option<u32> {
     if digits.is_empty() || digits.len() > 8 {
-        return Err(FrameLineError::Hex);
+        return None;
     }
-    digits.iter().try_fold(0u32, |acc, &b| Ok(acc << 4 | nibble(b)? as u32))
+    digits.iter().try_fold(0u32, |acc, &b| Some(acc << 4 | nibble(b)? as u32))
+}
+
+/// The digits of `body[from..to]`, or the error naming them.
+fn digits(body: &[u8], from: usize, to: usize) -> Result<u32, FrameLineError> {
+    hex(&body[from..to]).ok_or(FrameLineError::Hex { from, to })
 }
 
 /// A frame line's body after its `t`: `IIILDD..[TTTT]`; the frame and its timestamp (ms).
 pub fn parse_body(body: &[u8]) -> Result<(CanFrame, Option<u16>), FrameLineError> {
-    if body.len() < 4 {
-        return Err(FrameLineError::Hex);
+    if body.len() < 4 || !body.is_ascii() {
+        return Err(FrameLineError::Hex { from: 0, to: body.len() });
     }
-    let id = hex(&body[..3])?;
+    let id = digits(body, 0, 3)?;
     if id > 0x7FF {
         return Err(FrameLineError::Identifier(id));
     }
-    let len = hex(&body[3..4])? as u8;
+    let len = digits(body, 3, 4)? as u8;
     if len > 8 {
         return Err(FrameLineError::Length(len));
     }
-    let rest = &body[4..];
     let want = len as usize * 2;
-    let (data, stamp) = match rest.len() {
-        n if n == want => (rest, None),
-        n if n == want + 4 => (&rest[..want], Some(hex(&rest[want..])? as u16)),
+    let stamp = match body.len() - 4 {
+        n if n == want => None,
+        n if n == want + 4 => Some(digits(body, 4 + want, body.len())? as u16),
         got => return Err(FrameLineError::Data { got, want }),
     };
     let mut bytes = [0u8; 8];
     for (i, b) in bytes.iter_mut().take(len as usize).enumerate() {
-        *b = hex(&data[2 * i..2 * i + 2])? as u8;
+        *b = digits(body, 4 + 2 * i, 6 + 2 * i)? as u8;
     }
     let f = CanFrame::new(id as u16, &bytes[..len as usize]).ok_or(FrameLineError::Identifier(id))?;
     Ok((f, stamp))
@@ -109,9 +117,10 @@ mod tests {
         assert_eq!(parse_body(b"80010"), Err(FrameLineError::Identifier(0x800)));
         assert_eq!(parse_body(b"7009"), Err(FrameLineError::Length(9)));
         assert_eq!(parse_body(b"70010"), Err(FrameLineError::Data { got: 1, want: 2 }));
-        assert_eq!(parse_body(b"70G0"), Err(FrameLineError::Hex));
-        assert_eq!(parse_body(b"701"), Err(FrameLineError::Hex));
-        assert_eq!(parse_body(b"7001 0"), Err(FrameLineError::Hex));
+        assert_eq!(parse_body(b"70G0"), Err(FrameLineError::Hex { from: 0, to: 3 }));
+        assert_eq!(parse_body(b"701"), Err(FrameLineError::Hex { from: 0, to: 3 }));
+        assert_eq!(parse_body(b"7001 0"), Err(FrameLineError::Hex { from: 4, to: 6 }));
+        assert_eq!(parse_body(b"1001GG"), Err(FrameLineError::Hex { from: 4, to: 6 }));
     }
 
     proptest! {
