@@ -226,8 +226,8 @@ fn deliver<D: NvmDevice + 'static>(
 
 /// Sends what the hand has to send, in order; a full transmit queue keeps the rest for the
 /// next round (up to 256 frames, the oldest dropped past that, as a controller's queue).
-fn flush<D: NvmDevice + 'static, B: CanBus>(
-    hand: &mut SimHand<D>,
+fn flush<B: CanBus>(
+    hand: &mut impl crate::sim::Device,
     bus: &mut B,
     pending: &mut std::collections::VecDeque<myohand_device::CanFrame>,
     served: &mut Served,
@@ -494,22 +494,7 @@ pub fn run_pil<B: CanBus>(
             wait = Duration::ZERO;
         }
         hand.handle_timeout(now);
-        while let Some(f) = hand.poll_transmit() {
-            pending.push_back(f);
-        }
-        while let Some(f) = pending.front() {
-            match bus.send(f) {
-                Ok(()) => {
-                    served.frames += 1;
-                    pending.pop_front();
-                }
-                Err(BusError::QueueFull) => break,
-                Err(BusError::Down(_)) | Err(BusError::BusOff) => {
-                    pending.pop_front();
-                }
-                Err(e) => return Err(e),
-            }
-        }
+        flush(hand, &mut bus, &mut pending, &mut served)?;
         now += crate::hand::TICK_US;
     }
     if let Some(f) = &hand.failure {

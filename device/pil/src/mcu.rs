@@ -292,7 +292,9 @@ fn main() -> ! {
     paint_stack();
     let mut target = Target::boot(node, hand, cause, &mut |a| send(&a));
     let mut lines = Lines::default();
-    let queue = cortex_m::singleton!(QUEUE: heapless_queue::Queue = heapless_queue::Queue::new()).expect("once");
+    // The answers to one request, kept until its measurement ends: the node's transmit
+    // queue (48) and a terminal line, with room to spare.
+    let queue = cortex_m::singleton!(QUEUE: heapless::Vec<Answer, 52> = heapless::Vec::new()).expect("once");
     let (mut requests, mut max_counts) = (0u32, 0u32);
     let mut healthy = true;
     loop {
@@ -306,7 +308,13 @@ fn main() -> ! {
         // The answers are sent after the measurement; at most the node's queue of frames.
         let answers = &mut *queue;
         answers.clear();
-        let action = target.serve(line, &mut |a| answers.push(a));
+        // Past the capacity (never: the node's queue is smaller), an answer is sent at once.
+        let mut keep = |a: Answer| {
+            if let Err(a) = answers.push(a) {
+                send(&a);
+            }
+        };
+        let action = target.serve(line, &mut keep);
         let counts = Clock::elapsed(t0, clock.now()) as u32;
         requests = requests.saturating_add(1);
         max_counts = max_counts.max(counts);
@@ -319,7 +327,7 @@ fn main() -> ! {
             Action::None => {}
             Action::Figures => {
                 let (stack_bytes, stack_used_bytes) = stack_used();
-                answers.push(Answer::Figures(Figures {
+                keep(Answer::Figures(Figures {
                     clock_hz: CLOCK_HZ,
                     requests,
                     max_request_counts: max_counts,
@@ -332,47 +340,12 @@ fn main() -> ! {
             }
             Action::Workload(w, n) => {
                 let counts = workload(&clock, w, n);
-                answers.push(Answer::Workload { workload: w, runs: n, counts });
+                keep(Answer::Workload { workload: w, runs: n, counts });
             }
             Action::Inject(Inject::Hang) => hang(),
             Action::Inject(Inject::Panic) => panic!("injected"),
             Action::Inject(Inject::HardFault) => cortex_m::asm::udf(),
         }
-        answers.drain(send);
-    }
-}
-
-/// The answers to one request, kept until its measurement ends.
-mod heapless_queue {
-    use myohand_device::pil::Answer;
-
-    /// The node's transmit queue (48) and a terminal line, with room to spare.
-    const N: usize = 52;
-
-    pub struct Queue {
-        items: [Option<Answer>; N],
-        len: usize,
-    }
-
-    impl Queue {
-        pub const fn new() -> Queue {
-            Queue { items: [None; N], len: 0 }
-        }
-        pub fn clear(&mut self) {
-            self.len = 0;
-        }
-        pub fn push(&mut self, a: Answer) {
-            if self.len < N {
-                self.items[self.len] = Some(a);
-                self.len += 1;
-            } else {
-                // Past the capacity (never: the node's queue is smaller), sent at once.
-                super::send(&a);
-            }
-        }
-        pub fn drain(&mut self, mut f: impl FnMut(&Answer)) {
-            self.items[..self.len].iter().flatten().for_each(&mut f);
-            self.len = 0;
-        }
+        answers.iter().for_each(send);
     }
 }
