@@ -56,7 +56,7 @@ fn gateway(token: Option<&str>) -> (Killed, u16) {
 /// chromedriver on a free port, and a headless Chromium session through it.
 async fn browser(downloads: &Path) -> (Killed, Client) {
     for exe in ["/usr/bin/chromium", "/usr/bin/chromedriver"] {
-        assert!(Path::new(exe).exists(), "{exe} is missing: tools/setup installs chromium and chromium-driver");
+        assert!(Path::new(exe).exists(), "{exe} is missing: tools/setup --tests installs chromium and chromium-driver");
     }
     let port = free_port();
     let driver = Killed(
@@ -171,8 +171,8 @@ async fn screenshot(c: &Client, name: &str) {
 /// axe-core's WCAG 2 A and AA rules on the page as it is: no violation.
 async fn accessible(c: &Client, view: &str) {
     let axe = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/npm/node_modules/axe-core/axe.min.js");
-    let src =
-        std::fs::read_to_string(&axe).unwrap_or_else(|_| panic!("{}: tools/setup installs axe-core", axe.display()));
+    let src = std::fs::read_to_string(&axe)
+        .unwrap_or_else(|_| panic!("{}: tools/setup --tests installs axe-core", axe.display()));
     c.execute(&src, vec![]).await.unwrap();
     let result = c
         .execute_async(

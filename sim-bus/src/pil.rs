@@ -37,7 +37,7 @@ const ANSWER_TIMEOUT: Duration = Duration::from_secs(30);
 /// Why the target cannot go on.
 #[derive(Debug, thiserror::Error)]
 pub enum PilError {
-    #[error("cannot start {qemu}: {source} (tools/setup installs qemu-system-arm)")]
+    #[error("cannot start {qemu}: {source} (tools/setup --tests installs qemu-system-arm)")]
     Spawn { qemu: String, source: std::io::Error },
     #[error("the PIL image {0} is missing: cargo build --release --target thumbv7em-none-eabihf -p myohand-pil")]
     NoImage(PathBuf),

@@ -3,7 +3,7 @@
 //! with the in-process runs, the force limit holds on the plant's true force, and the crash
 //! handlers and the watchdog put the hand in its safe state on the target itself.
 //!
-//! Needs `qemu-system-arm` and the PIL image (tools/setup; tools/test-all builds it).
+//! Needs `qemu-system-arm` and the PIL image (tools/setup --tests; tools/test-all builds it).
 
 use myohand_device::hand::ResetCause;
 use myohand_device::pil::{Answer, Inject, SafeBy};

@@ -175,9 +175,10 @@ pub fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace").to_path_buf()
 }
 
-/// The Python interpreter with the peers installed (`tools/setup`).
+/// The Python interpreter with the peers installed: `MYOHAND_PYTHON`, else `tools/python`,
+/// which runs the virtual environment `tools/setup --tests` makes under `target/py`.
 pub fn python() -> String {
-    std::env::var("MYOHAND_PYTHON").unwrap_or_else(|_| "python3".into())
+    std::env::var("MYOHAND_PYTHON").unwrap_or_else(|_| root().join("tools/python").display().to_string())
 }
 
 /// The floor of a request over a socket between two processes: a process that answers each

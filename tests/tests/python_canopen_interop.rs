@@ -14,11 +14,11 @@ fn interop(connection: &[&str]) -> String {
         .arg(root().join("od/myohand.eds"))
         .args(connection)
         .output()
-        .unwrap_or_else(|e| panic!("cannot run {}: {e}; run tools/setup", python()));
+        .unwrap_or_else(|e| panic!("cannot run {}: {e}; run tools/setup --tests", python()));
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(
         out.status.success(),
-        "python-canopen failed (canopen, python-can, pyserial installed? tools/setup):\n{text}"
+        "python-canopen failed (canopen, python-can, pyserial installed? tools/setup --tests):\n{text}"
     );
     text
 }

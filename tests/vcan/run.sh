@@ -4,7 +4,7 @@
 # and python-can as the peers, can-utils' cansend injecting malformed frames and candump
 # recording what crosses. Ends with "vcan: N passed, N failed".
 set -u
-py=${MYOHAND_PYTHON:-python3}
+py=${MYOHAND_PYTHON:-tools/python}
 sim=${MYOHAND_SIM:-target/debug/myohand-sim}
 dump=/tmp/vcan-candump.log
 tool=${MYOHAND_TOOL:-target/debug/myohand}

@@ -1,6 +1,6 @@
 //! Interoperability: python-canopen (an implementation nobody here wrote) imports the EDS
 //! and finds every entry of the declaration with its name, type, access, default and limits.
-//! `tools/setup` installs python-canopen; without it this test fails and says so.
+//! `tools/setup --tests` installs python-canopen; without it this test fails and says so.
 
 use std::path::Path;
 use std::process::Command;
@@ -12,16 +12,19 @@ fn eds_loads_in_python_canopen_with_every_entry_intact() {
     assert!(out.status.success());
     let json = std::env::temp_dir().join(format!("myohand-dict-{}.json", std::process::id()));
     std::fs::write(&json, &out.stdout).unwrap();
-    let python = std::env::var("MYOHAND_PYTHON").unwrap_or_else(|_| "python3".into());
+    let python = myohand_tests::python();
     let res = Command::new(&python)
         .arg(root.join("tests/python/check_eds.py"))
         .arg(root.join("od/myohand.eds"))
         .arg(&json)
         .output()
-        .unwrap_or_else(|e| panic!("cannot run {python}: {e}; run tools/setup"));
+        .unwrap_or_else(|e| panic!("cannot run {python}: {e}; run tools/setup --tests"));
     let _ = std::fs::remove_file(&json);
     let text = format!("{}{}", String::from_utf8_lossy(&res.stdout), String::from_utf8_lossy(&res.stderr));
-    assert!(res.status.success(), "python-canopen check failed (is `canopen` installed? run tools/setup):\n{text}");
+    assert!(
+        res.status.success(),
+        "python-canopen check failed (is `canopen` installed? run tools/setup --tests):\n{text}"
+    );
     assert!(text.contains("entries checked"), "{text}");
 }
 

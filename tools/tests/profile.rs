@@ -177,7 +177,7 @@ fn a_dcf_profile_goes_through_python_canopen_both_ways_and_imports() {
     let text = std::fs::read_to_string(&ours).unwrap();
     assert!(text.contains("[DeviceComissioning]\nNodeID=16") && text.contains("Line1=left hand"), "{text}");
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
-    let python = std::env::var("MYOHAND_PYTHON").unwrap_or_else(|_| "python3".into());
+    let python = myohand_tests::python();
     let res = Command::new(&python)
         .arg(root.join("tests/python/dcf_roundtrip.py"))
         .args([ours.to_str().unwrap(), theirs.to_str().unwrap(), "16"])
@@ -185,7 +185,7 @@ fn a_dcf_profile_goes_through_python_canopen_both_ways_and_imports() {
         .arg("--")
         .args([spec("grip.max-force.opposed", 455), spec("grip.timeout", 250)])
         .output()
-        .unwrap_or_else(|e| panic!("cannot run {python}: {e}; run tools/setup"));
+        .unwrap_or_else(|e| panic!("cannot run {python}: {e}; run tools/setup --tests"));
     let said = format!("{}{}", String::from_utf8_lossy(&res.stdout), String::from_utf8_lossy(&res.stderr));
     assert!(res.status.success() && said.contains("3 values checked, 2 set"), "python-canopen:\n{said}");
     let (ok, out, err) = run(Some(hand.port), &["profile", "diff", theirs.to_str().unwrap()]);

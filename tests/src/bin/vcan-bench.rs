@@ -614,7 +614,7 @@ fn sdo_and_load(only_sdo: bool) {
     let direct = direct_reads(reads).as_secs_f64() / reads as f64 * 1e6;
     let floor_tcp = per_request(echo_floor(reads, true));
     let floor_unix = per_request(echo_floor(reads, false));
-    let py = env("MYOHAND_PYTHON", "python3");
+    let py = myohand_tests::python();
     let out = Command::new(&py)
         .args([
             "-c",

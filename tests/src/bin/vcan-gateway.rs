@@ -116,7 +116,7 @@ fn sh(cmd: &str) -> Result<(), String> {
 }
 
 fn main() {
-    let py = env("MYOHAND_PYTHON", "python3");
+    let py = myohand_tests::python();
     let tool = env("MYOHAND_TOOL", "target/debug/myohand");
     let _ = std::fs::remove_dir_all(PROFILES);
     let _ = std::fs::remove_file(RECORD);
