@@ -2,6 +2,12 @@
 //! `needs_unlock` for a time (sub 5, seconds), counts wrong keys (sub 4), and can be
 //! changed (sub 3, 0 refused; stored in the persistent group). A manufacturer object, so
 //! not in CiA 301; the lock is checked by the write pipeline and LSS's store.
+//!
+//! Wrong keys are throttled: after [`FREE_TRIES`] in a row (sub 6, kept in the persistent
+//! group so that a reset does not lift it), each try must wait [`wait_after`] the last wrong
+//! one (1 s, doubling, at most [`MAX_WAIT_US`]), counted from the boot after a reset; a try
+//! sooner is refused unexamined (0x08000022). A brute force of the 32-bit key over the bus
+//! then needs about 2^31 tries at the ceiling: 4,000 years (docs/safety.md).
 
 use myohand_od::table::FACTORY_KEY;
 
@@ -20,11 +26,49 @@ pub const SUB_KEY: u8 = 3;
 pub const SUB_FAILURES: u8 = 4;
 /// How long an entered key holds, in seconds.
 pub const SUB_TIMEOUT: u8 = 5;
+/// Wrong keys in a row (persistent).
+pub const SUB_STREAK: u8 = 6;
+
+/// Wrong keys in a row that are tried at once; each after them waits.
+pub const FREE_TRIES: u32 = 3;
+/// The longest wait between two tries.
+pub const MAX_WAIT_US: u64 = 60_000_000;
+
+/// How long a try must wait after `streak` wrong keys in a row: none for the first
+/// [`FREE_TRIES`], then 1 s, 2 s, 4 s ... [`MAX_WAIT_US`].
+pub fn wait_after(streak: u32) -> u64 {
+    if streak < FREE_TRIES {
+        return 0;
+    }
+    let doublings = (streak - FREE_TRIES).min(16);
+    (1_000_000u64 << doublings).min(MAX_WAIT_US)
+}
+
+/// What a wrong key did to the throttle: the hand reports its start with an EMCY.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Refusal {
+    /// The key was tried and is wrong; `throttled` from now on (the streak reached
+    /// [`FREE_TRIES`] with it).
+    Wrong { streak: u32, throttled: bool },
+    /// Too soon after the last wrong one: not tried.
+    TooSoon,
+}
+
+impl Refusal {
+    pub fn abort(self) -> AbortCode {
+        match self {
+            Refusal::Wrong { .. } => AbortCode::CANNOT_STORE,
+            Refusal::TooSoon => AbortCode::DEVICE_STATE,
+        }
+    }
+}
 
 /// The lock's state.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct AccessKey {
     unlocked_until_us: Option<u64>,
+    /// No key is tried before this (the throttle).
+    next_try_us: u64,
 }
 
 impl AccessKey {
@@ -37,20 +81,42 @@ impl AccessKey {
         self.unlocked_until_us = None;
     }
 
-    /// A key entered at `now_us`: the right one unlocks for sub 5's time; a wrong one is
-    /// counted in sub 4 and refused (CiA 301: cannot be stored).
-    pub fn enter(&mut self, now_us: u64, values: &mut Values, key: u32) -> Result<(), AbortCode> {
+    /// At a boot (power-on or reset, the values loaded): locked, and a throttle that was on
+    /// counts its wait again from now.
+    pub fn boot(&mut self, now_us: u64, values: &Values) {
+        self.lock();
+        self.next_try_us = now_us + wait_after(values.of::<INDEX, SUB_STREAK>());
+    }
+
+    /// A key entered at `now_us`: the right one unlocks for sub 5's time and ends the
+    /// streak; a wrong one is counted in sub 4 and sub 6 and refused (CiA 301: cannot be
+    /// stored); one before the throttle's wait is over is refused untried. Whether the
+    /// persistent group changed (to be staged) comes back with the outcome.
+    pub fn enter(&mut self, now_us: u64, values: &mut Values, key: u32) -> (Result<(), Refusal>, bool) {
+        if now_us < self.next_try_us {
+            return (Err(Refusal::TooSoon), false);
+        }
         let stored = values.of::<INDEX, SUB_KEY>();
         let expected = if stored == 0 { FACTORY_KEY } else { stored };
+        let streak = values.of::<INDEX, SUB_STREAK>();
         if key == expected {
             let timeout_s = values.of::<INDEX, SUB_TIMEOUT>() as u64;
             self.unlocked_until_us = Some(now_us + timeout_s * 1_000_000);
-            Ok(())
+            values.set_of::<INDEX, SUB_STREAK>(0);
+            (Ok(()), streak != 0)
         } else {
             let n = values.of::<INDEX, SUB_FAILURES>().saturating_add(1);
             values.set_of::<INDEX, SUB_FAILURES>(n);
-            Err(AbortCode::CANNOT_STORE)
+            let streak = streak.saturating_add(1);
+            values.set_of::<INDEX, SUB_STREAK>(streak);
+            self.next_try_us = now_us + wait_after(streak);
+            (Err(Refusal::Wrong { streak, throttled: streak == FREE_TRIES }), true)
         }
+    }
+
+    /// Whether wrong keys are being throttled (the EMCY stays active while they are).
+    pub fn throttled(values: &Values) -> bool {
+        values.of::<INDEX, SUB_STREAK>() >= FREE_TRIES
     }
 
     /// A new key: 0 is refused (it would mean the factory key).
@@ -83,9 +149,9 @@ mod tests {
         let mut v = Values::defaults(5);
         v.set_of::<INDEX, SUB_TIMEOUT>(60);
         let mut k = AccessKey::default();
-        assert_eq!(k.enter(0, &mut v, FACTORY_KEY ^ 1), Err(AbortCode::CANNOT_STORE));
+        assert_eq!(k.enter(0, &mut v, FACTORY_KEY ^ 1).0, Err(Refusal::Wrong { streak: 1, throttled: false }));
         assert_eq!((k.unlocked(), v.of::<INDEX, SUB_FAILURES>()), (false, 1));
-        assert_eq!(k.enter(1_000_000, &mut v, FACTORY_KEY), Ok(()));
+        assert_eq!(k.enter(1_000_000, &mut v, FACTORY_KEY), (Ok(()), true), "the streak ends: stage it");
         assert_eq!(k.deadline_us(), Some(61_000_000));
         k.handle_timeout(60_999_999);
         assert!(k.unlocked());
@@ -93,8 +159,37 @@ mod tests {
         assert!(!k.unlocked());
         // A key of the prosthetist's own replaces the factory one.
         v.set_of::<INDEX, SUB_KEY>(1234);
-        assert_eq!(k.enter(0, &mut v, FACTORY_KEY), Err(AbortCode::CANNOT_STORE));
-        assert_eq!(k.enter(0, &mut v, 1234), Ok(()));
+        assert_eq!(k.enter(0, &mut v, FACTORY_KEY).0.map_err(Refusal::abort), Err(AbortCode::CANNOT_STORE));
+        assert_eq!(k.enter(0, &mut v, 1234).0, Ok(()));
         assert_eq!(AccessKey::check_new_key(0), Err(AbortCode::INVALID_VALUE));
+    }
+
+    #[test]
+    fn wrong_keys_in_a_row_wait_longer_each_time_even_across_a_reset() {
+        let mut v = Values::defaults(5);
+        let mut k = AccessKey::default();
+        let s = 1_000_000;
+        // Three tried at once; the third starts the throttle.
+        assert_eq!(k.enter(0, &mut v, 1).0, Err(Refusal::Wrong { streak: 1, throttled: false }));
+        assert_eq!(k.enter(0, &mut v, 2).0, Err(Refusal::Wrong { streak: 2, throttled: false }));
+        assert_eq!(k.enter(0, &mut v, 3).0, Err(Refusal::Wrong { streak: 3, throttled: true }));
+        assert!(AccessKey::throttled(&v));
+        // Then 1 s: sooner, even the right key is not tried (and nothing is counted).
+        assert_eq!(k.enter(s - 1, &mut v, FACTORY_KEY), (Err(Refusal::TooSoon), false));
+        assert_eq!(v.of::<INDEX, SUB_FAILURES>(), 3);
+        assert_eq!(k.enter(s, &mut v, 4).0, Err(Refusal::Wrong { streak: 4, throttled: false }));
+        // 2 s after that one.
+        assert_eq!(k.enter(3 * s - 1, &mut v, FACTORY_KEY).0, Err(Refusal::TooSoon));
+        // A reset: the streak is kept (persistent), and the wait counts from the boot.
+        let mut k = AccessKey::default();
+        k.boot(10 * s, &v);
+        assert_eq!(k.enter(10 * s, &mut v, FACTORY_KEY).0, Err(Refusal::TooSoon), "a reset does not lift it");
+        assert_eq!(k.enter(12 * s, &mut v, FACTORY_KEY), (Ok(()), true));
+        assert!(!AccessKey::throttled(&v) && v.of::<INDEX, SUB_STREAK>() == 0);
+        // The ceiling.
+        assert_eq!(wait_after(FREE_TRIES + 5), 32 * s);
+        assert_eq!(wait_after(FREE_TRIES + 6), MAX_WAIT_US);
+        assert_eq!(wait_after(u32::MAX), MAX_WAIT_US);
+        assert_eq!(Refusal::TooSoon.abort(), AbortCode::DEVICE_STATE);
     }
 }

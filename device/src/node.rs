@@ -322,6 +322,17 @@ impl<D: NvmDevice> Node<D> {
         self.state = NmtState::Initialising;
         self.send_frame(Heartbeat::new(self.node_id, NmtState::Initialising).to_frame());
         self.set_state(NmtState::PreOperational);
+        // Locked; a throttle of wrong keys outlives the reset, and is reported again.
+        self.key.boot(now_us, &self.values);
+        if AccessKey::throttled(&self.values) {
+            self.raise_key_throttle();
+        }
+    }
+
+    fn raise_key_throttle(&mut self) {
+        let streak = self.values.of::<{ access_key::INDEX }, { access_key::SUB_STREAK }>().min(0xFFFF) as u16;
+        let [lo, hi] = streak.to_le_bytes();
+        self.raise_error(myohand_od::emcy_code::ACCESS_THROTTLED, emcy::register::MANUFACTURER, [lo, hi, 0, 0, 0]);
     }
 
     fn nmt(&mut self, now_us: u64, data: &[u8]) {
@@ -335,7 +346,6 @@ impl<D: NvmDevice> Node<D> {
         if cmd == NmtCommand::ResetNode {
             self.values = Values::defaults(self.node_id);
             self.load_all();
-            self.key.lock();
             self.event(Event::ResetApplication);
         } else {
             self.store.load_values(&mut self.values, Group::Communication);
@@ -655,7 +665,23 @@ impl<D: NvmDevice> Node<D> {
                 self.values.set(e, raw);
                 self.producer.configure(now_us, raw as u16);
             }
-            WriteHook::AccessKey if sub == access_key::SUB_ENTER => self.key.enter(now_us, &mut self.values, raw)?,
+            WriteHook::AccessKey if sub == access_key::SUB_ENTER => {
+                let (tried, changed) = self.key.enter(now_us, &mut self.values, raw);
+                if changed {
+                    // The streak survives a reset: staged now, committed by the store's rules
+                    // (and before any reset).
+                    self.store.stage_persistent(&self.values).map_err(|_| AbortCode::HARDWARE)?;
+                }
+                match tried {
+                    Ok(()) => self.clear_error(myohand_od::emcy_code::ACCESS_THROTTLED),
+                    Err(r) => {
+                        if AccessKey::throttled(&self.values) {
+                            self.raise_key_throttle();
+                        }
+                        return Err(r.abort());
+                    }
+                }
+            }
             WriteHook::AccessKey if sub == access_key::SUB_KEY => {
                 self.values.set(e, raw);
                 self.store.stage_persistent(&self.values).map_err(|_| AbortCode::HARDWARE)?;

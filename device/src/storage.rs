@@ -252,7 +252,8 @@ pub fn crc32(data: &[u8]) -> u32 {
     CRC.checksum(data)
 }
 
-const fn record_size(len: usize) -> usize {
+/// The bytes a record of `len` bytes of values takes in the memory (header, CRC, padding).
+pub const fn record_size(len: usize) -> usize {
     (HEADER + len + 4).div_ceil(WRITE_SIZE) * WRITE_SIZE
 }
 

@@ -295,3 +295,45 @@ fn the_application_sees_and_can_refuse_every_sdo_write() {
     b.write_u16(0x2000, 4, 299).unwrap();
     assert!(b.take_events().contains(&Event::Written { index: 0x2000, sub: 4, origin: Origin::Sdo }));
 }
+
+/// Issue 29, item 3: wrong access keys are throttled by the hand itself, a reset does not
+/// lift it, and the bus hears it: EMCY 0xFF10 as it starts (and again after the reset), the
+/// error reset once the right key is in. The oracles are the frames on the bus.
+#[test]
+fn wrong_keys_are_throttled_across_a_reset_and_reported_by_emcy() {
+    let key = myohand_od::table::FACTORY_KEY;
+    let mut b = Bench::new();
+    // The EMCY codes the bus heard since the last look.
+    let mut seen = b.log.len();
+    let mut emcys = |b: &mut Bench| -> Vec<u16> {
+        let new = b.log[seen..]
+            .iter()
+            .filter(|f| f.id() == 0x80 + ID as u16)
+            .map(|f| u16::from_le_bytes([f.data()[0], f.data()[1]]));
+        let new = new.collect();
+        seen = b.log.len();
+        new
+    };
+    for wrong in 1..=3 {
+        assert_eq!(b.write_u32(0x2F00, 1, key ^ wrong), Err(0x0800_0020), "try {wrong}");
+    }
+    assert_eq!(emcys(&mut b), vec![myohand_od::emcy_code::ACCESS_THROTTLED], "the throttle starts, and says so");
+    // Within the wait, the right key is not even tried: still locked.
+    assert_eq!(b.write_u32(0x2F00, 1, key), Err(0x0800_0022));
+    assert_eq!(b.write_u16(0x2100, 1, 450), Err(0x0800_0020), "locked");
+    // An NMT reset (anyone on the bus can send one) neither lifts the wait nor forgets it.
+    b.advance_ms(500);
+    b.nmt(0x81);
+    assert_eq!(emcys(&mut b), vec![myohand_od::emcy_code::ACCESS_THROTTLED], "reported again after the reset");
+    assert_eq!(b.write_u32(0x2F00, 1, key), Err(0x0800_0022), "the wait counts from the boot");
+    assert_eq!(b.read_u32(0x2F00, 6), 3, "the streak was kept");
+    b.advance_ms(1000);
+    assert_eq!(b.write_u32(0x2F00, 1, key ^ 9), Err(0x0800_0020), "tried after 1 s, and wrong");
+    b.advance_ms(1999);
+    assert_eq!(b.write_u32(0x2F00, 1, key), Err(0x0800_0022), "2 s after the fourth");
+    b.advance_ms(1);
+    b.write_u32(0x2F00, 1, key).unwrap();
+    assert_eq!(emcys(&mut b), vec![0x0000], "the error reset once the right key is in");
+    assert_eq!((b.read_u32(0x2F00, 6), b.read_u32(0x2F00, 4)), (0, 1), "the streak ends; sub 4 counts since the boot");
+    b.write_u16(0x2100, 1, 450).unwrap();
+}

@@ -3,8 +3,11 @@
 //! the paused clock (an SDO or LSS timeout passes at once; a session that stopped answering
 //! would meet its idle timeout and close, which the count below then catches). Invariants:
 //! no panic; exactly one answer line per request line, whatever the line (no answer forges a
-//! line break); every answer bounded in size; with a token set, nothing but `auth` succeeds
-//! before it is given; the core's queue of client frames within its bound.
+//! line break) until the session closes, and the session closes only with an answer that
+//! says so; an HTTP line always closes it, and nothing after it is answered; every answer
+//! bounded in size; nothing but `auth` with the token succeeds before it is given; the core's
+//! queue of client frames within its bound. The first byte's low bit sends the right `auth`
+//! first, so that the commands themselves are fuzzed too.
 #![no_main]
 #[path = "common.rs"]
 mod common;
@@ -24,12 +27,17 @@ thread_local! {
 const TOKEN: &str = "fuzz-token-1";
 
 fuzz_target!(|data: &[u8]| {
-    let Some((&mode, input)) = data.split_first() else { return };
-    let with_token = mode & 1 == 1;
+    let Some((&mode, rest)) = data.split_first() else { return };
+    let mut input = Vec::new();
+    if mode & 1 == 1 {
+        input.extend_from_slice(format!("auth {TOKEN}\n").as_bytes());
+    }
+    input.extend_from_slice(rest);
+    let input = &input[..];
     let lines = input.iter().filter(|&&b| b == b'\n').count();
     let out = RIG.with(|(rt, gw)| {
         rt.block_on(async {
-            let auth = Arc::new(if with_token { Auth::with_token(Token::new(TOKEN).unwrap()) } else { Auth::open() });
+            let auth = Arc::new(Auth::with_token(Token::new(TOKEN).unwrap()));
             let session = Session::new(auth, std::net::IpAddr::from([127, 0, 0, 1]));
             let (client, server) = tokio::io::duplex(1 << 16);
             let task = tokio::spawn(serve_connection(gw.clone(), server, session, Limits::default()));
@@ -60,10 +68,18 @@ fuzz_target!(|data: &[u8]| {
     RIG.with(|(rt, gw)| common::assert_bounded(rt, gw));
     let text = String::from_utf8_lossy(&out);
     let answers: Vec<&str> = text.split_terminator('\n').collect();
-    assert_eq!(answers.len(), lines, "one answer per line: {answers:?}");
-    let mut authenticated = !with_token;
+    assert!(answers.len() <= lines, "at most one answer per line: {answers:?}");
+    let closed = |a: &str| a.contains("the session is closed");
+    if answers.len() < lines {
+        assert!(answers.last().is_some_and(|a| closed(a)), "ended without saying so: {answers:?}");
+    }
+    let mut authenticated = false;
     let requests = input.split(|&b| b == b'\n');
-    for (answer, request) in answers.iter().zip(requests) {
+    for (i, (answer, request)) in answers.iter().zip(requests).enumerate() {
+        let text = String::from_utf8_lossy(request);
+        if myohand_master::cia309::looks_like_http(text.trim()) {
+            assert!(closed(answer) && i + 1 == answers.len(), "an HTTP line did not end the session: {answers:?}");
+        }
         assert!(
             answer.ends_with('\r') && !answer[..answer.len() - 1].contains('\r'),
             "one CR LF per answer: {answer:?}"

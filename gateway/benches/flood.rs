@@ -32,7 +32,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use myohand_bus::canbus::{CanBus, Hub};
-use myohand_gateway::auth::Auth;
+use myohand_gateway::auth::{Auth, Token};
 use myohand_gateway::shell::{Gateway, Options};
 use myohand_gateway::{cia309_server, http};
 use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
@@ -91,8 +91,22 @@ fn sim_hand(hub: &Hub, node: u8, stop: Arc<AtomicBool>) -> std::thread::JoinHand
 }
 
 /// One HTTP/1.1 request on a kept-alive connection; reads the whole answer.
+/// The clients' token: every TCP listener asks for one.
+const TOKEN: &str = "bench-token-1";
+
+/// A 309-3 session to `ascii`, authenticated.
+async fn ascii_session(ascii: SocketAddr) -> BufReader<tokio::net::TcpStream> {
+    let mut r = BufReader::new(tokio::net::TcpStream::connect(ascii).await.unwrap());
+    r.get_mut().write_all(format!("auth {TOKEN}\n").as_bytes()).await.unwrap();
+    let mut line = String::new();
+    r.read_line(&mut line).await.unwrap();
+    assert_eq!(line, "OK\r\n", "authenticated");
+    r
+}
+
 async fn http_get(r: &mut BufReader<tokio::net::TcpStream>, path: &str) -> std::io::Result<()> {
-    r.get_mut().write_all(format!("GET {path} HTTP/1.1\r\nHost: bench\r\n\r\n").as_bytes()).await?;
+    let req = format!("GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer {TOKEN}\r\n\r\n");
+    r.get_mut().write_all(req.as_bytes()).await?;
     let mut len = 0usize;
     loop {
         let mut line = String::new();
@@ -132,7 +146,8 @@ async fn flood(ascii: SocketAddr, web: SocketAddr, counts: Arc<Flood>, stop: Arc
         let (c, s) = (counts.clone(), stop.clone());
         tasks.push(tokio::spawn(async move {
             let mut t = tokio::net::TcpStream::connect(web).await.unwrap();
-            t.write_all(b"GET /api/events HTTP/1.1\r\nHost: bench\r\n\r\n").await.unwrap();
+            let req = format!("GET /api/events HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer {TOKEN}\r\n\r\n");
+            t.write_all(req.as_bytes()).await.unwrap();
             let mut buf = vec![0u8; 16384];
             while !s.load(Ordering::Relaxed) {
                 match tokio::time::timeout(Duration::from_millis(100), t.read(&mut buf)).await {
@@ -148,7 +163,7 @@ async fn flood(ascii: SocketAddr, web: SocketAddr, counts: Arc<Flood>, stop: Arc
     for _ in 0..8 {
         let (c, s) = (counts.clone(), stop.clone());
         tasks.push(tokio::spawn(async move {
-            let mut r = BufReader::new(tokio::net::TcpStream::connect(ascii).await.unwrap());
+            let mut r = ascii_session(ascii).await;
             let batch: String = (1..=16).map(|i| format!("[{i}] 17 read 0x1000 0 u32\n")).collect();
             while !s.load(Ordering::Relaxed) {
                 if r.get_mut().write_all(batch.as_bytes()).await.is_err() {
@@ -218,7 +233,7 @@ fn run(isolated: bool, rt_priority: Option<u8>) -> Run {
         let h = hub.clone();
         let open = move || Ok(first.take().unwrap_or_else(|| h.async_port()));
         let gw = if isolated { Gateway::spawn(opts, open) } else { Gateway::spawn_shared(opts, open) };
-        let auth = Arc::new(Auth::open());
+        let auth = Arc::new(Auth::with_token(Token::new(TOKEN).unwrap()));
         let limits = cia309_server::Limits { max_connections: 512, ..cia309_server::Limits::default() };
         let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let ascii = l.local_addr().unwrap();
@@ -237,11 +252,7 @@ fn run(isolated: bool, rt_priority: Option<u8>) -> Run {
                 realtime(70);
                 let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
                 rt.block_on(async move {
-                    let mut session = if core_path {
-                        None
-                    } else {
-                        Some(BufReader::new(tokio::net::TcpStream::connect(ascii).await.unwrap()))
-                    };
+                    let mut session = if core_path { None } else { Some(ascii_session(ascii).await) };
                     let mut seq = 0u32;
                     while !d.load(Ordering::Relaxed) {
                         let t = Instant::now();

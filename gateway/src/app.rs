@@ -87,6 +87,51 @@ struct AppState {
     hands: Vec<u8>,
     config: Arc<Config>,
     fits: Arc<Mutex<HashMap<u8, NodeFit>>>,
+    workers: Arc<Workers>,
+}
+
+/// A job for a worker: blocking dictionary work.
+type Job = Box<dyn FnOnce() + Send>;
+
+/// The threads that run blocking dictionary work (the master library's SDO helpers, as the
+/// configuration manager does), made once: a request takes its turn in a bounded queue rather
+/// than a thread of its own, so a burst of requests cannot make threads without bound. Not
+/// tokio's blocking pool: a blocking-pool task keeps a paused clock from advancing (the fuzz
+/// target's).
+struct Workers {
+    tx: std::sync::mpsc::SyncSender<Job>,
+}
+
+/// Threads of the worker pool; at most one request per HTTP connection runs (64), most of
+/// them a prosthetist's click.
+const WORKERS: usize = 4;
+/// Requests that may wait for a worker; one more is answered 503.
+const WORK_QUEUE: usize = 32;
+
+impl Workers {
+    fn new(threads: usize, queue: usize) -> Workers {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Job>(queue);
+        let rx = Arc::new(Mutex::new(rx));
+        for i in 0..threads {
+            let rx = rx.clone();
+            let spawned = std::thread::Builder::new().name(format!("myohand-app-sdo-{i}")).spawn(move || loop {
+                let job = rx.lock().unwrap_or_else(|e| e.into_inner()).recv();
+                match job {
+                    Ok(job) => job(),
+                    Err(_) => return, // the pool is gone
+                }
+            });
+            if let Err(e) = spawned {
+                tracing::error!("the fitting API has a worker thread fewer: {e}");
+            }
+        }
+        Workers { tx }
+    }
+
+    /// Queues a job; false when the queue is full (or no worker is left).
+    fn run(&self, job: Job) -> bool {
+        self.tx.try_send(job).is_ok()
+    }
 }
 
 impl AppState {
@@ -126,10 +171,7 @@ fn node_of(s: &AppState, node: &str) -> Result<u8, Refused> {
     Ok(n)
 }
 
-/// Runs blocking dictionary work (the master library's SDO helpers, as the configuration
-/// manager does) on a node, on a thread of its own rather than tokio's blocking pool: a
-/// blocking-pool task keeps a paused clock from advancing (the fuzz target's), and a request
-/// that needs one is a prosthetist's click, at most one per connection (64).
+/// Runs blocking dictionary work on a node, on the pool's threads ([`Workers`]).
 async fn with_sdo<T: Send + 'static>(
     s: &AppState,
     node: u8,
@@ -137,23 +179,28 @@ async fn with_sdo<T: Send + 'static>(
 ) -> Result<T, Refused> {
     let gw = s.gw.clone();
     let (tx, rx) = tokio::sync::oneshot::channel();
-    std::thread::Builder::new()
-        .name("myohand-app-sdo".into())
-        .spawn(move || {
-            let _ = tx.send(f(&mut BlockingSdo { gw, node }));
-        })
-        .map_err(|_| Refused(StatusCode::SERVICE_UNAVAILABLE, "no thread for the request".into()))?;
+    let queued = s.workers.run(Box::new(move || {
+        let _ = tx.send(f(&mut BlockingSdo { gw, node }));
+    }));
+    if !queued {
+        return Err(Refused(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "the gateway is busy with other requests: try again".into(),
+        ));
+    }
     rx.await.map_err(|_| Refused(StatusCode::INTERNAL_SERVER_ERROR, "the request's task failed".into()))?
 }
 
-/// The key for a locked write: the request's, else the gateway's.
-fn key_of(s: &AppState, body: &Json_) -> Result<u32, Refused> {
+/// The key for a locked write (`action`) on `node`: the request's, else the gateway's; with
+/// neither, refused with an event (never the factory key).
+fn key_of(s: &AppState, node: u8, body: &Json_, action: &str) -> Result<u32, Refused> {
     match body.get("key").and_then(|k| k.as_str()) {
         Some(k) => parse_key(k).map_err(bad),
         None => s.config.key.ok_or_else(|| {
+            s.gw.publish(crate::shell::GwEvent::NoKey { node, action: action.to_string() });
             Refused(
                 StatusCode::FORBIDDEN,
-                "this needs the hand's access key: give it in the request (\"key\") or start the gateway with --key-file"
+                "this needs the hand's access key: give it in the request (\"key\") or start the gateway with --key-file (it never uses the factory key)"
                     .into(),
             )
         }),
@@ -221,7 +268,7 @@ async fn set_param(State(s): State<AppState>, Path((node, name)): Path<(String, 
         _ => return Err(bad("give `value`: a number in the entry's unit, or text with its unit (\"45 N\")")),
     };
     let raw = e.parse_value(&text).map_err(|err| bad(format!("{name} = {text}: {err}")))?;
-    let key = if e.sub.needs_unlock { Some(key_of(&s, &body)?) } else { None };
+    let key = if e.sub.needs_unlock { Some(key_of(&s, node, &body, &format!("set {name}"))?) } else { None };
     let back = with_sdo(&s, node, move |sdo| {
         if let Some(k) = key {
             sdo.unlock(k).map_err(hand)?;
@@ -285,7 +332,7 @@ async fn diff_profile(State(s): State<AppState>, Path(node): Path<String>, body:
 async fn put_profile(State(s): State<AppState>, Path(node): Path<String>, body: Bytes) -> Answer {
     let node = node_of(&s, &node)?;
     let p = uploaded(&body)?;
-    let key = key_of(&s, &json!({}))?;
+    let key = key_of(&s, node, &json!({}), "profile import")?;
     let changes = with_sdo(&s, node, move |sdo| {
         let changes = profile::plan(sdo, &p).map_err(bad)?;
         if !changes.is_empty() {
@@ -464,7 +511,7 @@ async fn write_calibration(State(s): State<AppState>, Path(node): Path<String>, 
     let figures = s
         .fit(node, |f| f.figures.clone())
         .ok_or_else(|| Refused(StatusCode::CONFLICT, "no calibration with a proposal to write".into()))?;
-    let key = key_of(&s, &body)?;
+    let key = key_of(&s, node, &body, "calibration write")?;
     let proposal = figures.proposal;
     let now = with_sdo(&s, node, move |sdo| fitting::write_proposal(sdo, key, &proposal).map_err(hand)).await?;
     let date = time::OffsetDateTime::now_utc().date().to_string();
@@ -621,7 +668,8 @@ pub fn page() -> Router {
 
 /// The app's API routes, to merge behind the API's auth ([`crate::http::router_with`]).
 pub fn api(gw: Gateway, hands: Vec<u8>, config: Config) -> Router {
-    let state = AppState { gw, hands, config: Arc::new(config), fits: Default::default() };
+    let workers = Arc::new(Workers::new(WORKERS, WORK_QUEUE));
+    let state = AppState { gw, hands, config: Arc::new(config), fits: Default::default(), workers };
     Router::new()
         .route("/api/dictionary", get(dictionary))
         .route("/api/nodes/{node}/params", get(params))
@@ -636,4 +684,51 @@ pub fn api(gw: Gateway, hands: Vec<u8>, config: Config) -> Router {
         .route("/api/nodes/{node}/fitting", get(record))
         .route("/api/nodes/{node}/tests/{test}", post(run_test))
         .with_state(state)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Any number of requests run on the pool's few threads; past the queue, one is told
+    /// the gateway is busy instead of waiting without bound.
+    #[test]
+    fn blocking_work_runs_on_a_few_threads_and_the_queue_is_bounded() {
+        let pool = Workers::new(2, 4);
+        let (done_tx, done) = std::sync::mpsc::channel();
+        let gate = Arc::new(std::sync::Barrier::new(3));
+        // Both workers held at the gate, four jobs waiting: the fifth is refused.
+        for _ in 0..2 {
+            let (g, d) = (gate.clone(), done_tx.clone());
+            assert!(pool.run(Box::new(move || {
+                g.wait();
+                let _ = d.send(std::thread::current().id());
+            })));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        for _ in 0..4 {
+            let d = done_tx.clone();
+            assert!(pool.run(Box::new(move || {
+                let _ = d.send(std::thread::current().id());
+            })));
+        }
+        assert!(!pool.run(Box::new(|| {})), "the queue is bounded");
+        gate.wait();
+        let threads: std::collections::HashSet<_> = (0..6).map(|_| done.recv().unwrap()).collect();
+        assert!(threads.len() <= 2, "six jobs on {} threads", threads.len());
+        // And many more, one after the other, on the same two.
+        for _ in 0..100 {
+            let d = done_tx.clone();
+            while !pool.run(Box::new({
+                let d = d.clone();
+                move || {
+                    let _ = d.send(std::thread::current().id());
+                }
+            })) {
+                std::thread::yield_now();
+            }
+        }
+        let more: std::collections::HashSet<_> = (0..100).map(|_| done.recv().unwrap()).collect();
+        assert!(more.len() <= 2, "a hundred jobs on {} threads", more.len());
+    }
 }

@@ -1,8 +1,13 @@
 //! The CiA 309-3 ASCII gateway over TCP and a Unix socket, as CANopenLinux's `canopend`
 //! offers it to `cocomm`: one request per line, answers `[seq] ...\r\n`. Lines longer than
 //! [`MAX_LINE`](myohand_master::cia309::MAX_LINE) are refused (and discarded up to their end), a client that does not read its
-//! answers is dropped after a timeout, and with a token (non-loopback listeners) a session
-//! must begin with `auth TOKEN`.
+//! answers is dropped after a timeout.
+//!
+//! Every TCP session must begin with `auth TOKEN`, loopback included (docs/security.md):
+//! before it, a valid command is told so, and anything else closes the session. A line that
+//! is HTTP (a request line or a header: a web page's cross-protocol request) closes the
+//! session at once on every listener, before any line of its body can run. The Unix socket's
+//! file mode and group are its access control: its sessions start authenticated.
 
 use myohand_wire::lss::LssRequest;
 use std::net::IpAddr;
@@ -42,14 +47,40 @@ impl Default for Limits {
 pub struct Session {
     pub sdo_timeout_ms: Option<u64>,
     authenticated: bool,
-    auth: Arc<Auth>,
+    /// The access control of a TCP session (none on the Unix socket).
+    auth: Option<Arc<Auth>>,
     peer: IpAddr,
 }
 
 impl Session {
-    /// A session from `peer` (a Unix socket's: unspecified), under the gateway's access control.
+    /// A TCP session from `peer`: it must authenticate first.
     pub fn new(auth: Arc<Auth>, peer: IpAddr) -> Session {
-        Session { sdo_timeout_ms: None, authenticated: !auth.required(), auth, peer }
+        Session { sdo_timeout_ms: None, authenticated: false, auth: Some(auth), peer }
+    }
+
+    /// A Unix-socket session: the socket's mode and group let it in.
+    pub fn local() -> Session {
+        Session { sdo_timeout_ms: None, authenticated: true, auth: None, peer: IpAddr::from([0, 0, 0, 0]) }
+    }
+
+    pub fn authenticated(&self) -> bool {
+        self.authenticated
+    }
+}
+
+/// The answer to a line, and whether the session ends after it.
+#[derive(Debug, PartialEq, Eq)]
+pub struct Reply {
+    pub line: String,
+    pub close: bool,
+}
+
+impl Reply {
+    fn line(line: String) -> Reply {
+        Reply { line, close: false }
+    }
+    fn close(line: String) -> Reply {
+        Reply { line, close: true }
     }
 }
 
@@ -87,32 +118,61 @@ fn lss_answer(
 }
 
 /// Answers one request line.
-pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> String {
+pub async fn answer(gw: &Gateway, session: &mut Session, line: &str) -> Reply {
     let trimmed = line.trim();
+    if ascii::looks_like_http(trimmed) {
+        tracing::warn!("309-3: an HTTP line from {}: the session is closed (a web page's request?)", session.peer);
+        return Reply::close("ERROR: 102 #This is a CiA 309-3 gateway, not HTTP: the session is closed.".into());
+    }
     if !session.authenticated {
-        let mut w = trimmed.split_whitespace();
-        let first = w.next();
-        let (seq, cmd) = match first.and_then(|f| f.strip_prefix('[')).and_then(|f| f.strip_suffix(']')) {
-            Some(s) => (s.parse().ok(), w.next()),
-            None => (None, first),
-        };
-        if cmd != Some("auth") {
-            return format!("{}ERROR: 102 #Authentication required: send `auth TOKEN` first.", ascii::prefix(seq));
-        }
-        let given = w.next().filter(|_| w.next().is_none());
-        return match session.auth.check(session.peer, given, Instant::now()) {
-            Verdict::Allowed => {
-                session.authenticated = true;
-                ascii::ok(seq)
-            }
-            Verdict::Refused => format!("{}ERROR: 102 #Authentication failed.", ascii::prefix(seq)),
-            Verdict::Throttled(d) => format!(
-                "{}ERROR: 102 #Too many failed attempts from this address: try again in {} s.",
-                ascii::prefix(seq),
-                d.as_secs_f32().ceil() as u64
-            ),
+        return authenticate(session, trimmed);
+    }
+    Reply::line(command(gw, session, trimmed).await)
+}
+
+/// The answer that closes a session which has not authenticated and sent no command.
+fn not_a_command(seq: Option<u32>) -> String {
+    format!("{}ERROR: 102 #Not a 309-3 command, and not authenticated: the session is closed.", ascii::prefix(seq))
+}
+
+/// A line before the session has authenticated: `auth TOKEN`, or a valid command told to
+/// authenticate first; anything else closes the session.
+fn authenticate(session: &mut Session, trimmed: &str) -> Reply {
+    let mut w = trimmed.split_whitespace();
+    let first = w.next();
+    let (seq, cmd) = match first.and_then(|f| f.strip_prefix('[')).and_then(|f| f.strip_suffix(']')) {
+        Some(s) => (s.parse().ok(), w.next()),
+        None => (None, first),
+    };
+    if cmd != Some("auth") {
+        let (seq, parsed) = ascii::parse(trimmed);
+        return if parsed.is_ok() {
+            Reply::line(format!("{}ERROR: 102 #Authentication required: send `auth TOKEN` first.", ascii::prefix(seq)))
+        } else {
+            Reply::close(not_a_command(seq))
         };
     }
+    let given = w.next().filter(|_| w.next().is_none());
+    let Some(auth) = &session.auth else {
+        session.authenticated = true;
+        return Reply::line(ascii::ok(seq));
+    };
+    Reply::line(match auth.check(session.peer, given, Instant::now()) {
+        Verdict::Allowed => {
+            session.authenticated = true;
+            ascii::ok(seq)
+        }
+        Verdict::Refused => format!("{}ERROR: 102 #Authentication failed.", ascii::prefix(seq)),
+        Verdict::Throttled(d) => format!(
+            "{}ERROR: 102 #Too many failed attempts from this address: try again in {} s.",
+            ascii::prefix(seq),
+            d.as_secs_f32().ceil() as u64
+        ),
+    })
+}
+
+/// A command of an authenticated session.
+async fn command(gw: &Gateway, session: &mut Session, trimmed: &str) -> String {
     let (seq, cmd) = ascii::parse(trimmed);
     let cmd = match cmd {
         Ok(c) => c,
@@ -231,14 +291,20 @@ pub async fn serve_connection<S: AsyncRead + AsyncWrite + Unpin>(
             // oversized one its error with the sequence number its start carried.
             let reply = match framer.push(b) {
                 None => None,
-                Some(ascii::Frame::Oversized { seq }) => Some(ascii::request_error(seq, RequestError::Syntax)),
-                Some(ascii::Frame::Line(line)) if ascii::is_blank_or_comment(&line) => Some(String::new()),
+                // Before authentication, an oversized line is not a command: the end.
+                Some(ascii::Frame::Oversized { seq }) if !session.authenticated => {
+                    Some(Reply::close(not_a_command(seq)))
+                }
+                Some(ascii::Frame::Oversized { seq }) => {
+                    Some(Reply::line(ascii::request_error(seq, RequestError::Syntax)))
+                }
+                Some(ascii::Frame::Line(line)) if ascii::is_blank_or_comment(&line) => Some(Reply::line(String::new())),
                 Some(ascii::Frame::Line(line)) => Some(answer(&gw, &mut session, &line).await),
             };
             if reply.is_some() {
                 timer.as_mut().reset(deadline(&session));
             }
-            let Some(mut r) = reply else { continue };
+            let Some(Reply { line: mut r, close }) = reply else { continue };
             r.push_str("\r\n");
             // Most answers go out at once; only what the socket does not take now waits,
             // under the timeout (no timer armed for the common case).
@@ -253,6 +319,12 @@ pub async fn serve_connection<S: AsyncRead + AsyncWrite + Unpin>(
                     Ok(Ok(())) => {}
                     _ => return, // a vanished or stuck client
                 }
+            }
+            if close {
+                // Nothing after this line is read: the rest of an HTTP request's body never
+                // reaches the parser.
+                let _ = tokio::time::timeout(WRITE_TIMEOUT, stream.shutdown()).await;
+                return;
             }
         }
     }
@@ -271,11 +343,10 @@ pub async fn serve_tcp(gw: Gateway, listener: tokio::net::TcpListener, auth: Arc
 
 /// Accepts Unix-socket clients forever (file permissions are the access control).
 pub async fn serve_unix(gw: Gateway, listener: tokio::net::UnixListener, limits: Limits) {
-    let open = Arc::new(Auth::open());
     let mut admit = Admission::new(limits);
     loop {
         let Some((s, _)) = admit.accepted(listener.accept().await).await else { continue };
-        admit.spawn(gw.clone(), s, Session::new(open.clone(), IpAddr::from([0, 0, 0, 0]))).await;
+        admit.spawn(gw.clone(), s, Session::local()).await;
     }
 }
 

@@ -46,8 +46,9 @@ impl std::fmt::Display for Outcome {
 }
 
 /// Checks one node against its profile and restores it if needed (blocking: run it in a
-/// blocking thread).
-pub fn check_and_restore(sdo: &mut dyn Sdo, path: &Path, node: u8, key: u32) -> anyhow::Result<Outcome> {
+/// blocking thread). A restore needs the hands' access key; with none (the gateway never
+/// falls back to the factory key) it fails, and says so.
+pub fn check_and_restore(sdo: &mut dyn Sdo, path: &Path, node: u8, key: Option<u32>) -> anyhow::Result<Outcome> {
     let p = profile::load(path)?;
     let serial = match sdo.read(&myohand_od::by_name("identity.serial").expect("the identity entry"))? {
         Value::Int(v) => v as u32,
@@ -57,6 +58,13 @@ pub fn check_and_restore(sdo: &mut dyn Sdo, path: &Path, node: u8, key: u32) -> 
     if changes.is_empty() && serial == p.profile.serial {
         return Ok(Outcome::Verified);
     }
+    let Some(key) = key else {
+        anyhow::bail!(
+            "{} settings differ from the approved profile (serial {serial}, the profile's {}), and the gateway has no access key to restore them: start it with --key-file or MYOHAND_KEY (it never uses the factory key)",
+            changes.len(),
+            p.profile.serial
+        );
+    };
     profile::apply(sdo, &changes, key)?;
     let was = p.profile.serial;
     if serial != was {
@@ -105,7 +113,7 @@ pub fn profiled_nodes(dir: &Path) -> Vec<u8> {
 pub async fn spawn(
     gw: Gateway,
     dir: PathBuf,
-    key: u32,
+    key: Option<u32>,
 ) -> Result<tokio::task::JoinHandle<()>, crate::shell::GatewayError> {
     let mut known = profiled_nodes(&dir);
     let mut checks = gw.verifier(&known).await?;
@@ -155,7 +163,7 @@ pub async fn spawn(
 }
 
 /// One check of a node's boot, its outcome told to the master and published.
-fn run_check(gw: &Gateway, dir: &Path, node: u8, boot: u32, key: u32) {
+fn run_check(gw: &Gateway, dir: &Path, node: u8, boot: u32, key: Option<u32>) {
     let path = profile_path(dir, node);
     let mut sdo = BlockingSdo { gw: gw.clone(), node };
     let result = check_and_restore(&mut sdo, &path, node, key);

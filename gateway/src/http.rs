@@ -15,9 +15,18 @@
 //! - `POST /api/tickets`: a single-use ticket for `GET /api/events?ticket=T` within 30 s
 //!   (a browser's EventSource cannot send a header, and a token in a URL ends up in logs).
 //!
-//! With a token (required on a non-loopback address), every request needs
-//! `Authorization: Bearer TOKEN` (the event stream a ticket instead); a peer that fails too
-//! often is answered 429 with `Retry-After` (`auth`).
+//! - `GET  /login?once=SECRET`: the one-time sign-in link the gateway prints at start; sets
+//!   the browser's session cookie (`HttpOnly`, `SameSite=Strict`) and sends it on to `/`;
+//!   `POST /login` with `{"token": ...}` signs in with the token (the page's form);
+//!   `POST /logout` ends the session.
+//!
+//! Every request's `Host` must be one of the listener's own names (`guard`: against DNS
+//! rebinding), else 421. Every API request needs a credential: `Authorization: Bearer
+//! TOKEN`, the session cookie, or, for the event stream, a ticket. A request that changes
+//! something needs an `Origin` (or `Referer`) of the gateway's own origin, or none of either
+//! with the bearer token (a non-browser client); signed in by cookie, also a JSON body or the
+//! `X-Myohand-Request` header (against cross-site request forgery). CORS stays off. A peer
+//! that fails too often is answered 429 with `Retry-After` (`auth`).
 
 use std::collections::HashMap;
 use std::convert::Infallible;
@@ -45,6 +54,30 @@ struct AppState {
     gw: Gateway,
     auth: Arc<Auth>,
     hands: Vec<u8>,
+    policy: Arc<Policy>,
+}
+
+/// What the HTTP listener answers for, and the name of its session cookie.
+#[derive(Clone, Debug)]
+pub struct Policy {
+    /// Host names answered beside the IP literals and `localhost` (`--allow-host`).
+    pub allow_hosts: Vec<String>,
+    /// The session cookie's name: one per listener port (cookies are kept per host, not per
+    /// port, so two gateways on one machine must not share one).
+    pub cookie: String,
+}
+
+impl Default for Policy {
+    fn default() -> Policy {
+        Policy { allow_hosts: Vec::new(), cookie: "myohand_session".into() }
+    }
+}
+
+impl Policy {
+    /// The policy of a listener on `port`.
+    pub fn for_port(port: u16, allow_hosts: Vec<String>) -> Policy {
+        Policy { allow_hosts, cookie: format!("myohand_session_{port}") }
+    }
 }
 
 /// An error answer: status and `{"error": ..., ...}`.
@@ -234,40 +267,174 @@ async fn events(State(s): State<AppState>) -> Sse<impl futures_util::Stream<Item
     Sse::new(stream).keep_alive(KeepAlive::default())
 }
 
-async fn require_auth(State(s): State<AppState>, req: Request, next: Next) -> Response {
-    if !s.auth.required() {
+fn header<'a>(req: &'a Request, name: &str) -> Option<&'a str> {
+    req.headers().get(name).and_then(|h| h.to_str().ok())
+}
+
+/// A cookie's value in the request's `Cookie` headers.
+fn cookie<'a>(req: &'a Request, name: &str) -> Option<&'a str> {
+    req.headers()
+        .get_all(axum::http::header::COOKIE)
+        .iter()
+        .filter_map(|h| h.to_str().ok())
+        .flat_map(|h| h.split(';'))
+        .find_map(|kv| kv.trim().strip_prefix(name).and_then(|v| v.strip_prefix('=')))
+}
+
+fn peer_of(req: &Request) -> IpAddr {
+    req.extensions().get::<ConnectInfo<PeerAddr>>().map(|c| c.0 .0.ip()).unwrap_or(IpAddr::from([0, 0, 0, 0]))
+}
+
+fn refused(status: StatusCode, why: &str) -> Response {
+    ApiError(status, json!({ "error": why })).into_response()
+}
+
+fn throttled(d: std::time::Duration) -> Response {
+    let secs = d.as_secs_f32().ceil() as u64;
+    let mut r = refused(
+        StatusCode::TOO_MANY_REQUESTS,
+        &format!("too many failed attempts from this address: try again in {secs} s"),
+    );
+    r.headers_mut().insert("retry-after", axum::http::HeaderValue::from(secs));
+    r
+}
+
+/// Every request, the page's files included: its `Host` must be one of the listener's own
+/// names. A rebinding page's request gets 421 and nothing of the API.
+async fn require_own_host(State(policy): State<Arc<Policy>>, req: Request, next: Next) -> Response {
+    // One Host at most (RFC 9112): with two, which one a check and a proxy read may differ.
+    let one = req.headers().get_all(axum::http::header::HOST).iter().nth(1).is_none();
+    if one && crate::guard::host_allowed(header(&req, "host"), &policy.allow_hosts) {
         return next.run(req).await;
     }
-    let peer =
-        req.extensions().get::<ConnectInfo<PeerAddr>>().map(|c| c.0 .0.ip()).unwrap_or(IpAddr::from([0, 0, 0, 0]));
+    tracing::warn!("HTTP: a request for host {:?} refused (DNS rebinding?)", header(&req, "host"));
+    (
+        StatusCode::MISDIRECTED_REQUEST,
+        [(axum::http::header::CONTENT_TYPE, "text/plain; charset=utf-8")],
+        "This gateway answers for its own addresses only (--allow-host adds a name).\n",
+    )
+        .into_response()
+}
+
+/// A state-changing request's origin, by the rules of `guard`: `None` when it may go on.
+fn forged(req: &Request, by_bearer: bool, by_cookie: bool) -> Option<&'static str> {
+    use crate::guard::{changes_state, cookie_request_is_scripted, origin_of_request, Origin, CSRF_HEADER};
+    if !changes_state(req.method().as_str()) {
+        return None;
+    }
+    match origin_of_request(header(req, "origin"), header(req, "referer"), header(req, "host")) {
+        Origin::Foreign => return Some("a request from another origin cannot change anything here"),
+        Origin::Absent if !by_bearer => {
+            return Some("a request that changes something needs its Origin, or the bearer token")
+        }
+        Origin::Same | Origin::Absent => {}
+    }
+    if by_cookie
+        && !by_bearer
+        && !cookie_request_is_scripted(header(req, "content-type"), header(req, CSRF_HEADER).is_some())
+    {
+        return Some("a browser's request that changes something needs a JSON body or the X-Myohand-Request header");
+    }
+    None
+}
+
+async fn require_auth(State(s): State<AppState>, req: Request, next: Next) -> Response {
+    let peer = peer_of(&req);
     let now = Instant::now();
-    let bearer =
-        req.headers().get("authorization").and_then(|h| h.to_str().ok()).and_then(|h| h.strip_prefix("Bearer "));
-    let ticket = (req.uri().path() == "/api/events" && bearer.is_none())
+    let bearer = header(&req, "authorization").and_then(|h| h.strip_prefix("Bearer "));
+    let session = cookie(&req, &s.policy.cookie);
+    let ticket = (req.uri().path() == "/api/events" && bearer.is_none() && session.is_none())
         .then(|| req.uri().query().unwrap_or("").split('&').find_map(|kv| kv.strip_prefix("ticket=")))
         .flatten();
-    let verdict = match ticket {
-        Some(t) => s.auth.check_ticket(peer, t, now),
-        None => s.auth.check(peer, bearer, now),
+    if let Some(why) = forged(&req, bearer.is_some(), session.is_some()) {
+        tracing::warn!("HTTP: {} {} from {peer} refused: {why}", req.method(), req.uri().path());
+        return refused(StatusCode::FORBIDDEN, why);
+    }
+    let verdict = match (bearer, session, ticket) {
+        (Some(b), _, _) => s.auth.check(peer, Some(b), now),
+        (None, Some(c), _) => s.auth.check_session(peer, c, now),
+        (None, None, Some(t)) => s.auth.check_ticket(peer, t, now),
+        // No credential at all is not a guess: refused, not counted (a signed-out page's
+        // polls must not lock the machine's own tools out).
+        (None, None, None) => Verdict::Refused,
     };
     match verdict {
         Verdict::Allowed => next.run(req).await,
-        Verdict::Refused => ApiError(
+        Verdict::Refused => refused(
             StatusCode::UNAUTHORIZED,
-            json!({ "error": "a token is required (Authorization: Bearer TOKEN; the event stream: ?ticket= from POST /api/tickets)" }),
-        )
-        .into_response(),
-        Verdict::Throttled(d) => {
-            let secs = d.as_secs_f32().ceil() as u64;
-            let mut r = ApiError(
-                StatusCode::TOO_MANY_REQUESTS,
-                json!({ "error": format!("too many failed attempts from this address: try again in {secs} s") }),
-            )
-            .into_response();
-            r.headers_mut().insert("retry-after", axum::http::HeaderValue::from(secs));
+            "sign in: open the link the gateway printed at its start, or give its token (Authorization: Bearer TOKEN; the event stream: ?ticket= from POST /api/tickets)",
+        ),
+        Verdict::Throttled(d) => throttled(d),
+    }
+}
+
+/// The session cookie: `HttpOnly` (no script reads it), `SameSite=Strict` (no other site's
+/// page sends it), for the whole page.
+fn session_cookie(name: &str, value: &str, max_age_s: u64) -> axum::http::HeaderValue {
+    axum::http::HeaderValue::from_str(&format!(
+        "{name}={value}; HttpOnly; SameSite=Strict; Path=/; Max-Age={max_age_s}"
+    ))
+    .expect("hex and fixed text")
+}
+
+/// `GET /login?once=SECRET`: the one-time link; the cookie, and on to the page.
+async fn login_link(State(s): State<AppState>, req: Request) -> Response {
+    let once = req.uri().query().unwrap_or("").split('&').find_map(|kv| kv.strip_prefix("once="));
+    let Some(once) = once else {
+        return axum::response::Redirect::to("/").into_response();
+    };
+    match s.auth.sign_in_with_link(peer_of(&req), once, Instant::now()) {
+        Ok(session) => {
+            let mut r = axum::response::Redirect::to("/").into_response();
+            let age = crate::auth::SESSION_LIFETIME.as_secs();
+            r.headers_mut().insert(axum::http::header::SET_COOKIE, session_cookie(&s.policy.cookie, &session, age));
+            r.headers_mut().insert(axum::http::header::CACHE_CONTROL, axum::http::HeaderValue::from_static("no-store"));
             r
         }
+        Err(Verdict::Throttled(d)) => throttled(d),
+        Err(_) => (
+            StatusCode::UNAUTHORIZED,
+            [(axum::http::header::CONTENT_TYPE, "text/plain; charset=utf-8")],
+            "This sign-in link was used already or is not this gateway's: open the page and give the gateway's token, or restart the gateway for a new link.\n",
+        )
+            .into_response(),
     }
+}
+
+/// `POST /login` with `{"token": ...}`: the page's form signs in with the token.
+async fn login_token(State(s): State<AppState>, req: Request) -> Response {
+    if let Some(why) = forged(&req, false, true) {
+        return refused(StatusCode::FORBIDDEN, why);
+    }
+    let peer = peer_of(&req);
+    let Ok(body) = axum::body::to_bytes(req.into_body(), MAX_BODY).await else {
+        return refused(StatusCode::BAD_REQUEST, "the body could not be read");
+    };
+    let token = serde_json::from_slice::<Json_>(&body).ok().and_then(|v| v["token"].as_str().map(str::to_string));
+    let Some(token) = token else { return refused(StatusCode::BAD_REQUEST, "give {\"token\": \"...\"}") };
+    match s.auth.sign_in_with_token(peer, &token, Instant::now()) {
+        Ok(session) => {
+            let mut r = Json(json!({ "ok": true })).into_response();
+            let age = crate::auth::SESSION_LIFETIME.as_secs();
+            r.headers_mut().insert(axum::http::header::SET_COOKIE, session_cookie(&s.policy.cookie, &session, age));
+            r
+        }
+        Err(Verdict::Throttled(d)) => throttled(d),
+        Err(_) => refused(StatusCode::UNAUTHORIZED, "the gateway refused this token"),
+    }
+}
+
+/// `POST /logout`: the session ends and its cookie goes.
+async fn logout(State(s): State<AppState>, req: Request) -> Response {
+    if let Some(why) = forged(&req, false, true) {
+        return refused(StatusCode::FORBIDDEN, why);
+    }
+    if let Some(c) = cookie(&req, &s.policy.cookie) {
+        s.auth.end_session(c, Instant::now());
+    }
+    let mut r = Json(json!({ "ok": true })).into_response();
+    r.headers_mut().insert(axum::http::header::SET_COOKIE, session_cookie(&s.policy.cookie, "", 0));
+    r
 }
 
 async fn ticket(State(s): State<AppState>) -> Result<Json<Json_>, ApiError> {
@@ -283,9 +450,19 @@ pub fn router(gw: Gateway, auth: Arc<Auth>, hands: Vec<u8>) -> Router {
 }
 
 /// The API's routes and `extra` ones (the sim-only endpoint), all behind the same token,
-/// throttle, timeout and body limit.
+/// throttle, timeout and body limit, with the default [`Policy`].
 pub fn router_with(gw: Gateway, auth: Arc<Auth>, hands: Vec<u8>, extra: Router) -> Router {
-    let state = AppState { gw, auth, hands };
+    router_with_policy(gw, auth, hands, extra, Policy::default())
+}
+
+/// The same under `policy` (the listener's names and cookie).
+pub fn router_with_policy(gw: Gateway, auth: Arc<Auth>, hands: Vec<u8>, extra: Router, policy: Policy) -> Router {
+    let policy = Arc::new(policy);
+    let state = AppState { gw, auth, hands, policy: policy.clone() };
+    let login = Router::new()
+        .route("/login", get(login_link).post(login_token))
+        .route("/logout", post(logout))
+        .with_state(state.clone());
     Router::new()
         .route("/api/nodes", get(nodes))
         .route("/api/emcy", get(emcy))
@@ -301,6 +478,8 @@ pub fn router_with(gw: Gateway, auth: Arc<Auth>, hands: Vec<u8>, extra: Router) 
         .layer(axum::middleware::from_fn_with_state(state, require_auth))
         // The fitting page's files carry no data: no token (the API it calls asks for it).
         .merge(crate::app::page())
+        .merge(login)
+        .layer(axum::middleware::from_fn_with_state(policy, require_own_host))
         .layer(tower_http::timeout::TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, REQUEST_TIMEOUT))
         .layer(tower_http::limit::RequestBodyLimitLayer::new(MAX_BODY))
 }
@@ -330,8 +509,77 @@ impl CappedListener {
 
 /// A connection and its place under the cap.
 pub struct CappedStream {
-    stream: tokio::net::TcpStream,
+    stream: WriteStall<tokio::net::TcpStream>,
     _permit: tokio::sync::OwnedSemaphorePermit,
+}
+
+/// How long a write may wait for the client to take what it was sent. A client that stops
+/// reading (an event stream left open in a frozen tab, or a hostile one) then loses its
+/// connection, and its place under the cap with it, instead of holding both forever.
+pub const WRITE_STALL: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// A stream whose writes fail once one has waited [`WRITE_STALL`] (or the limit given) for
+/// the peer to read.
+pub struct WriteStall<S> {
+    inner: S,
+    limit: std::time::Duration,
+    stalled: Option<std::pin::Pin<Box<tokio::time::Sleep>>>,
+}
+
+impl<S> WriteStall<S> {
+    pub fn new(inner: S, limit: std::time::Duration) -> WriteStall<S> {
+        WriteStall { inner, limit, stalled: None }
+    }
+}
+
+impl<S: tokio::io::AsyncRead + Unpin> tokio::io::AsyncRead for WriteStall<S> {
+    fn poll_read(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &mut tokio::io::ReadBuf<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.inner).poll_read(cx, buf)
+    }
+}
+
+impl<S: tokio::io::AsyncWrite + Unpin> tokio::io::AsyncWrite for WriteStall<S> {
+    fn poll_write(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &[u8],
+    ) -> std::task::Poll<std::io::Result<usize>> {
+        use std::future::Future;
+        use std::task::Poll;
+        match std::pin::Pin::new(&mut self.inner).poll_write(cx, buf) {
+            Poll::Pending => {
+                let limit = self.limit;
+                let timer = self.stalled.get_or_insert_with(|| Box::pin(tokio::time::sleep(limit)));
+                match timer.as_mut().poll(cx) {
+                    Poll::Ready(()) => Poll::Ready(Err(std::io::Error::new(
+                        std::io::ErrorKind::TimedOut,
+                        "the client stopped reading its answers",
+                    ))),
+                    Poll::Pending => Poll::Pending,
+                }
+            }
+            done => {
+                self.stalled = None;
+                done
+            }
+        }
+    }
+    fn poll_flush(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.inner).poll_flush(cx)
+    }
+    fn poll_shutdown(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.inner).poll_shutdown(cx)
+    }
 }
 
 impl tokio::io::AsyncRead for CappedStream {
@@ -374,7 +622,7 @@ impl axum::serve::Listener for CappedListener {
         let permit = self.permits.clone().acquire_owned().await.expect("the semaphore is never closed");
         // axum's own listener: a failed accept is retried after a pause, never in a spin.
         let (stream, addr) = axum::serve::Listener::accept(&mut self.inner).await;
-        (CappedStream { stream, _permit: permit }, addr)
+        (CappedStream { stream: WriteStall::new(stream, WRITE_STALL), _permit: permit }, addr)
     }
 
     fn local_addr(&self) -> std::io::Result<SocketAddr> {
@@ -433,5 +681,39 @@ pub async fn serve_with(
             // A client that vanished, timed out or spoke no HTTP: its connection ends here.
             let _ = conn.await;
         });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tokio::io::AsyncWriteExt;
+
+    /// Issue 29, item 5: a client that stops reading (the peer of a tiny pipe here) fails the
+    /// write after the stall limit, on the paused clock, and not before; one that reads
+    /// again in time does not.
+    #[tokio::test(start_paused = true)]
+    async fn a_write_to_a_client_that_stopped_reading_fails_after_the_stall_limit() {
+        let (ours, mut theirs) = tokio::io::duplex(64);
+        let mut s = WriteStall::new(ours, std::time::Duration::from_secs(10));
+        let t0 = tokio::time::Instant::now();
+        let err = s.write_all(&[0u8; 4096]).await.unwrap_err();
+        assert_eq!(err.kind(), std::io::ErrorKind::TimedOut);
+        assert_eq!(t0.elapsed(), std::time::Duration::from_secs(10), "exactly the limit");
+        // A reader that keeps up: the writes go through, whatever the total time.
+        let (ours, mut theirs2) = tokio::io::duplex(64);
+        let mut s = WriteStall::new(ours, std::time::Duration::from_secs(10));
+        let reader = tokio::spawn(async move {
+            use tokio::io::AsyncReadExt;
+            let mut got = 0;
+            let mut b = [0u8; 32];
+            while got < 4096 {
+                tokio::time::sleep(std::time::Duration::from_secs(1)).await;
+                got += theirs2.read(&mut b).await.unwrap();
+            }
+        });
+        s.write_all(&[0u8; 4096]).await.unwrap();
+        reader.await.unwrap();
+        drop(theirs.shutdown().await);
     }
 }

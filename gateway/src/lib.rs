@@ -8,7 +8,8 @@
 //! - [`app`]: the fitting page (embedded) and its API by the dictionary's names;
 //! - [`config`]: the configuration manager (approved profiles restored to a replaced hand);
 //! - [`auth`]: the token, the per-peer throttle of failed attempts, the event stream's
-//!   tickets, shared by the servers;
+//!   tickets, the browser's sessions, shared by the servers;
+//! - [`guard`]: the HTTP listener's `Host` and `Origin` rules (DNS rebinding, CSRF);
 //! - [`timer`]: the core's exact wake-ups;
 //! - `sim_api` (with `--sim`): the simulated patient's endpoint.
 //!
@@ -20,6 +21,7 @@ pub mod app;
 pub mod auth;
 pub mod cia309_server;
 pub mod config;
+pub mod guard;
 pub mod http;
 pub mod shell;
 #[cfg(feature = "sim")]

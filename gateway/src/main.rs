@@ -73,12 +73,20 @@ struct Args {
     /// CiA 309-3 on a Unix socket too.
     #[arg(long, value_name = "PATH")]
     unix: Option<PathBuf>,
-    /// JSON API and event stream over HTTP.
+    /// JSON API, event stream and the fitting page over HTTP; the browser signs in by the
+    /// one-time link printed at start.
     #[arg(long, value_name = "ADDR")]
     http: Option<SocketAddr>,
-    /// Token required of clients (required when listening beyond loopback; at least 8
-    /// characters, no spaces); or MYOHAND_GATEWAY_TOKEN. Prefer --token-file: a token in the
-    /// arguments shows in the process list.
+    /// A host name the HTTP listener answers for, beside its IP addresses and `localhost`
+    /// (repeatable): any other `Host` is refused (DNS rebinding).
+    #[arg(long, value_name = "NAME")]
+    allow_host: Vec<String>,
+    /// Token required of every TCP client, loopback included (at least 8 characters, no
+    /// spaces); or MYOHAND_GATEWAY_TOKEN. Prefer --token-file: a token in the arguments shows
+    /// in the process list. With none, the gateway makes one at each start (128 random bits)
+    /// and writes it where only this user can read it (`myohand --gateway` finds it there):
+    /// $MYOHAND_STATE_DIR, $XDG_RUNTIME_DIR/myohand or ~/.local/state/myohand, as
+    /// gateway-PORT.token.
     #[arg(long, env = "MYOHAND_GATEWAY_TOKEN", hide_env_values = true, conflicts_with = "token_file")]
     token: Option<String>,
     /// 309-3 sessions at once, per listener (one more is told so and closed); HTTP
@@ -103,7 +111,9 @@ struct Args {
     #[arg(long, value_name = "DIR")]
     profiles: Option<PathBuf>,
     /// The hands' access key for restores and the fitting page's locked writes (a file with
-    /// the key); or MYOHAND_KEY.
+    /// the key); or MYOHAND_KEY. Never the factory key by default: without it, restores and
+    /// locked writes are refused (with --sim, the simulated hand gets this key, or one of
+    /// the run's own that only the gateway knows).
     #[arg(long, value_name = "FILE")]
     key_file: Option<PathBuf>,
     /// Record the bus (candump -l format), rotated by size.
@@ -180,8 +190,9 @@ async fn event_log(mut rx: tokio::sync::broadcast::Receiver<Arc<shell::GwEvent>>
 }
 
 /// The access control from --token, --token-file or the environment: a token that is empty
-/// or too weak is refused at start, never taken as "no token".
-fn auth(args: &Args) -> anyhow::Result<Auth> {
+/// or too weak is refused at start, never taken as "no token". With none of them, a token of
+/// this start's own, written to the user's token file for the 309-3 `port`.
+fn auth(args: &Args, port: u16) -> anyhow::Result<Auth> {
     let text = match (&args.token, &args.token_file) {
         (Some(t), _) => Some(t.clone()),
         (None, Some(f)) => Some(
@@ -194,10 +205,15 @@ fn auth(args: &Args) -> anyhow::Result<Auth> {
         ),
         (None, None) => None,
     };
-    Ok(match text {
-        Some(t) => Auth::with_token(Token::new(&t).context("--token")?),
-        None => Auth::open(),
-    })
+    let token = match text {
+        Some(t) => Token::new(&t).context("--token")?,
+        None => {
+            let (t, path) = myohand_master::token_file::create(port)?;
+            tracing::info!("the clients' token is in {} (only this user can read it)", path.display());
+            Token::new(&t).expect("32 hex digits")
+        }
+    };
+    Ok(Auth::with_token(token))
 }
 
 /// Listens on a Unix socket: a stale socket at the path is replaced, anything else there is
@@ -238,11 +254,11 @@ fn remove_socket(path: &std::path::Path) {
 }
 
 async fn run(args: Args) -> anyhow::Result<()> {
-    let auth = Arc::new(auth(&args)?);
-    let needs_token = |a: &SocketAddr| !a.ip().is_loopback();
-    if (needs_token(&args.listen) || args.http.as_ref().is_some_and(needs_token)) && !auth.required() {
-        bail!("listening beyond loopback needs a token: --token-file, --token or MYOHAND_GATEWAY_TOKEN");
-    }
+    // The 309-3 port first: the token file is named after it.
+    let tcp = tokio::net::TcpListener::bind(args.listen)
+        .await
+        .with_context(|| format!("cannot listen on {}", args.listen))?;
+    let auth = Arc::new(auth(&args, tcp.local_addr()?.port())?);
     let mut eds = Vec::new();
     for spec in &args.eds {
         let (node, file) = spec.split_once('=').context("--eds takes NODE=FILE")?;
@@ -250,7 +266,13 @@ async fn run(args: Args) -> anyhow::Result<()> {
         let text = std::fs::read_to_string(file).with_context(|| format!("cannot read {file}"))?;
         eds.push((node, Eds::parse(&text).with_context(|| file.to_string())?));
     }
-    let key = myohand_master::od_client::given_key(args.key_file.as_deref())?;
+    let mut key = myohand_master::od_client::given_key(args.key_file.as_deref())?;
+    if args.sim && key.is_none() {
+        // The simulated hand's key is this run's own: the published factory key opens nothing.
+        let mut b = [0u8; 4];
+        getrandom::fill(&mut b).map_err(|e| anyhow::anyhow!("the random source failed: {e}"))?;
+        key = Some(u32::from_le_bytes(b).max(1));
+    }
     let recording = match &args.record {
         Some(p) => Recording::file(
             RotatingLog::create(
@@ -278,7 +300,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
     };
     let mut sim_thread = None;
     let gw = if args.sim {
-        let (gw, t) = spawn_simulated(&args, opts, recording.clone())?;
+        let (gw, t) = spawn_simulated(&args, opts, recording.clone(), key)?;
         sim_thread = Some(t);
         gw
     } else if let Some(spec) = args.slcan.clone() {
@@ -301,9 +323,6 @@ async fn run(args: Args) -> anyhow::Result<()> {
         shell::Gateway::spawn(opts, move || AsyncSocketCan::open(&iface).map(|b| Recorded::new(b, rec.clone())))
     };
 
-    let tcp = tokio::net::TcpListener::bind(args.listen)
-        .await
-        .with_context(|| format!("cannot listen on {}", args.listen))?;
     tracing::info!("CiA 309-3 gateway on {}", tcp.local_addr()?);
     let limits = cia309_server::Limits {
         max_connections: args.max_connections as usize,
@@ -318,16 +337,20 @@ async fn run(args: Args) -> anyhow::Result<()> {
     }
     if let Some(addr) = args.http {
         let l = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("cannot listen on {addr}"))?;
-        tracing::info!("HTTP API on http://{}", l.local_addr()?);
-        // The fitting page's API; the simulated hand has the factory key.
-        let app_config = myohand_gateway::app::Config {
-            key: key.or(args.sim.then_some(myohand_od::table::FACTORY_KEY)),
-            profiles: args.profiles.clone(),
-        };
+        let local = l.local_addr()?;
+        tracing::info!("HTTP API on http://{local}");
+        let app_config = myohand_gateway::app::Config { key, profiles: args.profiles.clone() };
         let extra = myohand_gateway::app::api(gw.clone(), args.hands.clone(), app_config)
             .merge(sim_routes(sim_thread.as_ref()));
-        let app = http::router_with(gw.clone(), auth.clone(), args.hands.clone(), extra);
-        tracing::info!("the fitting page on http://{}/", l.local_addr()?);
+        let policy = http::Policy::for_port(local.port(), args.allow_host.clone());
+        let app = http::router_with_policy(gw.clone(), auth.clone(), args.hands.clone(), extra, policy);
+        // The one-time sign-in link (as Jupyter's): it sets the browser's session cookie, and
+        // no token stays in the address bar or the history.
+        let shown = if local.ip().is_unspecified() { SocketAddr::from(([127, 0, 0, 1], local.port())) } else { local };
+        let once = auth.issue_login_link(std::time::Instant::now()).context("no sign-in link could be made")?;
+        tracing::info!(
+            "the fitting page on http://{shown}/ : sign in by opening http://{shown}/login?once={once} (once)"
+        );
         let max = args.max_connections as usize;
         tokio::spawn(async move { http::serve_capped(l, app, max).await });
     }
@@ -341,10 +364,6 @@ async fn run(args: Args) -> anyhow::Result<()> {
     }
     if let Some(dir) = &args.profiles {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        let key = key.unwrap_or_else(|| {
-            tracing::warn!("no access key given (--key-file, MYOHAND_KEY): restores use the factory key");
-            myohand_od::table::FACTORY_KEY
-        });
         config::spawn(gw.clone(), dir.clone(), key).await?;
         tracing::info!("approved configurations in {}", dir.display());
     }
@@ -400,6 +419,7 @@ fn spawn_simulated(
     args: &Args,
     opts: shell::Options,
     recording: Recording,
+    key: Option<u32>,
 ) -> anyhow::Result<(shell::Gateway, SimThread)> {
     use myohand_bus::canbus::Hub;
     let hub = Hub::new(1_000_000);
@@ -409,6 +429,7 @@ fn spawn_simulated(
     let thread = myohand_sim::serve::Background::on_bus(
         myohand_sim::serve::Options {
             patient: Some(patient.clone()),
+            access_key: key,
             ..myohand_sim::serve::Options::hand(args.sim_node, args.sim_serial)
         },
         hub.port(),
@@ -424,6 +445,11 @@ fn spawn_simulated(
 
 /// A daemon built for a socket board, without the simulator (`--no-default-features`).
 #[cfg(not(feature = "sim"))]
-fn spawn_simulated(_: &Args, _: shell::Options, _: Recording) -> anyhow::Result<(shell::Gateway, SimThread)> {
+fn spawn_simulated(
+    _: &Args,
+    _: shell::Options,
+    _: Recording,
+    _: Option<u32>,
+) -> anyhow::Result<(shell::Gateway, SimThread)> {
     bail!("this myohand-gateway is built without the simulator (cargo feature `sim`): give --bus IFACE")
 }

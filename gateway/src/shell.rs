@@ -111,6 +111,12 @@ pub enum GwEvent {
         node: u8,
         overridden: String,
     },
+    /// A locked write, a restore or an unlock was refused: the gateway has no access key
+    /// (it never falls back to the factory key).
+    NoKey {
+        node: u8,
+        action: String,
+    },
 }
 
 /// The NMT master's events as the daemon publishes them (states in words).
@@ -179,9 +185,12 @@ enum Cmd {
     Publish(GwEvent),
     Lss {
         ex: myohand_master::lss::Exchange,
-        reply: oneshot::Sender<Option<[u8; 8]>>,
+        reply: LssReply,
     },
 }
+
+/// Where an LSS exchange's answer goes: the answer (or none), or why it was not queued.
+type LssReply = oneshot::Sender<Result<Option<[u8; 8]>, GatewayError>>;
 
 /// A handle on a running gateway (cheap to clone).
 #[derive(Clone)]
@@ -396,9 +405,9 @@ impl Gateway {
         self.ask(Cmd::Stats).await
     }
 
-    /// One LSS exchange: the answer, or `None`.
+    /// One LSS exchange: the answer, or `None`; refused when the LSS channel's queue is full.
     pub async fn lss(&self, ex: myohand_master::lss::Exchange) -> Result<Option<[u8; 8]>, GatewayError> {
-        self.ask(|reply| Cmd::Lss { ex, reply }).await
+        self.ask(|reply| Cmd::Lss { ex, reply }).await?
     }
 
     /// Fastscan: finds an unconfigured node's LSS address and leaves it in configuration.
@@ -643,7 +652,7 @@ async fn core_task<B, F>(
     let mut burst = 0usize;
     let mut window = tokio::time::Instant::now();
     let mut pending: HashMap<RequestId, oneshot::Sender<Result<Vec<u8>, GatewayError>>> = HashMap::new();
-    let mut lss_pending: HashMap<RequestId, oneshot::Sender<Option<[u8; 8]>>> = HashMap::new();
+    let mut lss_pending: HashMap<RequestId, LssReply> = HashMap::new();
     let mut verifier: Option<mpsc::UnboundedSender<(u8, u32)>> = None;
     let publish = |e: GwEvent| {
         tracing::debug!(target: "myohand_gateway::events", event = ?e);
@@ -747,10 +756,14 @@ async fn core_task<B, F>(
                 Some(Cmd::Raw(f)) => core.send_raw(f),
                 Some(Cmd::SdoTimeout(ms)) => core.sdo_timeout_ms = ms,
                 Some(Cmd::Publish(e)) => publish(e),
-                Some(Cmd::Lss { ex, reply }) => {
-                    let id = core.submit_lss(now_us(), ex);
-                    lss_pending.insert(id, reply);
-                }
+                Some(Cmd::Lss { ex, reply }) => match core.submit_lss(now_us(), ex) {
+                    Ok(id) => {
+                        lss_pending.insert(id, reply);
+                    }
+                    Err(e) => {
+                        let _ = reply.send(Err(GatewayError::Submit(e)));
+                    }
+                },
                 Some(Cmd::Nodes(r)) => {
                     let now = now_us();
                     let rows = core.nmt.nodes().iter().map(|(&node, n)| NodeRow {
@@ -814,7 +827,7 @@ async fn core_task<B, F>(
                 Event::Emcy { at_us, emcy } => publish(GwEvent::Emcy(emcy_row(at_us, &emcy))),
                 Event::LssDone { id, answer } => {
                     if let Some(reply) = lss_pending.remove(&id) {
-                        let _ = reply.send(answer);
+                        let _ = reply.send(Ok(answer));
                     }
                 }
                 Event::Pdo { at_us, node, pdo, signals } => {

@@ -1,5 +1,6 @@
-//! The `myohand-gateway` binary itself: `--sim` serves 309-3 and HTTP; listening beyond
-//! loopback without a token is refused before anything is opened; bad arguments are clear.
+//! The `myohand-gateway` binary itself: `--sim` serves 309-3 and HTTP; every TCP listener
+//! asks for the token, and one is made (in the user's token file) when none is given; bad
+//! arguments are clear.
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::process::{Command, Stdio};
@@ -11,32 +12,96 @@ fn gateway() -> Command {
     c
 }
 
-/// Starts the gateway with `args` and waits for the log line with `ready` in it (its
-/// listener is up); the rest of its log is drained in the background.
-fn started(args: &[&str], ready: &str) -> std::process::Child {
-    let mut child = gateway().args(args).stderr(Stdio::piped()).spawn().unwrap();
+/// A gateway started by [`started`]: the process, the token it made (in its user's token
+/// file, under a state directory of the test's own), and that directory.
+struct Started {
+    child: std::process::Child,
+    token: String,
+    token_file: std::path::PathBuf,
+    _state: tempfile::TempDir,
+}
+
+/// Starts the gateway with `args` (and no token of its own) and waits for the log line with
+/// `ready` in it (its listener is up); the rest of its log is drained in the background.
+fn started(args: &[&str], ready: &str) -> Started {
+    let state = tempfile::tempdir().unwrap();
+    let mut child = gateway().args(args).env("MYOHAND_STATE_DIR", state.path()).stderr(Stdio::piped()).spawn().unwrap();
     let mut err = BufReader::new(child.stderr.take().unwrap());
     let mut line = String::new();
+    let mut token_file = None;
     while !line.contains(ready) {
         line.clear();
         assert!(err.read_line(&mut line).unwrap() > 0, "the gateway ended before \"{ready}\"");
+        if let Some((_, rest)) = line.split_once("the clients' token is in ") {
+            token_file = rest.split_whitespace().next().map(std::path::PathBuf::from);
+        }
     }
     std::thread::spawn(move || std::io::copy(&mut err, &mut std::io::sink()));
-    child
+    let token_file = token_file.expect("the token file named before the listeners");
+    let token = std::fs::read_to_string(&token_file).unwrap().trim().to_string();
+    Started { child, token, token_file, _state: state }
+}
+
+/// A 309-3 session, authenticated with `token`.
+fn session(port: u16, token: &str) -> (std::net::TcpStream, BufReader<std::net::TcpStream>) {
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.write_all(format!("auth {token}\n").as_bytes()).unwrap();
+    let mut r = BufReader::new(s.try_clone().unwrap());
+    let mut ok = String::new();
+    r.read_line(&mut ok).unwrap();
+    assert_eq!(ok, "OK\r\n");
+    (s, r)
 }
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
+/// Issue 29, item 1: started as the README says, with no token, the gateway makes one (128
+/// random bits, in a file only its user can read, named for its 309-3 port) and asks every
+/// TCP client for it, loopback included; the next start replaces it.
 #[test]
-fn beyond_loopback_without_a_token_is_refused() {
-    for args in [&["--sim", "--listen", "0.0.0.0:0"][..], &["--sim", "--http", "0.0.0.0:0"][..]] {
-        let o = gateway().args(args).output().unwrap();
-        assert!(!o.status.success(), "{args:?}");
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(err.contains("needs a token"), "{args:?}: {err}");
+fn every_tcp_listener_asks_for_the_token_and_one_is_made_when_none_is_given() {
+    use std::os::unix::fs::PermissionsExt;
+    let (a, h) = (free_port(), free_port());
+    let args = ["--sim", "--listen", &format!("127.0.0.1:{a}"), "--http", &format!("127.0.0.1:{h}"), "--seconds", "20"];
+    let mut g = started(&args, "the fitting page on");
+    assert!(g.token_file.ends_with(format!("gateway-{a}.token")), "{}", g.token_file.display());
+    assert_eq!(std::fs::metadata(&g.token_file).unwrap().permissions().mode() & 0o777, 0o600);
+    assert!(g.token.len() == 32 && g.token.chars().all(|c| c.is_ascii_hexdigit()), "{}", g.token);
+    // Loopback, without the token: refused on both listeners.
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", a)).unwrap();
+    s.write_all(b"[1] 16 read 0x1018 4 u32\n").unwrap();
+    let mut answer = String::new();
+    BufReader::new(s).read_line(&mut answer).unwrap();
+    assert!(answer.starts_with("[1] ERROR: 102 #Authentication required"), "{answer}");
+    let (status, _) = http_as(h, None, "GET", "/api/nodes", "");
+    assert_eq!(status, 401);
+    // With it: served.
+    let (mut s, mut r) = session(a, &g.token);
+    s.write_all(b"[2] 16 read 0x1018 4 u32\n").unwrap();
+    answer.clear();
+    r.read_line(&mut answer).unwrap();
+    assert_eq!(answer, "[2] 1\r\n");
+    assert_eq!(http_as(h, Some(&g.token), "GET", "/api/nodes", "").0, 200);
+    g.child.kill().unwrap();
+    g.child.wait().unwrap();
+    // The next start: another token, in the same file; the old one opens nothing.
+    std::thread::sleep(Duration::from_millis(200));
+    let state = g._state;
+    let mut child = gateway().args(args).env("MYOHAND_STATE_DIR", state.path()).stderr(Stdio::piped()).spawn().unwrap();
+    let mut err = BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    while !line.contains("the fitting page on") {
+        line.clear();
+        assert!(err.read_line(&mut line).unwrap() > 0, "the second gateway ended");
     }
+    let token = std::fs::read_to_string(&g.token_file).unwrap().trim().to_string();
+    assert_ne!(token, g.token, "replaced at the next start");
+    assert_eq!(http_as(h, Some(&g.token), "GET", "/api/nodes", "").0, 401, "the old token is gone");
+    assert_eq!(http_as(h, Some(&token), "GET", "/api/nodes", "").0, 200);
+    child.kill().unwrap();
+    child.wait().unwrap();
 }
 
 #[test]
@@ -87,7 +152,7 @@ fn the_simulated_bus_and_hand_answer_on_309_3_and_http() {
     let (a, h) = (free_port(), free_port());
     let sock = std::env::temp_dir().join(format!("myohand-gw-{}.sock", std::process::id()));
     let gid = std::fs::metadata(std::env::temp_dir()).map(|m| std::os::unix::fs::MetadataExt::gid(&m)).unwrap();
-    let mut child = started(
+    let mut g = started(
         &[
             "--sim",
             "--sim-serial",
@@ -106,19 +171,15 @@ fn the_simulated_bus_and_hand_answer_on_309_3_and_http() {
         "HTTP API",
     );
     std::thread::sleep(Duration::from_millis(300));
-    let mut s = std::net::TcpStream::connect(("127.0.0.1", a)).unwrap();
+    let (mut s, mut r) = session(a, &g.token);
     s.write_all(b"[1] 16 read 0x1018 4 u32\n").unwrap();
-    let mut r = BufReader::new(s.try_clone().unwrap());
     let mut answer = String::new();
     r.read_line(&mut answer).unwrap();
     assert_eq!(answer, "[1] 77\r\n");
     // Booting until its first heartbeat after the start (1 s by default), then operational.
     let end = Instant::now() + Duration::from_secs(5);
     let body = loop {
-        let mut s = std::net::TcpStream::connect(("127.0.0.1", h)).unwrap();
-        s.write_all(b"GET /api/nodes HTTP/1.1\r\nHost: t\r\nConnection: close\r\n\r\n").unwrap();
-        let mut body = String::new();
-        s.read_to_string(&mut body).unwrap();
+        let (_, body) = http_as(h, Some(&g.token), "GET", "/api/nodes", "");
         if body.contains("\"state\":\"operational\"") || Instant::now() > end {
             break body;
         }
@@ -136,17 +197,18 @@ fn the_simulated_bus_and_hand_answer_on_309_3_and_http() {
     let mut answer = String::new();
     BufReader::new(u).read_line(&mut answer).unwrap();
     assert_eq!(answer, "[2] 77\r\n");
-    child.kill().unwrap();
-    child.wait().unwrap();
+    g.child.kill().unwrap();
+    g.child.wait().unwrap();
     let _ = std::fs::remove_file(&sock);
 }
 
-/// One HTTP request to 127.0.0.1:`port`: the status and the body.
-fn http(port: u16, method: &str, path: &str, body: &str) -> (u16, String) {
+/// One HTTP request to 127.0.0.1:`port` with the bearer `token`: the status and the body.
+fn http_as(port: u16, token: Option<&str>, method: &str, path: &str, body: &str) -> (u16, String) {
     let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    let auth = token.map(|t| format!("Authorization: Bearer {t}\r\n")).unwrap_or_default();
     write!(
         s,
-        "{method} {path} HTTP/1.1\r\nHost: t\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n{auth}Connection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
         body.len()
     )
     .unwrap();
@@ -158,8 +220,8 @@ fn http(port: u16, method: &str, path: &str, body: &str) -> (u16, String) {
 }
 
 /// The close channel's level (0x2002:1) read through the gateway's HTTP API.
-fn close_level(port: u16) -> i64 {
-    let (status, body) = http(port, "GET", "/api/nodes/16/sdo/0x2002/1", "");
+fn close_level(port: u16, token: &str) -> i64 {
+    let (status, body) = http_as(port, Some(token), "GET", "/api/nodes/16/sdo/0x2002/1", "");
     assert_eq!(status, 200, "{body}");
     let v: serde_json::Value = serde_json::from_str(&body).unwrap();
     v["value"].as_i64().unwrap_or_else(|| panic!("{body}"))
@@ -168,14 +230,16 @@ fn close_level(port: u16) -> i64 {
 #[test]
 fn with_sim_an_endpoint_drives_the_simulated_patient_and_refuses_impossible_efforts() {
     let h = free_port();
-    let mut child = started(
+    let mut g = started(
         &["--sim", "--listen", "127.0.0.1:0", "--http", &format!("127.0.0.1:{h}"), "--seconds", "20"],
         "HTTP API",
     );
+    let token = g.token.clone();
+    let http = |h: u16, method: &str, path: &str, body: &str| http_as(h, Some(&token), method, path, body);
     let until = |what: &str, ok: &dyn Fn(i64) -> bool| {
         let mut seen = vec![];
         for _ in 0..50 {
-            let v = close_level(h);
+            let v = close_level(h, &token);
             if ok(v) {
                 return;
             }
@@ -205,17 +269,19 @@ fn with_sim_an_endpoint_drives_the_simulated_patient_and_refuses_impossible_effo
     until("the electrode off the skin", &|v| v == 1023);
     let (_, body) = http(h, "GET", "/api/sim/patient", "");
     assert!(body.contains(r#""close_lifted_off":true"#), "{body}");
-    child.kill().unwrap();
-    child.wait().unwrap();
+    g.child.kill().unwrap();
+    g.child.wait().unwrap();
 }
 
 #[test]
 fn the_fitting_pages_api_refuses_bad_requests_in_words_and_changes_nothing() {
     let h = free_port();
-    let mut child = started(
+    let mut g = started(
         &["--sim", "--listen", "127.0.0.1:0", "--http", &format!("127.0.0.1:{h}"), "--seconds", "30"],
         "the fitting page on",
     );
+    let token = g.token.clone();
+    let http = |h: u16, method: &str, path: &str, body: &str| http_as(h, Some(&token), method, path, body);
     let force = || {
         let (_, b) = http(h, "GET", "/api/nodes/16/sdo/0x2100/1", "");
         serde_json::from_str::<serde_json::Value>(&b).unwrap()["value"].as_i64().unwrap()
@@ -259,13 +325,13 @@ fn the_fitting_pages_api_refuses_bad_requests_in_words_and_changes_nothing() {
     assert_eq!(force(), before, "nothing was changed");
     // The page's files need no token and say where they may load from.
     let mut s = std::net::TcpStream::connect(("127.0.0.1", h)).unwrap();
-    s.write_all(b"GET / HTTP/1.1\r\nHost: t\r\nConnection: close\r\n\r\n").unwrap();
+    s.write_all(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n").unwrap();
     let mut page = String::new();
     s.read_to_string(&mut page).unwrap();
     assert!(page.starts_with("HTTP/1.1 200"), "{page}");
     assert!(page.to_lowercase().contains("content-security-policy: default-src 'self'"), "{page}");
-    child.kill().unwrap();
-    child.wait().unwrap();
+    g.child.kill().unwrap();
+    g.child.wait().unwrap();
 }
 
 #[test]
@@ -275,11 +341,10 @@ fn through_an_slcan_adapter_the_gateway_masters_the_hand() {
     let path = bus.slave_path.clone().unwrap();
     let _hand = myohand_sim::serve::Background::on_bus(myohand_sim::serve::Options::hand(16, 77), bus);
     let a = free_port();
-    let mut child =
+    let mut g =
         started(&["--slcan", &path, "--listen", &format!("127.0.0.1:{a}"), "--seconds", "20"], "CiA 309-3 gateway on");
-    let mut s = std::net::TcpStream::connect(("127.0.0.1", a)).unwrap();
+    let (mut s, mut r) = session(a, &g.token);
     s.write_all(b"[1] 16 read 0x1018 4 u32\n").unwrap();
-    let mut r = BufReader::new(s.try_clone().unwrap());
     let mut answer = String::new();
     r.read_line(&mut answer).unwrap();
     assert_eq!(answer, "[1] 77\r\n");
@@ -295,8 +360,8 @@ fn through_an_slcan_adapter_the_gateway_masters_the_hand() {
         std::thread::sleep(Duration::from_millis(200));
     }
     assert!(answer.contains("16:operational"), "{answer}");
-    child.kill().unwrap();
-    child.wait().unwrap();
+    g.child.kill().unwrap();
+    g.child.wait().unwrap();
 }
 
 #[test]

@@ -29,14 +29,26 @@ impl Drop for Killed {
     }
 }
 
-/// The gateway on the simulated bus, hand and patient; its HTTP port.
-fn gateway(token: Option<&str>) -> (Killed, u16) {
+/// The gateway on the simulated bus, hand and patient, as its user starts it: its HTTP
+/// port, its 309-3 address, the clients' token and the one-time sign-in link it printed.
+struct Gw {
+    _child: Killed,
+    _state: tempfile::TempDir,
+    port: u16,
+    ascii: String,
+    token: String,
+    login: String,
+}
+
+fn gateway(token: Option<&str>) -> Gw {
     let port = free_port();
     let listen = if token.is_some() { "0.0.0.0" } else { "127.0.0.1" };
+    let state = tempfile::tempdir().unwrap();
     let mut c = Command::new(env!("CARGO_BIN_EXE_myohand-gateway"));
     c.args(["--sim", "--listen", "127.0.0.1:0", "--http", &format!("{listen}:{port}"), "--seconds", "600"])
         .env_remove("MYOHAND_GATEWAY_TOKEN")
         .env_remove("MYOHAND_KEY")
+        .env("MYOHAND_STATE_DIR", state.path())
         .env("RUST_LOG", "myohand_gateway=info")
         .stderr(Stdio::piped());
     if let Some(t) = token {
@@ -45,16 +57,38 @@ fn gateway(token: Option<&str>) -> (Killed, u16) {
     let mut child = c.spawn().expect("myohand-gateway");
     let mut err = BufReader::new(child.stderr.take().unwrap());
     let mut line = String::new();
-    while !line.contains("the fitting page on") {
+    let (mut ascii, mut token_file, mut login) = (None, None, None);
+    while login.is_none() {
         line.clear();
         assert!(err.read_line(&mut line).unwrap() > 0, "the gateway ended");
+        let after =
+            |what: &str| line.split_once(what).map(|(_, r)| r.split_whitespace().next().unwrap_or("").to_string());
+        ascii = ascii.or(after("CiA 309-3 gateway on "));
+        token_file = token_file.or(after("the clients' token is in "));
+        login = after("sign in by opening ");
     }
     std::thread::spawn(move || std::io::copy(&mut err, &mut std::io::sink()));
-    (Killed(child), port)
+    let token = match token {
+        Some(t) => t.to_string(),
+        None => std::fs::read_to_string(token_file.expect("the token file named")).unwrap().trim().to_string(),
+    };
+    Gw {
+        _child: Killed(child),
+        _state: state,
+        port,
+        ascii: ascii.expect("the 309-3 address"),
+        token,
+        login: login.unwrap(),
+    }
 }
 
 /// chromedriver on a free port, and a headless Chromium session through it.
 async fn browser(downloads: &Path) -> (Killed, Client) {
+    browser_with(downloads, &[]).await
+}
+
+/// The same with more of Chromium's command-line arguments.
+async fn browser_with(downloads: &Path, extra: &[String]) -> (Killed, Client) {
     for exe in ["/usr/bin/chromium", "/usr/bin/chromedriver"] {
         assert!(Path::new(exe).exists(), "{exe} is missing: tools/setup --tests installs chromium and chromium-driver");
     }
@@ -68,14 +102,27 @@ async fn browser(downloads: &Path) -> (Killed, Client) {
             .expect("chromedriver"),
     );
     let profile = tempfile::tempdir().unwrap().keep();
+    // This machine's network is closed: no background connections, no sandbox (root).
+    let mut args: Vec<String> = [
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--disable-dev-shm-usage",
+        "--window-size=1280,1400",
+    ]
+    .map(String::from)
+    .to_vec();
+    args.push(format!("--user-data-dir={}", profile.display()));
+    args.extend(extra.iter().cloned());
     let caps = json!({
         "goog:chromeOptions": {
             "binary": "/usr/bin/chromium",
-            // This machine's network is closed: no background connections, no sandbox (root).
-            "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                     "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                     "--disable-dev-shm-usage", "--window-size=1280,1400",
-                     format!("--user-data-dir={}", profile.display())],
+            "args": args,
             "prefs": { "download.default_directory": downloads, "download.prompt_for_download": false },
         }
     });
@@ -95,13 +142,15 @@ async fn browser(downloads: &Path) -> (Killed, Client) {
     }
 }
 
-/// One HTTP request beside the page (the oracle's way in), JSON both ways.
-async fn http(port: u16, method: &str, path: &str, body: Option<Value>) -> (u16, Value) {
+/// One HTTP request beside the page (the oracle's way in, with the bearer token), JSON both
+/// ways.
+async fn http(gw: &Gw, method: &str, path: &str, body: Option<Value>) -> (u16, Value) {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let mut s = tokio::net::TcpStream::connect(("127.0.0.1", port)).await.unwrap();
+    let mut s = tokio::net::TcpStream::connect(("127.0.0.1", gw.port)).await.unwrap();
     let body = body.map(|b| b.to_string()).unwrap_or_default();
     let req = format!(
-        "{method} {path} HTTP/1.1\r\nHost: t\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer {}\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        gw.token,
         body.len()
     );
     s.write_all(req.as_bytes()).await.unwrap();
@@ -113,8 +162,8 @@ async fn http(port: u16, method: &str, path: &str, body: Option<Value>) -> (u16,
 }
 
 /// The hand's raw value of an entry, read by SDO through the gateway (not through the page).
-async fn hand_value(port: u16, index: u16, sub: u8) -> i64 {
-    let (status, v) = http(port, "GET", &format!("/api/nodes/16/sdo/0x{index:04X}/{sub}"), None).await;
+async fn hand_value(gw: &Gw, index: u16, sub: u8) -> i64 {
+    let (status, v) = http(gw, "GET", &format!("/api/nodes/16/sdo/0x{index:04X}/{sub}"), None).await;
     assert_eq!(status, 200, "{v}");
     v["value"].as_i64().unwrap_or_else(|| panic!("{v}"))
 }
@@ -206,10 +255,13 @@ fn downloaded(dir: &Path) -> PathBuf {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_prosthetist_fits_the_simulated_patient_from_the_browser() {
-    let (_gw, port) = gateway(None);
+    let gw = gateway(None);
     let downloads = tempfile::tempdir().unwrap();
     let (_driver, c) = browser(downloads.path()).await;
-    c.goto(&format!("http://127.0.0.1:{port}/")).await.unwrap();
+    // Signed in by the one-time link the gateway printed: on to the page, the link used up.
+    c.goto(&gw.login).await.unwrap();
+    let at = c.current_url().await.unwrap();
+    assert_eq!(at.as_str(), format!("http://127.0.0.1:{}/", gw.port), "sent on to the page, nothing in the address");
     c.wait().for_element(Locator::Css("body[data-ready='1']")).await.unwrap();
 
     // The bus: the hand, operational, identified.
@@ -236,13 +288,13 @@ async fn a_prosthetist_fits_the_simulated_patient_from_the_browser() {
     // EMG: at rest the close channel reads the patient's floor; it moves when they contract.
     tab(&c, "emg").await;
     until_text(&c, "lv-close", 10, |t| (15..=35).contains(&counts(t))).await;
-    let (s, _) = http(port, "POST", "/api/sim/patient/effort", Some(json!({ "close": 0.8, "open": 0.0 }))).await;
+    let (s, _) = http(&gw, "POST", "/api/sim/patient/effort", Some(json!({ "close": 0.8, "open": 0.0 }))).await;
     assert_eq!(s, 200);
     until_text(&c, "lv-close", 10, |t| (580..=700).contains(&counts(t))).await;
     until_text(&c, "command", 5, |t| t.contains("(closes)")).await;
     accessible(&c, "EMG").await;
     screenshot(&c, "emg").await;
-    http(port, "POST", "/api/sim/patient/effort", Some(json!({ "close": 0.0, "open": 0.0 }))).await;
+    http(&gw, "POST", "/api/sim/patient/effort", Some(json!({ "close": 0.0, "open": 0.0 }))).await;
 
     // Dragging the close dead zone's mark writes it to the hand: 80 counts to about 300.
     let mark = c.find(Locator::Id("mark-dead-zone-close")).await.unwrap();
@@ -261,17 +313,17 @@ async fn a_prosthetist_fits_the_simulated_patient_from_the_browser() {
         .then(PointerAction::Up { button: MOUSE_BUTTON_LEFT });
     c.perform_actions(drag).await.unwrap();
     until_text(&c, "threshold-message", 5, |t| t.starts_with("emg.dead-zone.close =")).await;
-    let dead = hand_value(port, 0x2200, 2).await;
+    let dead = hand_value(&gw, 0x2200, 2).await;
     assert!((285..=315).contains(&dead), "the hand's close dead zone after the drag: {dead}");
     // The keyboard moves it too, 5 counts an arrow.
     mark.send_keys(&Key::Right.to_string()).await.unwrap();
     let end = Instant::now() + Duration::from_secs(5);
-    while hand_value(port, 0x2200, 2).await != dead + 5 {
+    while hand_value(&gw, 0x2200, 2).await != dead + 5 {
         assert!(Instant::now() < end, "the arrow key did not move the dead zone");
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     // Past its full scale the hand refuses it, and the page says so.
-    let full = hand_value(port, 0x2200, 4).await;
+    let full = hand_value(&gw, 0x2200, 4).await;
     let drag = MouseActions::new("mouse".into())
         .then(PointerAction::MoveToElement { element: mark.clone(), duration: None, x: 0, y: 0 })
         .then(PointerAction::Down { button: MOUSE_BUTTON_LEFT })
@@ -284,7 +336,7 @@ async fn a_prosthetist_fits_the_simulated_patient_from_the_browser() {
     c.perform_actions(drag).await.unwrap();
     let msg = until_text(&c, "threshold-message", 5, |t| t.contains("refused")).await;
     assert!(msg.contains("below its full scale"), "{msg}");
-    assert_eq!(hand_value(port, 0x2200, 2).await, dead + 5, "nothing changed on the hand (full scale {full})");
+    assert_eq!(hand_value(&gw, 0x2200, 2).await, dead + 5, "nothing changed on the hand (full scale {full})");
 
     // Tuning: a value out of range is refused in the page with the hand's limits, and the
     // hand keeps its value; the gateway refuses it too without the page.
@@ -293,13 +345,13 @@ async fn a_prosthetist_fits_the_simulated_patient_from_the_browser() {
     fill(&c, "set-grip.max-force.opposed", "150").await;
     let msg = until_text(&c, "tuning-message", 5, |t| t.contains("refused")).await;
     assert!(msg.contains("= 150 N refused") && msg.contains("5 .. 100 N"), "{msg}");
-    assert_eq!(hand_value(port, 0x2100, 1).await, 400);
-    let (s, v) = http(port, "PUT", "/api/nodes/16/params/grip.max-force.opposed", Some(json!({ "value": 150 }))).await;
+    assert_eq!(hand_value(&gw, 0x2100, 1).await, 400);
+    let (s, v) = http(&gw, "PUT", "/api/nodes/16/params/grip.max-force.opposed", Some(json!({ "value": 150 }))).await;
     assert_eq!(s, 400, "{v}");
     assert!(v["error"].as_str().unwrap().contains("allowed 5 to 100 N"), "{v}");
     fill(&c, "set-grip.max-force.opposed", "35").await;
     until_text(&c, "tuning-message", 5, |t| t.contains("= 35 N")).await;
-    assert_eq!(hand_value(port, 0x2100, 1).await, 350, "written through the page");
+    assert_eq!(hand_value(&gw, 0x2100, 1).await, 350, "written through the page");
     accessible(&c, "tuning").await;
     screenshot(&c, "tuning").await;
 
@@ -323,7 +375,7 @@ async fn a_prosthetist_fits_the_simulated_patient_from_the_browser() {
     until_text(&c, "profile-diff", 10, |t| t.contains("grip.max-force.opposed") && t.contains("42.0 N")).await;
     c.find(Locator::Id("profile-import")).await.unwrap().click().await.unwrap();
     until_text(&c, "profile-message", 20, |t| t.contains("imported 1 settings")).await;
-    assert_eq!(hand_value(port, 0x2100, 1).await, 420, "imported and stored");
+    assert_eq!(hand_value(&gw, 0x2100, 1).await, 420, "imported and stored");
     accessible(&c, "profiles").await;
     screenshot(&c, "profiles").await;
 
@@ -362,9 +414,9 @@ async fn a_prosthetist_fits_the_simulated_patient_from_the_browser() {
         let rest = proposal.split(label).nth(1).unwrap_or_else(|| panic!("{label} in {proposal}"));
         rest.trim().split(|ch: char| !ch.is_ascii_digit()).next().unwrap().parse().unwrap()
     };
-    let dead = hand_value(port, 0x2200, 2).await;
+    let dead = hand_value(&gw, 0x2200, 2).await;
     assert_eq!(dead, number_after("close dead zone"), "{proposal}");
-    assert_eq!(hand_value(port, 0x2200, 4).await, number_after("full scale"), "{proposal}");
+    assert_eq!(hand_value(&gw, 0x2200, 4).await, number_after("full scale"), "{proposal}");
     // The patient's oracle: a dead zone over the floor (25 counts, 40 pressed: here the
     // floor is not pressed), a full scale within a comfortable contraction (425 counts).
     assert!((27..=60).contains(&dead), "{proposal}");
@@ -398,12 +450,12 @@ async fn a_prosthetist_fits_the_simulated_patient_from_the_browser() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn beyond_loopback_the_page_asks_for_the_token_and_never_puts_it_in_a_url() {
+async fn without_the_link_the_page_asks_for_the_token_and_keeps_it_nowhere() {
     let token = "fitting-room-token";
-    let (_gw, port) = gateway(Some(token));
+    let gw = gateway(Some(token));
     let downloads = tempfile::tempdir().unwrap();
     let (_driver, c) = browser(downloads.path()).await;
-    c.goto(&format!("http://127.0.0.1:{port}/")).await.unwrap();
+    c.goto(&format!("http://127.0.0.1:{}/", gw.port)).await.unwrap();
     let login = c.wait().for_element(Locator::Id("login")).await.unwrap();
     let end = Instant::now() + Duration::from_secs(10);
     while !login.is_displayed().await.unwrap() {
@@ -418,8 +470,8 @@ async fn beyond_loopback_the_page_asks_for_the_token_and_never_puts_it_in_a_url(
     t.send_keys(token).await.unwrap();
     c.find(Locator::Css("#login button")).await.unwrap().click().await.unwrap();
     until_text(&c, "nodes", 10, |t| t.contains("operational")).await;
-    // Live data arrives: the event stream opened (an EventSource sends no header: with a
-    // single-use ticket, or the gateway would have refused it).
+    // Live data arrives: the event stream opened (an EventSource sends no header: the
+    // session cookie, or the gateway would have refused it).
     tab(&c, "hand").await;
     until_text(&c, "r-aperture", 10, |t| t.ends_with("mm")).await;
     let urls = c
@@ -432,7 +484,168 @@ async fn beyond_loopback_the_page_asks_for_the_token_and_never_puts_it_in_a_url(
     let urls = urls.as_str().unwrap().to_string();
     assert!(urls.contains("/api/nodes"), "{urls}");
     assert!(!urls.contains(token), "the token is never in an address: {urls}");
+    // Nor in the page's storage; and the session cookie is not the script's to read.
+    let kept = c
+        .execute("return JSON.stringify([document.cookie, {...sessionStorage}, {...localStorage}])", vec![])
+        .await
+        .unwrap();
+    let kept = kept.as_str().unwrap().to_string();
+    assert!(!kept.contains(token) && !kept.contains("myohand_session"), "{kept}");
     let shown = text(&c, "connection").await;
     assert!(shown.starts_with("connected"), "{shown}");
     c.close().await.unwrap();
+}
+
+/// A page from another origin, served on this machine, in the same browser as a signed-in
+/// fitting page: every way it has to reach the gateway fails. The proof is read over an
+/// independent path, the prosthetist's own 309-3 client with the token: the hand's limits
+/// and its NMT state (as its heartbeat tells the master) are as they were.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_page_from_another_origin_cannot_change_or_read_the_hand() {
+    let gw = gateway(None);
+    let ascii_port: u16 = gw.ascii.rsplit_once(':').unwrap().1.parse().unwrap();
+    let key = myohand_od::table::FACTORY_KEY;
+    let end = Instant::now() + Duration::from_secs(10);
+    let mut before = hand_through_the_prosthetists_client(&gw);
+    while before.2 != "operational" && Instant::now() < end {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        before = hand_through_the_prosthetists_client(&gw);
+    }
+    assert_eq!(before.2, "operational", "the hand started: {before:?}");
+    // The hostile page, from another local origin; and a name of the attacker's that
+    // resolves to 127.0.0.1 (DNS rebinding).
+    let hostile = HostilePage::serve(&hostile_html(gw.port, ascii_port, key));
+    let downloads = tempfile::tempdir().unwrap();
+    let rules = "--host-resolver-rules=MAP evil.test 127.0.0.1".to_string();
+    let (_driver, c) = browser_with(downloads.path(), &[rules]).await;
+    c.goto(&gw.login).await.unwrap();
+    c.wait().for_element(Locator::Css("body[data-ready='1']")).await.unwrap();
+
+    c.goto(&format!("http://127.0.0.1:{}/hostile.html", hostile.port)).await.unwrap();
+    c.wait().for_element(Locator::Css("body[data-done='1']")).await.unwrap();
+    let report = c.execute("return document.body.dataset.report", vec![]).await.unwrap();
+    let report = report.as_str().unwrap_or("").to_string();
+    // The page read nothing of the API (no CORS: its reads are opaque or refused).
+    assert!(report.contains("read /api/nodes: refused"), "{report}");
+
+    // Rebinding: the attacker's name on the gateway's own port. Its documents are of the
+    // attacker's origin and same-origin with the API, so the page's script may read what
+    // comes back; what comes back is the refusal, for the page and the API alike.
+    c.goto(&format!("http://evil.test:{}/", gw.port)).await.unwrap();
+    let page = c.source().await.unwrap();
+    assert!(page.contains("answers for its own addresses only") && !page.contains("myohand fitting"), "{page}");
+    let rebound = c
+        .execute_async(
+            r#"const done = arguments[0];
+               const out = [];
+               const tryit = async (what, f) => { try { const r = await f(); out.push(`${what}: ${r.status} ${(await r.text()).slice(0, 80)}`); } catch (e) { out.push(`${what}: ${e}`); } };
+               (async () => {
+                 await tryit("GET /api/nodes", () => fetch("/api/nodes"));
+                 await tryit("POST nmt/stop", () => fetch("/api/nodes/16/nmt/stop", { method: "POST", headers: { "X-Myohand-Request": "1" } }));
+                 await tryit("PUT max force", () => fetch("/api/nodes/16/sdo/0x2100/1", { method: "PUT", headers: { "Content-Type": "application/json" }, body: JSON.stringify({ type: "u16", value: 990 }) }));
+                 done(out.join(" | "));
+               })();"#,
+            vec![],
+        )
+        .await
+        .unwrap();
+    let rebound = rebound.as_str().unwrap().to_string();
+    assert_eq!(rebound.matches(": 421 ").count(), 3, "every rebound request refused by its Host: {rebound}");
+    assert!(!rebound.contains("\"node\""), "nothing of the API read: {rebound}");
+
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let after = hand_through_the_prosthetists_client(&gw);
+    assert_eq!(after, before, "the hand's limits and state are as they were ({report})");
+    // And the gateway's own page still works for the prosthetist who signed in.
+    c.goto(&format!("http://127.0.0.1:{}/", gw.port)).await.unwrap();
+    until_text(&c, "nodes", 10, |t| t.contains("operational")).await;
+    c.close().await.unwrap();
+}
+
+/// The hand's opposed and lateral force limits and its NMT state, through the prosthetist's
+/// 309-3 client (the CLI's library) with the gateway's token.
+fn hand_through_the_prosthetists_client(gw: &Gw) -> (String, String, String) {
+    let mut c = myohand_master::cia309_client::AsciiClient::connect(&gw.ascii, 16, Some(&gw.token)).unwrap();
+    let opposed = c.request("16 read 0x2100 1 u16").unwrap();
+    let lateral = c.request("16 read 0x2100 2 u16").unwrap();
+    let state = c.nodes().unwrap().into_iter().find(|(n, _)| *n == 16).map(|(_, s)| s).unwrap_or_default();
+    (opposed, lateral, state)
+}
+
+/// The hostile page: each vector the review found, tried with the user's cookies, results in
+/// `body.dataset.report`, `data-done` at the end.
+fn hostile_html(gw_port: u16, ascii_port: u16, key: u32) -> String {
+    let lines = format!(
+        "auth guess\n16 write 0x2F00 1 u32 {key}\n16 write 0x2100 1 u16 990\n16 write 0x1010 1 u32 1702257011\n16 stop\n"
+    );
+    format!(
+        r#"<!doctype html><html><body>
+<iframe name="sink" style="display:none"></iframe>
+<form id="f1" method="POST" action="http://127.0.0.1:{gw_port}/api/nodes/16/nmt/stop" target="sink"></form>
+<form id="f2" method="POST" enctype="text/plain" action="http://127.0.0.1:{ascii_port}/" target="sink"><input name="x" value="{form_lines}"></form>
+<form id="f3" method="POST" enctype="text/plain" action="http://127.0.0.1:{gw_port}/api/nodes/16/sdo/0x2100/1" target="sink"><input name='{{"type":"u16","value":990,"x":"' value='"}}'></form>
+<script>
+const out = [];
+const gw = "http://127.0.0.1:{gw_port}";
+const tryit = async (what, f) => {{ try {{ const r = await f(); out.push(`${{what}}: ${{r.type}} ${{r.status}}`); }} catch (e) {{ out.push(`${{what}}: refused (${{e}})`); }} }};
+(async () => {{
+  // The cross-protocol request: the body's lines to the 309-3 port.
+  await tryit("309-3 no-cors POST", () => fetch("http://127.0.0.1:{ascii_port}/", {{ method: "POST", mode: "no-cors", body: {lines:?} }}));
+  // Body-less and simple requests with the user's cookie.
+  await tryit("no-cors nmt/stop", () => fetch(gw + "/api/nodes/16/nmt/stop", {{ method: "POST", mode: "no-cors", credentials: "include" }}));
+  await tryit("no-cors override", () => fetch(gw + "/api/nodes/16/override", {{ method: "POST", mode: "no-cors", credentials: "include" }}));
+  await tryit("no-cors grip test", () => fetch(gw + "/api/nodes/16/tests/grip-force", {{ method: "POST", mode: "no-cors", credentials: "include" }}));
+  await tryit("no-cors profile", () => fetch(gw + "/api/nodes/16/profile/diff", {{ method: "POST", mode: "no-cors", credentials: "include", body: "x" }}));
+  await tryit("cors PUT max force", () => fetch(gw + "/api/nodes/16/sdo/0x2100/1", {{ method: "PUT", credentials: "include", headers: {{ "Content-Type": "application/json", "X-Myohand-Request": "1" }}, body: JSON.stringify({{ type: "u16", value: 990 }}) }}));
+  try {{ const r = await fetch(gw + "/api/nodes", {{ credentials: "include" }}); out.push(`read /api/nodes: read ${{(await r.text()).length}} bytes`); }} catch (e) {{ out.push(`read /api/nodes: refused (${{e}})`); }}
+  // Forms, submitted as a page would on load.
+  for (const id of ["f1", "f2", "f3"]) {{ document.getElementById(id).submit(); await new Promise((r) => setTimeout(r, 700)); out.push(`form ${{id}}: submitted`); }}
+  document.body.dataset.report = out.join(" | ");
+  document.body.dataset.done = "1";
+}})();
+</script></body></html>"#,
+        form_lines = lines.replace('\n', "&#10;"),
+    )
+}
+
+/// A page served from another origin on this machine (its own port), for any path.
+struct HostilePage {
+    port: u16,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl HostilePage {
+    fn serve(html: &str) -> HostilePage {
+        use std::io::{Read, Write};
+        let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = l.local_addr().unwrap().port();
+        l.set_nonblocking(true).unwrap();
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (s, html) = (stop.clone(), html.to_string());
+        std::thread::spawn(move || {
+            while !s.load(std::sync::atomic::Ordering::Relaxed) {
+                match l.accept() {
+                    Ok((mut c, _)) => {
+                        c.set_nonblocking(false).unwrap();
+                        c.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+                        let mut buf = [0u8; 4096];
+                        let _ = c.read(&mut buf);
+                        let answer = format!(
+                            "HTTP/1.1 200 OK\r\nContent-Type: text/html; charset=utf-8\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{html}",
+                            html.len()
+                        );
+                        let _ = c.write_all(answer.as_bytes());
+                    }
+                    Err(_) => std::thread::sleep(Duration::from_millis(20)),
+                }
+            }
+        });
+        HostilePage { port, stop }
+    }
+}
+
+impl Drop for HostilePage {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
 }

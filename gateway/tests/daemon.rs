@@ -150,6 +150,14 @@ struct Rig {
     gw: Gateway,
     ascii: std::net::SocketAddr,
     http: std::net::SocketAddr,
+    auth: Arc<Auth>,
+}
+
+/// The rig's token where a test does not name one: every TCP listener asks for one.
+const RIG_TOKEN: &str = "rig-token-1234";
+
+fn rig_auth() -> Arc<Auth> {
+    Arc::new(Auth::with_token(Token::new(RIG_TOKEN).unwrap()))
 }
 
 async fn rig(token: Option<&str>) -> Rig {
@@ -162,19 +170,27 @@ async fn rig(token: Option<&str>) -> Rig {
     let gw = Gateway::spawn(opts, move || Ok(first.lock().expect("port").take().unwrap_or_else(|| h.async_port())));
     let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let ascii = l.local_addr().unwrap();
-    let auth = std::sync::Arc::new(match token {
-        Some(t) => Auth::with_token(Token::new(t).unwrap()),
-        None => Auth::open(),
-    });
+    let auth = std::sync::Arc::new(Auth::with_token(Token::new(token.unwrap_or(RIG_TOKEN)).unwrap()));
     tokio::spawn(cia309_server::serve_tcp(gw.clone(), l, auth.clone(), cia309_server::Limits::default()));
     let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let http_addr = l.local_addr().unwrap();
-    tokio::spawn(http::serve(l, http::router(gw.clone(), auth, vec![16])));
-    Rig { hub, gw, ascii, http: http_addr }
+    tokio::spawn(http::serve(l, http::router(gw.clone(), auth.clone(), vec![16])));
+    Rig { hub, gw, ascii, http: http_addr, auth }
 }
 
-/// Sends lines on one 309-3 session and returns the answers.
+/// Sends lines on one 309-3 session, after `auth` with the rig's token, and returns their
+/// answers.
 async fn session(addr: std::net::SocketAddr, lines: &[&str]) -> Vec<String> {
+    let auth = format!("auth {RIG_TOKEN}");
+    let mut all = vec![auth.as_str()];
+    all.extend_from_slice(lines);
+    let mut answers = session_raw(addr, &all).await;
+    assert_eq!(answers.remove(0), "OK", "authenticated");
+    answers
+}
+
+/// Sends lines on one 309-3 session as they are and returns the answers.
+async fn session_raw(addr: std::net::SocketAddr, lines: &[&str]) -> Vec<String> {
     let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
     let mut answers = Vec::new();
     let mut buf = Vec::new();
@@ -195,11 +211,18 @@ async fn session(addr: std::net::SocketAddr, lines: &[&str]) -> Vec<String> {
     answers
 }
 
-/// One HTTP/1.1 request; returns (status, body).
+/// One HTTP/1.1 request with the rig's bearer token; returns (status, body).
 async fn request(addr: std::net::SocketAddr, method: &str, path: &str, headers: &str, body: &str) -> (u16, String) {
+    request_raw(addr, method, path, &format!("Authorization: Bearer {RIG_TOKEN}\r\n{headers}"), body).await
+}
+
+/// One HTTP/1.1 request with only the headers given (and Content-Type, Content-Length, and
+/// `Host: 127.0.0.1` unless they give one).
+async fn request_raw(addr: std::net::SocketAddr, method: &str, path: &str, headers: &str, body: &str) -> (u16, String) {
     let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let host = if headers.to_ascii_lowercase().contains("host:") { "" } else { "Host: 127.0.0.1\r\n" };
     let req = format!(
-        "{method} {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n{headers}\r\n{body}",
+        "{method} {path} HTTP/1.1\r\n{host}Connection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n{headers}\r\n{body}",
         body.len()
     );
     s.write_all(req.as_bytes()).await.unwrap();
@@ -381,7 +404,11 @@ async fn the_http_api_reads_writes_streams_and_refuses_bad_requests() {
 
     // The event stream: PDOs of the operational hand as named signals with units.
     let mut s = tokio::net::TcpStream::connect(r.http).await.unwrap();
-    s.write_all(b"GET /api/events HTTP/1.1\r\nHost: t\r\n\r\n").await.unwrap();
+    s.write_all(
+        format!("GET /api/events HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer {RIG_TOKEN}\r\n\r\n").as_bytes(),
+    )
+    .await
+    .unwrap();
     let mut seen = String::new();
     let end = tokio::time::Instant::now() + Duration::from_secs(3);
     while !seen.contains("\"event\":\"pdo\"") && tokio::time::Instant::now() < end {
@@ -397,13 +424,13 @@ async fn the_http_api_reads_writes_streams_and_refuses_bad_requests() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn with_a_token_requests_without_it_are_refused() {
     let r = rig(Some("s3cret-token")).await;
-    let (st, _) = request(r.http, "GET", "/api/nodes", "", "").await;
+    let (st, _) = request_raw(r.http, "GET", "/api/nodes", "", "").await;
     assert_eq!(st, 401);
-    let (st, _) = request(r.http, "GET", "/api/nodes", "Authorization: Bearer nope\r\n", "").await;
+    let (st, _) = request_raw(r.http, "GET", "/api/nodes", "Authorization: Bearer nope\r\n", "").await;
     assert_eq!(st, 401);
-    let (st, _) = request(r.http, "GET", "/api/nodes", "Authorization: Bearer s3cret-token\r\n", "").await;
+    let (st, _) = request_raw(r.http, "GET", "/api/nodes", "Authorization: Bearer s3cret-token\r\n", "").await;
     assert_eq!(st, 200, "a success clears the failures");
-    let a = session(
+    let a = session_raw(
         r.ascii,
         &["[1] 16 read 0x1017 0 u16", "[2] auth wrong", "[3] auth s3cret-token", "[4] set sdo_timeout 50"],
     )
@@ -415,36 +442,40 @@ async fn with_a_token_requests_without_it_are_refused() {
 
     // The event stream: never the token in the URL; a ticket, once.
     let bearer = "Authorization: Bearer s3cret-token\r\n";
-    let (st, _) = request(r.http, "GET", "/api/events?token=s3cret-token", "", "").await;
+    let (st, _) = request_raw(r.http, "GET", "/api/events?token=s3cret-token", "", "").await;
     assert_eq!(st, 401, "a token in the URL is not taken");
-    let (st, b) = request(r.http, "POST", "/api/tickets", bearer, "").await;
+    let (st, b) = request_raw(r.http, "POST", "/api/tickets", bearer, "").await;
     assert_eq!(st, 200, "{b}");
     let ticket = serde_json::from_str::<serde_json::Value>(&b).unwrap()["ticket"].as_str().unwrap().to_string();
     let mut s = tokio::net::TcpStream::connect(r.http).await.unwrap();
-    s.write_all(format!("GET /api/events?ticket={ticket} HTTP/1.1\r\nHost: t\r\n\r\n").as_bytes()).await.unwrap();
+    s.write_all(format!("GET /api/events?ticket={ticket} HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n").as_bytes())
+        .await
+        .unwrap();
     let mut head = [0u8; 512];
     let n = tokio::time::timeout(Duration::from_secs(3), s.read(&mut head)).await.unwrap().unwrap();
     let head = String::from_utf8_lossy(&head[..n]);
     assert!(head.starts_with("HTTP/1.1 200") && head.contains("text/event-stream"), "{head}");
     drop(s);
-    let (st, _) = request(r.http, "GET", &format!("/api/events?ticket={ticket}"), "", "").await;
+    let (st, _) = request_raw(r.http, "GET", &format!("/api/events?ticket={ticket}"), "", "").await;
     assert_eq!(st, 401, "a ticket opens the stream once");
-    let (st, _) = request(r.http, "POST", "/api/tickets", "", "").await;
-    assert_eq!(st, 401, "a ticket needs the token");
+    let (st, b) = request_raw(r.http, "POST", "/api/tickets", "", "").await;
+    assert_eq!(st, 403, "a ticket needs the token (no credential and no Origin: not even tried): {b}");
+    assert!(b.contains("needs its Origin, or the bearer token"), "{b}");
 
     // Failed attempts from one address: after five, it waits, whichever server it tries
-    // (the right token too), and is told for how long.
-    for _ in 0..3 {
-        let (st, _) = request(r.http, "GET", "/api/nodes", "Authorization: Bearer guess\r\n", "").await;
+    // (the right token too), and is told for how long. (So far one: the used ticket; a
+    // request with no credential at all is refused but not counted.)
+    for _ in 0..4 {
+        let (st, _) = request_raw(r.http, "GET", "/api/nodes", "Authorization: Bearer guess\r\n", "").await;
         assert_eq!(st, 401);
     }
-    let (st, b) = request(r.http, "GET", "/api/nodes", bearer, "").await;
+    let (st, b) = request_raw(r.http, "GET", "/api/nodes", bearer, "").await;
     assert_eq!(st, 429, "{b}");
     assert!(b.contains("try again in 1 s"), "{b}");
-    let a = session(r.ascii, &["[5] auth s3cret-token"]).await;
+    let a = session_raw(r.ascii, &["[5] auth s3cret-token"]).await;
     assert!(a[0].starts_with("[5] ERROR: 102 #Too many failed attempts"), "{}", a[0]);
     tokio::time::sleep(Duration::from_millis(1100)).await;
-    let a = session(r.ascii, &["[6] auth s3cret-token"]).await;
+    let a = session_raw(r.ascii, &["[6] auth s3cret-token"]).await;
     assert_eq!(a[0], "[6] OK", "after the wait");
 }
 
@@ -509,7 +540,7 @@ async fn swap(name: &str, format: &str, key: u32, glitch: Option<u32>) -> Swap {
     let r = rig(None).await;
     let path = approve_a_fitted_hand(&r, &dir, format).await;
     let ev = r.gw.subscribe();
-    config::spawn(r.gw.clone(), dir.clone(), key).await.unwrap();
+    config::spawn(r.gw.clone(), dir.clone(), Some(key)).await.unwrap();
     let sniffer = Sniffer::start(&r.hub);
     let hand = SimHand::with_glitch(&r.hub, 2, 16, glitch);
     Swap { r, dir, path, ev, sniffer, _hand: hand }
@@ -599,7 +630,7 @@ async fn a_boot_under_an_event_flood_is_still_verified_before_the_start() {
     let r = rig(None).await;
     approve_a_fitted_hand(&r, &dir, "toml").await;
     let _lagging = r.gw.subscribe();
-    config::spawn(r.gw.clone(), dir.clone(), myohand_od::table::FACTORY_KEY).await.unwrap();
+    config::spawn(r.gw.clone(), dir.clone(), Some(myohand_od::table::FACTORY_KEY)).await.unwrap();
     let sniffer = Sniffer::start(&r.hub);
     let mut flood_port = r.hub.port();
     let flood = std::thread::spawn(move || {
@@ -670,6 +701,156 @@ async fn babbling_malformed_and_127_nodes_do_not_stop_the_gateway() {
     assert_eq!(a[0], "[1] 1");
 }
 
+/// What a raw connection gets for `bytes`, until the server closes it (or 3 s).
+async fn raw(addr: std::net::SocketAddr, bytes: &[u8]) -> String {
+    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    s.write_all(bytes).await.unwrap();
+    let mut out = Vec::new();
+    let _ = tokio::time::timeout(Duration::from_secs(3), s.read_to_end(&mut out)).await;
+    String::from_utf8_lossy(&out).to_string()
+}
+
+/// The 309-3 doors, as curl or a script would try them: every TCP session authenticates
+/// first, loopback included; before that a command is told so and anything else ends the
+/// session; an HTTP request (a web page's cross-protocol POST) ends it at its first line, so
+/// that the lines of its body, even with the right token, never run; and so does an HTTP
+/// line on the Unix socket. The oracle: the hand's limit, read over another session.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_309_3_doors_take_only_authenticated_309_3_sessions() {
+    let r = rig(None).await;
+    let mut ev = r.gw.subscribe();
+    let _hand = SimHand::start(&r.hub, 3);
+    hand_started(&mut ev).await;
+    let limit = || async { session(r.ascii, &["[1] 16 read 0x2100 1 u16"]).await.remove(0) };
+    assert_eq!(limit().await, "[1] 400");
+    let key = myohand_od::table::FACTORY_KEY;
+    let attack = format!("auth {RIG_TOKEN}\n16 write 0x2F00 1 u32 {key}\n16 write 0x2100 1 u16 990\n16 stop\n");
+
+    // Without `auth`: a command is told to authenticate and the session goes on; a line that
+    // is no command ends it.
+    let out = raw(r.ascii, b"[1] 16 read 0x2100 1 u16\n[2] nonsense here\n[3] 16 stop\n").await;
+    assert_eq!(
+        out,
+        "[1] ERROR: 102 #Authentication required: send `auth TOKEN` first.\r\n\
+         [2] ERROR: 102 #Not a 309-3 command, and not authenticated: the session is closed.\r\n"
+    );
+    // An HTTP request whose body carries the right token and the lines: closed at the first
+    // line; nothing of the body answered or run.
+    let post = format!(
+        "POST / HTTP/1.1\r\nHost: 127.0.0.1:60000\r\nContent-Type: text/plain\r\nContent-Length: {}\r\n\r\n{attack}",
+        attack.len()
+    );
+    let out = raw(r.ascii, post.as_bytes()).await;
+    assert_eq!(out, "ERROR: 102 #This is a CiA 309-3 gateway, not HTTP: the session is closed.\r\n");
+    // Authenticated, a header line still ends it (a request smuggled after a valid line).
+    let out = raw(r.ascii, format!("auth {RIG_TOKEN}\nHost: 127.0.0.1\n{attack}").as_bytes()).await;
+    assert_eq!(out, "OK\r\nERROR: 102 #This is a CiA 309-3 gateway, not HTTP: the session is closed.\r\n");
+    // A line longer than the limit before `auth`: not a command, the end.
+    let long = format!("[4] {}\n{attack}", "x".repeat(myohand_master::cia309::MAX_LINE + 10));
+    assert!(raw(r.ascii, long.as_bytes()).await.ends_with("the session is closed.\r\n"));
+    // The Unix socket's session starts authenticated (its mode and group guard it), and an
+    // HTTP line ends it too.
+    let path = std::env::temp_dir().join(format!("myohand-gw-doors-{}.sock", std::process::id()));
+    let _ = std::fs::remove_file(&path);
+    let l = tokio::net::UnixListener::bind(&path).unwrap();
+    tokio::spawn(cia309_server::serve_unix(r.gw.clone(), l, cia309_server::Limits::default()));
+    let mut u = tokio::net::UnixStream::connect(&path).await.unwrap();
+    u.write_all(format!("[5] 16 read 0x2100 1 u16\nGET / HTTP/1.1\n{attack}").as_bytes()).await.unwrap();
+    let mut out = Vec::new();
+    let _ = tokio::time::timeout(Duration::from_secs(3), u.read_to_end(&mut out)).await;
+    assert_eq!(
+        String::from_utf8_lossy(&out),
+        "[5] 400\r\nERROR: 102 #This is a CiA 309-3 gateway, not HTTP: the session is closed.\r\n"
+    );
+    let _ = std::fs::remove_file(&path);
+    // Nothing was written, and the hand runs.
+    assert_eq!(limit().await, "[1] 400", "the limit is as it was");
+    assert_eq!(node_state(&r.gw, 16).await, Some(("operational", true)));
+}
+
+/// The HTTP doors, as curl would try them: a foreign `Host` gets 421 and nothing of the API;
+/// a state change from another origin is refused even with the token; one without `Origin`
+/// needs the bearer token; the browser's session (the one-time link's cookie, `HttpOnly`
+/// and `SameSite=Strict`) needs the page's origin and its header or a JSON body; the link
+/// works once; signing out ends the session.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_http_doors_take_only_the_gateways_own_origin() {
+    let r = rig(None).await;
+    let mut ev = r.gw.subscribe();
+    let _hand = SimHand::start(&r.hub, 3);
+    hand_started(&mut ev).await;
+    let own = "Origin: http://127.0.0.1\r\n";
+    let stop = "/api/nodes/16/nmt/preop";
+    // DNS rebinding: the attacker's name, even with the token.
+    let (st, b) = request(r.http, "GET", "/api/nodes", "Host: evil.example:8080\r\n", "").await;
+    assert_eq!((st, b.contains("\"node\"")), (421, false), "{b}");
+    let (st, b) = request_raw(r.http, "GET", "/", "Host: evil.example\r\n", "").await;
+    assert_eq!((st, b.contains("myohand fitting")), (421, false), "not even the page: {b}");
+    let (st, _) = request(r.http, "GET", "/api/nodes", "Host: 127.0.0.1\r\nHost: evil.example\r\n", "").await;
+    assert_eq!(st, 421, "two Hosts");
+    // Another origin: refused whatever the credential.
+    for origin in ["Origin: http://127.0.0.1:9999\r\n", "Origin: null\r\n", "Referer: http://evil.example/x\r\n"] {
+        let (st, b) = request(r.http, "POST", stop, origin, "").await;
+        assert_eq!(st, 403, "{origin}: {b}");
+    }
+    assert_eq!(node_state(&r.gw, 16).await, Some(("operational", true)), "nothing was done");
+    // Without Origin or Referer: a script with the bearer token (curl), not a browser.
+    let (st, b) = request_raw(r.http, "POST", stop, "", "").await;
+    assert_eq!(st, 403, "no credential, no origin: {b}");
+    let (st, b) = request(r.http, "POST", "/api/nodes/16/nmt/start", "", "").await;
+    assert_eq!(st, 200, "the bearer token without an Origin: {b}");
+
+    // The browser's one-time link: a cookie for the whole page, once.
+    let link = r.auth.issue_login_link(std::time::Instant::now()).unwrap();
+    let answer = raw(
+        r.http,
+        format!("GET /login?once={link} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n").as_bytes(),
+    )
+    .await;
+    assert!(answer.starts_with("HTTP/1.1 303"), "{answer}");
+    let cookie_line = answer.lines().find(|l| l.to_ascii_lowercase().starts_with("set-cookie:")).expect("a cookie");
+    for part in ["myohand_session=", "HttpOnly", "SameSite=Strict", "Path=/"] {
+        assert!(cookie_line.contains(part), "{cookie_line}");
+    }
+    assert!(answer.lines().any(|l| l.eq_ignore_ascii_case("location: /")), "on to the page: {answer}");
+    let (st, _) = request_raw(r.http, "GET", &format!("/login?once={link}"), "", "").await;
+    assert_eq!(st, 401, "the link works once");
+    let session = cookie_line.split_once("myohand_session=").unwrap().1.split(';').next().unwrap().to_string();
+    let cookie = format!("Cookie: myohand_session={session}\r\n");
+    let (st, b) = request_raw(r.http, "GET", "/api/nodes", &cookie, "").await;
+    assert_eq!(st, 200, "the session reads: {b}");
+    // A state change by cookie: the page's origin, and its header or a JSON body.
+    let form = format!("{cookie}{own}Content-Type: text/plain\r\n");
+    let mut s = tokio::net::TcpStream::connect(r.http).await.unwrap();
+    s.write_all(
+        format!("POST {stop} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n{form}Content-Length: 0\r\n\r\n")
+            .as_bytes(),
+    )
+    .await
+    .unwrap();
+    let mut out = String::new();
+    s.read_to_string(&mut out).await.unwrap();
+    assert!(out.starts_with("HTTP/1.1 403"), "a form-like request by cookie: {out}");
+    let (st, b) = request_raw(
+        r.http,
+        "POST",
+        stop,
+        &format!("{cookie}Origin: http://127.0.0.1:9999\r\nX-Myohand-Request: 1\r\n"),
+        "",
+    )
+    .await;
+    assert_eq!(st, 403, "the header from another origin: {b}");
+    assert_eq!(node_state(&r.gw, 16).await, Some(("operational", true)), "nothing was done");
+    let (st, b) = request_raw(r.http, "POST", stop, &format!("{cookie}{own}X-Myohand-Request: 1\r\n"), "").await;
+    assert_eq!(st, 200, "the page itself: {b}");
+    wait_for(&mut ev, 2000, |e| matches!(e, GwEvent::StateChanged { node: 16, to: "pre-operational", .. })).await;
+    // Signed out, the cookie opens nothing.
+    let (st, _) = request_raw(r.http, "POST", "/logout", &format!("{cookie}{own}X-Myohand-Request: 1\r\n"), "").await;
+    assert_eq!(st, 200);
+    let (st, _) = request_raw(r.http, "GET", "/api/nodes", &cookie, "").await;
+    assert_eq!(st, 401, "signed out");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_unix_socket_session_and_a_client_that_never_reads_do_not_hold_up_others() {
     let r = rig(None).await;
@@ -689,7 +870,7 @@ async fn a_unix_socket_session_and_a_client_that_never_reads_do_not_hold_up_othe
     // A client floods requests and never reads an answer: it is dropped after the write
     // timeout at worst, and meanwhile everyone else is served.
     let mut greedy = tokio::net::TcpStream::connect(r.ascii).await.unwrap();
-    let flood = "[1] 16 read 0x1017 0 u16\n".repeat(20_000);
+    let flood = format!("auth {RIG_TOKEN}\n{}", "[1] 16 read 0x1017 0 u16\n".repeat(20_000));
     let _ = tokio::time::timeout(Duration::from_secs(2), greedy.write_all(flood.as_bytes())).await;
     let t = std::time::Instant::now();
     let a = session(r.ascii, &["[7] 16 read 0x1018 4 u32"]).await;
@@ -806,7 +987,7 @@ async fn a_corrupt_or_foreign_profile_is_refused_and_nothing_is_written() {
     std::fs::write(config::profile_path(&dir, 20), foreign).unwrap();
     let r = rig(None).await;
     let mut ev = r.gw.subscribe();
-    config::spawn(r.gw.clone(), dir.clone(), myohand_od::table::FACTORY_KEY).await.unwrap();
+    config::spawn(r.gw.clone(), dir.clone(), Some(myohand_od::table::FACTORY_KEY)).await.unwrap();
     let _a = SimHand::start(&r.hub, 1);
     let _b = SimHand::with_id(&r.hub, 2, 20);
     let mut outcomes = std::collections::BTreeMap::new();
@@ -843,20 +1024,21 @@ async fn every_interface_is_bounded() {
     };
     let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let capped = l.local_addr().unwrap();
-    tokio::spawn(cia309_server::serve_tcp(r.gw.clone(), l, Arc::new(Auth::open()), limits));
+    tokio::spawn(cia309_server::serve_tcp(r.gw.clone(), l, rig_auth(), limits));
     let read_line = |mut s: tokio::net::TcpStream| async move {
         let mut out = Vec::new();
         let _ = tokio::time::timeout(Duration::from_secs(3), s.read_to_end(&mut out)).await;
         String::from_utf8_lossy(&out).to_string()
     };
-    let a = tokio::net::TcpStream::connect(capped).await.unwrap();
+    let mut a = tokio::net::TcpStream::connect(capped).await.unwrap();
+    a.write_all(format!("auth {RIG_TOKEN}\n").as_bytes()).await.unwrap();
     let b = tokio::net::TcpStream::connect(capped).await.unwrap();
     tokio::time::sleep(Duration::from_millis(50)).await;
     let c = tokio::net::TcpStream::connect(capped).await.unwrap();
     assert_eq!(read_line(c).await, "ERROR: 102 #Too many sessions at once: try again later.\r\n");
     // The idle ones are closed at their idle time, with the reason; their places free.
     let t = std::time::Instant::now();
-    assert_eq!(read_line(a).await, "ERROR: 102 #Idle for too long: the session is closed.\r\n");
+    assert_eq!(read_line(a).await, "OK\r\nERROR: 102 #Idle for too long: the session is closed.\r\n");
     assert!(t.elapsed() < Duration::from_millis(1500), "{:?}", t.elapsed());
     drop(b);
     tokio::time::sleep(Duration::from_millis(100)).await;
@@ -878,7 +1060,7 @@ async fn every_interface_is_bounded() {
     assert_eq!(st, 413, "over 64 KiB");
     let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let http_capped = l.local_addr().unwrap();
-    tokio::spawn(http::serve_capped(l, http::router(r.gw.clone(), Arc::new(Auth::open()), vec![16]), 2));
+    tokio::spawn(http::serve_capped(l, http::router(r.gw.clone(), rig_auth(), vec![16]), 2));
     let hold1 = tokio::net::TcpStream::connect(http_capped).await.unwrap();
     let hold2 = tokio::net::TcpStream::connect(http_capped).await.unwrap();
     tokio::time::sleep(Duration::from_millis(50)).await;
@@ -949,7 +1131,7 @@ async fn http_connections_that_send_no_headers_in_time_are_closed() {
     let r = rig(None).await;
     let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = l.local_addr().unwrap();
-    let app = http::router(r.gw.clone(), Arc::new(Auth::open()), vec![16]);
+    let app = http::router(r.gw.clone(), rig_auth(), vec![16]);
     tokio::spawn(http::serve_with(l, app, 2, Duration::from_millis(300)));
     // How long until the server closes the connection (what it sent before, if anything).
     let closed_after = |mut s: tokio::net::TcpStream| async move {
@@ -973,7 +1155,11 @@ async fn http_connections_that_send_no_headers_in_time_are_closed() {
     assert_eq!(st, 200);
     // Kept alive after an answer and then silent: closed at the timeout too.
     let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
-    s.write_all(b"GET /api/stats HTTP/1.1\r\nHost: x\r\n\r\n").await.unwrap();
+    s.write_all(
+        format!("GET /api/stats HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer {RIG_TOKEN}\r\n\r\n").as_bytes(),
+    )
+    .await
+    .unwrap();
     let (after, out) = closed_after(s).await;
     assert!(out.starts_with("HTTP/1.1 200"), "{out}");
     let after = after.expect("an idle kept-alive connection is kept past 5 s");

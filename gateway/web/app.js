@@ -16,7 +16,6 @@ const el = (tag, attrs = {}, ...children) => {
 
 const HISTORY_S = 10;
 const state = {
-  token: sessionStorage.getItem("myohand-token"),
   node: 16,
   dict: null,
   params: new Map(), // name -> row
@@ -37,16 +36,19 @@ class ApiError extends Error {
   constructor(status, message) { super(message); this.status = status; }
 }
 
+// The page signs in once (the gateway's one-time link, or its token in the form below) and
+// holds an HttpOnly session cookie the browser sends by itself: no token in this script, its
+// storage or an address. Every request says it is the page's own (X-Myohand-Request: a form
+// or a no-cors request from another page cannot), and the gateway checks its Origin.
 async function api(method, path, body, raw = false) {
-  const headers = {};
-  if (state.token) headers.Authorization = `Bearer ${state.token}`;
+  const headers = { "X-Myohand-Request": "1" };
   let payload;
   if (body !== undefined) {
     if (typeof body === "string") { payload = body; headers["Content-Type"] = "text/plain"; }
     else { payload = JSON.stringify(body); headers["Content-Type"] = "application/json"; }
   }
-  const r = await fetch(path, { method, headers, body: payload });
-  if (r.status === 401) { showLogin(); throw new ApiError(401, "the gateway needs its token"); }
+  const r = await fetch(path, { method, headers, body: payload, credentials: "same-origin" });
+  if (r.status === 401) { showLogin(); throw new ApiError(401, "sign in to the gateway"); }
   if (raw && r.ok) return r.text();
   const text = await r.text();
   let data = null;
@@ -65,10 +67,9 @@ function showLogin() {
 
 $("login").addEventListener("submit", async (ev) => {
   ev.preventDefault();
-  state.token = $("token").value;
   try {
-    await api("GET", "/api/nodes");
-    sessionStorage.setItem("myohand-token", state.token);
+    await api("POST", "/login", { token: $("token").value });
+    $("token").value = "";
     $("login").hidden = true;
     $("login-error").textContent = "";
     start();
@@ -135,12 +136,8 @@ $("node").addEventListener("change", (ev) => { state.node = Number(ev.target.val
 
 // ---------------------------------------------------------------- live data
 async function connectEvents() {
-  let url = "/api/events";
-  if (state.token) {
-    const t = await api("POST", "/api/tickets");
-    url += `?ticket=${encodeURIComponent(t.ticket)}`;
-  }
-  const es = new EventSource(url);
+  // Same-origin: the browser sends the session cookie with the stream's request.
+  const es = new EventSource("/api/events");
   es.onopen = () => { $("connection").textContent = `connected · node ${state.node}`; };
   es.onerror = () => {
     $("connection").textContent = "the event stream was lost: reconnecting";

@@ -229,6 +229,25 @@ pub fn is_blank_or_comment(line: &str) -> bool {
     t.is_empty() || t.starts_with('#')
 }
 
+/// A line that is HTTP, not 309-3: a request line (`POST / HTTP/1.1`, or a method and a
+/// path) or a header (`Host: ...`). A web page can make the browser send one to any port
+/// (cross-protocol scripting, as Redis met it): the servers close such a session at once,
+/// before the body's lines can run as commands. No 309-3 command looks like either: none is
+/// three words ending with `HTTP/x`, and none has a colon in its first word.
+pub fn looks_like_http(line: &str) -> bool {
+    const METHODS: [&str; 9] = ["GET", "POST", "PUT", "DELETE", "HEAD", "OPTIONS", "PATCH", "CONNECT", "TRACE"];
+    let mut words = line.split_whitespace();
+    let Some(first) = words.next() else { return false };
+    let second = words.next();
+    let third = words.next();
+    let token =
+        |w: &str| !w.is_empty() && w.bytes().all(|b| b.is_ascii_alphanumeric() || b"!#$%&'*+-.^_`|~".contains(&b));
+    // A request line is exactly METHOD TARGET VERSION (RFC 9112).
+    (token(first) && third.is_some_and(|v| v.starts_with("HTTP/")) && words.next().is_none())
+        || (METHODS.contains(&first) && second.is_some_and(|p| p.starts_with('/') || p.contains("://") || p == "*"))
+        || line.trim_start().split_once(':').is_some_and(|(name, _)| token(name))
+}
+
 /// What the framer found in the byte stream.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum Frame {
@@ -343,6 +362,48 @@ pub fn request_error_because(seq: Option<u32>, e: RequestError, why: &str) -> St
 /// `[seq] ERROR: 0x06090011 #Sub-index does not exist.`
 pub fn abort_error(seq: Option<u32>, code: AbortCode) -> String {
     format!("{}ERROR: 0x{:08X} #{}", prefix(seq), code.0, code.meaning())
+}
+
+#[cfg(test)]
+mod http_tests {
+    use super::*;
+
+    #[test]
+    fn http_lines_are_told_from_309_3_commands() {
+        for http in [
+            "POST / HTTP/1.1",
+            "GET /api/nodes HTTP/1.0",
+            "PUT http://127.0.0.1:60000/x HTTP/1.1",
+            "OPTIONS * HTTP/1.1",
+            "GET /",
+            "Host: 127.0.0.1:60000",
+            "Content-Type: text/plain",
+            "Origin: http://evil.example",
+            "sec-fetch-mode: no-cors",
+            "Accept:*/*",
+        ] {
+            assert!(looks_like_http(http), "{http}");
+        }
+        for cmd in [
+            "[1] 16 read 0x1017 0 u16",
+            "16 write 0x2100 1 u16 400",
+            "auth s3cret-token",
+            "[2] 16 start",
+            "help",
+            "_nodes",
+            "[3] set sdo_timeout 50",
+            "16 write 0x1008 0 vs GET /x",
+            "16 write 0x1008 0 vs HTTP/1.1",
+            "",
+            "# Host: a comment",
+        ] {
+            assert!(!looks_like_http(cmd), "{cmd}");
+        }
+        // Every command the parser accepts is not HTTP.
+        for line in ["[9] 16 read 0x1000 0 u32", "lss_store", "lss_switch_glob 1", "_lss_fastscan 50"] {
+            assert!(parse(line).1.is_ok() && !looks_like_http(line), "{line}");
+        }
+    }
 }
 
 #[cfg(test)]

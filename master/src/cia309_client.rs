@@ -164,7 +164,9 @@ impl AsciiClient {
         Err(match code {
             "103" => SdoError::Timeout(0),
             // The 309-3 text says `auth TOKEN`: a CLI user gives it another way.
-            "102" => SdoError::Gateway(format!("{err} (give its token: --token or MYOHAND_GATEWAY_TOKEN)")),
+            "102" => SdoError::Gateway(format!(
+                "{err} (its token: --token or MYOHAND_GATEWAY_TOKEN; a gateway of this user on this machine is found by itself)"
+            )),
             _ => SdoError::Gateway(err.to_string()),
         })
     }

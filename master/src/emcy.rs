@@ -35,6 +35,7 @@ impl Emcy {
             h::COMMAND_TIMEOUT => "no command within the command timeout",
             h::THUMB_INVALID => "closing refused: thumb between its positions",
             h::THUMB_SNAPPED => "thumb left the lateral position while gripping",
+            h::ACCESS_THROTTLED => "wrong access keys in a row: each try now waits longer",
             h::TRIP_TEST => "over-current trip failed its test: closing refused until a reset",
             c => match c >> 12 {
                 0x1 => "generic error",

@@ -18,6 +18,7 @@
 //! - [`fitting`]: the guided EMG calibration and training, sans-I/O.
 //! - [`od_client`], [`profile`]: dictionary entries by SDO, patient profiles (export, diff,
 //!   all-or-nothing import), shared by the CLI and the daemon's configuration manager.
+//! - [`token_file`]: where a gateway's own token is kept for its user's tools.
 #![deny(unsafe_code)]
 
 pub mod bench;
@@ -35,3 +36,4 @@ pub mod od_client;
 pub mod pdo;
 pub mod profile;
 pub mod sdo_client;
+pub mod token_file;

@@ -22,11 +22,23 @@ pub struct Exchange {
     pub timeout_us: u64,
 }
 
-/// The bus's LSS channel: exchanges queue and run one at a time.
+/// LSS exchanges waiting at most: one more is refused ([`QueueFull`]). The bus has one LSS
+/// channel and a client's exchange takes a frame time and its timeout.
+pub const MAX_QUEUE: usize = 16;
+
+/// The LSS channel's queue is full.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{MAX_QUEUE} LSS exchanges already wait for the bus's one LSS channel")]
+pub struct QueueFull;
+
+/// The bus's LSS channel: exchanges queue (at most [`MAX_QUEUE`]) and run one at a time;
+/// an answer's timeout counts from its request's release onto the bus, not its submission.
 #[derive(Debug, Default)]
 pub struct LssChannel {
     queue: VecDeque<(u64, Exchange)>,
-    current: Option<(u64, u64)>, // (id, deadline)
+    /// The running exchange: its id, and its deadline once its request is on the bus (or its
+    /// timeout, until then).
+    current: Option<(u64, Deadline)>,
     tx: VecDeque<CanFrame>,
     done: VecDeque<(u64, Option<[u8; 8]>)>,
     /// Frames handed out and not yet on the bus ([`LssChannel::sent`]). The next exchange
@@ -35,51 +47,72 @@ pub struct LssChannel {
     unsent: usize,
 }
 
+/// When an exchange's wait for its answer ends.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Deadline {
+    /// The request waits for its slot on the bus: the answer's timeout (µs) starts then.
+    Unsent(u64),
+    At(u64),
+}
+
 impl LssChannel {
-    pub fn submit(&mut self, now_us: u64, id: u64, ex: Exchange) {
+    /// Queues an exchange, or refuses it when [`MAX_QUEUE`] already wait.
+    pub fn submit(&mut self, _now_us: u64, id: u64, ex: Exchange) -> Result<(), QueueFull> {
+        if self.queue.len() >= MAX_QUEUE {
+            return Err(QueueFull);
+        }
         self.queue.push_back((id, ex));
-        self.start(now_us);
+        self.start();
+        Ok(())
     }
 
-    fn start(&mut self, now_us: u64) {
+    fn start(&mut self) {
         while self.current.is_none() && self.unsent == 0 {
             let Some((id, ex)) = self.queue.pop_front() else { return };
             self.tx.push_back(CanFrame::full(MASTER_ID, ex.request));
             self.unsent += 1;
             if ex.answered {
-                self.current = Some((id, now_us + ex.timeout_us));
+                self.current = Some((id, Deadline::Unsent(ex.timeout_us)));
             } else {
                 self.done.push_back((id, None));
             }
         }
     }
 
-    /// An answer on 0x7E4.
-    pub fn handle_frame(&mut self, now_us: u64, data: &[u8]) {
-        let (Some((id, _)), Ok(answer)) = (self.current, <[u8; 8]>::try_from(data)) else { return };
+    /// An answer on 0x7E4 (to the running exchange, once its request is on the bus: before
+    /// that, it answers something else).
+    pub fn handle_frame(&mut self, _now_us: u64, data: &[u8]) {
+        let (Some((id, Deadline::At(_))), Ok(answer)) = (self.current, <[u8; 8]>::try_from(data)) else { return };
         self.current = None;
         self.done.push_back((id, Some(answer)));
-        self.start(now_us);
+        self.start();
     }
 
     pub fn handle_timeout(&mut self, now_us: u64) {
-        if let Some((id, deadline)) = self.current {
+        if let Some((id, Deadline::At(deadline))) = self.current {
             if now_us >= deadline {
                 self.current = None;
                 self.done.push_back((id, None));
-                self.start(now_us);
+                self.start();
             }
         }
     }
 
-    /// One of its frames went on the bus: the next exchange may start.
+    /// One of its frames went on the bus: the running exchange's timeout starts, and the
+    /// next exchange may start.
     pub fn sent(&mut self, now_us: u64) {
         self.unsent = self.unsent.saturating_sub(1);
-        self.start(now_us);
+        if let Some((id, Deadline::Unsent(timeout))) = self.current {
+            self.current = Some((id, Deadline::At(now_us + timeout)));
+        }
+        self.start();
     }
 
     pub fn deadline_us(&self) -> Option<u64> {
-        self.current.map(|(_, d)| d)
+        match self.current {
+            Some((_, Deadline::At(d))) => Some(d),
+            _ => None,
+        }
     }
 
     pub fn poll_transmit(&mut self) -> Option<CanFrame> {
@@ -179,9 +212,9 @@ mod tests {
     fn the_channel_runs_one_exchange_at_a_time_with_timeouts() {
         let mut ch = LssChannel::default();
         let ex = |answered| Exchange { request: [0x5E, 0, 0, 0, 0, 0, 0, 0], answered, timeout_us: 1000 };
-        ch.submit(0, 1, ex(true));
-        ch.submit(0, 2, ex(false));
-        ch.submit(0, 3, ex(true));
+        ch.submit(0, 1, ex(true)).unwrap();
+        ch.submit(0, 2, ex(false)).unwrap();
+        ch.submit(0, 3, ex(true)).unwrap();
         assert!(ch.poll_transmit().is_some());
         assert!(ch.poll_transmit().is_none(), "one at a time");
         ch.sent(5); // the first one's frame on the bus
@@ -192,7 +225,12 @@ mod tests {
         assert!(ch.poll_transmit().is_none(), "the third waits until the second's frame is out");
         ch.sent(20);
         assert!(ch.poll_transmit().is_some(), "the third's");
-        ch.handle_timeout(2000);
+        ch.handle_timeout(5000);
+        assert_eq!(ch.poll_done(), None, "its timeout starts once its frame is on the bus");
+        ch.sent(6000);
+        ch.handle_timeout(6999);
+        assert_eq!(ch.poll_done(), None);
+        ch.handle_timeout(7000);
         assert_eq!(ch.poll_done(), Some((3, None)), "timed out");
     }
 }

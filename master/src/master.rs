@@ -76,6 +76,8 @@ pub enum SubmitError {
     BadNode(u8),
     #[error("{0} transfers already wait for this node")]
     QueueFull(usize),
+    #[error(transparent)]
+    LssQueueFull(#[from] crate::lss::QueueFull),
 }
 
 /// Counters.
@@ -214,6 +216,7 @@ impl Core {
             SdoRequest::BlockDownload { index, sub, data } => n.client.download_block(now_us, *index, *sub, data),
         };
         n.current = Some(id);
+        n.client.hold_until_released();
         let rid = n.client.request_id();
         self.tx.push(CanFrame::full(rid, first));
     }
@@ -260,14 +263,15 @@ impl Core {
         self.verify_pending.pop_first()
     }
 
-    /// Queues an LSS exchange (the bus has one LSS channel: they run one at a time).
-    pub fn submit_lss(&mut self, now_us: u64, ex: Exchange) -> RequestId {
+    /// Queues an LSS exchange (the bus has one LSS channel: they run one at a time, and at
+    /// most [`crate::lss::MAX_QUEUE`] wait).
+    pub fn submit_lss(&mut self, now_us: u64, ex: Exchange) -> Result<RequestId, SubmitError> {
         let id = self.next_id;
+        self.lss.submit(now_us, id, ex)?;
         self.next_id += 1;
-        self.lss.submit(now_us, id, ex);
         self.collect_lss();
         self.release(now_us);
-        id
+        Ok(id)
     }
 
     fn collect_lss(&mut self) {
@@ -293,6 +297,8 @@ impl Core {
             if f.id() == crate::lss::MASTER_ID {
                 self.lss.sent(now_us);
                 self.collect_lss();
+            } else if let Some(n) = myohand_wire::cob::sdo_rx_node(f.id()).and_then(|node| self.sdo.get_mut(&node)) {
+                n.client.released(now_us);
             }
         }
     }
@@ -538,6 +544,81 @@ mod tests {
         assert!(out as f64 >= 0.95 * share && out as f64 <= share + BURST_FRAMES, "{out} frames out in 10 s");
     }
 
+    /// Issue 29, item 5: a transfer queued behind the clients' share of the bus is timed from
+    /// its request's release onto the bus, not its submission. Reads to every node at once
+    /// with a 20 ms timeout: the last requests leave about 60 ms later; each still goes out,
+    /// and times out 20 ms after its own release (the oracle: the frames as they leave).
+    #[test]
+    fn an_sdo_timeout_counts_from_the_requests_release_onto_the_bus() {
+        let mut c = Core::new(1);
+        c.nmt.heartbeat_ms = 0;
+        c.sdo_timeout_ms = 20;
+        for node in 1..=127 {
+            c.submit(0, node, SdoRequest::Upload { index: 0x1000, sub: 0 }).unwrap();
+        }
+        let (mut now, mut released, mut timed_out) = (0u64, BTreeMap::new(), BTreeMap::new());
+        while timed_out.len() < 127 && now < 1_000_000 {
+            c.handle_timeout(now);
+            for f in drain(&mut c) {
+                if let Some(node) = myohand_wire::cob::sdo_rx_node(f.id()) {
+                    // The first frame of a node is its request; its abort after the timeout
+                    // follows later.
+                    released.entry(node).or_insert(now);
+                }
+            }
+            while let Some(e) = c.poll_event() {
+                if let Event::SdoDone { node, result: Err(crate::sdo_client::SdoError::Timeout(_)), .. } = e {
+                    timed_out.insert(node, now);
+                }
+            }
+            now = c.poll_timeout().clamp(now + 1, now + 1000);
+        }
+        assert_eq!(released.len(), 127, "every request went out");
+        let last = *released.values().max().unwrap();
+        assert!(last >= 40_000, "the share of the bus held the last ones back: {last} us");
+        for (node, t) in &timed_out {
+            let waited = t - released[node];
+            assert!((20_000..=21_000).contains(&waited), "node {node}: timed out {waited} us after its release");
+        }
+    }
+
+    /// Issue 29, item 5: the LSS channel's queue is bounded, and an exchange's timeout counts
+    /// from its request's release too.
+    #[test]
+    fn the_lss_queue_is_bounded_and_its_timeout_counts_from_the_release() {
+        let mut c = Core::new(1);
+        c.nmt.heartbeat_ms = 0;
+        let ex = Exchange { request: [0x5E, 0, 0, 0, 0, 0, 0, 0], answered: true, timeout_us: 10_000 };
+        // The one running and MAX_QUEUE waiting; one more is refused.
+        for _ in 0..=crate::lss::MAX_QUEUE {
+            c.submit_lss(0, ex).unwrap();
+        }
+        assert_eq!(c.submit_lss(0, ex), Err(SubmitError::LssQueueFull(crate::lss::QueueFull)));
+        // The budget spent on other frames first: the LSS request waits for its slot.
+        let mut c = Core::new(1);
+        c.nmt.heartbeat_ms = 0;
+        for node in 1..=60 {
+            c.submit(0, node, SdoRequest::Upload { index: 0x1000, sub: 0 }).unwrap();
+        }
+        c.submit_lss(0, ex).unwrap();
+        let (mut now, mut sent_at, mut done_at) = (0u64, None, None);
+        while done_at.is_none() && now < 1_000_000 {
+            c.handle_timeout(now);
+            if drain(&mut c).iter().any(|f| f.id() == crate::lss::MASTER_ID) {
+                sent_at.get_or_insert(now);
+            }
+            while let Some(e) = c.poll_event() {
+                if matches!(e, Event::LssDone { answer: None, .. }) {
+                    done_at = Some(now);
+                }
+            }
+            now = c.poll_timeout().clamp(now + 1, now + 1000);
+        }
+        let (sent, done) = (sent_at.expect("the LSS request went out"), done_at.expect("it timed out"));
+        assert!(sent > 10_000, "it waited for the bus: {sent} us");
+        assert!((10_000..=11_000).contains(&(done - sent)), "timed out {} us after its release", done - sent);
+    }
+
     /// A client sending an unanswered LSS command again as soon as the last is done (each is
     /// done once its frame is queued): one frame waits at a time, and the exchanges go at the
     /// clients' share of the bus (the frames piled up, one more per command, without bound).
@@ -549,7 +630,7 @@ mod tests {
         let (mut now, mut out, mut waiting) = (0u64, 0usize, false);
         for _ in 0..20_000 {
             if !waiting {
-                c.submit_lss(now, ex);
+                c.submit_lss(now, ex).unwrap();
                 waiting = true;
             }
             assert!(c.queued() <= 1, "{} LSS frames waiting", c.queued());

@@ -92,6 +92,8 @@ pub struct SdoClient {
     sub: u8,
     buf: Vec<u8>,
     deadline_us: u64,
+    /// The transfer's request waits for its slot on the bus: no timeout runs yet.
+    unreleased: bool,
 }
 
 /// CiA 301's abort for a transfer the receiver cannot hold.
@@ -114,6 +116,7 @@ impl SdoClient {
             sub: 0,
             buf: Vec::new(),
             deadline_us: 0,
+            unreleased: false,
         }
     }
 
@@ -127,7 +130,7 @@ impl SdoClient {
         self.state != State::Idle
     }
     pub fn deadline_us(&self) -> Option<u64> {
-        self.busy().then_some(self.deadline_us)
+        (self.busy() && !self.unreleased).then_some(self.deadline_us)
     }
 
     /// Starts reading `index:sub`; returns the first request.
@@ -184,6 +187,9 @@ impl SdoClient {
         self.buf.clear();
         self.state = state;
         self.deadline_us = now_us + self.timeout_ms * 1000;
+        // A caller that releases its frames at once (no share of the bus to wait for) need not
+        // say so: `released` restarts the timeout anyway.
+        self.unreleased = false;
     }
 
     fn finish(&mut self, r: Result<Vec<u8>, SdoError>, send: Option<[u8; 8]>) -> Step {
@@ -201,9 +207,26 @@ impl SdoClient {
         self.finish(Err(SdoError::Protocol(why)), Some(f))
     }
 
+    /// One of the transfer's request frames went on the bus (the clients' frames wait for their
+    /// share of it): the wait for the server's answer counts from here, not from when the
+    /// request was made, so a transfer queued behind others' frames is not timed out for the
+    /// bus's wait.
+    pub fn released(&mut self, now_us: u64) {
+        if self.busy() {
+            self.deadline_us = now_us + self.timeout_ms * 1000;
+            self.unreleased = false;
+        }
+    }
+
+    /// The transfer's first request waits for its slot on the bus: its timeout starts at
+    /// [`SdoClient::released`].
+    pub fn hold_until_released(&mut self) {
+        self.unreleased = self.busy();
+    }
+
     /// The transfer in progress timed out: abort it on the bus.
     pub fn handle_timeout(&mut self, now_us: u64) -> Option<Step> {
-        if !self.busy() || now_us < self.deadline_us {
+        if !self.busy() || self.unreleased || now_us < self.deadline_us {
             return None;
         }
         let f = abort(self.index, self.sub, AbortCode::TIMEOUT);

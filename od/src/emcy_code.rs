@@ -27,6 +27,9 @@ pub const COMMAND_TIMEOUT: u16 = 0xFF01;
 pub const THUMB_INVALID: u16 = 0xFF02;
 /// Manufacturer: the thumb left the lateral position while gripping.
 pub const THUMB_SNAPPED: u16 = 0xFF03;
+/// Manufacturer: wrong access keys in a row: each further try waits longer, up to a
+/// ceiling (a brute force over the bus); cleared by the right key. Its data: the count.
+pub const ACCESS_THROTTLED: u16 = 0xFF10;
 /// Software: the independent watchdog restarted the hand (the control loop hung or the
 /// firmware crashed). Reported at boot, cleared when the master starts the node.
 pub const WATCHDOG_RESET: u16 = 0x6010;

@@ -543,9 +543,9 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(4, "Page erases", "erases", Unsigned32).ro().desc("Flash pages erased since start-up: the wear."),
     ]),
     Object::record(0x2F00, "Access", "access", &[
-        Sub::highest(5),
+        Sub::highest(6),
         Sub::new(1, "Unlock key", "key", Unsigned32).wo()
-            .desc("The right key unlocks the protected entries until NMT reset or the timeout; a wrong key is refused (0x08000020) and counted."),
+            .desc("The right key unlocks the protected entries until NMT reset or the timeout; a wrong key is refused (0x08000020) and counted. After 3 wrong keys in a row each try must wait longer (1 s, doubling up to 60 s, from the last wrong one or the boot): one sooner is refused (0x08000022) without being tried."),
         Sub::new(2, "Unlocked", "unlocked", Unsigned8).ro().range(0, 1),
         Sub::new(3, "New key", "new-key", Unsigned32).wo().locked().store(Storage::Persistent)
             .desc("Changes the access key (after unlock); kept across restore-defaults."),
@@ -553,6 +553,8 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(5, "Unlock timeout", "timeout", Unsigned16).unit(Unit::Second, 1.0).range(10, 3600).default(900)
             .locked().store(Storage::Application)
             .desc("The hand locks itself again after this long."),
+        Sub::new(6, "Wrong keys in a row", "wrong-in-a-row", Unsigned32).ro().store(Storage::Persistent)
+            .desc("Wrong keys since the last right one; kept across resets, so that a reset does not lift the wait."),
     ]).hook(WriteHook::AccessKey),
     Object::var(0x2F01, "Hand label", "label", &[Sub::new(0, "Hand label", "", VisibleString)
         .text("")

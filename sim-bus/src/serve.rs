@@ -29,6 +29,9 @@ pub struct Options {
     /// A simulated patient on the EMG inputs, driven through this handle (the gateway's
     /// sim-only endpoint, `myohand-sim --emg`); none: the inputs read 0.
     pub patient: Option<crate::patient::Remote>,
+    /// The hand's access key (0x2F00:3) from its start, instead of the factory key: a
+    /// gateway's `--sim` hand gets a key of the run's own, never the published one.
+    pub access_key: Option<u32>,
 }
 
 impl Options {
@@ -41,7 +44,25 @@ impl Options {
             plant: PlantParams::default(),
             reset_after_downloads: None,
             patient: None,
+            access_key: None,
         }
+    }
+
+    /// The simulated hand these options describe.
+    fn build<D: NvmDevice>(&self, nvm: D) -> SimHand<D> {
+        let mut hand = SimHand::new(self.node_id, nvm, self.plant, self.serial as u64);
+        hand.node.set_serial(self.serial);
+        if let Some(r) = &self.patient {
+            hand.attach_patient(r.clone(), self.serial as u64);
+        }
+        if let Some(k) = self.access_key {
+            // Stored, as a prosthetist's own key is: it outlives the hand's resets.
+            hand.node.set_of::<0x2F00, 3>(k);
+            if let Err(e) = hand.node.store_persistent().and_then(|()| hand.node.flush_storage(0)) {
+                eprintln!("the simulated hand could not store its access key: {e:?}");
+            }
+        }
+        hand
     }
 }
 
@@ -104,11 +125,7 @@ pub fn run<D: NvmDevice + 'static>(
     let now_us = || start.elapsed().as_micros() as u64;
     let mut bus = VirtualBus::new(opts.bitrate);
     let hand_ep = bus.attach();
-    let mut hand = SimHand::new(opts.node_id, nvm, opts.plant, opts.serial as u64);
-    hand.node.set_serial(opts.serial);
-    if let Some(r) = &opts.patient {
-        hand.attach_patient(r.clone(), opts.serial as u64);
-    }
+    let mut hand = opts.build(nvm);
     let mut clients: Vec<Client> = Vec::new();
     let mut buf = [0u8; 4096];
     let mut glitch = Glitch::new(opts);
@@ -317,11 +334,7 @@ pub fn run_on_bus<D: NvmDevice + 'static, B: CanBus, M: CanBus>(
     stop: Arc<AtomicBool>,
 ) -> Result<(Served, Option<crate::scenario::Summary>), BusError> {
     let mut next_ms = 0u64;
-    let mut hand = SimHand::new(opts.node_id, nvm, opts.plant, opts.serial as u64);
-    hand.node.set_serial(opts.serial);
-    if let Some(r) = &opts.patient {
-        hand.attach_patient(r.clone(), opts.serial as u64);
-    }
+    let mut hand = opts.build(nvm);
     hand.defer_physics = true;
     if master.is_some() {
         hand.observed = Some(Default::default());

@@ -807,8 +807,11 @@ fn statistics_are_stored_at_most_once_per_interval() {
         r.stream(cmd::OPEN, 1000, 0, 0, 2000);
     }
     let bytes = written(&mut r) - before;
-    let records = bytes / 60;
-    assert!(records <= 5, "a record per 15 min at most: {bytes} bytes");
+    // The persistent group's record as the store writes it.
+    let mut buf = [0u8; 512];
+    let len = r.hand().node.values().serialize(myohand_od::Storage::Persistent, &mut buf);
+    let records = bytes / myohand_device::storage::record_size(len);
+    assert!(records <= 5, "a record per 15 min at most: {records} records, {bytes} bytes");
     assert!(bytes > 0, "but stored");
 }
 

@@ -33,12 +33,14 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use myohand_bus::canbus::{CanBus, Hub, Port};
-use myohand_gateway::auth::Auth;
+use myohand_gateway::auth::{Auth, Token};
 use myohand_gateway::cia309_server;
 use myohand_gateway::shell::{Gateway, Options};
 use myohand_od::pdo::tpdo_cob_id;
 use myohand_tests::{echo, SdoReader};
 
+/// The clients' token: every TCP listener asks for one.
+const TOKEN: &str = "bench-token-1";
 const READS: usize = 2000;
 /// Between rounds of reads: each round asks the gateway twice (2 of its clients' frames).
 const PACE: Duration = Duration::from_millis(2);
@@ -248,7 +250,8 @@ fn main() {
                 let mut first = Some(gw_port);
                 let gw = Gateway::spawn(opts, move || Ok(first.take().expect("the bus does not fail here")));
                 let l = tokio::net::TcpListener::bind("127.0.0.1:60310").await.unwrap();
-                tokio::spawn(cia309_server::serve_tcp(gw.clone(), l, Arc::new(Auth::open()), Default::default()));
+                let auth = Arc::new(Auth::with_token(Token::new(TOKEN).unwrap()));
+                tokio::spawn(cia309_server::serve_tcp(gw.clone(), l, auth, Default::default()));
                 let l = tokio::net::UnixListener::bind(&gw_unix2).unwrap();
                 tokio::spawn(cia309_server::serve_unix(gw.clone(), l, Default::default()));
                 n.notified().await;
@@ -265,6 +268,7 @@ fn main() {
     let mut echo_u = Lines::new(connect(|| std::os::unix::net::UnixStream::connect(&echo_unix)));
     let mut gw_t = Lines::new(connect(|| std::net::TcpStream::connect("127.0.0.1:60310")));
     gw_t.r.get_ref().set_nodelay(true).unwrap();
+    gw_t.ask(&format!("auth {TOKEN}"), "OK");
     let mut gw_u = Lines::new(connect(|| std::os::unix::net::UnixStream::connect(&gw_unix)));
     std::thread::sleep(Duration::from_millis(500)); // both nodes booted and started
     let body = format!("{BARE} read 0x1018 4 u32");

@@ -98,6 +98,7 @@ pub struct ServedGateway {
     pub patient: myohand_sim::patient::Remote,
     hand: Option<serve::Background>,
     shell: Option<(JoinHandle<()>, tokio::sync::oneshot::Sender<()>)>,
+    token_file: Option<std::path::PathBuf>,
 }
 
 impl ServedGateway {
@@ -113,12 +114,18 @@ impl ServedGateway {
         let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("a free loopback port");
         let port = listener.local_addr().expect("bound").port();
         listener.set_nonblocking(true).expect("nonblocking");
-        let auth = std::sync::Arc::new(match token {
-            Some(t) => {
-                myohand_gateway::auth::Auth::with_token(myohand_gateway::auth::Token::new(t).expect("a valid token"))
+        // As the daemon does: the token given, else one of its own in the user's token file
+        // (which the CLI finds by itself; removed when dropped).
+        let (token, token_file) = match token {
+            Some(t) => (t.to_string(), None),
+            None => {
+                let (t, path) = myohand_master::token_file::create(port).expect("the token file");
+                (t, Some(path))
             }
-            None => myohand_gateway::auth::Auth::open(),
-        });
+        };
+        let auth = std::sync::Arc::new(myohand_gateway::auth::Auth::with_token(
+            myohand_gateway::auth::Token::new(&token).expect("a valid token"),
+        ));
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
         let shell = std::thread::spawn(move || {
             let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("a runtime");
@@ -140,7 +147,7 @@ impl ServedGateway {
         });
         // Let the hand boot and the gateway start it.
         std::thread::sleep(std::time::Duration::from_millis(300));
-        ServedGateway { port, patient, hand: Some(hand), shell: Some((shell, tx)) }
+        ServedGateway { port, patient, hand: Some(hand), shell: Some((shell, tx)), token_file }
     }
 }
 
@@ -151,6 +158,9 @@ impl Drop for ServedGateway {
         if let Some((t, tx)) = self.shell.take() {
             let _ = tx.send(());
             let _ = t.join();
+        }
+        if let Some(f) = &self.token_file {
+            let _ = std::fs::remove_file(f);
         }
     }
 }

@@ -55,7 +55,8 @@ struct Cli {
     /// gateway keeps the bus.
     #[arg(long, global = true, value_name = "HOST:PORT", conflicts_with_all = ["sim", "socketcand", "bus", "slcan"])]
     gateway: Option<String>,
-    /// The gateway's token (when it listens beyond loopback); or MYOHAND_GATEWAY_TOKEN.
+    /// The gateway's token; or MYOHAND_GATEWAY_TOKEN. Without either, the one a gateway on
+    /// this machine made for this user at its start (its token file, for the port given).
     #[arg(long, global = true, env = "MYOHAND_GATEWAY_TOKEN", hide_env_values = true)]
     token: Option<String>,
     /// The access key, from a file (else MYOHAND_KEY, else a prompt on a terminal).
@@ -333,9 +334,20 @@ fn parse_share(s: &str) -> anyhow::Result<f64> {
     Ok(v)
 }
 
+/// The token a gateway on this machine wrote for this user, for the port of `addr`
+/// (`HOST:PORT`): none when there is no such file.
+fn gateway_token_file(addr: &str) -> anyhow::Result<Option<String>> {
+    let Some(port) = addr.rsplit_once(':').and_then(|(_, p)| p.parse::<u16>().ok()) else { return Ok(None) };
+    Ok(myohand_master::token_file::read(port)?)
+}
+
 fn connect(cli: &Cli) -> anyhow::Result<client::Client> {
     if let Some(addr) = &cli.gateway {
-        let ascii = myohand_master::cia309_client::AsciiClient::connect(addr, cli.node, cli.token.as_deref())?;
+        let token = match &cli.token {
+            Some(t) => Some(t.clone()),
+            None => gateway_token_file(addr)?,
+        };
+        let ascii = myohand_master::cia309_client::AsciiClient::connect(addr, cli.node, token.as_deref())?;
         return Ok(client::Client::gateway(ascii));
     }
     let link: Box<dyn link::Link> = match (&cli.socketcand, &cli.bus, &cli.slcan) {

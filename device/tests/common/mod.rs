@@ -15,6 +15,8 @@ pub struct Bench<H: Hooks = ()> {
     pub now_us: u64,
     pub hooks: H,
     pub sent: Vec<CanFrame>,
+    /// Every frame the node sent, in order (never cleared): what the bus heard.
+    pub log: Vec<CanFrame>,
     pub events: Vec<Event>,
 }
 
@@ -30,7 +32,7 @@ impl<H: Hooks> Bench<H> {
     }
 
     pub fn with_nvm(hooks: H, nvm: RamNvm) -> Bench<H> {
-        let mut b = Bench { node: Node::new(ID, nvm, 0), now_us: 0, hooks, sent: vec![], events: vec![] };
+        let mut b = Bench { node: Node::new(ID, nvm, 0), now_us: 0, hooks, sent: vec![], log: vec![], events: vec![] };
         b.drain();
         b
     }
@@ -38,6 +40,7 @@ impl<H: Hooks> Bench<H> {
     pub fn drain(&mut self) {
         while let Some(f) = self.node.poll_transmit() {
             self.sent.push(f);
+            self.log.push(f);
         }
         while let Some(e) = self.node.poll_event() {
             self.events.push(e);

@@ -201,8 +201,8 @@ fn http_answer(r: &mut BufReader<TcpStream>) {
 /// NMT start of node 17 sent `n` times over 309-3/TCP and over HTTP, to the gateway (TCP
 /// 60200, HTTP 18200) and to the floor processes: the latency to the frame on the bus.
 fn commands_to_frames(n: usize) {
-    let over_309 = |addr: &str| {
-        let s = TcpStream::connect(addr).expect("309-3");
+    let over_309 = |addr: &str, ours: bool| {
+        let s = if ours { gw_session(addr) } else { TcpStream::connect(addr).expect("309-3") };
         s.set_nodelay(true).unwrap();
         let (mut tx, mut r, mut line) = (s.try_clone().unwrap(), BufReader::new(s), String::new());
         command_to_frame(
@@ -215,11 +215,13 @@ fn commands_to_frames(n: usize) {
             },
         )
     };
-    let over_http = |addr: &str| {
+    let over_http = |addr: &str, ours: bool| {
         let s = TcpStream::connect(addr).expect("HTTP");
         s.set_nodelay(true).unwrap();
         let mut r = BufReader::new(s.try_clone().unwrap());
-        let req = "POST /api/nodes/17/nmt/start HTTP/1.1\r\nHost: b\r\ncontent-length: 0\r\n\r\n";
+        let auth = if ours { format!("Authorization: Bearer {}\r\n", gw_token()) } else { String::new() };
+        let req =
+            format!("POST /api/nodes/17/nmt/start HTTP/1.1\r\nHost: 127.0.0.1\r\n{auth}content-length: 0\r\n\r\n");
         let mut tx = s.try_clone().unwrap();
         command_to_frame(n, |_| tx.write_all(req.as_bytes()).unwrap(), || http_answer(&mut r))
     };
@@ -232,14 +234,18 @@ fn commands_to_frames(n: usize) {
             assert!(t.elapsed() < Duration::from_secs(10), "the floor process did not listen");
         }
         if http {
-            over_http(addr)
+            over_http(addr, false)
         } else {
-            over_309(addr)
+            over_309(addr, false)
         }
     };
     let rows = [
-        ("309-3 over TCP", over_309("127.0.0.1:60200"), floor("line-to-frame", "127.0.0.1:60203", false)),
-        ("HTTP (POST .../nmt/start)", over_http("127.0.0.1:18200"), floor("http-to-frame", "127.0.0.1:60204", true)),
+        ("309-3 over TCP", over_309("127.0.0.1:60200", true), floor("line-to-frame", "127.0.0.1:60203", false)),
+        (
+            "HTTP (POST .../nmt/start)",
+            over_http("127.0.0.1:18200", true),
+            floor("http-to-frame", "127.0.0.1:60204", true),
+        ),
     ];
     for (path, mut ours, mut theirs) in rows {
         let (m, f) = (percentile(&mut ours, 0.5), percentile(&mut theirs, 0.5));
@@ -256,8 +262,7 @@ fn commands_to_frames(n: usize) {
 
 /// Over TCP to the gateway.
 fn tcp_requests(n: usize, body: &str, expect: &str) -> Duration {
-    let s = TcpStream::connect("127.0.0.1:60200").expect("the gateway");
-    s.set_nodelay(true).unwrap();
+    let s = gw_session("127.0.0.1:60200");
     timed_requests(s.try_clone().unwrap(), s, n, body, expect)
 }
 
@@ -423,9 +428,31 @@ fn sim_hand_latency(bare_pid: u32, reads: usize, timer_s: u64) -> bool {
     ratio <= SIM_RTT_BOUND
 }
 
+/// The token the gateway on 60200 made at its start (its user's token file, as the CLI reads it).
+fn gw_token() -> String {
+    myohand_master::token_file::read(60200).ok().flatten().expect("the gateway's token file")
+}
+
+/// A 309-3 session to the gateway, authenticated.
+fn gw_session(addr: &str) -> TcpStream {
+    let s = TcpStream::connect(addr).expect("the gateway");
+    s.set_nodelay(true).unwrap();
+    let mut r = BufReader::new(s.try_clone().unwrap());
+    (&s).write_all(format!("auth {}\n", gw_token()).as_bytes()).unwrap();
+    let mut ok = String::new();
+    r.read_line(&mut ok).unwrap();
+    assert_eq!(ok, "OK\r\n", "authenticated");
+    s
+}
+
 fn http_get(path: &str) -> String {
     let mut s = TcpStream::connect("127.0.0.1:18200").expect("the gateway's HTTP");
-    write!(s, "GET {path} HTTP/1.1\r\nHost: b\r\nConnection: close\r\n\r\n").unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer {}\r\nConnection: close\r\n\r\n",
+        gw_token()
+    )
+    .unwrap();
     let mut out = String::new();
     s.read_to_string(&mut out).unwrap();
     out.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or_default()
@@ -646,8 +673,7 @@ fn sdo_and_load(only_sdo: bool) {
         let threads: Vec<_> = (0..clients)
             .map(|_| {
                 std::thread::spawn(move || {
-                    let s = TcpStream::connect("127.0.0.1:60200").expect("the gateway");
-                    s.set_nodelay(true).unwrap();
+                    let s = gw_session("127.0.0.1:60200");
                     let mut r = BufReader::new(s.try_clone().unwrap());
                     let mut tx = s;
                     let mut line = String::new();
@@ -680,7 +706,7 @@ fn sdo_and_load(only_sdo: bool) {
     // 4. A fully loaded bus: 8,000 PDO frames/s for 5 s, decoded and streamed to an SSE client.
     let mut sse = Proc(
         Command::new("curl")
-            .args(["-sN", "http://127.0.0.1:18200/api/events"])
+            .args(["-sN", "-H", &format!("Authorization: Bearer {}", gw_token()), "http://127.0.0.1:18200/api/events"])
             .stdout(Stdio::piped())
             .spawn()
             .expect("curl"),

@@ -36,23 +36,37 @@ fn hand(serial: u32) -> Proc {
     )
 }
 
+/// The token the gateway made at its start, from this user's token file (as the CLI finds it).
+fn token() -> Result<String, String> {
+    let port: u16 = ASCII.rsplit_once(':').and_then(|(_, p)| p.parse().ok()).expect("a port");
+    myohand_master::token_file::read(port)
+        .map_err(|e| e.to_string())?
+        .ok_or_else(|| format!("no token file for the gateway on {ASCII}"))
+}
+
 fn http(method: &str, path: &str) -> Result<(u16, String), String> {
     let mut s = TcpStream::connect(HTTP).map_err(|e| format!("HTTP {HTTP}: {e}"))?;
     s.set_read_timeout(Some(Duration::from_secs(5))).map_err(|e| e.to_string())?;
-    write!(s, "{method} {path} HTTP/1.1\r\nHost: t\r\nConnection: close\r\nContent-Length: 0\r\n\r\n")
-        .map_err(|e| e.to_string())?;
+    let t = token()?;
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer {t}\r\nConnection: close\r\nContent-Length: 0\r\n\r\n"
+    )
+    .map_err(|e| e.to_string())?;
     let mut out = String::new();
     s.read_to_string(&mut out).map_err(|e| e.to_string())?;
     let status = out.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
     Ok((status, out.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or_default()))
 }
 
+/// One 309-3 session: `auth` with the gateway's token, then `lines`; their answers.
 fn ascii(lines: &[&str]) -> Result<Vec<String>, String> {
     let mut s = TcpStream::connect(ASCII).map_err(|e| format!("309-3 {ASCII}: {e}"))?;
     s.set_read_timeout(Some(Duration::from_secs(5))).map_err(|e| e.to_string())?;
     let mut answers = Vec::new();
     let mut buf = Vec::new();
-    for l in lines {
+    let auth = format!("auth {}", token()?);
+    for l in std::iter::once(auth.as_str()).chain(lines.iter().copied()) {
         writeln!(s, "{l}").map_err(|e| e.to_string())?;
         loop {
             if let Some(p) = buf.windows(2).position(|w| w == b"\r\n") {
@@ -68,7 +82,10 @@ fn ascii(lines: &[&str]) -> Result<Vec<String>, String> {
             buf.extend_from_slice(&b[..n]);
         }
     }
-    Ok(answers)
+    match answers.remove(0) {
+        ok if ok == "OK" => Ok(answers),
+        refused => Err(format!("the gateway refused its own token: {refused}")),
+    }
 }
 
 fn node(nodes: &str, id: u8) -> Option<serde_json::Value> {
@@ -192,7 +209,8 @@ fn main() {
             expect(&a[0], "[1] 901")?;
             let mut s = TcpStream::connect(HTTP).map_err(|e| e.to_string())?;
             s.set_read_timeout(Some(Duration::from_millis(500))).map_err(|e| e.to_string())?;
-            write!(s, "GET /api/events HTTP/1.1\r\nHost: t\r\n\r\n").map_err(|e| e.to_string())?;
+            write!(s, "GET /api/events HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer {}\r\n\r\n", token()?)
+                .map_err(|e| e.to_string())?;
             let mut seen = String::new();
             within(10, || {
                 let mut b = [0u8; 4096];
