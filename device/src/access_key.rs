@@ -107,10 +107,14 @@ impl AccessKey {
         } else {
             let n = values.of::<INDEX, SUB_FAILURES>().saturating_add(1);
             values.set_of::<INDEX, SUB_FAILURES>(n);
+            // Staged while the wait still grows: past the ceiling, a stored streak that says
+            // "at the ceiling" is all a reset needs, and a brute force cannot wear the memory
+            // out with wrong keys and resets.
+            let stage = wait_after(streak) < MAX_WAIT_US;
             let streak = streak.saturating_add(1);
             values.set_of::<INDEX, SUB_STREAK>(streak);
             self.next_try_us = now_us + wait_after(streak);
-            (Err(Refusal::Wrong { streak, throttled: streak == FREE_TRIES }), true)
+            (Err(Refusal::Wrong { streak, throttled: streak == FREE_TRIES }), stage)
         }
     }
 
@@ -186,6 +190,20 @@ mod tests {
         assert_eq!(k.enter(10 * s, &mut v, FACTORY_KEY).0, Err(Refusal::TooSoon), "a reset does not lift it");
         assert_eq!(k.enter(12 * s, &mut v, FACTORY_KEY), (Ok(()), true));
         assert!(!AccessKey::throttled(&v) && v.of::<INDEX, SUB_STREAK>() == 0);
+        // At the ceiling, a wrong key is not staged any more (the stored streak already says
+        // "the ceiling").
+        let mut v = Values::defaults(5);
+        let mut k = AccessKey::default();
+        let mut staged = 0;
+        let mut t = 0;
+        for _ in 0..100 {
+            let (r, stage) = k.enter(t, &mut v, 1);
+            assert!(matches!(r, Err(Refusal::Wrong { .. })));
+            staged += stage as u32;
+            t += MAX_WAIT_US;
+        }
+        assert_eq!(staged, FREE_TRIES + 6, "staged until the stored streak reached the ceiling, then not");
+        assert_eq!(wait_after(v.of::<INDEX, SUB_STREAK>()), MAX_WAIT_US);
         // The ceiling.
         assert_eq!(wait_after(FREE_TRIES + 5), 32 * s);
         assert_eq!(wait_after(FREE_TRIES + 6), MAX_WAIT_US);

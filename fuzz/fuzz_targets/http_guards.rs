@@ -41,8 +41,10 @@ thread_local! {
     };
 }
 
-/// The host a `Host` header names, by the URL parser: an IP address, or a domain.
+/// The host a `Host` header names, by the URL parser: an IP address, or a domain. (A field
+/// value's surrounding spaces and tabs are not part of it: RFC 9110, 5.5.)
 fn oracle_host(host: &str) -> Option<url::Host> {
+    let host = host.trim_matches([' ', '\t']);
     let u = url::Url::parse(&format!("http://{host}/")).ok()?;
     // The parser reads `a@b` as a user and a host: not a Host header's form.
     if !u.username().is_empty() || u.password().is_some() || u.path() != "/" || u.query().is_some() {
@@ -115,7 +117,7 @@ fuzz_target!(|data: &[u8]| {
     }
     assert!(bearer, "served without a credential: {status} (cookie {cookie:?})");
     if method != "GET" && method != "OPTIONS" {
-        let own = host.and_then(|h| oracle_origin(&format!("http://{h}")));
+        let own = host.and_then(|h| oracle_origin(&format!("http://{}", h.trim_matches([' ', '\t']))));
         let from_own = |o: Option<url::Origin>| o.is_some() && o == own;
         let ok = match (origin, referer) {
             (Some(o), _) => from_own(oracle_origin(o)),

@@ -48,7 +48,7 @@ pub fn host_name(host: &str) -> Option<String> {
         }
     };
     if let Some(p) = port {
-        if p.is_empty() || p.len() > 5 || !p.bytes().all(|b| b.is_ascii_digit()) {
+        if !p.bytes().all(|b| b.is_ascii_digit()) || p.parse::<u16>().is_err() {
             return None;
         }
     }
@@ -149,6 +149,9 @@ mod tests {
             ":8080",
             "127.0.0.1:80a",
             "127.0.0.1:123456",
+            "[::2]:80081",
+            "127.0.0.1:65536",
+            "127.0.0.1:+80",
             "[::1",
             "[::1]x",
             "[not-an-ip]",

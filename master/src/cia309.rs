@@ -238,6 +238,9 @@ pub fn looks_like_http(line: &str) -> bool {
     const METHODS: [&str; 9] = ["GET", "POST", "PUT", "DELETE", "HEAD", "OPTIONS", "PATCH", "CONNECT", "TRACE"];
     let mut words = line.split_whitespace();
     let Some(first) = words.next() else { return false };
+    if first.starts_with('#') {
+        return false; // a comment, answered empty
+    }
     let second = words.next();
     let third = words.next();
     let token =
@@ -396,6 +399,7 @@ mod http_tests {
             "16 write 0x1008 0 vs HTTP/1.1",
             "",
             "# Host: a comment",
+            "# a HTTP/comment",
         ] {
             assert!(!looks_like_http(cmd), "{cmd}");
         }
