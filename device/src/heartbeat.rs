@@ -151,6 +151,12 @@ impl Consumers {
         }
     }
 
+    /// Whether the master (the node of sub 1) is being watched: its heartbeat heard and not
+    /// lost. While it is, the guards stay on (docs/safety.md).
+    pub fn master_watched(&self) -> bool {
+        matches!(self.entries[0].watch, Watch::Alive { .. })
+    }
+
     /// A write of `word` to 0x1016 `sub`: refused when another active entry watches the
     /// same node (CiA 301: parameter incompatible).
     pub fn check_write(values: &Values, sub: u8, word: u32) -> Result<(), AbortCode> {

@@ -132,6 +132,10 @@ pub struct Node<D: NvmDevice> {
     key: AccessKey,
     /// The motor moves (the application's say): no flash operation then.
     motor_busy: bool,
+    /// An NMT reset received and not yet carried out: it waits until the application has
+    /// stopped and braked the motor ([`Node::reset_pending`]), since the reset commits what
+    /// is staged to the memory, and a page erase stalls the control loop.
+    reset_pending: Option<NmtCommand>,
     tx: Deque<CanFrame, 48>,
     events: Deque<Event, 32>,
     /// Frames and events dropped because the shell did not drain them.
@@ -172,6 +176,7 @@ impl<D: NvmDevice> Node<D> {
             lss: Lss::new(address, id, bit_rate_kbit),
             key: AccessKey::default(),
             motor_busy: false,
+            reset_pending: None,
             tx: Deque::new(),
             events: Deque::new(),
             overflows: 0,
@@ -288,6 +293,9 @@ impl<D: NvmDevice> Node<D> {
 
     /// When [`Node::handle_timeout`] must run next (absolute, microseconds).
     pub fn poll_timeout(&self) -> Option<u64> {
+        if self.reset_pending.is_some() && !self.motor_busy {
+            return Some(0); // the reset is due now
+        }
         let pdos = if self.state == NmtState::Operational { self.pdos.deadline_us() } else { None };
         [
             self.producer.deadline_us(),
@@ -335,13 +343,28 @@ impl<D: NvmDevice> Node<D> {
         self.raise_error(myohand_od::emcy_code::ACCESS_THROTTLED, emcy::register::MANUFACTURER, [lo, hi, 0, 0, 0]);
     }
 
-    fn nmt(&mut self, now_us: u64, data: &[u8]) {
+    fn nmt(&mut self, _now_us: u64, data: &[u8]) {
         let Some(cmd) = nmt::addressed(data, self.node_id, self.node_id == UNCONFIGURED) else { return };
         if let Some(s) = nmt::target_state(cmd) {
             return self.set_state(s);
         }
-        // What is staged is committed first (the reset stops the motor): the reload below
-        // reads it.
+        // A reset waits for the motor: the application stops and brakes it, then the next
+        // `handle_timeout` carries the reset out (a reset node over a reset communication).
+        self.reset_pending = match (self.reset_pending, cmd) {
+            (Some(NmtCommand::ResetNode), _) => Some(NmtCommand::ResetNode),
+            _ => Some(cmd),
+        };
+    }
+
+    /// A reset was received and waits for the motor to stop: the application stops and
+    /// brakes it at once, and lets the node know by [`Node::set_motor_busy`].
+    pub fn reset_pending(&self) -> bool {
+        self.reset_pending.is_some()
+    }
+
+    /// The reset, once the motor is still.
+    fn reset(&mut self, now_us: u64, cmd: NmtCommand) {
+        // What is staged is committed first, the motor braked: the reload below reads it.
         let _ = self.store.flush(now_us);
         if cmd == NmtCommand::ResetNode {
             self.values = Values::defaults(self.node_id);
@@ -381,8 +404,12 @@ impl<D: NvmDevice> Node<D> {
         }
     }
 
-    /// Handles one received frame: the dispatch by identifier and NMT state.
+    /// Handles one received frame: the dispatch by identifier and NMT state. While a reset
+    /// waits for the motor, nothing is handled: the node is resetting.
     pub fn handle_frame(&mut self, now_us: u64, frame: &CanFrame, hooks: &mut impl Hooks) {
+        if self.reset_pending.is_some() {
+            return;
+        }
         let id = frame.id();
         let data = frame.data();
         if id == crate::lss::MASTER_COB {
@@ -542,6 +569,13 @@ impl<D: NvmDevice> Node<D> {
     /// Runs everything due at `now_us`: heartbeat, consumers, SDO timeout, TPDO timers,
     /// RPDO timeouts, EMCY inhibit, access timeout.
     pub fn handle_timeout(&mut self, now_us: u64) {
+        if let Some(cmd) = self.reset_pending {
+            if self.motor_busy {
+                return; // the application is stopping the motor
+            }
+            self.reset_pending = None;
+            self.reset(now_us, cmd);
+        }
         self.values.set_slot(ERROR_REGISTER, self.emcy.register() as u32);
         self.values.set_slot(UNLOCKED, self.unlocked() as u32);
         self.storage_step(now_us);
@@ -618,6 +652,10 @@ impl<D: NvmDevice> Node<D> {
         if e.sub.needs_unlock && !self.unlocked() {
             return Err(AbortCode::CANNOT_STORE);
         }
+        // A guard is not switched off while the master is watched (docs/safety.md).
+        if e.sub.guard && raw == 0 && self.consumers.master_watched() {
+            return Err(AbortCode::DEVICE_STATE);
+        }
         let v = e.sub.data_type.from_raw_u32(raw);
         e.check_raw(v).map_err(|r| AbortCode(r.abort_code()))
     }
@@ -632,7 +670,24 @@ impl<D: NvmDevice> Node<D> {
             WriteHook::StoreParameters | WriteHook::RestoreDefaults => parameters::check_signature(index, raw),
             WriteHook::CobId if raw & pdo::EXTENDED != 0 => Err(AbortCode::INVALID_VALUE),
             WriteHook::CobId => Ok(()),
+            // The master's watch (sub 1) is not turned off nor moved while it is on.
+            WriteHook::HeartbeatConsumer
+                if sub == 1 && self.consumers.master_watched() && raw != self.values.of::<0x1016, 1>() =>
+            {
+                let new = crate::heartbeat::Consumer::from_word(raw);
+                let old = crate::heartbeat::Consumer::from_word(self.values.of::<0x1016, 1>());
+                if new.time_ms == 0 || new.node != old.node {
+                    Err(AbortCode::DEVICE_STATE)
+                } else {
+                    Consumers::check_write(&self.values, sub, raw)
+                }
+            }
             WriteHook::HeartbeatConsumer => Consumers::check_write(&self.values, sub, raw),
+            // "No change" keeps the hand operational when its master is lost.
+            WriteHook::ErrorBehaviour if sub == 1 && raw == 1 && self.consumers.master_watched() => {
+                Err(AbortCode::DEVICE_STATE)
+            }
+            WriteHook::ErrorBehaviour => Ok(()),
             WriteHook::PdoCommunication => pdo::check_comm_write(&self.values, index, sub, raw),
             WriteHook::PdoMapping => pdo::check_map_write(&self.values, index, sub, raw),
             WriteHook::AccessKey if sub == access_key::SUB_KEY => AccessKey::check_new_key(raw),
@@ -690,9 +745,11 @@ impl<D: NvmDevice> Node<D> {
                 usage::reset(&mut self.values);
                 self.store.stage_persistent(&self.values).map_err(|_| AbortCode::HARDWARE)?;
             }
-            WriteHook::None | WriteHook::CobId | WriteHook::AccessKey | WriteHook::UsageStatistics => {
-                self.values.set(e, raw)
-            }
+            WriteHook::None
+            | WriteHook::CobId
+            | WriteHook::AccessKey
+            | WriteHook::UsageStatistics
+            | WriteHook::ErrorBehaviour => self.values.set(e, raw),
         }
         Ok(())
     }

@@ -70,8 +70,19 @@ struct Run {
 
 impl Run {
     fn new() -> Run {
+        Run::with(&[])
+    }
+    /// With settings written (with the key) before the master is first heard: those that
+    /// turn a guard off are refused once it is watched (docs/safety.md, "Guards stay on").
+    fn with(settings: &[(u16, u8, &[u8])]) -> Run {
         let mut b = Bench::with_hooks(HandHooks);
         let hand = Hand::new(&b.node);
+        if !settings.is_empty() {
+            b.unlock();
+        }
+        for &(index, sub, data) in settings {
+            b.write(index, sub, data).unwrap_or_else(|code| panic!("0x{index:04X}:{sub} refused: 0x{code:08X}"));
+        }
         b.rx(0, &[0x01, ID]);
         b.rx(0x701, &[0x05]);
         let mut r = Run { b, hand, temperature_counts: 43, tripped: false, last_drive: Drive::default(), fired: false };
@@ -110,9 +121,15 @@ impl Run {
     }
     /// NMT reset node then start: the faults of the random prefix (sensor faults hold until
     /// a reset) are gone; the reset reloads the stored settings, so the timeout is set again.
-    fn reset_faults_by_nmt(&mut self) {
+    fn reset_faults_by_nmt(&mut self, sensors: &Step) {
         let timeout = self.b.node.of::<0x2100, 5>() as u16;
         self.b.rx(0, &[0x81, ID]);
+        // The reset waits for the hand to stop and brake the motor (the rotor still), with the
+        // sensors reading `sensors` (where the next move starts).
+        let idle = Step { code: command::STOP, current_counts: 0, dt_ms: 1, ..sensors.clone() };
+        while self.b.node.reset_pending() {
+            self.tick(&idle);
+        }
         self.b.rx(0, &[0x01, ID]);
         self.pump();
         self.set_command_timeout(timeout);
@@ -244,8 +261,7 @@ proptest! {
 
     #[test]
     fn the_drive_stops_within_one_tick_of_the_master_heartbeat_loss(steps in proptest::collection::vec(step(), 2..60)) {
-        let mut r = Run::new();
-        r.set_command_timeout(0); // the heartbeat alone
+        let mut r = Run::with(&[(0x2100, 5, &0u16.to_le_bytes())]); // the heartbeat alone
         for s in steps.iter().take(steps.len() / 2) {
             r.heartbeat(); // every period while alive
             r.command(s);
@@ -291,7 +307,7 @@ proptest! {
         // 20 % speed: 32 deg/s, so the finger is still on its way when the timeout comes.
         let s = Step { dt_ms: 1, code: command::CLOSE, speed: 200, current_counts: 5, battery_counts: 860,
             finger_deg: 87.0, thumb_counts: 50, force_dn: 0 };
-        r.reset_faults_by_nmt();
+        r.reset_faults_by_nmt(&s);
         r.command(&s);
         let t0 = r.b.now_us;
         let mut stopped = None;
@@ -505,9 +521,7 @@ fn closing() -> Step {
 /// and the stream coming back lets the hand move again.
 #[test]
 fn an_rpdo_timeout_stops_the_hand_and_a_fresh_rpdo_lets_it_move_again() {
-    let mut r = Run::new();
-    r.set_command_timeout(0);
-    r.sdo_write(0x1400, 5, &50u16.to_le_bytes());
+    let mut r = Run::with(&[(0x2100, 5, &0u16.to_le_bytes()), (0x1400, 5, &50u16.to_le_bytes())]);
     assert_eq!((r.b.node.of::<0x2100, 5>(), r.b.node.of::<0x1400, 5>()), (0, 50), "set up");
     let mut s = Step { speed: 300, ..closing() };
     let (duties, _) = r.run(&mut s, 200, Some(20), true);
@@ -535,9 +549,7 @@ fn an_rpdo_timeout_stops_the_hand_and_a_fresh_rpdo_lets_it_move_again() {
 /// bring the master back.
 #[test]
 fn only_the_masters_heartbeat_decides_the_master_is_lost_or_back() {
-    let mut r = Run::new();
-    r.sdo_write(0x1029, 1, &[1]);
-    r.sdo_write(0x1016, 2, &((5u32 << 16) | 100).to_le_bytes());
+    let mut r = Run::with(&[(0x1029, 1, &[1]), (0x1016, 2, &((5u32 << 16) | 100).to_le_bytes())]);
     assert_eq!((r.b.node.of::<0x1029, 1>(), r.b.node.of::<0x1016, 2>()), (1, (5 << 16) | 100), "set up");
     r.b.rx(0x705, &[0x05]);
     r.pump();
@@ -582,8 +594,7 @@ fn a_save_stores_the_usage_statistics_too() {
 /// stops it.)
 #[test]
 fn a_command_received_while_the_master_is_lost_does_not_restart_the_hand() {
-    let mut r = Run::new();
-    r.sdo_write(0x1029, 1, &[1]);
+    let mut r = Run::with(&[(0x1029, 1, &[1])]);
     assert_eq!(r.b.node.of::<0x1029, 1>(), 1);
     let mut s = Step { speed: 300, ..closing() };
     r.run(&mut s, 200, Some(20), true);

@@ -108,6 +108,7 @@ fn no_master_no_fault_until_its_first_heartbeat() {
 #[test]
 fn error_behaviour_2_stops_the_node_on_master_loss() {
     let mut b = Bench::new();
+    b.unlock();
     b.write_u8(0x1029, 1, 2).unwrap();
     b.nmt(0x01);
     master_alive(&mut b);
@@ -118,6 +119,7 @@ fn error_behaviour_2_stops_the_node_on_master_loss() {
 #[test]
 fn duplicate_consumer_entries_for_one_node_are_refused() {
     let mut b = Bench::new();
+    b.unlock();
     assert_eq!(b.write_u32(0x1016, 2, (1 << 16) | 300), Err(0x0604_0043));
     b.write_u32(0x1016, 2, (5 << 16) | 300).unwrap();
 }

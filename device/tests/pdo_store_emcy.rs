@@ -97,6 +97,7 @@ fn an_rpdo_with_an_out_of_range_value_is_refused_whole() {
 #[test]
 fn a_missing_rpdo_raises_a_timeout_event_after_its_event_timer() {
     let mut b = Bench::new();
+    b.unlock();
     b.write_u16(0x1400, 5, 100).unwrap();
     b.nmt(0x01);
     b.rx(0x210, &[0, 0, 0, 0, 0, 0, 0]);

@@ -337,3 +337,36 @@ fn wrong_keys_are_throttled_across_a_reset_and_reported_by_emcy() {
     assert_eq!((b.read_u32(0x2F00, 6), b.read_u32(0x2F00, 4)), (0, 1), "the streak ends; sub 4 counts since the boot");
     b.write_u16(0x2100, 1, 450).unwrap();
 }
+
+/// Issue 30, item 4: the guards stay on. The master's watch (0x1016), the error behaviour
+/// (0x1029) and the RPDOs' parameters need the key; and with the key, a setting that turns a
+/// guard off is refused (0x08000022) while the master's heartbeat is watched: its watch
+/// turned off or moved, "no change" on its loss, the command timeout 0. Once the master is
+/// gone (or before it is heard) they are accepted.
+#[test]
+fn the_guards_stay_on_while_the_master_is_watched() {
+    let mut b = Bench::new();
+    for (index, sub, data) in
+        [(0x1016, 1, &0u32.to_le_bytes()[..]), (0x1029, 1, &[1]), (0x1400, 5, &100u16.to_le_bytes())]
+    {
+        assert_eq!(b.write(index, sub, data), Err(0x0800_0020), "0x{index:04X}:{sub} without the key");
+    }
+    b.unlock();
+    b.rx(0x701, &[0x05]); // the master is heard: watched
+    let watched = b.node.of::<0x1016, 1>();
+    assert_eq!(b.write_u32(0x1016, 1, 0), Err(0x0800_0022), "the master's watch off");
+    assert_eq!(b.write_u32(0x1016, 1, (2 << 16) | 500), Err(0x0800_0022), "moved to another node");
+    assert_eq!(b.write_u8(0x1029, 1, 1), Err(0x0800_0022), "no change on the master's loss");
+    assert_eq!(b.write_u16(0x2100, 5, 0), Err(0x0800_0022), "the command timeout off");
+    assert_eq!(b.node.of::<0x1016, 1>(), watched, "nothing changed");
+    // What keeps the guards on is accepted.
+    b.write_u32(0x1016, 1, (1 << 16) | 300).unwrap();
+    b.write_u8(0x1029, 1, 2).unwrap();
+    b.write_u16(0x2100, 5, 200).unwrap();
+    b.write_u16(0x1400, 5, 100).unwrap();
+    // The master gone (its 300 ms passed): the guards may be switched off, with the key.
+    b.advance_ms(400);
+    b.write_u8(0x1029, 1, 1).unwrap();
+    b.write_u16(0x2100, 5, 0).unwrap();
+    b.write_u32(0x1016, 1, 0).unwrap();
+}

@@ -53,6 +53,9 @@ pub struct Sub {
     pub storage: Storage,
     /// Writes need the access key (0x2F00) first.
     pub needs_unlock: bool,
+    /// 0 turns a safety guard off (the command watchdog): refused while the master's
+    /// heartbeat is watched (docs/safety.md, "Guards stay on").
+    pub guard: bool,
     pub description: &'static str,
 }
 
@@ -73,6 +76,7 @@ impl Sub {
             pdo_mappable: false,
             storage: Storage::Volatile,
             needs_unlock: false,
+            guard: false,
             description: "",
         }
     }
@@ -128,6 +132,11 @@ impl Sub {
     }
     pub const fn locked(mut self) -> Sub {
         self.needs_unlock = true;
+        self
+    }
+    /// 0 turns a guard off: refused while the master is watched ([`Sub::guard`]).
+    pub const fn guard(mut self) -> Sub {
+        self.guard = true;
         self
     }
     /// The description (kept where `std` is on: tools, EDS, docs; the firmware needs none).
@@ -206,6 +215,19 @@ pub const fn tuning<const N: usize>(mut subs: [Sub; N]) -> [Sub; N] {
     while i < N {
         if subs[i].access.writable() {
             subs[i].storage = Storage::Application;
+            subs[i].needs_unlock = true;
+        }
+        i += 1;
+    }
+    subs
+}
+
+/// Marks every writable sub as needing the access key (the guards of the bus: the master's
+/// watch, the error behaviour, the command stream's timeout).
+pub const fn locked_all<const N: usize>(mut subs: [Sub; N]) -> [Sub; N] {
+    let mut i = 0;
+    while i < N {
+        if subs[i].access.writable() {
             subs[i].needs_unlock = true;
         }
         i += 1;

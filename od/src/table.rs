@@ -7,7 +7,7 @@
 //! Scales follow CANopen practice: integers in fixed units (0.1 N, 0.1 mm, 0.01 deg, ms,
 //! per mille), converted by the descriptors to and from physical units.
 
-use crate::entry::{comm, tuning, Object, Sub};
+use crate::entry::{comm, locked_all, tuning, Object, Sub};
 use crate::types::{DataType::*, Storage, Unit, WriteHook};
 
 /// Firmware version string reported in 0x100A.
@@ -175,7 +175,7 @@ const fn mapping(count: u8, words: [u32; 8]) -> [Sub; 9] {
 /// RPDO communication parameters: COB-ID, transmission type, event timer (reception timeout).
 const fn rpdo_comm(cob: i64, enabled: bool) -> [Sub; 4] {
     let invalid = if enabled { 0 } else { 0x8000_0000 };
-    comm([
+    locked_all(comm([
         Sub::highest(5),
         Sub::new(1, "COB-ID used by RPDO", "cob-id", Unsigned32)
             .default_node_id_plus(cob + invalid)
@@ -186,7 +186,7 @@ const fn rpdo_comm(cob: i64, enabled: bool) -> [Sub; 4] {
         Sub::new(5, "Event timer", "timeout", Unsigned16)
             .unit(Unit::Millisecond, 1.0)
             .desc("Reception timeout; 0 = off. A missing RPDO raises an event."),
-    ])
+    ]))
 }
 
 /// TPDO communication parameters.
@@ -233,7 +233,8 @@ const fn heartbeat_consumers() -> [Sub; 5] {
         subs[i + 1] = Sub::new(i as u8 + 1, HB_NAMES[i], NUM[i], Unsigned32)
             .default(default)
             .store(Storage::Communication)
-            .desc("Node id (bits 23-16) and heartbeat time in ms (15-0) of a watched node; 0 = off.");
+            .locked()
+            .desc("Node id (bits 23-16) and heartbeat time in ms (15-0) of a watched node; 0 = off. Sub 1 watches the master: turning it off (or to another node) is refused (0x08000022) while the master's heartbeat is watched.");
         i += 1;
     }
     subs
@@ -320,16 +321,16 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(3, "Revision number", "revision", Unsigned32).ro().default(REVISION as i64),
         Sub::new(4, "Serial number", "serial", Unsigned32).ro().desc("Set at production; identifies one hand."),
     ]),
-    Object::array(0x1029, "Error behaviour", "comm.error-behaviour", &comm([
+    Object::array(0x1029, "Error behaviour", "comm.error-behaviour", &locked_all(comm([
         Sub::highest(2),
         Sub::new(1, "Communication error", "communication", Unsigned8)
             .range(0, 2)
-            .desc("On heartbeat loss or bus-off: 0 pre-operational, 1 no change, 2 stopped."),
+            .desc("On heartbeat loss or bus-off: 0 pre-operational, 1 no change, 2 stopped. 1 (the hand stays operational without its master) is refused (0x08000022) while the master's heartbeat is watched."),
         Sub::new(2, "Internal device error", "internal", Unsigned8)
             .range(0, 2)
             .default(1)
             .desc("On a hand fault: 0 pre-operational, 1 no change, 2 stopped."),
-    ])),
+    ]))).hook(WriteHook::ErrorBehaviour),
     Object::record(0x1200, "SDO server parameter", "comm.sdo", &[
         Sub::highest(2),
         Sub::new(1, "COB-ID client to server", "rx-cob-id", Unsigned32).ro().default_node_id_plus(0x600),
@@ -406,8 +407,8 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(3, "Max closing speed", "max-speed.close", Unsigned16).unit(Unit::PerMille, 1.0).range(1, 1000).default(1000)
             .desc("Per mille of the full motor command."),
         Sub::new(4, "Max opening speed", "max-speed.open", Unsigned16).unit(Unit::PerMille, 1.0).range(1, 1000).default(1000),
-        Sub::new(5, "Command timeout", "timeout", Unsigned16).unit(Unit::Millisecond, 1.0).range(0, 10000).default(300)
-            .desc("Stop and hold when no command arrives for this long while moving; 0 = off."),
+        Sub::new(5, "Command timeout", "timeout", Unsigned16).unit(Unit::Millisecond, 1.0).range(0, 10000).default(300).guard()
+            .desc("Stop and hold when no command arrives for this long while moving; 0 = off, refused (0x08000022) while the master's heartbeat is watched."),
         Sub::new(6, "Acceleration limit", "accel", Unsigned16).unit(Unit::PerMillePer10Ms, 1.0).range(1, 1000).default(35)
             .desc("Slew limit when an EMG command's magnitude grows (it smooths the signal); a bus command reaches full speed within 100 ms."),
         Sub::new(7, "Deceleration limit", "decel", Unsigned16).unit(Unit::PerMillePer10Ms, 1.0).range(1, 1000).default(50)

@@ -294,4 +294,7 @@ pub enum WriteHook {
     AccessKey,
     /// 0x2700: sub 8 resets the statistics.
     UsageStatistics,
+    /// 0x1029: an error behaviour that keeps the hand operational without its master is
+    /// refused while the master is watched.
+    ErrorBehaviour,
 }

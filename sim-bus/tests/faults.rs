@@ -12,7 +12,9 @@ use rig::*;
 fn a_babbling_node_starves_the_masters_heartbeat_and_the_hand_stops_and_holds() {
     let mut r = Rig::new();
     r.unlock();
-    r.sdo_write(0x2100, 5, &0u16.to_le_bytes()).unwrap(); // the heartbeat alone, no command timeout
+    // The heartbeat alone: the command timeout far beyond the test (off is refused while the
+    // master is watched).
+    r.sdo_write(0x2100, 5, &10_000u16.to_le_bytes()).unwrap();
     r.start();
     r.stream(cmd::CLOSE, 200, 0, 0, 300);
     assert!(r.duty() > 0);

@@ -622,7 +622,9 @@ fn undervoltage_stops_with_emcy_3100_after_the_filter() {
 fn master_heartbeat_loss_stops_within_one_tick_and_needs_a_fresh_command() {
     let mut r = Rig::new();
     r.unlock();
-    r.sdo_write(0x2100, 5, &0u16.to_le_bytes()).unwrap(); // no command timeout: the heartbeat alone
+    // No command timeout within the test (off is refused while the master is watched): the
+    // heartbeat alone.
+    r.sdo_write(0x2100, 5, &10_000u16.to_le_bytes()).unwrap();
     r.start();
     r.stream(cmd::CLOSE, 300, 0, 0, 300);
     assert!(r.duty() > 0);

@@ -123,6 +123,7 @@ def main():
         node.nmt.state = "PRE-OPERATIONAL"
 
     def emcy_on_master_heartbeat_loss():
+        node.sdo[0x2F00][1].raw = KEY  # the master's watch is a guard: it needs the key
         node.sdo[0x1016][1].raw = (1 << 16) | 200  # watch node 1 (us) every 200 ms
         for _ in range(5):
             net.send_message(0x701, [0x05])
@@ -136,6 +137,9 @@ def main():
         assert reset is not None, "EMCY error reset when the heartbeat returns"
         net.send_message(0x701, [0x05])
         assert node.sdo[0x1001].raw == 0, "error register cleared"
+        # The watch is not turned off while the master is watched; once it is gone, it may be.
+        expect_abort(0x08000022, lambda: setattr(node.sdo[0x1016][1], "raw", 0))
+        time.sleep(0.4)
         node.sdo[0x1016][1].raw = 0
 
     def store_with_the_standard_signature():

@@ -15,6 +15,7 @@ pub mod emg;
 pub mod force;
 pub mod mechanism;
 pub mod motion;
+pub mod permission;
 pub mod stall;
 pub mod supervisor;
 pub mod thermal;
@@ -245,7 +246,11 @@ pub struct Hand {
     master_lost: bool,
     rpdo_timeout: bool,
     command_timeout: bool,
-    nmt_stopped: bool,
+    /// The node's NMT state, as its events told it.
+    nmt: crate::nmt::NmtState,
+    /// The EMG came back to rest since the last halt: it may close again (a patient
+    /// contracting while the master restarts the hand does not make it close at once).
+    emg_armed: bool,
     thumb_invalid: bool,
     thumb_snapped: bool,
     /// The finger sensor failed: nothing moves, not even a release.
@@ -309,7 +314,8 @@ impl Hand {
             master_lost: false,
             rpdo_timeout: false,
             command_timeout: false,
-            nmt_stopped: false,
+            nmt: node.state(),
+            emg_armed: false,
             thumb_invalid: false,
             thumb_snapped: false,
             sensor_fault: false,
@@ -405,7 +411,9 @@ impl Hand {
                     self.code = code;
                 }
                 self.last_command_us = now_us;
-                if !self.master_lost && !self.rpdo_timeout && !self.nmt_stopped {
+                // Fresh only in operational: a command written while held (pre-operational)
+                // may release, but does not start the hand once the master starts the node.
+                if !self.master_lost && !self.rpdo_timeout && self.nmt == crate::nmt::NmtState::Operational {
                     self.need_fresh = false;
                     self.command_timeout = false;
                 }
@@ -421,6 +429,7 @@ impl Hand {
                 self.master_lost = true;
                 self.need_fresh = true;
                 self.release_ok = false;
+                self.emg_armed = false;
             }
             Event::HeartbeatResumed { node: n } | Event::RemoteBoot { node: n } if n == master => {
                 self.master_lost = false;
@@ -435,10 +444,13 @@ impl Hand {
                 if s == crate::nmt::NmtState::Operational {
                     node.clear_error(emcy_code::WATCHDOG_RESET);
                 }
-                self.nmt_stopped = s == crate::nmt::NmtState::Stopped;
-                if self.nmt_stopped {
+                // Every change of state is a halt: the commands from before it do not run on,
+                // and the EMG must rest before it closes again (permission.rs).
+                if s != self.nmt {
+                    self.nmt = s;
                     self.need_fresh = true;
                     self.release_ok = false;
+                    self.emg_armed = false;
                 }
             }
             Event::ResetApplication => {
@@ -476,7 +488,13 @@ impl Hand {
         // The EMG controller steps once a tick, whichever source drives the hand (0x2002
         // shows its command to the fitting tools).
         let emg_command = self.emg.step(s.emg_close, s.emg_open, &t.emg);
-        let cmd = self.command(now_us, &t, emg_command, v, &sense, &sup);
+        let mut cmd = self.command(now_us, &t, emg_command, v, &sense, &sup);
+        if node.reset_pending() {
+            // A reset of either kind stops and brakes the motor first; the node resets (and
+            // commits what is staged) once the rotor has stood still (IDLE_FOR_STORAGE_MS).
+            cmd.code = command::STOP;
+            cmd.immediate_stop = true;
+        }
         let mut ctl = self.control(&t, s, &sense, &sup, &cmd);
 
         // ---- stall (on the drive actually applied)
@@ -648,25 +666,51 @@ impl Hand {
             self.gripping = false;
             self.squeezing = false;
         }
-        let halted = can
-            && (self.need_fresh || self.master_lost || self.rpdo_timeout || self.command_timeout || self.nmt_stopped);
-        // Any sensor fault forbids closing; the finger's forbids everything (below).
+        let bus_halted = self.need_fresh || self.master_lost || self.rpdo_timeout || self.command_timeout;
+        // Any sensor fault forbids closing; the finger's forbids everything.
         let protective = sup.over.any()
             || sup.under
             || self.thumb_invalid
             || self.thumb_snapped
             || sup.sensor_faults != 0
             || self.trip_test.failed();
+        let operational = self.nmt == crate::nmt::NmtState::Operational;
+        if !can && emg_command == 0 && operational && !self.master_lost {
+            self.emg_armed = true;
+        }
+        use permission::{Conditions, Direction, Source};
+        let conditions = Conditions {
+            nmt: self.nmt,
+            master_lost: self.master_lost,
+            bus_halted,
+            fresh_release: self.release_ok,
+            protective,
+            finger_fault: self.sensor_fault,
+            emg_armed: self.emg_armed,
+        };
+        let source = if can { Source::Bus } else { Source::Emg };
         let release = code == command::RELEASE || code == command::OPEN;
-        let release_allowed = release && (self.release_ok || !halted);
-        // A stop forced by a fault is immediate (no deceleration ramp). A release allowed in a
-        // fault state only ever opens: a closing drive still running stops at once rather than
-        // ramping down through the fault.
-        let forced = self.sensor_fault || halted && !release_allowed || protective && !release;
+        // Only an open or a release counts as a release: an aperture command, either way,
+        // needs what closing needs.
+        let direction = if release {
+            Some(Direction::Open)
+        } else if closing_cmd || code == command::APERTURE {
+            Some(Direction::Close)
+        } else {
+            None
+        };
+        // The one decision (permission.rs); a stop is always allowed.
+        let allowed = direction.is_none_or(|d| permission::permitted(&conditions, source, d)) && !self.sensor_fault;
+        // A stop forced by the table is immediate (no deceleration ramp), and so is any
+        // command but an opening one where closing is not allowed now (a fault, a halt, a
+        // state), and a closing drive still running there: a release allowed in a fault state
+        // only ever opens, never ramps a drive down through the fault.
+        let may_close = permission::permitted(&conditions, source, Direction::Close);
+        let forced = !allowed || direction != Some(Direction::Open) && !may_close;
         if forced {
             code = command::STOP;
         }
-        let immediate_stop = forced || (halted || protective) && self.duty > 0.0;
+        let immediate_stop = forced || !may_close && self.duty > 0.0;
         Commanded { code, speed, can, immediate_stop, bus }
     }
 

@@ -138,6 +138,9 @@ fn main() {
     let _ = std::fs::remove_dir_all(PROFILES);
     let _ = std::fs::remove_file(RECORD);
     let _ = std::fs::remove_file(EVENTS);
+    // The hands' access key (the simulated hands keep the factory one): the gateway is given
+    // it, as a deployment's configuration does; it never assumes it (issue 29).
+    std::env::set_var("MYOHAND_KEY", "0x4D594F48");
     let _gw = spawn(
         &env("MYOHAND_GATEWAY", "target/debug/myohand-gateway"),
         &[
@@ -160,7 +163,6 @@ fn main() {
         ],
         "/tmp/vcan-gw.log",
     );
-    std::env::set_var("MYOHAND_KEY", "0x4D594F48");
     let mut h = Some(hand(1));
     let mut checks: Vec<(&str, Result<(), String>)> = Vec::new();
     let mut check = |desc: &'static str, r: Result<(), String>| {
