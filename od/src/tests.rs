@@ -199,6 +199,7 @@ fn every_object_with_semantics_of_its_own_declares_the_service_that_owns_its_wri
         0x1011 => WriteHook::RestoreDefaults,
         0x1016 => WriteHook::HeartbeatConsumer,
         0x1017 => WriteHook::HeartbeatProducer,
+        0x1029 => WriteHook::ErrorBehaviour,
         0x1400..=0x15FF | 0x1800..=0x19FF => WriteHook::PdoCommunication,
         0x1600..=0x17FF | 0x1A00..=0x1BFF => WriteHook::PdoMapping,
         0x2700 => WriteHook::UsageStatistics,
@@ -209,7 +210,7 @@ fn every_object_with_semantics_of_its_own_declares_the_service_that_owns_its_wri
         assert_eq!(o.hook, expected(o.index), "{:#06x} {}", o.index, o.name);
     }
     let owned = OBJECTS.iter().filter(|o| o.hook != WriteHook::None).count();
-    assert_eq!(owned, 25, "16 PDO records and 9 others");
+    assert_eq!(owned, 26, "16 PDO records and 10 others");
 }
 
 #[test]
