@@ -1,7 +1,10 @@
-//! The access key (0x2F00): the prosthetist's key unlocks the writes the dictionary marks
-//! `needs_unlock` for a time (sub 5, seconds), counts wrong keys (sub 4), and can be
-//! changed (sub 3, 0 refused; stored in the persistent group). A manufacturer object, so
-//! not in CiA 301; the lock is checked by the write pipeline and LSS's store.
+//! The access key (0x2F00), two roles: the prosthetist's key unlocks the writes the
+//! dictionary marks [`Lock::Prosthetist`], the manufacturer's also the unit's calibration
+//! ([`Lock::Manufacturer`]), for a time (sub 5, seconds). Wrong keys are counted (sub 4);
+//! each key can be changed by its holder (sub 3, sub 7; 0 refused, stored in the persistent
+//! group). A manufacturer object, so not in CiA 301; the lock is checked by the write
+//! pipeline and LSS's store. A key that is both (a prosthetist who set the manufacturer's)
+//! opens the prosthetist's level only: the prosthetist's key cannot probe the other.
 //!
 //! Wrong keys are throttled: after [`FREE_TRIES`] in a row (sub 6, kept in the persistent
 //! group so that a reset does not lift it), each try must wait [`wait_after`] the last wrong
@@ -9,7 +12,8 @@
 //! sooner is refused unexamined (0x08000022). A brute force of the 32-bit key over the bus
 //! then needs about 2^31 tries at the ceiling: 4,000 years (docs/safety.md).
 
-use myohand_od::table::FACTORY_KEY;
+use myohand_od::table::{FACTORY_KEY, MANUFACTURER_FACTORY_KEY};
+use myohand_od::Lock;
 
 use crate::abort::AbortCode;
 use crate::values::Values;
@@ -18,7 +22,7 @@ use crate::values::Values;
 pub const INDEX: u16 = 0x2F00;
 /// The key is written here to unlock.
 pub const SUB_ENTER: u8 = 1;
-/// Reads 1 while unlocked.
+/// Reads the level unlocked: 0 none, 1 the prosthetist's, 2 the manufacturer's.
 pub const SUB_UNLOCKED: u8 = 2;
 /// The key itself (0: the factory key).
 pub const SUB_KEY: u8 = 3;
@@ -28,6 +32,8 @@ pub const SUB_FAILURES: u8 = 4;
 pub const SUB_TIMEOUT: u8 = 5;
 /// Wrong keys in a row (persistent).
 pub const SUB_STREAK: u8 = 6;
+/// The manufacturer's key (0: its factory key).
+pub const SUB_MANUFACTURER_KEY: u8 = 7;
 
 /// Wrong keys in a row that are tried at once; each after them waits.
 pub const FREE_TRIES: u32 = 3;
@@ -67,6 +73,8 @@ impl Refusal {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct AccessKey {
     unlocked_until_us: Option<u64>,
+    /// The level the entered key opened.
+    level: Lock,
     /// No key is tried before this (the throttle).
     next_try_us: u64,
 }
@@ -76,9 +84,24 @@ impl AccessKey {
         self.unlocked_until_us.is_some()
     }
 
+    /// The level open now ([`Lock::Open`] when locked).
+    pub fn level(&self) -> Lock {
+        if self.unlocked() {
+            self.level
+        } else {
+            Lock::Open
+        }
+    }
+
+    /// Whether a write that needs `lock` may go ahead.
+    pub fn opens(&self, lock: Lock) -> bool {
+        lock <= self.level()
+    }
+
     /// Locks (a reset, or the time ran out).
     pub fn lock(&mut self) {
         self.unlocked_until_us = None;
+        self.level = Lock::Open;
     }
 
     /// At a boot (power-on or reset, the values loaded): locked, and a throttle that was on
@@ -88,20 +111,29 @@ impl AccessKey {
         self.next_try_us = now_us + wait_after(values.of::<INDEX, SUB_STREAK>());
     }
 
-    /// A key entered at `now_us`: the right one unlocks for sub 5's time and ends the
-    /// streak; a wrong one is counted in sub 4 and sub 6 and refused (CiA 301: cannot be
+    /// A key entered at `now_us`: the right one (the prosthetist's, else the manufacturer's)
+    /// unlocks its level for sub 5's time and ends the streak; a wrong one is counted in sub 4 and sub 6 and refused (CiA 301: cannot be
     /// stored); one before the throttle's wait is over is refused untried. Whether the
     /// persistent group changed (to be staged) comes back with the outcome.
     pub fn enter(&mut self, now_us: u64, values: &mut Values, key: u32) -> (Result<(), Refusal>, bool) {
         if now_us < self.next_try_us {
             return (Err(Refusal::TooSoon), false);
         }
-        let stored = values.of::<INDEX, SUB_KEY>();
-        let expected = if stored == 0 { FACTORY_KEY } else { stored };
+        let or_factory = |stored: u32, factory: u32| if stored == 0 { factory } else { stored };
+        let prosthetist = or_factory(values.of::<INDEX, SUB_KEY>(), FACTORY_KEY);
+        let manufacturer = or_factory(values.of::<INDEX, SUB_MANUFACTURER_KEY>(), MANUFACTURER_FACTORY_KEY);
         let streak = values.of::<INDEX, SUB_STREAK>();
-        if key == expected {
+        let level = if key == prosthetist {
+            Some(Lock::Prosthetist)
+        } else if key == manufacturer {
+            Some(Lock::Manufacturer)
+        } else {
+            None
+        };
+        if let Some(level) = level {
             let timeout_s = values.of::<INDEX, SUB_TIMEOUT>() as u64;
             self.unlocked_until_us = Some(now_us + timeout_s * 1_000_000);
+            self.level = level;
             values.set_of::<INDEX, SUB_STREAK>(0);
             (Ok(()), streak != 0)
         } else {
@@ -135,7 +167,7 @@ impl AccessKey {
     /// Locks again once the time has run out.
     pub fn handle_timeout(&mut self, now_us: u64) {
         if self.unlocked_until_us.is_some_and(|t| now_us >= t) {
-            self.unlocked_until_us = None;
+            self.lock();
         }
     }
 
@@ -166,6 +198,34 @@ mod tests {
         assert_eq!(k.enter(0, &mut v, FACTORY_KEY).0.map_err(Refusal::abort), Err(AbortCode::CANNOT_STORE));
         assert_eq!(k.enter(0, &mut v, 1234).0, Ok(()));
         assert_eq!(AccessKey::check_new_key(0), Err(AbortCode::INVALID_VALUE));
+    }
+
+    #[test]
+    fn each_key_opens_its_own_level_and_the_prosthetists_cannot_open_the_calibration() {
+        let mut v = Values::defaults(5);
+        let mut k = AccessKey::default();
+        assert_eq!((k.level(), k.opens(Lock::Open), k.opens(Lock::Prosthetist)), (Lock::Open, true, false));
+        assert_eq!(k.enter(0, &mut v, FACTORY_KEY).0, Ok(()));
+        assert_eq!(k.level(), Lock::Prosthetist);
+        assert!(k.opens(Lock::Prosthetist) && !k.opens(Lock::Manufacturer));
+        assert_eq!(k.enter(0, &mut v, MANUFACTURER_FACTORY_KEY).0, Ok(()));
+        assert!(k.opens(Lock::Manufacturer) && k.opens(Lock::Prosthetist), "the manufacturer's opens both");
+        k.lock();
+        assert_eq!(k.level(), Lock::Open);
+        // Each holder's own key replaces its factory key; the old one is a wrong key.
+        v.set_of::<INDEX, SUB_MANUFACTURER_KEY>(77);
+        assert!(matches!(k.enter(0, &mut v, MANUFACTURER_FACTORY_KEY).0, Err(Refusal::Wrong { .. })));
+        assert_eq!(k.enter(0, &mut v, 77).0, Ok(()));
+        assert_eq!(k.level(), Lock::Manufacturer);
+        // A prosthetist who set the manufacturer's key as theirs gets their own level only.
+        v.set_of::<INDEX, SUB_KEY>(77);
+        assert_eq!(k.enter(0, &mut v, 77).0, Ok(()));
+        assert_eq!(k.level(), Lock::Prosthetist);
+        // The time runs out for both levels alike.
+        v.set_of::<INDEX, SUB_KEY>(0);
+        assert_eq!(k.enter(0, &mut v, 77).0, Ok(()));
+        k.handle_timeout(k.deadline_us().unwrap());
+        assert_eq!(k.level(), Lock::Open);
     }
 
     #[test]

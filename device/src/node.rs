@@ -199,7 +199,7 @@ impl<D: NvmDevice> Node<D> {
     }
 
     fn load_all(&mut self) {
-        for g in [Group::Communication, Group::Application, Group::Persistent] {
+        for g in [Group::Communication, Group::Application, Group::Persistent, Group::Calibration] {
             self.store.load_values(&mut self.values, g);
         }
     }
@@ -577,7 +577,7 @@ impl<D: NvmDevice> Node<D> {
             self.reset(now_us, cmd);
         }
         self.values.set_slot(ERROR_REGISTER, self.emcy.register() as u32);
-        self.values.set_slot(UNLOCKED, self.unlocked() as u32);
+        self.values.set_slot(UNLOCKED, self.key.level() as u32);
         self.storage_step(now_us);
         if self.node_id == UNCONFIGURED || self.state == NmtState::Initialising {
             return;
@@ -649,7 +649,7 @@ impl<D: NvmDevice> Node<D> {
 
     /// Range and lock checks common to SDO and RPDO writes.
     fn check_value(&self, e: &EntryRef, raw: u32) -> Result<(), AbortCode> {
-        if e.sub.needs_unlock && !self.unlocked() {
+        if !self.key.opens(e.sub.lock) {
             return Err(AbortCode::CANNOT_STORE);
         }
         // A guard is not switched off while the master is watched (docs/safety.md).
@@ -690,7 +690,9 @@ impl<D: NvmDevice> Node<D> {
             WriteHook::ErrorBehaviour => Ok(()),
             WriteHook::PdoCommunication => pdo::check_comm_write(&self.values, index, sub, raw),
             WriteHook::PdoMapping => pdo::check_map_write(&self.values, index, sub, raw),
-            WriteHook::AccessKey if sub == access_key::SUB_KEY => AccessKey::check_new_key(raw),
+            WriteHook::AccessKey if sub == access_key::SUB_KEY || sub == access_key::SUB_MANUFACTURER_KEY => {
+                AccessKey::check_new_key(raw)
+            }
             WriteHook::AccessKey => Ok(()),
         }
     }
@@ -737,7 +739,7 @@ impl<D: NvmDevice> Node<D> {
                     }
                 }
             }
-            WriteHook::AccessKey if sub == access_key::SUB_KEY => {
+            WriteHook::AccessKey if sub == access_key::SUB_KEY || sub == access_key::SUB_MANUFACTURER_KEY => {
                 self.values.set(e, raw);
                 self.store.stage_persistent(&self.values).map_err(|_| AbortCode::HARDWARE)?;
             }
@@ -791,7 +793,7 @@ impl<D: NvmDevice> Node<D> {
 
     fn write_entry(&mut self, now_us: u64, e: &EntryRef, data: &[u8], hooks: &mut impl Hooks) -> Result<(), AbortCode> {
         if e.index() == LABEL_INDEX {
-            if e.sub.needs_unlock && !self.unlocked() {
+            if !self.key.opens(e.sub.lock) {
                 return Err(AbortCode::CANNOT_STORE);
             }
             self.values.set_label(data);
@@ -823,7 +825,7 @@ impl<D: NvmDevice, H: Hooks> SdoDictionary for Dict<'_, D, H> {
             return Err(AbortCode::WRITE_ONLY);
         }
         self.node.values.set_slot(ERROR_REGISTER, self.node.emcy.register() as u32);
-        self.node.values.set_slot(UNLOCKED, self.node.unlocked() as u32);
+        self.node.values.set_slot(UNLOCKED, self.node.key.level() as u32);
         Ok(self.node.values.read_bytes(&e, buf))
     }
 

@@ -1,5 +1,5 @@
-//! Non-volatile storage of the parameters (0x1010/0x1011), the usage statistics and the LSS
-//! configuration: power-loss safe, wear-levelled, and never on the control path.
+//! Non-volatile storage of the parameters (0x1010/0x1011), the unit's calibration (0x1010
+//! sub 4), the usage statistics and the LSS configuration: power-loss safe, wear-levelled, and never on the control path.
 //!
 //! - **On NOR flash semantics** ([`NvmDevice`]): pages are erased (all ones) and programmed
 //!   in double words (8 bytes, once each between erases, as the STM32G4 requires). A read of
@@ -27,20 +27,21 @@
 pub const PAGE_SIZE: usize = 2048;
 pub const WRITE_SIZE: usize = 8;
 /// Pages in all.
-pub const NVM_PAGES: usize = 12;
+pub const NVM_PAGES: usize = 14;
 /// Total size a device must offer.
 pub const NVM_SIZE: usize = NVM_PAGES * PAGE_SIZE;
 /// The largest payload a record holds (the communication group's ~800 bytes, with room).
 pub const MAX_PAYLOAD: usize = 1024;
 
 /// What each group's stage holds (bytes): its payload's size today with room (communication
-/// ~800, application ~370, statistics and key ~80, LSS 2).
+/// ~800, application ~300, statistics and keys ~90, LSS 2, calibration ~150).
 pub const fn stage_capacity(g: Group) -> usize {
     match g {
         Group::Communication => 1024,
         Group::Application => 512,
         Group::Persistent => 128,
         Group::Lss => 8,
+        Group::Calibration => 192,
     }
 }
 
@@ -50,9 +51,10 @@ const fn stage_start(g: Group) -> usize {
         Group::Application => 1024,
         Group::Persistent => 1024 + 512,
         Group::Lss => 1024 + 512 + 128,
+        Group::Calibration => 1024 + 512 + 128 + 8,
     }
 }
-const STAGE_BYTES: usize = 1024 + 512 + 128 + 8;
+const STAGE_BYTES: usize = 1024 + 512 + 128 + 8 + 192;
 /// Bytes of a group's payload the stage holds.
 pub const BANK_SIZE: usize = MAX_PAYLOAD;
 /// Commits of one group are this far apart at least (us).
@@ -73,10 +75,13 @@ pub enum Group {
     Application = 1,
     Persistent = 2,
     Lss = 3,
+    /// The unit's calibration: written at production and at a calibration, rarely after.
+    Calibration = 4,
 }
 
 impl Group {
-    pub const ALL: [Group; 4] = [Group::Lss, Group::Communication, Group::Application, Group::Persistent];
+    pub const ALL: [Group; 5] =
+        [Group::Lss, Group::Calibration, Group::Communication, Group::Application, Group::Persistent];
 
     /// The bit of this group in the pending mask (0x2900:1).
     pub const fn bit(self) -> u8 {
@@ -92,6 +97,7 @@ pub const fn pages(g: Group) -> (usize, usize) {
         Group::Application => (2, 2),
         Group::Lss => (4, 2),
         Group::Persistent => (6, 6),
+        Group::Calibration => (12, 2),
     }
 }
 
@@ -309,7 +315,7 @@ impl Default for Slot {
 #[derive(Clone, Debug)]
 pub struct ParamStore<D> {
     pub device: D,
-    slots: [Slot; 4],
+    slots: [Slot; 5],
     stage: [u8; STAGE_BYTES],
     /// When the last flash operation ran: one a control tick at most, however often the
     /// shell calls [`ParamStore::step`].
@@ -687,8 +693,9 @@ mod tests {
 // ---------------------------------------------------------------- the dictionary's objects
 
 /// 0x1010 "store parameters" and 0x1011 "restore default parameters" (CiA 301 7.5.2.13-14):
-/// sub 1 all, sub 2 communication, sub 3 application; the persistent group (statistics,
-/// access key) and the LSS record are staged by their owners.
+/// sub 1 all, sub 2 communication, sub 3 application, and 0x1010 sub 4 the unit's calibration
+/// (not in "all", and no 0x1011 sub: the defaults never replace it); the persistent group
+/// (statistics, keys) and the LSS record are staged by their owners.
 pub mod parameters {
     use myohand_od::table::{RESTORE_SIGNATURE, STORE_SIGNATURE};
     use myohand_od::Storage;
@@ -705,15 +712,20 @@ pub mod parameters {
         match g {
             Group::Communication => Storage::Communication,
             Group::Persistent => Storage::Persistent,
+            Group::Calibration => Storage::Calibration,
             Group::Application | Group::Lss => Storage::Application,
         }
     }
 
-    /// The groups sub 1-3 of 0x1010/0x1011 name.
+    /// The groups sub 1-4 of 0x1010 and sub 1-3 of 0x1011 name (the dictionary has no
+    /// 0x1011 sub 4).
     pub fn groups_of(sub: u8) -> impl Iterator<Item = Group> {
         let comm = sub == 1 || sub == 2;
         let app = sub == 1 || sub == 3;
-        [(comm, Group::Communication), (app, Group::Application)].into_iter().filter(|(on, _)| *on).map(|(_, g)| g)
+        [(comm, Group::Communication), (app, Group::Application), (sub == 4, Group::Calibration)]
+            .into_iter()
+            .filter(|(on, _)| *on)
+            .map(|(_, g)| g)
     }
 
     /// Only the signature ("save", "load") triggers a store or a restore.

@@ -494,7 +494,7 @@ fn a_mechanism_written_over_sdo_takes_effect_at_once() {
     let (cable_mm, four_bar_mm) = (aperture_at(&cable, reading), aperture_at(&four_bar, reading));
     assert!((cable_mm - four_bar_mm).abs() > 2.0, "the two mechanisms differ here: {cable_mm} {four_bar_mm}");
     assert!((reported(&r) - cable_mm).abs() < 0.5, "cable hand: {} mm, not {cable_mm}", reported(&r));
-    r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
+    r.sdo_write(0x2F00, 1, &myohand_od::table::MANUFACTURER_FACTORY_KEY.to_le_bytes());
     r.sdo_write(0x2600, 11, &[0]);
     assert_eq!(r.b.node.of::<0x2600, 11>(), 0, "the write was accepted");
     r.heartbeat();
@@ -695,11 +695,11 @@ fn the_current_offset_calibration_is_taken_off_the_reading() {
     let gain_ua = r.b.node.of::<0x2600, 1>() as f64;
     let reported = |r: &Run| r.b.node.of::<0x2001, 7>() as i16 as f64;
     assert!((reported(&r) - 30.0 * gain_ua / 1000.0).abs() <= 1.0, "{} mA", reported(&r));
-    r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
-    r.sdo_write(0x2600, 2, &10i16.to_le_bytes());
-    assert_eq!(r.b.node.of::<0x2600, 2>(), 10, "the offset was accepted");
+    r.sdo_write(0x2F00, 1, &myohand_od::table::MANUFACTURER_FACTORY_KEY.to_le_bytes());
+    r.sdo_write(0x2600, 2, &5i16.to_le_bytes());
+    assert_eq!(r.b.node.of::<0x2600, 2>(), 5, "the offset was accepted");
     r.run(&mut s, 10, Some(50), false);
-    assert!((reported(&r) - 20.0 * gain_ua / 1000.0).abs() <= 1.0, "{} mA after a 10-count offset", reported(&r));
+    assert!((reported(&r) - 25.0 * gain_ua / 1000.0).abs() <= 1.0, "{} mA after a 5-count offset", reported(&r));
 }
 
 /// Undervoltage (0x2500: 7.0 V, 30 s filter, 0.3 V hysteresis) sets, holds within the
@@ -764,31 +764,42 @@ fn the_over_current_trip_turns_an_approach_into_a_squeeze_and_a_squeeze_into_a_g
     assert_eq!(r.last_drive.trip_ma, Drive::NO_TRIP, "held: no trip");
 }
 
-/// The trip's threshold saturates at the top of its range, never at the value that means
-/// "no trip": with the drive train's efficiencies at the bottom of their declared ranges
-/// and the largest maximum force, the current a contact needs is above 65 A, and the trip
-/// stays armed through the whole closing.
+/// The over-current trip is armed while closing at every calibration the bands allow, with a
+/// threshold the bridge can reach: at the corner that raises it most (the weakest motor and
+/// the least efficient drive train the bands allow, the highest tuned maximum), at most the
+/// stall current of the lowest resistance on a full pack (8.6 V / 0.52 ohm, 16.5 A; the
+/// bands' own ends, not the firmware's constants). (Before the bands, 5 % efficiencies put
+/// the threshold past the counter's range, 65.5 A.)
 #[test]
-fn the_trip_stays_armed_when_its_threshold_is_beyond_its_range() {
+fn the_trip_stays_armed_within_the_bridges_reach_at_every_calibration() {
+    use myohand_od::table::band;
+    let stall_ma = band::FULL_VOLTAGE.1 as f64 / (band::MOTOR_RESISTANCE.0 as f64 / 1000.0);
     let mut r = Run::new();
-    r.sdo_write(0x2F00, 1, &myohand_od::table::FACTORY_KEY.to_le_bytes());
-    r.sdo_write(0x2800, 4, &50u16.to_le_bytes());
-    r.sdo_write(0x2800, 5, &50u16.to_le_bytes());
+    r.sdo_write(0x2F00, 1, &myohand_od::table::MANUFACTURER_FACTORY_KEY.to_le_bytes());
+    r.sdo_write(0x2800, 1, &(band::TORQUE_CONSTANT.0 as u32).to_le_bytes());
+    r.sdo_write(0x2800, 3, &(band::GEAR_RATIO.0 as u32).to_le_bytes());
+    r.sdo_write(0x2800, 4, &(band::GEAR_EFFICIENCY.0 as u16).to_le_bytes());
+    r.sdo_write(0x2800, 5, &(band::TRANSMISSION_EFFICIENCY.0 as u16).to_le_bytes());
     r.sdo_write(0x2100, 1, &1000u16.to_le_bytes());
     assert_eq!(
         (r.b.node.of::<0x2800, 4>(), r.b.node.of::<0x2800, 5>(), r.b.node.of::<0x2100, 1>()),
-        (50, 50, 1000),
+        (band::GEAR_EFFICIENCY.0 as u32, band::TRANSMISSION_EFFICIENCY.0 as u32, 1000),
         "accepted"
     );
     let mut s = closing();
     s.force_dn = 1000;
-    let mut saturated = 0;
+    let mut armed = 0;
     for _ in 0..300 {
         let (d, _) = r.run(&mut s, 1, Some(50), true);
         if d[0] > 0 {
             assert_ne!(r.last_drive.trip_ma, Drive::NO_TRIP, "armed while closing");
-            saturated += (r.last_drive.trip_ma == Drive::NO_TRIP - 1) as u32;
+            assert!(
+                (r.last_drive.trip_ma as f64) <= stall_ma,
+                "a threshold the bridge can reach: {} mA against {stall_ma:.0} mA",
+                r.last_drive.trip_ma
+            );
+            armed += 1;
         }
     }
-    assert!(saturated > 0, "the threshold reached the top of its range");
+    assert!(armed > 0, "the hand closed");
 }

@@ -211,8 +211,8 @@ fn store_and_restore_need_the_access_key_so_the_patients_settings_stay() {
     assert_eq!(b.read(0x1017, 0).unwrap(), 1000u16.to_le_bytes());
     // The lock is declared once, in the dictionary: the EDS and the CLI see it.
     for sub in 1..=3 {
-        assert!(myohand_od::entry(0x1010, sub).unwrap().sub.needs_unlock);
-        assert!(myohand_od::entry(0x1011, sub).unwrap().sub.needs_unlock);
+        assert!(myohand_od::entry(0x1010, sub).unwrap().sub.needs_unlock());
+        assert!(myohand_od::entry(0x1011, sub).unwrap().sub.needs_unlock());
     }
 }
 

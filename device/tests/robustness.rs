@@ -128,7 +128,7 @@ fn all_values_valid(b: &Bench<HandHooks>) -> Result<(), TestCaseError> {
 /// The values of every entry the key protects.
 fn locked_values(b: &Bench<HandHooks>) -> Vec<(u16, u8, u32)> {
     myohand_od::entries()
-        .filter(|e| e.sub.needs_unlock && e.sub.access.readable())
+        .filter(|e| e.sub.needs_unlock() && e.sub.access.readable())
         .map(|e| (e.index(), e.subindex(), b.node.values().get(&e)))
         .collect()
 }

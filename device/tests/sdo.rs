@@ -60,6 +60,69 @@ fn a_locked_entry_aborts_and_keeps_its_value_until_the_key_is_given() {
     b.write_u16(0x2100, 1, 450).unwrap();
 }
 
+/// Issue 30, item 1: the unit's calibration is the manufacturer's. The prosthetist's key
+/// does not open it (0x08000020, nothing changed); the manufacturer's does (0x2F00:2 reads
+/// 2) and opens the prosthetist's settings too; a value outside the hardware's band is
+/// refused with its code; 0x1010:4 stores it, 0x1010:1 does not, and restore-defaults
+/// (0x1011:1) leaves it, across resets.
+#[test]
+fn the_calibration_needs_the_manufacturers_key_and_is_stored_apart() {
+    use myohand_od::table::{band, MANUFACTURER_FACTORY_KEY, RESTORE_SIGNATURE, STORE_SIGNATURE};
+    let mut b = Bench::new();
+    let nominal = b.read_u32(0x2800, 4);
+    assert_eq!(nominal, 345);
+    b.unlock();
+    assert_eq!(b.read(0x2F00, 2).unwrap(), vec![1]);
+    assert_eq!(b.write_u16(0x2800, 4, 380), Err(0x0800_0020), "the prosthetist's key is not the manufacturer's");
+    assert_eq!(b.write_u32(0x1010, 4, STORE_SIGNATURE), Err(0x0800_0020));
+    assert_eq!(b.read_u32(0x2800, 4), nominal, "nothing changed");
+    b.write_u32(0x2F00, 1, MANUFACTURER_FACTORY_KEY).unwrap();
+    assert_eq!(b.read(0x2F00, 2).unwrap(), vec![2]);
+    // The bands, not the number type's range.
+    let (lo, hi) = band::GEAR_EFFICIENCY;
+    assert_eq!(b.write_u16(0x2800, 4, hi as u16 + 1), Err(0x0609_0031), "above the band");
+    assert_eq!(b.write_u16(0x2800, 4, lo as u16 - 1), Err(0x0609_0032), "below the band");
+    assert_eq!(b.write_u16(0x2800, 5, 500), Err(0x0609_0032), "the transmission at 50 %: far below its band");
+    b.write_u16(0x2800, 4, 380).unwrap();
+    b.write_u16(0x2100, 1, 250).unwrap(); // the manufacturer's key opens the settings too
+                                          // "Save all" is the prosthetist's: it does not take the calibration.
+    b.write_u32(0x1010, 1, STORE_SIGNATURE).unwrap();
+    b.advance_ms(5);
+    b.nmt(0x81);
+    assert_eq!((b.read_u32(0x2800, 4), b.read_u32(0x2100, 1)), (nominal, 250), "the setting kept, not the calibration");
+    assert_eq!(b.read(0x2F00, 2).unwrap(), vec![0], "a reset locks both levels");
+    // Sub 4 does.
+    b.write_u32(0x2F00, 1, MANUFACTURER_FACTORY_KEY).unwrap();
+    b.write_u16(0x2800, 4, 380).unwrap();
+    b.write_u32(0x1010, 4, STORE_SIGNATURE).unwrap();
+    b.advance_ms(5);
+    assert_eq!(b.read_u32(0x2900, 1), 0, "committed");
+    // A restore of every default (the prosthetist's) keeps it; the settings go back.
+    b.unlock();
+    b.write_u32(0x1011, 1, RESTORE_SIGNATURE).unwrap();
+    assert_eq!(b.write_u32(0x1011, 4, RESTORE_SIGNATURE), Err(0x0609_0011), "no 0x1011 sub for the calibration");
+    b.advance_ms(20_000);
+    b.nmt(0x81);
+    assert_eq!(
+        (b.read_u32(0x2800, 4), b.read_u32(0x2100, 1)),
+        (380, 400),
+        "the unit's calibration kept, the settings reset"
+    );
+    // And across a power cycle.
+    let nvm = b.node.storage().device.clone();
+    let mut b2 = Bench::with_nvm((), nvm);
+    assert_eq!(b2.read_u32(0x2800, 4), 380);
+    // The manufacturer's key is the manufacturer's to change: not with the prosthetist's.
+    b2.unlock();
+    assert_eq!(b2.write_u32(0x2F00, 7, 0xC0FF_EE00), Err(0x0800_0020));
+    b2.write_u32(0x2F00, 1, MANUFACTURER_FACTORY_KEY).unwrap();
+    b2.write_u32(0x2F00, 7, 0xC0FF_EE00).unwrap();
+    b2.nmt(0x81);
+    assert_eq!(b2.write_u32(0x2F00, 1, MANUFACTURER_FACTORY_KEY), Err(0x0800_0020), "the factory one is gone");
+    b2.write_u32(0x2F00, 1, 0xC0FF_EE00).unwrap();
+    assert_eq!(b2.read(0x2F00, 2).unwrap(), vec![2]);
+}
+
 #[test]
 fn a_wrong_key_is_refused_and_counted() {
     let mut b = Bench::new();

@@ -268,7 +268,12 @@ async fn set_param(State(s): State<AppState>, Path((node, name)): Path<(String, 
         _ => return Err(bad("give `value`: a number in the entry's unit, or text with its unit (\"45 N\")")),
     };
     let raw = e.parse_value(&text).map_err(|err| bad(format!("{name} = {text}: {err}")))?;
-    let key = if e.sub.needs_unlock { Some(key_of(&s, node, &body, &format!("set {name}"))?) } else { None };
+    if e.sub.lock == myohand_od::Lock::Manufacturer {
+        return Err(bad(format!(
+            "{name} is the unit's calibration: it needs the manufacturer's key, which the gateway does not hold (myohand set with that key)"
+        )));
+    }
+    let key = if e.sub.needs_unlock() { Some(key_of(&s, node, &body, &format!("set {name}"))?) } else { None };
     let back = with_sdo(&s, node, move |sdo| {
         if let Some(k) = key {
             sdo.unlock(k).map_err(hand)?;

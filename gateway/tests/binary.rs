@@ -306,6 +306,14 @@ fn the_fitting_pages_api_refuses_bad_requests_in_words_and_changes_nothing() {
         ("PUT", "/api/nodes/16/params/grip.max-force.opposed", r#"{"valu": 40}"#, 400, "give `value`"),
         ("PUT", "/api/nodes/16/params/grip.max-force.opposed", "not json", 400, "not JSON"),
         ("PUT", "/api/nodes/16/params/status.force", r#"{"value": 1}"#, 400, "read-only"),
+        // The unit's calibration: the gateway holds no manufacturer's key, and says so.
+        (
+            "PUT",
+            "/api/nodes/16/params/drive.gear-efficiency",
+            r#"{"value": 380}"#,
+            400,
+            "the unit's calibration: it needs the manufacturer's key",
+        ),
         ("PUT", "/api/nodes/99/params/grip.max-force.opposed", r#"{"value": 40}"#, 404, "not a myohand"),
         ("PUT", "/api/nodes/16/profile", "[profile]\nproduct = 7", 400, "not a valid profile"),
         ("POST", "/api/nodes/16/profile/diff", "\u{0}\u{1}", 400, "not a valid profile"),

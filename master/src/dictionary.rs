@@ -26,6 +26,8 @@ pub struct Row {
     pub pdo: bool,
     pub stored: bool,
     pub needs_unlock: bool,
+    /// Whose key a write needs: "", "prosthetist" or "manufacturer".
+    pub lock: &'static str,
     pub description: &'static str,
     /// Raw integers as on the bus (scale applied by the fields above).
     pub value_raw: serde_json::Value,
@@ -73,7 +75,8 @@ pub fn row(e: &EntryRef, value_raw: serde_json::Value, node_id: u8) -> Row {
         access: e.sub.access.eds(),
         pdo: e.sub.pdo_mappable,
         stored: e.sub.storage != myohand_od::Storage::Volatile,
-        needs_unlock: e.sub.needs_unlock,
+        needs_unlock: e.sub.needs_unlock(),
+        lock: e.sub.lock.role(),
         description: e.sub.description,
         value_raw,
         default_raw: d,

@@ -27,8 +27,9 @@ impl Value {
 #[derive(Debug, thiserror::Error)]
 pub enum OdError {
     /// The transfer of an entry failed (the node's abort, a timeout, a protocol error).
-    #[error("{name} (0x{index:04X}:{sub}): {source}")]
-    Transfer { name: String, index: u16, sub: u8, source: SdoError },
+    /// (The cause is in the message, not a `source`: a chain would print it twice.)
+    #[error("{name} (0x{index:04X}:{sub}): {cause}")]
+    Transfer { name: String, index: u16, sub: u8, cause: SdoError },
     #[error("{0} is text, not a number")]
     Text(String),
     #[error("the hand refused to store: the access key is needed")]
@@ -132,7 +133,7 @@ pub fn cli(e: &EntryRef) -> String {
 }
 
 pub fn explain(e: &EntryRef, err: SdoError) -> OdError {
-    OdError::Transfer { name: cli(e), index: e.index(), sub: e.subindex(), source: err }
+    OdError::Transfer { name: cli(e), index: e.index(), sub: e.subindex(), cause: err }
 }
 
 pub fn decode(t: DataType, bytes: &[u8]) -> Value {

@@ -374,6 +374,13 @@ pub fn plan(c: &mut dyn Sdo, p: &Profile) -> Result<Vec<Change>, ProfileError> {
             errors.push(format!("{name}: no such entry"));
             continue;
         };
+        if e.sub.storage == Storage::Calibration {
+            errors.push(format!(
+                "{name}: the unit's own calibration (the manufacturer's, per hand): a patient profile never carries it, \
+                 so that a profile restored to a replacement hand cannot bring the old unit's calibration"
+            ));
+            continue;
+        }
         if !allowed.contains(&e) {
             errors.push(format!("{name}: not a profile setting (not a stored, writable setting)"));
             continue;

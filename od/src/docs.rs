@@ -15,7 +15,9 @@ pub fn generate() -> String {
         "Generated from `od/src/table.rs` by `myohand objects`; do not edit. \
          Values are integers in the scale shown (`45 N` is written 450 to a 0.1 N entry); \
          the CLI converts units. Stored: `comm`/`app` = saved by 0x1010 sub 2/3, \
-         `persistent` = kept by the hand itself. Lock: needs the access key (0x2F00:1).\n"
+         `persistent` = kept by the hand itself, `calibration` = the unit's own, saved by 0x1010 \
+         sub 4 and never in a profile. Lock: the key 0x2F00:1 needs first, the prosthetist's \
+         or the manufacturer's.\n"
     );
     for o in OBJECTS {
         let _ = writeln!(w, "## 0x{:04X} {} (`{}`)\n", o.index, o.name, o.cli);
@@ -59,8 +61,9 @@ pub fn generate() -> String {
                     Storage::Communication => "comm",
                     Storage::Application => "app",
                     Storage::Persistent => "persistent",
+                    Storage::Calibration => "calibration",
                 },
-                if s.needs_unlock { "yes" } else { "" },
+                s.lock.role(),
                 s.description.replace('|', "/"),
             );
         }

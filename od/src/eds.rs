@@ -114,9 +114,9 @@ fn object(w: &mut String, o: &Object) {
 }
 
 fn var_body(w: &mut String, name: &str, s: &Sub) {
-    if s.needs_unlock {
+    if s.needs_unlock() {
         // CiA 306 has no key for it: a comment line, which every INI reader skips.
-        let _ = writeln!(w, "; Locked: write the access key to 0x2F00:1 first (else abort 0x08000020)");
+        let _ = writeln!(w, "; Locked: write the {}'s key to 0x2F00:1 first (else abort 0x08000020)", s.lock.role());
     }
     kv(w, "ParameterName", name);
     kv(w, "ObjectType", "0x7");

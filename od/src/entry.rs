@@ -1,7 +1,7 @@
 //! Descriptors of objects and sub-entries, built with `const fn`s so that the table in
 //! [`crate::table`] reads like a datasheet.
 
-use crate::types::{Access, DataType, ObjectKind, Storage, Unit, WriteHook};
+use crate::types::{Access, DataType, Lock, ObjectKind, Storage, Unit, WriteHook};
 
 /// A default value as declared: a number, a number relative to the node id (COB-IDs), or text.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -51,8 +51,8 @@ pub struct Sub {
     pub default: DefaultValue,
     pub pdo_mappable: bool,
     pub storage: Storage,
-    /// Writes need the access key (0x2F00) first.
-    pub needs_unlock: bool,
+    /// The key writes need first (0x2F00).
+    pub lock: Lock,
     /// 0 turns a safety guard off (the command watchdog): refused while the master's
     /// heartbeat is watched (docs/safety.md, "Guards stay on").
     pub guard: bool,
@@ -75,7 +75,7 @@ impl Sub {
             default: DefaultValue::Int(0),
             pdo_mappable: false,
             storage: Storage::Volatile,
-            needs_unlock: false,
+            lock: Lock::Open,
             guard: false,
             description: "",
         }
@@ -130,9 +130,19 @@ impl Sub {
         self.storage = s;
         self
     }
+    /// Writes need the prosthetist's key.
     pub const fn locked(mut self) -> Sub {
-        self.needs_unlock = true;
+        self.lock = Lock::Prosthetist;
         self
+    }
+    /// Writes need the manufacturer's key.
+    pub const fn manufacturer(mut self) -> Sub {
+        self.lock = Lock::Manufacturer;
+        self
+    }
+    /// Whether writes need a key at all.
+    pub const fn needs_unlock(&self) -> bool {
+        !matches!(self.lock, Lock::Open)
     }
     /// 0 turns a guard off: refused while the master is watched ([`Sub::guard`]).
     pub const fn guard(mut self) -> Sub {
@@ -209,13 +219,29 @@ impl Object {
 }
 
 /// Marks every writable sub of a tuning record as stored with the application parameters and
-/// protected by the access key: the prosthetist's settings.
+/// protected by the access key: the prosthetist's settings (a sub already declared the unit's
+/// calibration stays it).
 pub const fn tuning<const N: usize>(mut subs: [Sub; N]) -> [Sub; N] {
     let mut i = 0;
     while i < N {
-        if subs[i].access.writable() {
+        if subs[i].access.writable() && !matches!(subs[i].storage, Storage::Calibration) {
             subs[i].storage = Storage::Application;
-            subs[i].needs_unlock = true;
+            subs[i].lock = Lock::Prosthetist;
+        }
+        i += 1;
+    }
+    subs
+}
+
+/// Marks every writable sub of a calibration record as the unit's calibration: stored per
+/// unit ([`Storage::Calibration`]) and written only under the manufacturer's key. Its ranges
+/// are the hardware's tolerance bands ([`crate::table::band`]).
+pub const fn calibration<const N: usize>(mut subs: [Sub; N]) -> [Sub; N] {
+    let mut i = 0;
+    while i < N {
+        if subs[i].access.writable() {
+            subs[i].storage = Storage::Calibration;
+            subs[i].lock = Lock::Manufacturer;
         }
         i += 1;
     }
@@ -228,7 +254,7 @@ pub const fn locked_all<const N: usize>(mut subs: [Sub; N]) -> [Sub; N] {
     let mut i = 0;
     while i < N {
         if subs[i].access.writable() {
-            subs[i].needs_unlock = true;
+            subs[i].lock = Lock::Prosthetist;
         }
         i += 1;
     }

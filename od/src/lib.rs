@@ -26,7 +26,7 @@ pub mod eds;
 
 pub use entry::{DefaultValue, EntryRef, Object, Sub};
 pub use table::OBJECTS;
-pub use types::{Access, DataType, ObjectKind, Quantity, Storage, Unit, WriteHook};
+pub use types::{Access, DataType, Lock, ObjectKind, Quantity, Storage, Unit, WriteHook};
 pub use units::ValueError;
 
 /// Number of objects (indices) in the dictionary.

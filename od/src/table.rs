@@ -7,7 +7,7 @@
 //! Scales follow CANopen practice: integers in fixed units (0.1 N, 0.1 mm, 0.01 deg, ms,
 //! per mille), converted by the descriptors to and from physical units.
 
-use crate::entry::{comm, locked_all, tuning, Object, Sub};
+use crate::entry::{calibration, comm, locked_all, tuning, Object, Sub};
 use crate::types::{DataType::*, Storage, Unit, WriteHook};
 
 /// Firmware version string reported in 0x100A.
@@ -20,8 +20,63 @@ pub const VENDOR_ID: u32 = 0x4D59_4F00;
 pub const PRODUCT_CODE: u32 = 0x0000_0001;
 /// Revision in 0x1018:3: major.minor of the dictionary interface in the high/low 16 bits.
 pub const REVISION: u32 = 0x0001_0000;
-/// The factory access key, "MYOH" in ASCII (0x2F00:1).
+/// The factory access key, "MYOH" in ASCII (0x2F00:1): the prosthetist's until the fitting
+/// sets its own (0x2F00:3).
 pub const FACTORY_KEY: u32 = 0x4D59_4F48;
+/// The factory manufacturer key, "MYOM" in ASCII (0x2F00:1): opens the unit's calibration
+/// until production sets the unit's own (0x2F00:7).
+pub const MANUFACTURER_FACTORY_KEY: u32 = 0x4D59_4F4D;
+
+/// The hardware's tolerance bands: the ranges of the unit's calibration (`(lowest,
+/// highest)` in the entry's raw units), declared once for the dictionary and the firmware's
+/// worst-case assumptions. A calibration may place a unit anywhere in its band, never outside
+/// it (docs/safety.md, "Calibration").
+pub mod band {
+    /// 0x2800:1, motor torque constant (uN.m/A): 9,000 +-20 % (the winding's spread).
+    pub const TORQUE_CONSTANT: (i64, i64) = (7_200, 10_800);
+    /// 0x2800:2, no-load current (mA): 50 typical, up to twice it in a cold gearbox.
+    pub const NO_LOAD_CURRENT: (i64, i64) = (0, 100);
+    /// 0x2800:3, gear ratio (x100): 336 +-1 % (exact gears; the cable drum's radius).
+    pub const GEAR_RATIO: (i64, i64) = (33_264, 33_936);
+    /// 0x2800:4, gear efficiency (per mille): 345 +-15 % (the worm stage's friction).
+    pub const GEAR_EFFICIENCY: (i64, i64) = (293, 397);
+    /// 0x2800:5, transmission efficiency (per mille): 870 +-5 % (the cable path's friction).
+    pub const TRANSMISSION_EFFICIENCY: (i64, i64) = (827, 914);
+    /// 0x2800:6, efficiency tolerance (per mille): at least the hardware's 15 %.
+    pub const EFFICIENCY_TOLERANCE: (i64, i64) = (150, 500);
+    /// 0x2800:7, torque constant tolerance (per mille): at least the winding's 20 %.
+    pub const TORQUE_CONSTANT_TOLERANCE: (i64, i64) = (200, 500);
+    /// 0x2800:8, rotor inertia (g.mm2): 160 +-20 %.
+    pub const ROTOR_INERTIA: (i64, i64) = (128, 192);
+    /// 0x2800:9, transmission stiffness (0.1 N/mm): at least the 1 mm steel flexor's 18 N/mm
+    /// (a stiffer one only slows the approach).
+    pub const TRANSMISSION_STIFFNESS: (i64, i64) = (180, 360);
+    /// 0x2300:8, motor resistance (mOhm): 650 +-20 %.
+    pub const MOTOR_RESISTANCE: (i64, i64) = (520, 780);
+    /// 0x2500:4, the pack's full-charge voltage (mV): 2S Li-ion, 4.10-4.30 V a cell.
+    pub const FULL_VOLTAGE: (i64, i64) = (8_200, 8_600);
+    /// 0x2500:5, the lowest plausible reading (mV): 2.0-3.0 V a cell.
+    pub const PLAUSIBLE_MIN: (i64, i64) = (4_000, 6_000);
+    /// 0x2600:1, current sense (uA a count): 34,912 +-5 % (the sense ratio after the unit's
+    /// trim; a larger error is a sensor fault the motor's physics finds).
+    pub const CURRENT_GAIN: (i64, i64) = (33_166, 36_658);
+    /// 0x2600:2, current sense offset (counts): the ADC's and the sense's offset after the
+    /// unit's trim (a free motor draws 1-6 counts: an offset error of one already reads it
+    /// as nothing, which the sensor checks blame).
+    pub const CURRENT_OFFSET: (i64, i64) = (-5, 5);
+    /// 0x2600:3, battery sense (uV a count): 9,775 +-3 % (1 % divider, 2 % reference).
+    pub const BATTERY_GAIN: (i64, i64) = (9_482, 10_068);
+    /// 0x2600:4, temperature sense (m degC a count): 488 +-10 %.
+    pub const TEMPERATURE_GAIN: (i64, i64) = (439, 537);
+    /// 0x2600:5 and 7, angle sensor offsets (0.01 deg): the magnet's placement, +-5 deg.
+    pub const FINGER_OFFSET: (i64, i64) = (3_500, 4_500);
+    pub const THUMB_OFFSET: (i64, i64) = (-1_000, 0);
+    /// 0x2600:6 and 8, angle sensor gains (m deg a count): +-5 %.
+    pub const ANGLE_GAIN: (i64, i64) = (95, 105);
+    /// 0x2600:9 and 10, the thumb's detent positions (0.01 deg): +-10 deg.
+    pub const THUMB_OPPOSED_MAX: (i64, i64) = (500, 2_500);
+    pub const THUMB_LATERAL_MIN: (i64, i64) = (6_500, 8_500);
+}
 /// Capacity of writable text entries (bytes), such as the hand label 0x2F01.
 pub const TEXT_CAPACITY: usize = 32;
 /// Default consumer heartbeat: the master (node 1) every 500 ms. Monitoring starts at the
@@ -275,6 +330,22 @@ pub(crate) const TPDO4_MAP: [u32; 8] = [0x2002_0110, 0x2002_0210, 0x2002_0310, 0
 const NONE_MAP: [u32; 8] = [0; 8];
 
 /// The whole dictionary, sorted by index.
+/// 0x1010: CiA 301's three groups, then the unit's calibration (manufacturer-specific sub 4;
+/// 0x1011 has none: the defaults never replace a unit's calibration).
+const STORE_SUBS: [Sub; 5] = {
+    let s = signature_array(true);
+    [
+        Sub::highest(4),
+        s[1],
+        s[2],
+        s[3],
+        Sub::new(4, "Save calibration", "calibration", Unsigned32)
+            .default(1)
+            .manufacturer()
+            .desc("Write \"save\" (0x65766173) to store the unit's calibration (after the manufacturer's key): sub 1 does not include it."),
+    ]
+};
+
 pub const OBJECTS: &[Object] = &[
     // ---------------------------------------------------------------- communication (CiA 301)
     Object::var(0x1000, "Device type", "device-type", &[Sub::new(0, "Device type", "", Unsigned32)
@@ -298,7 +369,7 @@ pub const OBJECTS: &[Object] = &[
     Object::var(0x100A, "Manufacturer software version", "software-version", &[Sub::new(0, "Manufacturer software version", "", VisibleString)
         .constant()
         .text(SOFTWARE_VERSION)]),
-    Object::array(0x1010, "Store parameters", "store", &signature_array(true)).hook(WriteHook::StoreParameters),
+    Object::array(0x1010, "Store parameters", "store", &STORE_SUBS).hook(WriteHook::StoreParameters),
     Object::array(0x1011, "Restore default parameters", "restore", &signature_array(false)).hook(WriteHook::RestoreDefaults),
     Object::var(0x1014, "COB-ID EMCY", "comm.emcy-cob-id", &[Sub::new(0, "COB-ID EMCY", "", Unsigned32)
         .default_node_id_plus(0x80)
@@ -450,7 +521,9 @@ pub const OBJECTS: &[Object] = &[
             .desc("A command this much stronger than at the stall restarts the motor."),
         Sub::new(7, "Minimum command", "min-command", Unsigned16).unit(Unit::PerMille, 1.0).range(0, 1000).default(125)
             .desc("The ratio is only evaluated above this command."),
-        Sub::new(8, "Motor resistance", "motor-resistance", Unsigned16).unit(Unit::Ohm, 0.001).range(100, 10000).default(650),
+        Sub::new(8, "Motor resistance", "motor-resistance", Unsigned16).unit(Unit::Ohm, 0.001).range(band::MOTOR_RESISTANCE.0, band::MOTOR_RESISTANCE.1).default(650)
+            .store(Storage::Calibration).manufacturer()
+            .desc("The winding's resistance at 20 degC: the unit's calibration (manufacturer's key)."),
     ])),
     Object::record(0x2400, "Thermal protection", "thermal", &tuning([
         Sub::highest(9),
@@ -470,28 +543,30 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(1, "Undervoltage threshold", "undervoltage", Unsigned16).unit(Unit::MilliVolt, 1.0).range(5000, 12000).default(7000),
         Sub::new(2, "Filter time constant", "filter-time", Unsigned16).unit(Unit::Second, 0.1).range(1, 6000).default(300),
         Sub::new(3, "Hysteresis", "hysteresis", Unsigned16).unit(Unit::MilliVolt, 1.0).range(0, 2000).default(300),
-        Sub::new(4, "Full-charge voltage", "full-voltage", Unsigned16).unit(Unit::MilliVolt, 1.0).range(3000, 16000).default(8400)
-            .desc("The pack's highest voltage (2S Li-ion: 8.4 V): the drive limits assume it, so a battery reading too low cannot raise the motor's voltage. A reading 10 % above it is a sensor fault."),
-        Sub::new(5, "Lowest plausible reading", "plausible-min", Unsigned16).unit(Unit::MilliVolt, 1.0).range(1000, 12000).default(5000)
-            .desc("A battery reading below this is a sensor fault (2S Li-ion: 2.5 V a cell, where the pack's protection cuts it off)."),
+        Sub::new(4, "Full-charge voltage", "full-voltage", Unsigned16).unit(Unit::MilliVolt, 1.0).range(band::FULL_VOLTAGE.0, band::FULL_VOLTAGE.1).default(8400)
+            .store(Storage::Calibration).manufacturer()
+            .desc("The unit's calibration (manufacturer's key). The pack's highest voltage (2S Li-ion: 8.4 V): the drive limits assume it, so a battery reading too low cannot raise the motor's voltage. A reading 10 % above it is a sensor fault."),
+        Sub::new(5, "Lowest plausible reading", "plausible-min", Unsigned16).unit(Unit::MilliVolt, 1.0).range(band::PLAUSIBLE_MIN.0, band::PLAUSIBLE_MIN.1).default(5000)
+            .store(Storage::Calibration).manufacturer()
+            .desc("The unit's calibration (manufacturer's key). A battery reading below this is a sensor fault (2S Li-ion: 2.5 V a cell, where the pack's protection cuts it off)."),
     ])),
-    Object::record(0x2600, "Calibration", "calibration", &tuning([
+    Object::record(0x2600, "Calibration", "calibration", &calibration([
         Sub::highest(11),
-        Sub::new(1, "Current sensor gain", "current-gain-ua-per-count", Unsigned32).range(1, 1_000_000).default(34912)
+        Sub::new(1, "Current sensor gain", "current-gain-ua-per-count", Unsigned32).range(band::CURRENT_GAIN.0, band::CURRENT_GAIN.1).default(34912)
             .desc("Micro-amperes per ADC count (VNH5019: 5 V / 1023 / 0.140 V/A)."),
-        Sub::new(2, "Current sensor offset", "current-offset", Integer16).unit(Unit::Count, 1.0).range(-512, 512),
-        Sub::new(3, "Battery sensor gain", "battery-gain-uv-per-count", Unsigned32).range(1, 1_000_000).default(9775)
+        Sub::new(2, "Current sensor offset", "current-offset", Integer16).unit(Unit::Count, 1.0).range(band::CURRENT_OFFSET.0, band::CURRENT_OFFSET.1),
+        Sub::new(3, "Battery sensor gain", "battery-gain-uv-per-count", Unsigned32).range(band::BATTERY_GAIN.0, band::BATTERY_GAIN.1).default(9775)
             .desc("Micro-volts per ADC count (5 V / 1023 through a 1:2 divider)."),
-        Sub::new(4, "Temperature sensor gain", "temperature-gain-mdegc-per-count", Unsigned16).range(1, 10000).default(488)
+        Sub::new(4, "Temperature sensor gain", "temperature-gain-mdegc-per-count", Unsigned16).range(band::TEMPERATURE_GAIN.0, band::TEMPERATURE_GAIN.1).default(488)
             .desc("Milli-degrees Celsius per ADC count (10 mV/degC sensor)."),
-        Sub::new(5, "Finger sensor offset", "finger-offset", Integer16).unit(Unit::Degree, 0.01).range(-18000, 18000).default(4000)
+        Sub::new(5, "Finger sensor offset", "finger-offset", Integer16).unit(Unit::Degree, 0.01).range(band::FINGER_OFFSET.0, band::FINGER_OFFSET.1).default(4000)
             .desc("Finger angle at ADC count 0."),
-        Sub::new(6, "Finger sensor gain", "finger-gain-mdeg-per-count", Unsigned16).range(1, 10000).default(100),
-        Sub::new(7, "Thumb sensor offset", "thumb-offset", Integer16).unit(Unit::Degree, 0.01).range(-18000, 18000).default(-500),
-        Sub::new(8, "Thumb sensor gain", "thumb-gain-mdeg-per-count", Unsigned16).range(1, 10000).default(100),
-        Sub::new(9, "Thumb opposed limit", "thumb.opposed-max", Integer16).unit(Unit::Degree, 0.01).range(-1000, 9000).default(1500)
+        Sub::new(6, "Finger sensor gain", "finger-gain-mdeg-per-count", Unsigned16).range(band::ANGLE_GAIN.0, band::ANGLE_GAIN.1).default(100),
+        Sub::new(7, "Thumb sensor offset", "thumb-offset", Integer16).unit(Unit::Degree, 0.01).range(band::THUMB_OFFSET.0, band::THUMB_OFFSET.1).default(-500),
+        Sub::new(8, "Thumb sensor gain", "thumb-gain-mdeg-per-count", Unsigned16).range(band::ANGLE_GAIN.0, band::ANGLE_GAIN.1).default(100),
+        Sub::new(9, "Thumb opposed limit", "thumb.opposed-max", Integer16).unit(Unit::Degree, 0.01).range(band::THUMB_OPPOSED_MAX.0, band::THUMB_OPPOSED_MAX.1).default(1500)
             .desc("Below this retropulsion angle the thumb is opposed."),
-        Sub::new(10, "Thumb lateral limit", "thumb.lateral-min", Integer16).unit(Unit::Degree, 0.01).range(0, 10000).default(7500)
+        Sub::new(10, "Thumb lateral limit", "thumb.lateral-min", Integer16).unit(Unit::Degree, 0.01).range(band::THUMB_LATERAL_MIN.0, band::THUMB_LATERAL_MIN.1).default(7500)
             .desc("Above this retropulsion angle the thumb is lateral; must exceed the opposed limit."),
         Sub::new(11, "Mechanism", "mechanism", Unsigned8).range(0, 1).default(1)
             .desc("0 tridigital four-bar (reference), 1 cable hand with thumb retropulsion."),
@@ -510,28 +585,28 @@ pub const OBJECTS: &[Object] = &[
             .desc("Write 1 (after unlock) to reset the statistics."),
         Sub::new(9, "Store interval", "store-interval", Unsigned16).unit(Unit::Second, 1.0).range(300, 43200).default(900)
             .locked().store(Storage::Application)
-            .desc("The statistics are written to memory at most this often (and on 0x1010 store): the flash wear budget, 12 years of round-the-clock use at 5 minutes (docs/safety.md)."),
+            .desc("The statistics are written to memory at most this often (and on 0x1010 store): the flash wear budget, 10.8 years of round-the-clock use at 5 minutes (docs/safety.md)."),
         Sub::new(10, "Watchdog resets", "watchdog-resets", Unsigned32).ro().store(Storage::Persistent)
             .desc("Restarts by the independent watchdog: the control loop hung or the firmware crashed (each also an EMCY 0x6010 and a 0x1003 entry)."),
     ]).hook(WriteHook::UsageStatistics),
-    Object::record(0x2800, "Drive train", "drive", &tuning([
+    Object::record(0x2800, "Drive train", "drive", &calibration([
         Sub::highest(9),
-        Sub::new(1, "Motor torque constant", "torque-constant-unm-per-a", Unsigned32).range(1000, 100_000).default(9000)
+        Sub::new(1, "Motor torque constant", "torque-constant-unm-per-a", Unsigned32).range(band::TORQUE_CONSTANT.0, band::TORQUE_CONSTANT.1).default(9000)
             .desc("Micro-newton-metres per ampere (Portescap 22N78 class, 8 V winding)."),
-        Sub::new(2, "Motor no-load current", "no-load-current", Unsigned16).unit(Unit::MilliAmpere, 1.0).range(0, 1000).default(50),
-        Sub::new(3, "Gear ratio", "gear-ratio", Unsigned32).range(100, 1_000_000).default(33600)
+        Sub::new(2, "Motor no-load current", "no-load-current", Unsigned16).unit(Unit::MilliAmpere, 1.0).range(band::NO_LOAD_CURRENT.0, band::NO_LOAD_CURRENT.1).default(50),
+        Sub::new(3, "Gear ratio", "gear-ratio", Unsigned32).range(band::GEAR_RATIO.0, band::GEAR_RATIO.1).default(33600)
             .desc("Motor turns per finger turn, x100 (K24 4:1, worm 20:1, 1.8:1, 2.33:1 = 336)."),
-        Sub::new(4, "Gear efficiency", "gear-efficiency", Unsigned16).unit(Unit::PerMille, 1.0).range(50, 1000).default(345)
+        Sub::new(4, "Gear efficiency", "gear-efficiency", Unsigned16).unit(Unit::PerMille, 1.0).range(band::GEAR_EFFICIENCY.0, band::GEAR_EFFICIENCY.1).default(345)
             .desc("Motor to fingers (the irreversible worm stage dominates)."),
-        Sub::new(5, "Transmission efficiency", "transmission-efficiency", Unsigned16).unit(Unit::PerMille, 1.0).range(50, 1000).default(870)
+        Sub::new(5, "Transmission efficiency", "transmission-efficiency", Unsigned16).unit(Unit::PerMille, 1.0).range(band::TRANSMISSION_EFFICIENCY.0, band::TRANSMISSION_EFFICIENCY.1).default(870)
             .desc("Fingers to grip force (cable path or rod)."),
-        Sub::new(6, "Efficiency tolerance", "efficiency-tolerance", Unsigned16).unit(Unit::PerMille, 1.0).range(0, 500).default(150)
+        Sub::new(6, "Efficiency tolerance", "efficiency-tolerance", Unsigned16).unit(Unit::PerMille, 1.0).range(band::EFFICIENCY_TOLERANCE.0, band::EFFICIENCY_TOLERANCE.1).default(150)
             .desc("How much more efficient than declared the drive train may be: the force estimate assumes the top of it. 150 for an uncalibrated hand; lower after a load-cell calibration."),
-        Sub::new(7, "Torque constant tolerance", "torque-constant-tolerance", Unsigned16).unit(Unit::PerMille, 1.0).range(0, 500).default(200)
+        Sub::new(7, "Torque constant tolerance", "torque-constant-tolerance", Unsigned16).unit(Unit::PerMille, 1.0).range(band::TORQUE_CONSTANT_TOLERANCE.0, band::TORQUE_CONSTANT_TOLERANCE.1).default(200)
             .desc("Spread of the motor's torque constant: assumed at its top until the hand measures its back-EMF while moving freely."),
-        Sub::new(8, "Rotor inertia", "rotor-inertia-g-mm2", Unsigned16).range(1, 60000).default(160)
+        Sub::new(8, "Rotor inertia", "rotor-inertia-g-mm2", Unsigned16).range(band::ROTOR_INERTIA.0, band::ROTOR_INERTIA.1).default(160)
             .desc("Motor rotor inertia in g.mm2 (22N78: 1.6 g.cm2): sets the acceleration current and the braking time."),
-        Sub::new(9, "Transmission stiffness", "transmission-stiffness-dn-per-mm", Unsigned16).range(1, 60000).default(180)
+        Sub::new(9, "Transmission stiffness", "transmission-stiffness-dn-per-mm", Unsigned16).range(band::TRANSMISSION_STIFFNESS.0, band::TRANSMISSION_STIFFNESS.1).default(180)
             .desc("Stiffness at the grip of the fingers, cable and thumb on a rigid object, in 0.1 N/mm (18 N/mm: 1 mm steel flexor, docs/safety.md): sets how fast the hand may meet an object for its force limit."),
     ])),
     Object::record(0x2900, "Storage", "storage", &[
@@ -544,10 +619,11 @@ pub const OBJECTS: &[Object] = &[
         Sub::new(4, "Page erases", "erases", Unsigned32).ro().desc("Flash pages erased since start-up: the wear."),
     ]),
     Object::record(0x2F00, "Access", "access", &[
-        Sub::highest(6),
+        Sub::highest(7),
         Sub::new(1, "Unlock key", "key", Unsigned32).wo()
-            .desc("The right key unlocks the protected entries until NMT reset or the timeout; a wrong key is refused (0x08000020) and counted. After 3 wrong keys in a row each try must wait longer (1 s, doubling up to 60 s, from the last wrong one or the boot): one sooner is refused (0x08000022) without being tried."),
-        Sub::new(2, "Unlocked", "unlocked", Unsigned8).ro().range(0, 1),
+            .desc("The prosthetist's key unlocks the settings, the manufacturer's also the unit's calibration. The right key unlocks the protected entries until NMT reset or the timeout; a wrong key is refused (0x08000020) and counted. After 3 wrong keys in a row each try must wait longer (1 s, doubling up to 60 s, from the last wrong one or the boot): one sooner is refused (0x08000022) without being tried."),
+        Sub::new(2, "Unlocked", "unlocked", Unsigned8).ro().range(0, 2)
+            .desc("0 locked, 1 the prosthetist's settings, 2 the unit's calibration as well (the manufacturer's key)."),
         Sub::new(3, "New key", "new-key", Unsigned32).wo().locked().store(Storage::Persistent)
             .desc("Changes the access key (after unlock); kept across restore-defaults."),
         Sub::new(4, "Failed unlock attempts", "failed-attempts", Unsigned32).ro(),
@@ -556,6 +632,8 @@ pub const OBJECTS: &[Object] = &[
             .desc("The hand locks itself again after this long."),
         Sub::new(6, "Wrong keys in a row", "wrong-in-a-row", Unsigned32).ro().store(Storage::Persistent)
             .desc("Wrong keys since the last right one; kept across resets, so that a reset does not lift the wait."),
+        Sub::new(7, "New manufacturer key", "new-manufacturer-key", Unsigned32).wo().manufacturer().store(Storage::Persistent)
+            .desc("Changes the manufacturer's key (after unlocking with it): set per unit at production; kept across restore-defaults."),
     ]).hook(WriteHook::AccessKey),
     Object::var(0x2F01, "Hand label", "label", &[Sub::new(0, "Hand label", "", VisibleString)
         .text("")

@@ -155,6 +155,33 @@ pub enum Storage {
     Application,
     /// Kept by the device itself (usage statistics), not by 0x1010 and not restored by 0x1011.
     Persistent,
+    /// The unit's own calibration (sensor gains and offsets, the drive train, the motor's
+    /// resistance, the mechanism): the manufacturer's, stored per unit by 0x1010 sub 4 under
+    /// the manufacturer's key, never restored by 0x1011 and never part of a patient profile.
+    Calibration,
+}
+
+/// Which key a write needs (0x2F00): none, the prosthetist's, or the manufacturer's (which
+/// also opens the prosthetist's entries).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Lock {
+    #[default]
+    Open,
+    /// The prosthetist's settings and the bus's guards.
+    Prosthetist,
+    /// The unit's calibration ([`Storage::Calibration`]).
+    Manufacturer,
+}
+
+impl Lock {
+    /// Who holds the key, in words (the CLI, the docs).
+    pub const fn role(self) -> &'static str {
+        match self {
+            Lock::Open => "",
+            Lock::Prosthetist => "prosthetist",
+            Lock::Manufacturer => "manufacturer",
+        }
+    }
 }
 
 /// CANopen object type, as in EDS `ObjectType=`.

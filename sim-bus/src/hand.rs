@@ -212,10 +212,7 @@ impl<D: NvmDevice + 'static> Device for SimHand<D> {
     fn poll_transmit(&mut self) -> Option<CanFrame> {
         let f = self.node.poll_transmit()?;
         if let Some(o) = self.observed.as_mut() {
-            let emcy_cob = (self.node.of::<0x1014, 0>() & 0x7FF) as u16;
-            if let (true, [lo, hi, ..]) = (f.id() == emcy_cob, f.data()) {
-                o.emcy.push(u16::from_le_bytes([*lo, *hi]));
-            }
+            o.frame(&f, self.node.of::<0x1014, 0>());
         }
         Some(f)
     }

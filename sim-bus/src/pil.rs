@@ -215,10 +215,8 @@ impl PilHand {
         loop {
             match self.target.next_answer()?.map_err(PilError::Garbled)? {
                 Answer::Frame(f) => {
-                    if let (Some(o), [lo, hi, ..]) = (self.observed.as_mut(), f.data()) {
-                        if f.id() as u32 == self.status.emcy_cob & 0x7FF {
-                            o.emcy.push(u16::from_le_bytes([*lo, *hi]));
-                        }
+                    if let Some(o) = self.observed.as_mut() {
+                        o.frame(&f, self.status.emcy_cob);
                     }
                     self.tx.push_back(f);
                 }

@@ -44,7 +44,8 @@ use serde::{Deserialize, Serialize};
 
 use myohand_device::CanFrame;
 use myohand_od::pdo::{rpdo1_cob_id, GripCommand};
-use myohand_od::table::FACTORY_KEY;
+use myohand_od::table::{FACTORY_KEY, MANUFACTURER_FACTORY_KEY};
+use myohand_od::Lock;
 
 use crate::patient::{Patient, PatientParams};
 use crate::plant::{Object, Plant, PlantParams, Sensor, SensorFault};
@@ -149,6 +150,31 @@ impl SdoWriteSpec {
 /// The plant's deviation from nominal (`[plant]`).
 pub use crate::plant::Variation as PlantSpec;
 
+/// An NMT command a step sends (`nmt = "reset-node"`): every state of the motion-permission
+/// table (docs/safety.md) can be shown with `myohand-sim`.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum NmtStep {
+    Start,
+    Stop,
+    PreOperational,
+    ResetNode,
+    ResetCommunication,
+}
+
+impl NmtStep {
+    pub fn command(self) -> myohand_wire::nmt::NmtCommand {
+        use myohand_wire::nmt::NmtCommand::*;
+        match self {
+            NmtStep::Start => StartRemoteNode,
+            NmtStep::Stop => StopRemoteNode,
+            NmtStep::PreOperational => EnterPreOperational,
+            NmtStep::ResetNode => ResetNode,
+            NmtStep::ResetCommunication => ResetCommunication,
+        }
+    }
+}
+
 /// One step: at a time, any of the actions.
 #[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -167,6 +193,8 @@ pub struct Step {
     pub sensor: Option<SensorSpec>,
     pub sensor_clear: Option<String>,
     pub sdo_write: Option<SdoWriteSpec>,
+    /// An NMT command from the scripted master (after the step's `nmt_start`, if both).
+    pub nmt: Option<NmtStep>,
     /// The simulated patient contracts (the first such step puts a patient on the plant).
     pub emg: Option<crate::patient::Effort>,
 }
@@ -274,10 +302,19 @@ impl Scenario {
                     myohand_wire::nmt::NmtFrame::new(myohand_wire::nmt::NmtCommand::StartRemoteNode, node).to_frame(),
                 );
             }
+            if let (true, Some(n)) = (st.at_ms == t_ms, st.nmt) {
+                out.push(myohand_wire::nmt::NmtFrame::new(n.command(), node).to_frame());
+            }
             if let (true, Some(w)) = (st.at_ms == t_ms, &st.sdo_write) {
                 if let Ok(e) = w.check() {
-                    if e.sub.needs_unlock {
-                        out.push(sdo_download(node, 0x2F00, 1, &FACTORY_KEY.to_le_bytes()));
+                    // The simulated hand has both factory keys: the one the entry needs.
+                    let key = match e.sub.lock {
+                        Lock::Open => None,
+                        Lock::Prosthetist => Some(FACTORY_KEY),
+                        Lock::Manufacturer => Some(MANUFACTURER_FACTORY_KEY),
+                    };
+                    if let Some(key) = key {
+                        out.push(sdo_download(node, 0x2F00, 1, &key.to_le_bytes()));
                     }
                     let size = e.sub.data_type.size_bytes().unwrap_or(4);
                     out.push(sdo_download(node, w.index, w.sub, &(w.value as u32).to_le_bytes()[..size]));
@@ -355,6 +392,20 @@ pub struct Observed {
     pub max_force_setting_n: f64,
     /// The EMCY error codes the hand sent, in order (0 is an error reset).
     pub emcy: Vec<u16>,
+    /// The SDO aborts the hand answered with (frames 0x581-0x5FF starting 0x80), as on the
+    /// bus: a scenario's write refused.
+    pub sdo_aborts: u32,
+}
+
+impl Observed {
+    /// Takes in a frame the hand sent: the EMCYs on `emcy_cob`, the SDO aborts.
+    pub fn frame(&mut self, f: &CanFrame, emcy_cob: u32) {
+        match (f.id() as u32, f.data()) {
+            (id, [lo, hi, ..]) if id == emcy_cob & 0x7FF => self.emcy.push(u16::from_le_bytes([*lo, *hi])),
+            (0x581..=0x5FF, [0x80, ..]) => self.sdo_aborts += 1,
+            _ => {}
+        }
+    }
 }
 
 /// The end of a run, for comparisons: coarse enough that real time and simulated time agree.

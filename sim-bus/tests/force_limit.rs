@@ -18,7 +18,7 @@
 
 use myohand_od::table::command;
 use myohand_sim::scenario::{
-    run_in_process, CommandSpec, ObjectSpec, PlantSpec, Scenario, SdoWriteSpec, SensorSpec, Step, Summary,
+    run_in_process, CommandSpec, NmtStep, ObjectSpec, PlantSpec, Scenario, SdoWriteSpec, SensorSpec, Step, Summary,
 };
 use proptest::prelude::*;
 
@@ -78,16 +78,20 @@ fn object(lateral: bool) -> impl Strategy<Value = ObjectSpec> {
 fn plant() -> impl Strategy<Value = PlantSpec> {
     // And what the sensor checks were not tuned on: the pack's resistance 0.05-0.3 ohm, the
     // current sense's noise 0.5-3 counts.
-    (0.8f64..=1.2, 0.8f64..=1.2, 0.85f64..=1.15, 0.5f64..=2.0, 0.4f64..=2.5, 0.5f64..=3.0).prop_map(
-        |(kt, r, eta, glove, pack, noise)| PlantSpec {
-            kt_scale: kt,
-            resistance_scale: r,
-            efficiency_scale: eta,
-            glove_stiffness_scale: glove,
-            pack_resistance_scale: pack,
-            current_noise_scale: noise,
-        },
-    )
+    (0.8f64..=1.2, 0.8f64..=1.2, 0.85f64..=1.15, 0.5f64..=2.0, 0.4f64..=2.5, 0.5f64..=3.0).prop_map(plant_spec)
+}
+
+/// The plant of (torque constant, resistance, efficiency, glove, pack resistance, current
+/// noise) scales.
+fn plant_spec((kt, r, eta, glove, pack, noise): (f64, f64, f64, f64, f64, f64)) -> PlantSpec {
+    PlantSpec {
+        kt_scale: kt,
+        resistance_scale: r,
+        efficiency_scale: eta,
+        glove_stiffness_scale: glove,
+        pack_resistance_scale: pack,
+        current_noise_scale: noise,
+    }
 }
 
 /// A case: the plant within its tolerances or nominal, and the squeeze speed as a
@@ -240,6 +244,207 @@ proptest! {
     }
 }
 
+/// The unit's calibration entries and their bands (od's `band`): every value the dictionary
+/// allows the manufacturer's key to write. (But the current sense's offset, which stays at
+/// the plant's true 0: one count off reads a free motor as drawing nothing, and the hand
+/// blames the sense at once, so a random offset would leave nothing gripped to measure;
+/// its band's ends are the deterministic test's.)
+const CALIBRATION: [(u16, u8, (i64, i64)); 21] = {
+    use myohand_od::table::band::*;
+    [
+        (0x2300, 8, MOTOR_RESISTANCE),
+        (0x2500, 4, FULL_VOLTAGE),
+        (0x2500, 5, PLAUSIBLE_MIN),
+        (0x2600, 1, CURRENT_GAIN),
+        (0x2600, 3, BATTERY_GAIN),
+        (0x2600, 4, TEMPERATURE_GAIN),
+        (0x2600, 5, FINGER_OFFSET),
+        (0x2600, 6, ANGLE_GAIN),
+        (0x2600, 7, THUMB_OFFSET),
+        (0x2600, 8, ANGLE_GAIN),
+        (0x2600, 9, THUMB_OPPOSED_MAX),
+        (0x2600, 10, THUMB_LATERAL_MIN),
+        (0x2800, 1, TORQUE_CONSTANT),
+        (0x2800, 2, NO_LOAD_CURRENT),
+        (0x2800, 3, GEAR_RATIO),
+        (0x2800, 4, GEAR_EFFICIENCY),
+        (0x2800, 5, TRANSMISSION_EFFICIENCY),
+        (0x2800, 6, EFFICIENCY_TOLERANCE),
+        (0x2800, 7, TORQUE_CONSTANT_TOLERANCE),
+        (0x2800, 8, ROTOR_INERTIA),
+        (0x2800, 9, TRANSMISSION_STIFFNESS),
+    ]
+};
+
+/// A value of a band: either end (where the bugs live) or anywhere between.
+fn in_band(b: (i64, i64)) -> impl Strategy<Value = i64> {
+    prop_oneof![3 => Just(b.0), 3 => Just(b.1), 1 => b.0..=b.1]
+}
+
+/// Writes of calibration values from 100 ms, stored (0x1010 sub 4 for the calibration, sub 1
+/// for the settings the scenario wrote before), then a reset node at 200 ms and a start.
+fn calibration_steps(values: impl Iterator<Item = (u16, u8, i64)>) -> Vec<Step> {
+    let save = |at_ms, sub| Step {
+        at_ms,
+        sdo_write: Some(SdoWriteSpec { index: 0x1010, sub, value: myohand_od::table::STORE_SIGNATURE as i64 }),
+        ..Default::default()
+    };
+    let mut steps: Vec<Step> = values
+        .enumerate()
+        .map(|(i, (index, sub, value))| Step {
+            at_ms: 100 + 2 * i as u64,
+            sdo_write: Some(SdoWriteSpec { index, sub, value }),
+            ..Default::default()
+        })
+        .collect();
+    steps.push(save(160, 4));
+    steps.push(save(162, 1));
+    steps.push(Step { at_ms: 200, nmt: Some(NmtStep::ResetNode), ..Default::default() });
+    steps.push(Step { at_ms: 300, nmt_start: true, ..Default::default() });
+    steps
+}
+
+/// The plant at the edges of its tolerances: each constant at one end.
+fn plant_at_edges() -> impl Strategy<Value = PlantSpec> {
+    let edge = |lo: f64, hi: f64| prop_oneof![Just(lo), Just(hi)];
+    (edge(0.8, 1.2), edge(0.8, 1.2), edge(0.85, 1.15), edge(0.5, 2.0), 0.4f64..=2.5, 0.5f64..=3.0).prop_map(plant_spec)
+}
+
+/// The case with the plant given, the calibration written with the manufacturer's key
+/// (`values` in [`CALIBRATION`]'s order), stored with the settings and taken in by a reset
+/// (as at production: a gain changed under a running hand is a jump of its reading, which
+/// the sensor checks blame), and a sensor fault during the grips.
+fn calibrated(c: Case, plant: PlantSpec, values: [i64; 21], f: Option<Fault>) -> (Case, Scenario) {
+    let c = Case { plant, ..c };
+    let mut extra = calibration_steps(CALIBRATION.iter().zip(values).map(|(&(index, sub, _), v)| (index, sub, v)));
+    if let Some(f) = f {
+        let commands_ms: u64 = c.grips.iter().map(|g| g.ms).sum();
+        extra.push(Step {
+            at_ms: 450 + (f.at * commands_ms as f64) as u64,
+            sensor: Some(SensorSpec { name: f.sensor.into(), mode: f.mode.into(), value: f.value }),
+            ..Default::default()
+        });
+    }
+    let sc = scenario(&c, extra);
+    (c, sc)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(cases(100, 10_000)))]
+
+    /// Every calibration value in its band (written with the manufacturer's key before the
+    /// first grip), the tuned maxima and squeeze speed anywhere in range, the plant at the
+    /// edges of its tolerances, and half the time one sensor fault during the grips: the
+    /// plant's true force within the bound.
+    #[test]
+    fn the_bound_holds_at_every_calibration_the_dictionary_allows(
+        c in case(false),
+        plant in plant_at_edges(),
+        values in CALIBRATION.map(|(_, _, b)| in_band(b)),
+        f in proptest::option::of(fault()),
+    ) {
+        let (c, sc) = calibrated(c, plant, values, f);
+        let s = check_bound(&c, &sc)?;
+        // The calibration took effect (the scenario wrote it with the right key).
+        prop_assert!(
+            s.observed.sdo_aborts == 0,
+            "a calibration write was refused: {:?}\n{}",
+            s.observed,
+            sc.to_toml()
+        );
+    }
+}
+
+/// The calibration property has something to measure: most of its cases grip (a case whose
+/// calibration or sensor fault the hand blames at once holds the bound by gripping nothing).
+#[test]
+fn most_calibrated_cases_grip() {
+    use proptest::strategy::ValueTree;
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let n = 60;
+    let gripped = (0..n)
+        .filter(|_| {
+            let mut draw = || {
+                let c = case(false).new_tree(&mut runner).unwrap().current();
+                let plant = plant_at_edges().new_tree(&mut runner).unwrap().current();
+                let values = CALIBRATION.map(|(_, _, b)| in_band(b)).new_tree(&mut runner).unwrap().current();
+                let f = proptest::option::of(fault()).new_tree(&mut runner).unwrap().current();
+                calibrated(c, plant, values, f).1
+            };
+            run_in_process(&draw()).observed.peak_true_force_n > 0.5
+        })
+        .count();
+    assert!(gripped * 100 >= n * 35, "{gripped} of {n} cases gripped");
+}
+
+/// The calibration that lowers every layer of the limit at once, by the physics of each
+/// constant (not by the firmware's code): the weakest motor, the lowest gear ratio and
+/// efficiencies with the least tolerances, the largest no-load current and resistance, the
+/// lowest full-charge voltage, the current sense reading low; on the strongest plant (torque constant +20 %, resistance -20 %, efficiency +15 %),
+/// rigid and soft objects, both grips, maxima from 5 to 100 N, and the prosthetist's fastest
+/// squeeze. The plant's true force within the bound. And with the current sense's offset at
+/// the top of its band as well (it takes the most off every reading), the sense reads a free
+/// motor's few counts as nothing: the hand blames the sense (EMCY 0x7310) and never grips.
+#[test]
+fn the_bound_holds_at_the_calibration_that_lowers_every_estimate_on_the_strongest_plant() {
+    use myohand_od::table::band::*;
+    let worst: [(u16, u8, i64); 10] = [
+        (0x2800, 1, TORQUE_CONSTANT.0),
+        (0x2800, 2, NO_LOAD_CURRENT.1),
+        (0x2800, 3, GEAR_RATIO.0),
+        (0x2800, 4, GEAR_EFFICIENCY.0),
+        (0x2800, 5, TRANSMISSION_EFFICIENCY.0),
+        (0x2800, 6, EFFICIENCY_TOLERANCE.0),
+        (0x2800, 7, TORQUE_CONSTANT_TOLERANCE.0),
+        (0x2300, 8, MOTOR_RESISTANCE.1),
+        (0x2500, 4, FULL_VOLTAGE.0),
+        (0x2600, 1, CURRENT_GAIN.0),
+    ];
+    let strongest = plant_spec((1.2, 0.8, 1.15, 1.0, 1.0, 1.0));
+    let mut worst_ratio: f64 = 0.0;
+    for offset in [0, CURRENT_OFFSET.1] {
+        for lateral in [false, true] {
+            for max_dn in [50i64, 150, 400, 1000] {
+                for object in [
+                    ObjectSpec { size_mm: if lateral { 20.0 } else { 40.0 }, rigid: true, stiffness_n_per_mm: None },
+                    ObjectSpec {
+                        size_mm: if lateral { 20.0 } else { 60.0 },
+                        rigid: false,
+                        stiffness_n_per_mm: Some(5.0),
+                    },
+                ] {
+                    let c = Case {
+                        max_opposed_dn: max_dn,
+                        max_lateral_dn: max_dn,
+                        squeeze_permille: 1000,
+                        lateral,
+                        object,
+                        plant: strongest,
+                        grips: vec![Grip {
+                            code: command::FORCE,
+                            speed: 1000,
+                            force_dn: 1500,
+                            aperture_dmm: 0,
+                            ms: 1500,
+                        }],
+                    };
+                    let extra = calibration_steps(worst.iter().copied().chain([(0x2600, 2, offset)]));
+                    let sc = scenario(&c, extra);
+                    let s = check_bound(&c, &sc).unwrap_or_else(|e| panic!("{e}"));
+                    assert_eq!(s.observed.sdo_aborts, 0, "the calibration was written");
+                    if offset == 0 {
+                        worst_ratio = worst_ratio.max(s.observed.peak_true_force_n / s.observed.max_force_setting_n);
+                    } else {
+                        assert!(s.observed.emcy.contains(&0x7310), "the sense blamed: {:04X?}", s.observed.emcy);
+                        assert!(s.observed.peak_true_force_n < 0.5, "no grip: {} N", s.observed.peak_true_force_n);
+                    }
+                }
+            }
+        }
+    }
+    assert!(worst_ratio > 0.5, "the hand gripped: {worst_ratio}");
+}
+
 /// The figures BENCHMARKS.md quotes: `MYOHAND_FORCE_STATS=N cargo test --release -p myohand-sim
 /// --test force_limit figures -- --ignored --nocapture` runs N random cases of each property
 /// and prints the peak true force over the tuned maximum (worst, 99th percentile, median),
@@ -252,10 +457,17 @@ fn figures() {
     let n: usize = std::env::var("MYOHAND_FORCE_STATS").ok().and_then(|v| v.parse().ok()).unwrap_or(1000);
     let mut runner = TestRunner::deterministic();
     let mut by: std::collections::BTreeMap<String, Vec<f64>> = Default::default();
-    for i in 0..2 * n {
+    for i in 0..3 * n {
         let (name, sc, c) = if i < n {
             let c = case(true).new_tree(&mut runner).unwrap().current();
             ("tolerances".to_string(), scenario(&c, vec![]), c)
+        } else if i < 2 * n {
+            let c = case(false).new_tree(&mut runner).unwrap().current();
+            let plant = plant_at_edges().new_tree(&mut runner).unwrap().current();
+            let values = CALIBRATION.map(|(_, _, b)| in_band(b)).new_tree(&mut runner).unwrap().current();
+            let f = proptest::option::of(fault()).new_tree(&mut runner).unwrap().current();
+            let (c, sc) = calibrated(c, plant, values, f);
+            ("calibration, edges".to_string(), sc, c)
         } else {
             let c = case(false).new_tree(&mut runner).unwrap().current();
             let f = fault().new_tree(&mut runner).unwrap().current();
@@ -269,6 +481,9 @@ fn figures() {
         };
         let _ = c;
         let o = run_in_process(&sc).observed;
+        if name.starts_with("calibration") {
+            eprintln!("CAL {:.2} {:04X?}", o.peak_true_force_n, o.emcy);
+        }
         if o.peak_true_force_n > 0.5 {
             by.entry(name).or_default().push(o.peak_true_force_n / o.max_force_setting_n);
         }

@@ -760,13 +760,11 @@ fn tuning_entries_are_checked_for_consistency() {
     // and changes nothing, at the boundary itself; the entry's own value is accepted.
     // (entry, partner, the entry must stay below the partner)
     type Entry = (u16, u8);
-    let pairs: [(Entry, Entry, bool); 8] = [
+    let pairs: [(Entry, Entry, bool); 6] = [
         ((0x2200, 2), (0x2200, 4), true),  // close dead zone < close full scale
         ((0x2200, 3), (0x2200, 5), true),  // open dead zone < open full scale
         ((0x2200, 4), (0x2200, 2), false), // close full scale > close dead zone
         ((0x2200, 5), (0x2200, 3), false), // open full scale > open dead zone
-        ((0x2600, 9), (0x2600, 10), true), // opposed below lateral
-        ((0x2600, 10), (0x2600, 9), false),
         ((0x2400, 6), (0x2400, 5), false), // stator limit above the ambient
         ((0x2400, 7), (0x2400, 5), false), // rotor limit above the ambient
     ];
@@ -780,6 +778,10 @@ fn tuning_entries_are_checked_for_consistency() {
         assert_eq!(r.hand().node.get(i, s), Some(own), "0x{i:04X}:{s} unchanged");
         assert_eq!(r.sdo_write(i, s, &two(own)), Ok(()), "0x{i:04X}:{s} at its own value");
     }
+    // The thumb's detents (0x2600:9 below 0x2600:10) are the unit's calibration: their
+    // bands lie apart, so no pair of values in range breaks the order (the check stays).
+    use myohand_od::table::band::{THUMB_LATERAL_MIN, THUMB_OPPOSED_MAX};
+    assert!(THUMB_OPPOSED_MAX.1 < THUMB_LATERAL_MIN.0);
 }
 
 #[test]

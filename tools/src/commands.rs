@@ -36,6 +36,23 @@ pub fn access_key(key_file: Option<&Path>) -> anyhow::Result<u32> {
     Ok(myohand_master::od_client::parse_key(&rpassword::prompt_password("access key: ").context("reading the key")?)?)
 }
 
+/// The manufacturer's key, for the unit's calibration: `--key-file` or `MYOHAND_KEY` as for
+/// the prosthetist's, else asked on a terminal.
+pub fn manufacturer_key(key_file: Option<&Path>) -> anyhow::Result<u32> {
+    if let Some(k) = myohand_master::od_client::given_key(key_file)? {
+        return Ok(k);
+    }
+    if !std::io::IsTerminal::is_terminal(&std::io::stdin()) {
+        bail!(
+            "this is the unit's calibration: it needs the manufacturer's key, with --key-file FILE or MYOHAND_KEY \
+             (the built-in simulated hand has the factory one, 0x4D594F4D)"
+        );
+    }
+    Ok(myohand_master::od_client::parse_key(
+        &rpassword::prompt_password("manufacturer key: ").context("reading the key")?,
+    )?)
+}
+
 /// Asks `question` on a terminal and goes on only on a yes; `--yes` skips it. Off a
 /// terminal, or on any other answer, nothing is done and the error says so (`what` names
 /// what was not done: "nothing was changed").
@@ -73,7 +90,15 @@ pub fn set(c: &mut Client, name: &str, value: &str, key_file: Option<&Path>) -> 
     let text_entry = e.sub.data_type == myohand_od::DataType::VisibleString;
     let raw =
         if text_entry { None } else { Some(e.parse_value(value).map_err(|err| anyhow!("{name} = {value}: {err}"))?) };
-    if e.sub.needs_unlock {
+    if e.sub.lock == myohand_od::Lock::Manufacturer {
+        let key = manufacturer_key(key_file)?;
+        let calibration =
+            || format!("{name} is the unit's calibration: the manufacturer's key opens it, not the prosthetist's");
+        c.unlock(key).map_err(|err| anyhow!("{}: {err}", calibration()))?;
+        if status_of(c, 0x2F00, 2)? != myohand_od::Lock::Manufacturer as i64 {
+            bail!("{}; this key opened the prosthetist's settings only, nothing was written", calibration());
+        }
+    } else if e.sub.needs_unlock() {
         let key = access_key(key_file)?;
         c.unlock(key)?;
     }
@@ -85,11 +110,15 @@ pub fn set(c: &mut Client, name: &str, value: &str, key_file: Option<&Path>) -> 
     Ok(dictionary::row(&e, back, c.node))
 }
 
-fn status_u(c: &mut Client, sub: u8) -> anyhow::Result<i64> {
-    match c.read(&myohand_od::entry(0x2001, sub).expect("status entry"))? {
+fn status_of(c: &mut Client, index: u16, sub: u8) -> anyhow::Result<i64> {
+    match c.read(&myohand_od::entry(index, sub).expect("a declared entry"))? {
         Value::Int(v) => Ok(v),
         Value::Text(_) => Ok(0),
     }
+}
+
+fn status_u(c: &mut Client, sub: u8) -> anyhow::Result<i64> {
+    status_of(c, 0x2001, sub)
 }
 
 pub fn state_name(s: i64) -> &'static str {

@@ -59,7 +59,11 @@ pub fn table_with(rows: &[Row], colour: bool) -> String {
                 format!("{} {}", fmt(&r.value), r.unit).trim().to_string(),
                 fmt(&r.default),
                 limits,
-                format!("{}{}", r.access, if r.needs_unlock { " lock" } else { "" }),
+                match r.lock {
+                    "manufacturer" => format!("{} calibration", r.access),
+                    "" => r.access.to_string(),
+                    _ => format!("{} lock", r.access),
+                },
             ]
         })
         .collect();

@@ -99,3 +99,34 @@ fn fit_on_a_terminal_moves_a_threshold_by_key_runs_the_calibration_and_ends_at_q
     assert!(status.success(), "exit {status}:\n{}", pty.text());
     assert!(pty.text().contains("\x1b[?1049l"), "the terminal is given back");
 }
+
+/// Issue 30, item 1: the CLI writes the unit's calibration only with the manufacturer's key.
+/// The prosthetist's key is refused by the CLI itself, saying why, and the hand keeps its
+/// value; the manufacturer's key writes it; a value outside the band is refused with it.
+#[test]
+fn a_calibration_entry_needs_the_manufacturers_key() {
+    let hand = ServedHand::start(16);
+    let addr = format!("127.0.0.1:{}", hand.port);
+    let with_key = |key: &str, args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_myohand"))
+            .args(["--socketcand", &addr])
+            .args(args)
+            .env("MYOHAND_KEY", key)
+            .output()
+            .unwrap();
+        (o.status.success(), String::from_utf8_lossy(&o.stderr).to_string())
+    };
+    let (ok, _, err) = myohand(hand.port, &["set", "drive.gear-efficiency", "380permille"]);
+    assert!(!ok && err.contains("the manufacturer's key opens it") && err.contains("nothing was written"), "{err}");
+    let value = || {
+        let (ok, out, err) = myohand(hand.port, &["get", "drive.gear-efficiency", "--json"]);
+        assert!(ok, "{err}");
+        serde_json::from_str::<serde_json::Value>(&out).unwrap()["value"].as_f64().unwrap()
+    };
+    assert_eq!(value(), 345.0);
+    let (ok, err) = with_key("0x4D594F4D", &["set", "drive.gear-efficiency", "500permille"]);
+    assert!(!ok && err.contains("allowed 293 to 397"), "{err}");
+    let (ok, err) = with_key("0x4D594F4D", &["set", "drive.gear-efficiency", "380permille"]);
+    assert!(ok, "{err}");
+    assert_eq!(value(), 380.0);
+}

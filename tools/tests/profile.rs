@@ -225,3 +225,33 @@ fn a_bad_dcf_is_refused_with_its_lines_and_nothing_written() {
     assert_eq!(value(hand.port, "grip.max-force.opposed"), 40.0);
     let _ = std::fs::remove_file(f);
 }
+
+/// Issue 30, item 1: the unit's calibration is never part of a patient profile. Export leaves
+/// it out; a profile that names a calibration entry (the old unit's, restored to a
+/// replacement hand) is refused with its name and why, and nothing is written.
+#[test]
+fn a_profile_that_names_a_calibration_entry_is_refused() {
+    let hand = ServedHand::start(16);
+    let f = tmp("calibration");
+    assert!(run(Some(hand.port), &["profile", "export", f.to_str().unwrap()]).0);
+    let t = std::fs::read_to_string(&f).unwrap();
+    for calibration in ["drive.", "calibration.", "stall.motor-resistance", "battery.full-voltage"] {
+        assert!(!t.contains(&format!("\"{calibration}")), "{calibration} exported:\n{t}");
+    }
+    let t = t
+        .replace("\"grip.max-force.opposed\" = \"40.0 N\"", "\"grip.max-force.opposed\" = \"35.0 N\"")
+        .replace("[values]", "[values]\n\"drive.gear-efficiency\" = \"380 ‰\"\n\"stall.motor-resistance\" = \"0.7 Ω\"");
+    std::fs::write(&f, t).unwrap();
+    let (ok, _, err) = run(Some(hand.port), &["profile", "import", f.to_str().unwrap(), "--yes"]);
+    assert!(!ok);
+    for want in [
+        "nothing was written",
+        "drive.gear-efficiency: the unit's own calibration",
+        "stall.motor-resistance: the unit's own calibration",
+    ] {
+        assert!(err.contains(want), "{want}:\n{err}");
+    }
+    assert_eq!(value(hand.port, "grip.max-force.opposed"), 40.0, "all or nothing");
+    assert_eq!(value(hand.port, "drive.gear-efficiency"), 345.0);
+    let _ = std::fs::remove_file(f);
+}

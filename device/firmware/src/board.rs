@@ -6,8 +6,8 @@
 pub const NODE_ID: u8 = 16;
 /// Control period.
 pub const TICK_US: u64 = 1000;
-/// Parameter storage: flash offset of the first of the 12 pages of 2 KiB (see memory.x).
-pub const NVM_OFFSET: u32 = 0x1A000;
+/// Parameter storage: flash offset of the first of the 14 pages of 2 KiB (see memory.x).
+pub const NVM_OFFSET: u32 = 0x19000;
 const _: () = assert!(NVM_OFFSET as usize + myohand_device::storage::NVM_SIZE == 128 * 1024, "the last pages");
 /// Flash page size of the STM32G431.
 pub const PAGE: usize = 2048;

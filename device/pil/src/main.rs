@@ -14,7 +14,7 @@
 //!   expiry resets the board, and the hand reports the restart (EMCY 0x6010).
 //! - The panic and HardFault handlers put the outputs in their safe state (a braked, zero
 //!   drive on the link) and wait for the watchdog, as the STM32 image does.
-//! - The parameter store: 24 KiB of the board's SSRAM with NOR flash semantics, kept across
+//! - The parameter store: 28 KiB of the board's SSRAM with NOR flash semantics, kept across
 //!   a watchdog reset as flash is (erased at power-on).
 //!
 //! Build: `cargo build --release --target thumbv7em-none-eabihf -p myohand-pil`; run:

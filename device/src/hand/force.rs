@@ -12,6 +12,12 @@
 //!   and the back-EMF of a freely moving motor gives ke to a few per cent
 //!   ([`MotorConstant`]). A measurement only ever raises the constant used: a battery
 //!   reading too low, or a finger speed too high, make it look smaller, and are ignored;
+//! - the drive train's efficiency, gear ratio, no-load current and the motor's resistance at
+//!   the worst end of what the unit's calibration may say: never less favourable than the
+//!   hardware's nominal values with its tolerances ([`myohand_od::table::band`]), so no value
+//!   the dictionary allows can lower the estimate below what the hardware can do;
+//! - the battery at its full-charge voltage wherever its reading is lower and a lower one
+//!   would lower the estimate (the back-EMF measurement for the torque constant);
 //! - the acceleration current of the rotor (`J alpha / kt`, from the duty's ramp) is not a
 //!   load: it is taken off, at 90 % so that its error counts as force.
 //!
@@ -22,7 +28,27 @@
 //! `tau_m`; meanwhile the fingers travel `v (1 ms + 2 tau_m)` into the contact. The speed is
 //! limited so that this travel, times the stiffness, stays within the force budget.
 
+use myohand_od::table::band;
+
 use super::mechanism::Table;
+
+/// A constant's nominal value (its factory default), in the entry's raw units.
+const fn nominal(index: u16, sub: u8) -> f32 {
+    myohand_od::declared(index, sub).default.resolve(0) as f32
+}
+/// The torque constant's band (N.m/A).
+const KT_TOP: f32 = band::TORQUE_CONSTANT.1 as f32 * 1e-6;
+const KT_BOTTOM: f32 = band::TORQUE_CONSTANT.0 as f32 * 1e-6;
+const KT_NOMINAL: f32 = nominal(0x2800, 1) * 1e-6;
+/// The drive train's efficiency at the hardware's top: nominal gear and transmission, with
+/// the least tolerance the dictionary allows.
+const EFFICIENCY_TOP: f32 =
+    nominal(0x2800, 4) * 1e-3 * nominal(0x2800, 5) * 1e-3 * (1.0 + band::EFFICIENCY_TOLERANCE.0 as f32 * 1e-3);
+/// The gear ratio's top (motor turns per finger turn).
+const RATIO_TOP: f32 = band::GEAR_RATIO.1 as f32 * 0.01;
+/// The no-load current and the resistance the estimate and the backstop take at most.
+const I0_NOMINAL: f32 = nominal(0x2800, 2) * 1e-3;
+const R_NOMINAL: f32 = nominal(0x2300, 8) * 1e-3;
 
 /// The force estimate's margin at the stop: the motor stops when the estimate reaches this
 /// share of the limit.
@@ -74,21 +100,44 @@ impl DriveTrain {
         self.inertia * ramp_v_per_s / (self.kt * self.kt)
     }
 
-    /// Grip force per ampere of load current at a force-per-N.m, with these constants.
-    fn force_per_a(&self, kt: f32, eta_gear: f32, force_per_nm: f32) -> f32 {
-        kt * self.ratio * eta_gear * self.eta_trans * force_per_nm
+    /// Grip force per ampere of load current, as the declared drive train makes it.
+    fn likely_per_a(&self, kt: f32, force_per_nm: f32) -> f32 {
+        kt * self.ratio * self.eta_gear * self.eta_trans * force_per_nm
     }
 
-    /// The efficiency the estimate assumes: at the top of its tolerance.
-    fn eta_high(&self) -> f32 {
-        (self.eta_gear * (1.0 + self.eta_tol)).min(1.0)
+    /// Grip force per ampere at the worst end: the torque constant given, the gear ratio and
+    /// the efficiency at their tops.
+    fn high_per_a(&self, kt: f32, force_per_nm: f32) -> f32 {
+        kt * self.ratio.max(RATIO_TOP) * self.eta_high() * force_per_nm
     }
 
-    /// Motor current (A) at which the declared (nominal) drive train makes `force_n` with the
-    /// motor at rest: the backstop's current cap, which does not rest on the current sense.
-    /// (No friction current: a rotor at rest has no friction to lose torque to.)
-    pub fn nominal_current_for(&self, force_n: f32, force_per_nm: f32) -> f32 {
-        force_n / self.force_per_a(self.kt, self.eta_gear, force_per_nm.max(0.1))
+    /// The drive train's efficiency the estimate assumes: the declared one at the top of its
+    /// tolerance, and never below the hardware's top.
+    pub fn eta_high(&self) -> f32 {
+        (self.eta_gear * self.eta_trans * (1.0 + self.eta_tol)).clamp(EFFICIENCY_TOP, 1.0)
+    }
+
+    /// The torque constant at its top until it is measured: the declared one with its
+    /// tolerance, and never below the band's top.
+    pub fn kt_top(&self) -> f32 {
+        (self.kt * (1.0 + self.kt_tol)).max(KT_TOP)
+    }
+
+    /// The torque constant at its bottom (the speed limits): never above the band's bottom.
+    pub fn kt_bottom(&self) -> f32 {
+        (self.kt * (1.0 - self.kt_tol)).min(KT_BOTTOM)
+    }
+
+    /// The no-load current the estimate takes off: at most the nominal one (a larger one
+    /// would count force as friction).
+    pub fn i0_low(&self) -> f32 {
+        self.i0.min(I0_NOMINAL)
+    }
+
+    /// The resistance the backstop's cap takes: at most the nominal one (a larger one lets
+    /// more current through the cap).
+    pub fn r_backstop(&self) -> f32 {
+        self.resistance.min(R_NOMINAL)
     }
 }
 
@@ -100,10 +149,14 @@ impl DriveTrain {
 /// of a window (at least [`WINDOW_MIN_DEG`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct MotorConstant {
+    /// The measurement with the battery as read (the speed limits' low side).
     ke: f32,
+    /// With the battery at least full (the force estimate's high side).
+    ke_full: f32,
     windows: u8,
     /// The window in progress: integral of V - I R (V.s), its start angle, its length.
     volt_s: f32,
+    volt_s_full: f32,
     start_deg: Option<f32>,
     window_ms: f32,
     sign: f32,
@@ -124,22 +177,30 @@ impl MotorConstant {
         let Some(start) = self.start_deg.filter(|_| free) else {
             *self = MotorConstant { start_deg: Some(finger_deg), sign: duty.signum(), ..*self };
             self.volt_s = 0.0;
+            self.volt_s_full = 0.0;
             self.window_ms = 0.0;
             if !free {
                 self.sign = 0.0;
             }
             return;
         };
-        // The resistance low (a cold winding at -20 %): the sample, if anything, high.
-        self.volt_s += (duty.abs() / 1000.0 * vbat - current_a * dt.resistance * 0.8) * dt_ms / 1000.0;
+        // The resistance low (a cold winding at -20 %): the sample, if anything, high. The
+        // same with the pack at least full (the torque constant's sample: a battery reading
+        // too low cannot make it smaller).
+        let ir = current_a * dt.resistance.min(R_NOMINAL) * 0.8;
+        self.volt_s += (duty.abs() / 1000.0 * vbat - ir) * dt_ms / 1000.0;
+        self.volt_s_full += (duty.abs() / 1000.0 * vbat.max(dt.v_full) - ir) * dt_ms / 1000.0;
         self.window_ms += dt_ms;
         let turned_deg = (finger_deg - start).abs();
         if turned_deg >= WINDOW_MIN_DEG {
             let sample = self.volt_s / (turned_deg.to_radians() * dt.ratio);
+            let sample_full = self.volt_s_full / (turned_deg.to_radians() * dt.ratio);
             self.ke = if self.windows == 0 { sample } else { (self.ke + sample) / 2.0 };
+            self.ke_full = if self.windows == 0 { sample_full } else { (self.ke_full + sample_full) / 2.0 };
             self.windows = self.windows.saturating_add(1);
             self.start_deg = Some(finger_deg);
             self.volt_s = 0.0;
+            self.volt_s_full = 0.0;
             self.window_ms = 0.0;
         } else if self.window_ms > WINDOW_MAX_MS {
             self.start_deg = None; // too slow to measure well: start again
@@ -151,20 +212,24 @@ impl MotorConstant {
         (self.windows >= WINDOWS).then_some(self.ke)
     }
 
-    /// The torque constant the force estimate uses: the measurement (never below the
-    /// declared value), else the declared one at the top of its tolerance.
+    /// The torque constant the force estimate uses: the measurement with the pack taken
+    /// at least full (never below the declared value nor the band's bottom), else the
+    /// declared one at the top of its tolerance and at least the band's top.
     pub fn kt_high(&self, dt: &DriveTrain) -> f32 {
         match self.measured() {
-            Some(ke) => ke.max(dt.kt) * (1.0 + KE_MEASUREMENT),
-            None => dt.kt * (1.0 + dt.kt_tol),
+            Some(_) => self.ke_full.max(dt.kt).max(KT_BOTTOM) * (1.0 + KE_MEASUREMENT),
+            None => dt.kt_top(),
         }
     }
 
     /// The back-EMF constant the speed limits use: low (the motor turning faster per volt).
+    /// A measurement counts up to the nominal constant (so that a battery reading too high,
+    /// which makes it look larger, cannot speed the hand up past a nominal motor's limits),
+    /// else the declared one at the bottom of its tolerance and at most the band's bottom.
     pub fn ke_low(&self, dt: &DriveTrain) -> f32 {
         match self.measured() {
-            Some(ke) => ke.min(dt.kt * (1.0 + dt.kt_tol)) * (1.0 - KE_MEASUREMENT),
-            None => dt.kt * (1.0 - dt.kt_tol),
+            Some(ke) => ke.min(dt.kt.min(KT_NOMINAL)) * (1.0 - KE_MEASUREMENT),
+            None => dt.kt_bottom(),
         }
     }
 }
@@ -191,9 +256,9 @@ impl Estimate {
             .max(table.force_per_nm(finger_deg + window_deg));
         let likely_kt = motor.measured().unwrap_or(dt.kt);
         Estimate {
-            force_per_a: dt.force_per_a(motor.kt_high(dt), dt.eta_high(), fpn),
+            force_per_a: dt.high_per_a(motor.kt_high(dt), fpn),
             force_per_nm: fpn,
-            likely_per_a: dt.force_per_a(likely_kt, dt.eta_gear, table.force_per_nm(finger_deg)),
+            likely_per_a: dt.likely_per_a(likely_kt, table.force_per_nm(finger_deg)),
         }
     }
 
@@ -204,12 +269,19 @@ impl Estimate {
 
     /// The force for a measured current, less the no-load and the acceleration currents.
     pub fn force_n(&self, dt: &DriveTrain, current_a: f32, accel_current_a: f32) -> f32 {
-        (current_a - dt.i0 - 0.9 * accel_current_a.max(0.0)).max(0.0) * self.force_per_a
+        (current_a - dt.i0_low() - 0.9 * accel_current_a.max(0.0)).max(0.0) * self.force_per_a
     }
 
     /// The current at which the estimate reaches `force_n`.
     pub fn current_for(&self, dt: &DriveTrain, force_n: f32) -> f32 {
-        force_n / self.force_per_a.max(1e-3) + dt.i0
+        force_n / self.force_per_a.max(1e-3) + dt.i0_low()
+    }
+
+    /// The motor current at rest at which the estimate's worst-case drive train makes
+    /// `force_n`: the backstop's current cap, which does not rest on the current sense.
+    /// (No friction current: a rotor at rest has no friction to lose torque to.)
+    pub fn backstop_current_for(&self, force_n: f32) -> f32 {
+        force_n / self.force_per_a.max(1e-3)
     }
 }
 
@@ -270,8 +342,9 @@ mod tests {
         let dt = train();
         let table = Mechanisms::new(1).opposed;
         let unmeasured = Estimate::new(&dt, &MotorConstant::default(), &table, 65.0, 0.0);
-        let nominal = dt.force_per_a(dt.kt, dt.eta_gear, table.force_per_nm(65.0));
-        assert!((unmeasured.force_per_a / nominal - 1.2 * 1.15).abs() < 1e-3);
+        let nominal = dt.likely_per_a(dt.kt, table.force_per_nm(65.0));
+        let ratio_top = RATIO_TOP / dt.ratio; // the gear ratio at the top of its 1 % band
+        assert!((unmeasured.force_per_a / nominal - 1.2 * 1.15 * ratio_top).abs() < 1e-3);
         let mut m = MotorConstant::default();
         // A free closing at 60 % on a full battery: omega = (V - I R) / ke, read through the
         // finger sensor's 0.1 deg counts.
@@ -284,7 +357,10 @@ mod tests {
         let ke = m.measured().expect("measured");
         assert!((ke / 0.009 - 1.0).abs() < 0.02, "{ke}");
         let measured = Estimate::new(&dt, &m, &table, 65.0, 0.0);
-        assert!(measured.force_per_a > nominal * 1.15 && measured.force_per_a < nominal * 1.2, "never below nominal");
+        assert!(
+            measured.force_per_a > nominal * 1.15 * ratio_top && measured.force_per_a < nominal * 1.2 * ratio_top,
+            "never below nominal"
+        );
     }
 
     /// The motor run for `ms` at `duty` with `current_a`, its finger read through 0.1 deg
@@ -353,13 +429,17 @@ mod tests {
     }
 
     #[test]
-    fn a_measurement_above_the_declared_range_is_not_trusted_for_speed() {
+    fn a_measurement_above_the_nominal_constant_is_not_trusted_for_speed() {
         // The pack read 25 % high: the back-EMF looks 25 % larger than the winding's.
         let dt = train();
         let mut m = MotorConstant::default();
         run_ticks(&mut m, 600.0, 0.2, 100, 87.0, 1, 10.5);
         assert!(m.measured().unwrap() > dt.kt * 1.2);
-        assert!(m.ke_low(&dt) <= dt.kt * 1.2 * 0.97 + 1e-6, "{}", m.ke_low(&dt));
+        assert!(m.ke_low(&dt) <= 0.009 * 0.97 + 1e-6, "{}", m.ke_low(&dt));
+        // Nor a calibration that declares the motor stronger than the nominal one.
+        let strong = DriveTrain { kt: 0.0108, ..dt };
+        assert!(m.ke_low(&strong) <= 0.009 * 0.97 + 1e-6);
+        assert!(MotorConstant::default().ke_low(&strong) <= KT_BOTTOM + 1e-9, "unmeasured: the band's bottom");
     }
 
     #[test]
@@ -408,7 +488,7 @@ mod tests {
         run(&mut m, 600.0, 0.2, 100, 87.0);
         let ke = m.measured().unwrap();
         let low = m.ke_low(&dt);
-        assert!(low < ke && (low / ke - 0.97).abs() < 1e-4, "{low} {ke}");
+        assert!(low < ke && (low / ke.min(0.009) - 0.97).abs() < 1e-4, "{low} {ke}");
         assert!(m.kt_high(&dt) > ke && (m.kt_high(&dt) / ke.max(dt.kt) - 1.03).abs() < 1e-4);
     }
 
@@ -423,7 +503,47 @@ mod tests {
             m.update(&dt, 600.0, 6.72, i, 87.0 - dps * t as f32 / 1000.0, 1.0);
         }
         assert!(m.measured().unwrap() < 0.0080);
-        assert!(m.kt_high(&dt) >= dt.kt, "the declared constant at least");
+        // The estimate's side takes the pack as full: the true constant, with its margin.
+        assert!(m.kt_high(&dt) >= 0.009 * 1.02, "{}", m.kt_high(&dt));
+        // Even when the calibration declares the weakest motor of the band.
+        let weak = DriveTrain { kt: 0.0072, ..dt };
+        assert!(m.kt_high(&weak) >= 0.009 * 1.02, "{}", m.kt_high(&weak));
+    }
+
+    #[test]
+    fn no_calibration_in_the_bands_lowers_the_estimate_below_the_hardwares_top() {
+        let dt = train();
+        let table = Mechanisms::new(1).opposed;
+        let m = MotorConstant::default();
+        let reference = Estimate::new(&dt, &m, &table, 65.0, 0.0).force_per_a;
+        // Every corner of the bands of the constants the estimate rests on.
+        let (kt, ratio, gear, trans, tol, ktol, i0) = (
+            band::TORQUE_CONSTANT,
+            band::GEAR_RATIO,
+            band::GEAR_EFFICIENCY,
+            band::TRANSMISSION_EFFICIENCY,
+            band::EFFICIENCY_TOLERANCE,
+            band::TORQUE_CONSTANT_TOLERANCE,
+            band::NO_LOAD_CURRENT,
+        );
+        let pick = |b: (i64, i64), k: u32| if k == 0 { b.0 as f32 } else { b.1 as f32 };
+        for corner in 0..128u32 {
+            let bit = |n: u32| (corner >> n) & 1;
+            let c = DriveTrain {
+                kt: pick(kt, bit(0)) * 1e-6,
+                ratio: pick(ratio, bit(1)) * 0.01,
+                eta_gear: pick(gear, bit(2)) * 1e-3,
+                eta_trans: pick(trans, bit(3)) * 1e-3,
+                eta_tol: pick(tol, bit(4)) * 1e-3,
+                kt_tol: pick(ktol, bit(5)) * 1e-3,
+                i0: pick(i0, bit(6)) * 1e-3,
+                ..dt
+            };
+            let e = Estimate::new(&c, &m, &table, 65.0, 0.0);
+            assert!(e.force_per_a >= reference * 0.9999, "corner {corner:07b}: {} < {reference}", e.force_per_a);
+            assert!(e.current_for(&c, 10.0) <= e.current_for(&dt, 10.0) + 1e-6, "the friction current");
+            assert!(m.ke_low(&c) <= m.ke_low(&dt) + 1e-9, "the speed limits' constant");
+        }
     }
 
     #[test]

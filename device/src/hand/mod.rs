@@ -216,14 +216,17 @@ const END_MARGIN_DEG: f32 = 0.3;
 /// reading (deg): its 0.1 deg counts and what the fingers travel in a tick at full speed.
 /// (A sensor that jumps further is a fault: supervisor.rs.)
 const FINGER_WINDOW_DEG: f32 = 0.5;
-/// The backstop's current cap, as a share of the current at which the declared drive train
-/// makes the limit with the motor at rest. It binds if the current sense fails, and holds the
-/// force under the limit with room for the rotor's momentum and what the speed bounds
-/// over-credit at a slow creep (measured: the worst single-fault cases reach about 1.07 of
-/// the limit, BENCHMARKS.md). Otherwise it binds about where the estimate stops the motor
-/// (at 0.82 of this current plus the friction current), a little before it for a winding
-/// hotter than declared (at 0.85 / 1.2 = 0.71 for +20 %): a weaker grip, never a stronger.
-const BACKSTOP: f32 = 0.85;
+/// The backstop's current cap, as a share of the current at which the estimate's worst-case
+/// drive train (the torque constant, the gear ratio and the efficiency at their tops, never
+/// below the hardware's whatever the calibration says) makes the limit with the motor at
+/// rest: 1.18 of it is 0.85 of the nominal train's (/ 1.2 / 1.15 / 1.01), as before the
+/// calibration's bands. It binds if the current sense fails, and holds the force under the
+/// limit with room for the rotor's momentum and what the speed bounds over-credit at a slow
+/// creep (measured: the worst single-fault cases reach about 1.07 of the limit,
+/// BENCHMARKS.md). Otherwise it binds about where the estimate stops the motor (at 0.82 of
+/// this current plus the friction current), a little before it for a winding hotter than
+/// declared: a weaker grip, never a stronger.
+const BACKSTOP: f32 = 1.18;
 /// Held at the backstop's cap this long (ms) with the rotor still: a grip.
 const BACKSTOP_GRIP_MS: f32 = 20.0;
 /// A command from the bus reaches full speed from rest in this long (ms); the tuned
@@ -893,8 +896,9 @@ impl Hand {
         };
         let lately = bound(3).min(bound(10)).min(bound(20));
         let omega = sup.omega_finger.abs().min(lately).min(self.duty / 1000.0 * vbat / ke_low).min(from_current);
-        let i_cap = dt.nominal_current_for(BACKSTOP * ctl.limit_n, ctl.est.force_per_nm);
-        let cap = (i_cap * dt.resistance + ke_low * omega) / vbat.max(0.5) * 1000.0;
+        let i_cap = ctl.est.backstop_current_for(BACKSTOP * ctl.limit_n);
+        // The pack at least full: a battery reading too low must not raise the cap.
+        let cap = (i_cap * dt.r_backstop() + ke_low * omega) / vbat.max(dt.v_full) * 1000.0;
         // Held at the cap with the rotor all but still: the motor can push no more, and the
         // grip is made (rather than a stall ground out at the backstop's current).
         let held = cap < self.duty && omega < 0.05 * dt.v_full / ke_low;
