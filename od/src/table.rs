@@ -68,11 +68,12 @@ pub mod band {
     pub const BATTERY_GAIN: (i64, i64) = (9_482, 10_068);
     /// 0x2600:4, temperature sense (m degC a count): 488 +-10 %.
     pub const TEMPERATURE_GAIN: (i64, i64) = (439, 537);
-    /// 0x2600:5 and 7, angle sensor offsets (0.01 deg): the magnet's placement, +-5 deg.
-    pub const FINGER_OFFSET: (i64, i64) = (3_500, 4_500);
-    pub const THUMB_OFFSET: (i64, i64) = (-1_000, 0);
-    /// 0x2600:6 and 8, angle sensor gains (m deg a count): +-5 %.
-    pub const ANGLE_GAIN: (i64, i64) = (95, 105);
+    /// 0x2600:5 and 7, angle sensor offsets (0.01 deg): +-0.5 deg, what a calibration against
+    /// the mechanical stops leaves (the force estimate's window covers it: hand/mod.rs).
+    pub const FINGER_OFFSET: (i64, i64) = (3_950, 4_050);
+    pub const THUMB_OFFSET: (i64, i64) = (-550, -450);
+    /// 0x2600:6 and 8, angle sensor gains (m deg a count): +-1 %, the resolution of the entry.
+    pub const ANGLE_GAIN: (i64, i64) = (99, 101);
     /// 0x2600:9 and 10, the thumb's detent positions (0.01 deg): +-10 deg.
     pub const THUMB_OPPOSED_MAX: (i64, i64) = (500, 2_500);
     pub const THUMB_LATERAL_MIN: (i64, i64) = (6_500, 8_500);

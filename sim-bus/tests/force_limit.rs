@@ -219,7 +219,14 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(cases(200, 20_000)))]
 
     #[test]
-    fn one_sensor_stuck_off_or_open_during_a_grip_keeps_the_bound(c in case(false), f in fault()) {
+    fn one_sensor_stuck_off_or_open_during_a_grip_keeps_the_bound(
+        c in case(false),
+        f in fault(),
+        plant in prop_oneof![Just(PlantSpec::default()), plant_at_edges()],
+    ) {
+        // The single fault on the nominal plant, and on the plant at the edges of its
+        // tolerances (where the estimate's margins are spent).
+        let c = Case { plant, ..c };
         let commands_ms: u64 = c.grips.iter().map(|g| g.ms).sum();
         let step = Step {
             at_ms: 450 + (f.at * commands_ms as f64) as u64,
@@ -352,6 +359,101 @@ proptest! {
             s.observed,
             sc.to_toml()
         );
+    }
+}
+
+/// Issue 30's finding: the plant at its tolerance edge (kt +20 %, R -20 %, efficiency +15 %,
+/// a full pack) with the battery read 20 % low from the start made the back-EMF measurement
+/// of the torque constant low, the estimate 14 % low, and a rigid object 1.115 x the limit.
+/// Twenty objects from 30 to 49 mm, two grips each (the second with the motor measured).
+#[test]
+fn a_battery_read_low_on_the_strongest_plant_keeps_the_bound() {
+    let strongest = plant_spec((1.2, 0.8, 1.15, 1.0, 1.0, 1.0));
+    let mut worst: f64 = 0.0;
+    for size in 30..50 {
+        let closing = Grip { code: command::FORCE, speed: 1000, force_dn: 1500, aperture_dmm: 0, ms: 1200 };
+        let open = Grip { code: command::OPEN, speed: 1000, force_dn: 0, aperture_dmm: 0, ms: 800 };
+        let c = Case {
+            max_opposed_dn: 150,
+            max_lateral_dn: 150,
+            squeeze_permille: 150,
+            lateral: false,
+            object: ObjectSpec { size_mm: size as f64, rigid: true, stiffness_n_per_mm: None },
+            plant: strongest,
+            grips: vec![closing.clone(), open, closing],
+        };
+        // Read low from the hand's start: the fault at once, then a reset (the maxima stored
+        // first) so that the hand boots with it and blames nothing.
+        let low = vec![
+            Step {
+                at_ms: 1,
+                sensor: Some(SensorSpec { name: "battery".into(), mode: "offset".into(), value: Some(-0.2) }),
+                ..Default::default()
+            },
+            Step {
+                at_ms: 100,
+                sdo_write: Some(SdoWriteSpec {
+                    index: 0x1010,
+                    sub: 1,
+                    value: myohand_od::table::STORE_SIGNATURE as i64,
+                }),
+                ..Default::default()
+            },
+            Step { at_ms: 200, nmt: Some(NmtStep::ResetNode), ..Default::default() },
+            Step { at_ms: 300, nmt_start: true, ..Default::default() },
+        ];
+        let s = check_bound(&c, &scenario(&c, low)).unwrap_or_else(|e| panic!("{size} mm: {e}"));
+        assert!(
+            !s.observed.emcy[1..].iter().any(|&e| e & 0xFF00 == 0x7300),
+            "blamed after the reset: {:04X?}",
+            s.observed.emcy
+        );
+        worst = worst.max(s.observed.peak_true_force_n / s.observed.max_force_setting_n);
+    }
+    assert!(worst > 0.6, "the hand gripped: {worst}");
+}
+
+/// Issue 30: a finger sensor stuck while the hand closes freely was a silent false grip
+/// ("gripping" at 97 mm, no fault): the backstop took the still finger for a held grip. Now
+/// the motor's own equation (a current seen, the voltage not spent on it) says the rotor
+/// turns, no grip is made, and the sensor checks find the contradiction: a sensor fault
+/// reported on the bus (0x7300, or 0x7310 where the two cannot be told apart at a low drive,
+/// docs/safety.md), the hand in its fault state. Stuck at every angle of the stroke's open
+/// half, at every moment of the first 150 ms of a closing, with no object to grip.
+#[test]
+fn a_finger_sensor_stuck_while_closing_is_a_fault_never_a_grip() {
+    for at_ms in (455..=600).step_by(15) {
+        for stuck_deg in [80.0, 82.0, 84.0, 85.0, 86.0, 87.0] {
+            let steps = vec![
+                Step { at_ms: 0, nmt_start: true, ..Default::default() },
+                Step {
+                    at_ms,
+                    sensor: Some(SensorSpec { name: "finger".into(), mode: "stuck".into(), value: Some(stuck_deg) }),
+                    ..Default::default()
+                },
+                Step {
+                    at_ms: 450,
+                    command: Some(CommandSpec {
+                        code: command::FORCE,
+                        speed_permille: 1000,
+                        aperture_dmm: 0,
+                        force_dn: 300,
+                    }),
+                    repeat_every_ms: Some(50),
+                    until_ms: Some(2400),
+                    ..Default::default()
+                },
+            ];
+            let s = Scenario { name: "stuck finger".into(), node_id: None, duration_ms: 2500, plant: None, steps };
+            let o = run_in_process(&s);
+            let blamed = o.observed.emcy.iter().any(|&e| e == 0x7300 || e == 0x7310);
+            assert!(
+                blamed && o.final_state == "fault",
+                "stuck at {stuck_deg} deg from {at_ms} ms: {} with EMCY {:04X?}",
+                o.final_state,
+                o.observed.emcy
+            );
+        }
     }
 }
 

@@ -449,8 +449,11 @@ fn the_lateral_grip_has_its_own_maximum() {
     r.stream(cmd::CLOSE, 1000, 0, 0, 1000);
     let peak = r.hand().trace.take().unwrap().iter().map(|p| p.force_n).fold(0.0, f64::max);
     // (0.77 of it since the estimate no longer takes a squeeze's drive steps for the rotor's
-    // acceleration: the price of a plant at its tolerance edge kept within the bound.)
-    assert!(peak <= 30.0 && peak > 0.75 * 30.0, "lateral maximum 30 N: {peak}");
+    // acceleration: the price of a plant at its tolerance edge kept within the bound; 0.74
+    // since its kinematics window covers the angle sensors' calibration bands, 1.5 deg, where
+    // the lateral grip's force per N.m climbs steeply: the price of every calibration value
+    // in its band kept within the bound, issue 30.)
+    assert!(peak <= 30.0 && peak > 0.72 * 30.0, "lateral maximum 30 N: {peak}");
 }
 
 /// The tuned maximum closing speed (0x2100:3, here half the opening one) bounds every

@@ -12,9 +12,10 @@ fn the_grip_scenario_ends_in_a_lateral_grip_at_its_target() {
     let s = Scenario::parse(&text).unwrap();
     let a = run_in_process(&s);
     assert_eq!((a.state, a.grip_mode, a.faults, a.grip_cycles), (3, 2, 0, 1), "{a:?}");
-    // At its target less the estimate's margin for the drive train's tolerances (18 %) and
-    // the stop's timing on a 35 mA current count (1.2 % of 20 N each).
-    assert!((0.75 * 20.0..=20.0).contains(&a.force_n), "{a:?}");
+    // At its target less the estimate's margin for the drive train's tolerances (18 %), the
+    // stop's timing on a 35 mA current count (1.2 % of 20 N each) and the kinematics window
+    // that covers the angle sensors' calibration bands (1.5 deg; 0.73 of the target with it).
+    assert!((0.70 * 20.0..=20.0).contains(&a.force_n), "{a:?}");
     assert_eq!(a, run_in_process(&s), "deterministic");
 }
 

@@ -134,6 +134,12 @@ impl DriveTrain {
         self.i0.min(I0_NOMINAL)
     }
 
+    /// The resistance at its highest: the band's top, in a hot winding (what a stalled motor's
+    /// current can be explained by).
+    pub fn r_high(&self) -> f32 {
+        self.resistance.max(band::MOTOR_RESISTANCE.1 as f32 * 1e-3) * HOT_WINDING
+    }
+
     /// The resistance the backstop's cap takes: at most the nominal one (a larger one lets
     /// more current through the cap).
     pub fn r_backstop(&self) -> f32 {

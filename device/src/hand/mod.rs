@@ -213,9 +213,11 @@ impl EndStops {
 /// Position margin at the end stops (deg): three counts of the finger sensor.
 const END_MARGIN_DEG: f32 = 0.3;
 /// The force estimate takes the kinematics' highest force per N.m this close to the finger
-/// reading (deg): its 0.1 deg counts and what the fingers travel in a tick at full speed.
-/// (A sensor that jumps further is a fault: supervisor.rs.)
-const FINGER_WINDOW_DEG: f32 = 0.5;
+/// reading (deg): its 0.1 deg counts and what the fingers travel in a tick at full speed
+/// (0.5 deg; a sensor that jumps further is a fault: supervisor.rs), and what the unit's
+/// calibration may be off within its bands (offset 0.5 deg, gain 1 % over the 47 deg
+/// stroke: 1 deg; od::table::band).
+const FINGER_WINDOW_DEG: f32 = 1.5;
 /// The backstop's current cap, as a share of the current at which the estimate's worst-case
 /// drive train (the torque constant, the gear ratio and the efficiency at their tops, never
 /// below the hardware's whatever the calibration says) makes the limit with the motor at
@@ -264,6 +266,8 @@ pub struct Hand {
     motor: MotorConstant,
     /// Time the drive has been held at the backstop's cap with the rotor still (ms).
     backstop_ms: f32,
+    /// How long the backstop has held with the motor's equation saying the rotor turns.
+    stuck_finger_ms: f32,
     /// The backstop's cap has bound the drive since it last went off or reversed.
     backstop_bound: bool,
     /// The trip was last armed at the stop's current (squeezing), else at the contact's.
@@ -326,6 +330,7 @@ impl Hand {
             emg: emg::Controller::default(),
             motor: MotorConstant::default(),
             backstop_ms: 0.0,
+            stuck_finger_ms: 0.0,
             backstop_bound: false,
             trip_at_stop: false,
             trip_test: trip_test::TripTest::default(),
@@ -900,8 +905,24 @@ impl Hand {
         // The pack at least full: a battery reading too low must not raise the cap.
         let cap = (i_cap * dt.r_backstop() + ke_low * omega) / vbat.max(dt.v_full) * 1000.0;
         // Held at the cap with the rotor all but still: the motor can push no more, and the
-        // grip is made (rather than a stall ground out at the backstop's current).
-        let held = cap < self.duty && omega < 0.05 * dt.v_full / ke_low;
+        // grip is made (rather than a stall ground out at the backstop's current). Unless the
+        // motor's own equation says the rotor turns (a current seen, and the voltage not
+        // spent on it): then the finger that shows it still is stuck, and taking that for a
+        // grip would hold a hand that never closed. The finger is blamed (EMCY 0x7300).
+        let still = 0.05 * dt.v_full / ke_low;
+        let held = cap < self.duty && omega < still;
+        // Turning for sure: the voltage left after the current's drop at the highest resistance
+        // a winding can have (hot, at its band's top), a count more current, the strongest
+        // motor: a stalled motor at any tolerance has none left.
+        let sure = (applied.max(0.0) / 1000.0 * vbat - (current_a + 0.035) * dt.r_high()) / dt.kt_top();
+        let turning = held && current_a >= 0.5 * dt.i0_low() && sure >= still;
+        self.stuck_finger_ms = if turning { self.stuck_finger_ms + dt_ms } else { 0.0 };
+        if self.stuck_finger_ms >= BACKSTOP_GRIP_MS {
+            self.supervisor.blame(sensor::FINGER);
+            self.duty = 0.0;
+            return;
+        }
+        let held = held && !turning;
         self.backstop_ms = if held { self.backstop_ms + dt_ms } else { 0.0 };
         self.backstop_bound |= cap < self.duty;
         self.duty = self.duty.min(cap.max(0.0));

@@ -139,6 +139,12 @@ pub struct Supervisor {
 }
 
 impl Supervisor {
+    /// Latches a fault found by another check (the backstop's: a finger still while the
+    /// motor's equation says it turns); reported as the others.
+    pub fn blame(&mut self, sensor: u8) {
+        self.faults |= sensor;
+    }
+
     /// Checks one tick's readings; returns the faults found so far (they hold until reset).
     pub fn check(&mut self, r: &Readings, c: &Context) -> u8 {
         let mut f = 0;
