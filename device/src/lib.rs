@@ -24,6 +24,8 @@
 //! - [`pil`]: the processor-in-the-loop link to a host plant (the PIL image, `myohand-pil`);
 //!   [`budget`]: the budget workloads both machines run.
 //! - [`values`]: the dictionary's values, derived from `myohand-od`.
+//! - [`clock`]: the control loop's time base from a free-running tick counter (no tick lost
+//!   when the loop runs late, none across the counter's wrap).
 //! - [`frame`], [`abort`]: CAN frames and SDO abort codes, from `myohand-wire`, the typed
 //!   wire layer every frame here is built and read with.
 //!
@@ -36,6 +38,7 @@
 pub mod access_key;
 pub mod bit_timing;
 pub mod budget;
+pub mod clock;
 pub mod emcy;
 pub mod flash;
 pub mod hand;

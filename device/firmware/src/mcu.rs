@@ -1,7 +1,7 @@
 //! The hardware shell: drivers of `stm32g4xx-hal` feeding the sans-I/O firmware.
 
 use core::num::{NonZeroU16, NonZeroU8};
-use core::sync::atomic::{AtomicBool, Ordering};
+use core::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::{entry, exception, ExceptionFrame};
@@ -102,6 +102,15 @@ unsafe fn HardFault(_: &ExceptionFrame) -> ! {
     loop {
         cortex_m::asm::nop();
     }
+}
+
+/// SysTick's wraps, one a control tick, counted by its exception: none is lost while the loop
+/// is busy (a page erase), and the loop's [`myohand_device::clock::TickClock`] takes them all.
+static TICKS: AtomicU32 = AtomicU32::new(0);
+
+#[exception]
+fn SysTick() {
+    TICKS.fetch_add(1, Ordering::Relaxed);
 }
 
 /// A flash read met a double ECC error (a double word a power cut tore): the storage skips it.
@@ -278,8 +287,10 @@ fn main() -> ! {
     syst.set_clock_source(SystClkSource::Core);
     syst.set_reload(sysclk / 1000 - 1);
     syst.clear_current();
+    syst.enable_interrupt();
     syst.enable_counter();
 
+    let mut clock = myohand_device::clock::TickClock::new(TICKS.load(Ordering::Relaxed), board::TICK_US);
     let mut now_us: u64 = 0;
     let mut buf = [0u8; 8];
     // An LSS bit-rate switch in progress (CiA 305): silent from the activation, the new rate
@@ -296,8 +307,10 @@ fn main() -> ! {
                 }
             }
         }
-        if syst.has_wrapped() {
-            now_us += board::TICK_US;
+        let (ticks, now) = clock.read(TICKS.load(Ordering::Relaxed));
+        if ticks > 0 {
+            // Every tick counted, a late loop's too: the services see the time it is.
+            now_us = now;
             node.handle_timeout(now_us);
             while let Some(e) = node.poll_event() {
                 if let Event::ActivateBitRate { kbit, delay_ms } = e {
