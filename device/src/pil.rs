@@ -597,7 +597,7 @@ impl<'a, D: NvmDevice> Target<'a, D> {
                 self.node.handle_timeout(self.now_us);
                 self.pump_events();
                 let mut drive = self.hand.tick(self.now_us, &s, self.node);
-                let safe = self.hand.last_drive_is_safe();
+                let safe = self.hand.drive_is_safe(&drive);
                 if !safe {
                     // The board's outputs in their safe state, and no feeding: the watchdog
                     // resets the hand unless the next ticks are right again.

@@ -210,7 +210,7 @@ proptest! {
             r.heartbeat();
             r.command(s);
             let (duty, _) = r.tick(s);
-            prop_assert!(r.hand.last_drive_is_safe(), "the watchdog's monitor agrees with the hand");
+            prop_assert!(r.hand.drive_is_safe(&r.last_drive), "the watchdog's monitor agrees with the hand");
             let st = r.b.node.of::<0x2001, 1>() as u8;
             let faults = r.b.node.of::<0x2001, 9>();
             if st == state::FAULT || faults & !(fault::STALL | fault::MASTER_LOST) != 0 {

@@ -11,7 +11,7 @@
 
 mod common;
 use common::*;
-use myohand_device::hand::{Hand, HandHooks, Sensors};
+use myohand_device::hand::{Drive, Hand, HandHooks, Sensors};
 use myohand_device::storage::{pages, Group, PAGE_SIZE};
 use myohand_device::CanFrame;
 use myohand_od::table::{fault, state, FACTORY_KEY, RESTORE_SIGNATURE, STORE_SIGNATURE};
@@ -92,7 +92,7 @@ impl Hw {
     }
 
     /// Events to the application, then one control tick.
-    fn tick(&mut self) -> i16 {
+    fn tick(&mut self) -> Drive {
         let b = &mut self.bench;
         for e in std::mem::take(&mut b.events) {
             self.hand.on_event(b.now_us, &e, &mut b.node);
@@ -107,10 +107,11 @@ impl Hw {
             emg_open: 0,
             tripped: false,
         };
-        let duty = self.hand.tick(b.now_us, &sensors, &mut b.node).duty_permille;
+        let drive = self.hand.tick(b.now_us, &sensors, &mut b.node);
+        let duty = drive.duty_permille;
         self.finger_deg = (self.finger_deg - duty as f32 / 1000.0 * 0.16).clamp(43.0, 87.3);
         b.drain();
-        duty
+        drive
     }
 }
 
@@ -204,7 +205,7 @@ proptest! {
             b.now_us += dt;
             b.node.handle_timeout(b.now_us);
             b.drain();
-            hw.tick();
+            let drive = hw.tick();
             all_values_valid(&hw.bench)?;
             // The status agrees with the faults, and the drive with the rules they set.
             let (st, faults) = (hw.bench.node.of::<0x2001, 1>() as u8, hw.bench.node.of::<0x2001, 9>());
@@ -212,7 +213,7 @@ proptest! {
                 prop_assert!(st == state::FAULT || st == state::OPENING, "state {st} with faults {faults:x}");
             }
             prop_assert_eq!(faults, hw.hand.faults());
-            prop_assert!(hw.hand.last_drive_is_safe(), "faults {:x}", faults);
+            prop_assert!(hw.hand.drive_is_safe(&drive), "faults {:x}", faults);
         }
     }
 }

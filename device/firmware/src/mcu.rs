@@ -341,7 +341,7 @@ fn main() -> ! {
                 tripped: trip_fired(),
             };
             let d = hand.tick(now_us, &s, &mut node);
-            if !hand.last_drive_is_safe() {
+            if !hand.drive_is_safe(&d) {
                 // The drive breaks a rule a fault set: the bridge safe, and no feeding, so
                 // the watchdog restarts the hand unless the next tick is right again.
                 safe_state();

@@ -385,11 +385,13 @@ impl Hand {
         }
     }
 
-    /// The monitor the watchdog is fed by: the drive of the last tick keeps the rules every
-    /// fault sets (no closing in a fault that forbids it, nothing at all after a finger
-    /// sensor fault, within the bridge's range). The control loop feeds the watchdog only
-    /// when this holds, and otherwise puts the bridge in its safe state.
-    pub fn last_drive_is_safe(&self) -> bool {
+    /// The monitor the watchdog is fed by: the drive the tick returned, the one the shell
+    /// applies to the bridge (not the controller's own duty, which a conversion could
+    /// betray), keeps the rules every fault sets (no closing in a fault that forbids it,
+    /// nothing at all after a finger sensor fault, within the bridge's range). The control
+    /// loop feeds the watchdog only when this holds, and otherwise puts the bridge in its
+    /// safe state.
+    pub fn drive_is_safe(&self, d: &Drive) -> bool {
         let closing_forbidden = self.faults
             & (fault::MASTER_LOST
                 | fault::COMMAND_TIMEOUT
@@ -403,8 +405,8 @@ impl Hand {
                 | fault::TRIP_TEST
                 | fault::SENSOR_ANY)
             != 0;
-        let in_range = self.duty.is_finite() && self.duty.abs() <= 1000.0;
-        in_range && !(closing_forbidden && self.duty > 0.0) && !(self.sensor_fault && self.duty != 0.0)
+        let duty = d.duty_permille;
+        duty.unsigned_abs() <= 1000 && !(closing_forbidden && duty > 0) && !(self.sensor_fault && duty != 0)
     }
 
     /// Handles one event of the node.
@@ -1172,8 +1174,10 @@ mod tests {
     fn the_watchdog_monitor_refuses_a_drive_that_breaks_a_fault_rule() {
         let node = Node::new(16, RamNvm::default(), 0);
         let mut h = Hand::new(&node);
-        h.duty = 500.0;
-        assert!(h.last_drive_is_safe(), "closing with no fault");
+        let drive = |duty_permille| Drive { duty_permille, ..Drive::default() };
+        // The drive applied is judged, not the controller's duty.
+        h.duty = 0.0;
+        assert!(h.drive_is_safe(&drive(500)), "closing with no fault");
         // Every fault that forbids closing (docs/safety.md, "The safe state"), one by one.
         for f in [
             fault::MASTER_LOST,
@@ -1194,20 +1198,24 @@ mod tests {
             fault::TRIP_TEST,
         ] {
             h.faults = f;
-            assert!(!h.last_drive_is_safe(), "closing in fault {f:x}");
+            assert!(!h.drive_is_safe(&drive(500)), "closing in fault {f:x}");
         }
         // A stall does not forbid closing (a stronger command or a reversal restarts).
         h.faults = fault::STALL;
-        assert!(h.last_drive_is_safe(), "closing after a stall");
-        h.duty = -300.0;
-        assert!(h.last_drive_is_safe(), "a release in a fault that forbids closing");
+        assert!(h.drive_is_safe(&drive(500)), "closing after a stall");
+        h.faults = fault::MASTER_LOST;
+        assert!(h.drive_is_safe(&drive(-300)), "a release in a fault that forbids closing");
+        h.faults = fault::STALL;
         h.sensor_fault = true;
-        assert!(!h.last_drive_is_safe(), "nothing moves after a finger sensor fault");
+        assert!(!h.drive_is_safe(&drive(-300)), "nothing moves after a finger sensor fault");
+        assert!(h.drive_is_safe(&drive(0)));
         h.sensor_fault = false;
         h.faults = 0;
-        h.duty = f32::NAN;
-        assert!(!h.last_drive_is_safe());
-        h.duty = 1500.0;
-        assert!(!h.last_drive_is_safe(), "beyond the bridge's range");
+        assert!(!h.drive_is_safe(&drive(1500)), "beyond the bridge's range");
+        assert!(!h.drive_is_safe(&drive(-1001)));
+        // A controller that says 0 while the drive closes in a fault: refused.
+        h.faults = fault::COMMAND_TIMEOUT;
+        h.duty = 0.0;
+        assert!(!h.drive_is_safe(&drive(200)));
     }
 }
