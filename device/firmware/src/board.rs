@@ -86,6 +86,14 @@ pub const SAFE_STATE: [RegOp; 4] = [
     RegOp::Write { addr: TIM1 + CCR1, value: 0 },
 ];
 
+/// The PWM pin back to its timer (alternate function; its AF6 selection in AFRH is never
+/// touched by [`SAFE_STATE`]) once a drive is safe again after the loop put the bridge safe:
+/// without it the pin stays a plain low output and the hand could never move again until a
+/// reset, its watchdog fed. Applied after the tick's compare value is set, so the pin resumes
+/// at the drive it is given.
+pub const PWM_RESTORE: [RegOp; 1] =
+    [RegOp::Modify { addr: GPIOA + MODER, mask: 0b11 << (2 * PWM_PIN), bits: 0b10 << (2 * PWM_PIN) }];
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -136,6 +144,24 @@ mod tests {
         assert_eq!(r.0[&(TIM1 + CCR1)], 0);
         // The other pins of port A keep their modes.
         assert_eq!(r.0[&(GPIOA + MODER)] & !(0b11 << 16), 0xABFF_FFFF & !(0b11 << 16));
+    }
+
+    #[test]
+    fn after_the_safe_state_the_pwm_pin_returns_to_its_timer_and_nothing_else_moves() {
+        const AFRH: u32 = 0x24;
+        let mut r = Regs::default();
+        let moder = 0xABFF_FFFF & !(0b11 << 16) | (0b10 << 16);
+        r.0.insert(GPIOA + MODER, moder);
+        r.0.insert(GPIOA + AFRH, 0x6); // PA8: AF6, TIM1_CH1
+        r.0.insert(TIM1 + CCR1, 800);
+        r.apply(&SAFE_STATE);
+        assert_eq!(r.mode(GPIOA, PWM_PIN), 0b01);
+        r.0.insert(TIM1 + CCR1, 300); // the next safe tick's duty, set first
+        r.apply(&PWM_RESTORE);
+        assert_eq!(r.mode(GPIOA, PWM_PIN), 0b10, "PA8 back in its alternate function");
+        assert_eq!(r.0[&(GPIOA + MODER)], moder, "every pin's mode as before the safe state");
+        assert_eq!(r.0[&(GPIOA + AFRH)], 0x6, "still TIM1_CH1");
+        assert_eq!(r.0[&(TIM1 + CCR1)], 300);
     }
 
     #[test]

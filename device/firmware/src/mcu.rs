@@ -34,9 +34,14 @@ use crate::board::{self, RegOp};
 
 /// Puts the motor bridge in its safe state (board::SAFE_STATE) with plain register writes:
 /// no driver, no clock, no allocation, callable from any handler.
-#[allow(unsafe_code)] // volatile writes to the GPIO and timer registers the RM0440 documents
 fn safe_state() {
-    for op in board::SAFE_STATE {
+    apply(&board::SAFE_STATE);
+}
+
+/// Applies register operations of board.rs (host-tested there).
+#[allow(unsafe_code)] // volatile writes to the GPIO and timer registers the RM0440 documents
+fn apply(ops: &[RegOp]) {
+    for &op in ops {
         // SAFETY: the addresses are GPIOA/GPIOB/TIM1 registers of this MCU (board.rs,
         // host-tested); a stray write there can only stop the motor.
         unsafe {
@@ -292,6 +297,9 @@ fn main() -> ! {
 
     let mut clock = myohand_device::clock::TickClock::new(TICKS.load(Ordering::Relaxed), board::TICK_US);
     let mut now_us: u64 = 0;
+    // The bridge was put safe by the loop (its PWM pin a plain output): restored at the next
+    // safe drive.
+    let mut parked = false;
     let mut buf = [0u8; 8];
     // An LSS bit-rate switch in progress (CiA 305): silent from the activation, the new rate
     // after one switch delay, transmitting again after a second one.
@@ -345,6 +353,7 @@ fn main() -> ! {
                 // The drive breaks a rule a fault set: the bridge safe, and no feeding, so
                 // the watchdog restarts the hand unless the next tick is right again.
                 safe_state();
+                parked = true;
                 continue;
             }
             watchdog.feed();
@@ -354,6 +363,11 @@ fn main() -> ! {
             }
             let magnitude = d.duty_permille.unsigned_abs().min(1000) as u32;
             let _ = pwm.set_duty_cycle_fraction(magnitude as u16, 1000);
+            if parked {
+                // Safe again: the PWM pin back to its timer, at the duty just set.
+                apply(&board::PWM_RESTORE);
+                parked = false;
+            }
             match (d.duty_permille.signum(), d.brake) {
                 (1, _) => {
                     ina.set_high();
