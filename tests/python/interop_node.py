@@ -139,8 +139,17 @@ def main():
         assert node.sdo[0x1001].raw == 0, "error register cleared"
         # The watch is not turned off while the master is watched; once it is gone, it may be.
         expect_abort(0x08000022, lambda: setattr(node.sdo[0x1016][1], "raw", 0))
-        time.sleep(0.4)
-        node.sdo[0x1016][1].raw = 0
+        # Once the master is lost (two of its 200 ms periods, on the node's clock: a target
+        # in lock-step with the plant may run slower than the wall's), the watch may go; until
+        # then the only refusal is the guard's.
+        deadline = time.monotonic() + 10
+        while True:
+            time.sleep(0.2)
+            try:
+                node.sdo[0x1016][1].raw = 0
+                break
+            except SdoAbortedError as e:
+                assert e.code == 0x08000022 and time.monotonic() < deadline, e
 
     def store_with_the_standard_signature():
         node.sdo[0x1017].raw = 250
