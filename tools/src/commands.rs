@@ -24,33 +24,30 @@ pub fn entry(name: &str) -> anyhow::Result<EntryRef> {
 
 /// Where the access key comes from: `--key-file`, `MYOHAND_KEY`, or a prompt on a terminal.
 pub fn access_key(key_file: Option<&Path>) -> anyhow::Result<u32> {
-    if let Some(k) = myohand_master::od_client::given_key(key_file)? {
-        return Ok(k);
-    }
-    if !std::io::IsTerminal::is_terminal(&std::io::stdin()) {
-        bail!(
-            "this needs the hand's access key: give it with --key-file FILE or MYOHAND_KEY \
-             (the built-in simulated hand has the factory key 0x4D594F48)"
-        );
-    }
-    Ok(myohand_master::od_client::parse_key(&rpassword::prompt_password("access key: ").context("reading the key")?)?)
+    key_for(myohand_od::Lock::Prosthetist, key_file)
 }
 
-/// The manufacturer's key, for the unit's calibration: `--key-file` or `MYOHAND_KEY` as for
-/// the prosthetist's, else asked on a terminal.
-pub fn manufacturer_key(key_file: Option<&Path>) -> anyhow::Result<u32> {
+/// The key for a lock, from the same places; off a terminal with none given, the error names
+/// whose key it is and the simulated hand's factory one.
+fn key_for(lock: myohand_od::Lock, key_file: Option<&Path>) -> anyhow::Result<u32> {
+    use myohand_od::table::{FACTORY_KEY, MANUFACTURER_FACTORY_KEY};
     if let Some(k) = myohand_master::od_client::given_key(key_file)? {
         return Ok(k);
     }
+    let (what, prompt, factory) = match lock {
+        myohand_od::Lock::Manufacturer => (
+            "this is the unit's calibration: it needs the manufacturer's key",
+            "manufacturer key: ",
+            MANUFACTURER_FACTORY_KEY,
+        ),
+        _ => ("this needs the hand's access key", "access key: ", FACTORY_KEY),
+    };
     if !std::io::IsTerminal::is_terminal(&std::io::stdin()) {
         bail!(
-            "this is the unit's calibration: it needs the manufacturer's key, with --key-file FILE or MYOHAND_KEY \
-             (the built-in simulated hand has the factory one, 0x4D594F4D)"
+            "{what}: give it with --key-file FILE or MYOHAND_KEY (the built-in simulated hand has the factory one, 0x{factory:08X})"
         );
     }
-    Ok(myohand_master::od_client::parse_key(
-        &rpassword::prompt_password("manufacturer key: ").context("reading the key")?,
-    )?)
+    Ok(myohand_master::od_client::parse_key(&rpassword::prompt_password(prompt).context("reading the key")?)?)
 }
 
 /// Asks `question` on a terminal and goes on only on a yes; `--yes` skips it. Off a
@@ -91,7 +88,7 @@ pub fn set(c: &mut Client, name: &str, value: &str, key_file: Option<&Path>) -> 
     let raw =
         if text_entry { None } else { Some(e.parse_value(value).map_err(|err| anyhow!("{name} = {value}: {err}"))?) };
     if e.sub.lock == myohand_od::Lock::Manufacturer {
-        let key = manufacturer_key(key_file)?;
+        let key = key_for(myohand_od::Lock::Manufacturer, key_file)?;
         let calibration =
             || format!("{name} is the unit's calibration: the manufacturer's key opens it, not the prosthetist's");
         c.unlock(key).map_err(|err| anyhow!("{}: {err}", calibration()))?;
